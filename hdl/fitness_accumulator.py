@@ -22,19 +22,12 @@ from amaranth.hdl import Module, Mux, Signal
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
+from .validation import check_int as _check_int
+
 __all__ = ["FitnessAccumulator", "FitnessAccumulatorModel", "window_fitness"]
 
 _WINDOW_MAX = 1 << 20
 _SHIFT_MAX = 16
-
-
-def _check_int(owner, name, value, lo, hi):
-    msg = f"{owner} {name} must be an integer in {lo}..{hi}, not {value!r}"
-    if not isinstance(value, numbers.Integral) or isinstance(value, bool):
-        raise TypeError(msg)
-    if not lo <= value <= hi:
-        raise ValueError(msg)
-    return int(value)
 
 
 def _check_params(owner, window, beta_shift, alpha_shift, fitness_bits):

@@ -18,16 +18,9 @@ import numbers
 
 import numpy as np
 
+from .validation import check_int as _check_int
+
 __all__ = ["Bowl", "Deceptive", "Landscape", "RandomTable", "standard_landscapes"]
-
-
-def _check_int(owner, name, value, lo, hi):
-    msg = f"{owner} {name} must be an integer in {lo}..{hi}, not {value!r}"
-    if not isinstance(value, numbers.Integral) or isinstance(value, bool):
-        raise TypeError(msg)
-    if not lo <= value <= hi:
-        raise ValueError(msg)
-    return int(value)
 
 
 def _check_codes(owner, name, value, gain_bits):
