@@ -1,20 +1,20 @@
 """Tuner presets per plant: exact-optimum hit rate, F/F_opt, and plant experiments.
 
 For each plant (replica mode, :class:`tb.evaluation.Evaluator` table, 4-bit codes) and each
-preset of :data:`hdl.pso_tuner.PSO_PRESETS` (plus ``fast-proposed``, the parameter set proposed
-for ``fast`` by issue 7's study, while it differs from the registered ``fast``), 100 seeds
-(LFSR seeds 1..100) of the bit-exact model (:class:`hdl.pso_tuner.PsoTunerModel`) from the
-registers' reset codes (0, 0, 0):
+preset of :data:`hdl.pso_tuner.PSO_PRESETS`, 100 seeds (LFSR seeds 1..100) of the bit-exact
+model (:class:`hdl.pso_tuner.PsoTunerModel`) from the registers' reset codes (0, 0, 0):
 
 * ``hit``: share of seeds whose result has the exhaustive optimum's fitness (ties allowed);
 * ``F/Fopt 50 / 95``: median and 95th percentile of fitness / optimum;
-* ``distinct``: median number of distinct codes evaluated (= plant experiments of a tuner that
-  remembers evaluated codes); ``actual``: median ``eval_start`` pulses (= plant experiments of
-  the RTL as it is: a particle that moves back to a code already tried runs it again);
-  ``nominal``: median ``P x iterations run``.
+* ``distinct``: median number of distinct codes evaluated;
+* ``actual``: median plant experiments (``eval_start`` pulses) -- equal to ``distinct`` with
+  the fitness memo, more without (a particle that moves back to a code already tried runs it
+  again); ``max``: the most experiments any seed ran;
+* ``nominal``: median particle slots passed (``P x iterations run``).
 
-Goal of issue 7 for ``fast``: hit >= 0.95 with median distinct <= 150 on each of motor,
-thermal and gyro.
+Goal of issue 7 for ``fast``: hit >= 0.95 with <= 150 distinct evaluations on each of motor,
+thermal and gyro (``goal`` column: hit >= 0.95 and ``max`` <= 150 plant experiments, the
+stricter reading).
 
 Run: ``python benchmarks/bench_presets.py [--seeds N] [--plants motor,thermal,gyro]
 [--init KP,KI,KD] [--scenario NAME]``.
@@ -33,16 +33,8 @@ import numpy as np  # noqa: E402
 from hdl.pso_tuner import PSO_PRESETS, PsoTunerModel  # noqa: E402
 from tb.evaluation import Evaluator  # noqa: E402
 
-#: The ``fast`` preset proposed by issue 7's study (see the report / docstring above).
-PROPOSED_FAST = dict(particles=14, iterations=25, w=1.0, c1=3.0, c2=2.0, v_max=1.0,
-                     frac_bits=4, skip_unmoved=True, stall_iterations=0)
-
-
 def presets():
-    out = dict(PSO_PRESETS)
-    if PSO_PRESETS.get("fast") != PROPOSED_FAST:
-        out["fast-proposed"] = PROPOSED_FAST
-    return out
+    return dict(PSO_PRESETS)
 
 
 def bench(plant, kwargs, seeds, init=(0, 0, 0), scenario=None, table=None):
@@ -61,7 +53,8 @@ def bench(plant, kwargs, seeds, init=(0, 0, 0), scenario=None, table=None):
         nom.append(r.evals_nominal)
     return {"hit": float(np.mean(hits)), "q50": float(np.median(q)),
             "q95": float(np.percentile(q, 95)), "distinct": float(np.median(dist)),
-            "actual": float(np.median(act)), "nominal": float(np.median(nom)), "f_opt": fmin}
+            "actual": float(np.median(act)), "max": int(max(act)),
+            "nominal": float(np.median(nom)), "f_opt": fmin}
 
 
 def main(argv=None):
@@ -76,7 +69,7 @@ def main(argv=None):
     print(f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}; "
           f"{args.seeds} seeds, init {init}, replica mode, 4-bit codes, model engine")
     header = (f"{'plant':8} {'preset':14} {'hit':>5} {'F/Fopt50':>8} {'F/Fopt95':>8} "
-              f"{'distinct':>8} {'actual':>7} {'nominal':>7} {'goal':>5} {'s':>5}")
+              f"{'distinct':>8} {'actual':>7} {'max':>5} {'nominal':>7} {'goal':>5} {'s':>5}")
     print(header)
     print("-" * len(header))
     for plant in args.plants.split(","):
@@ -84,9 +77,9 @@ def main(argv=None):
         for name, kw in presets().items():
             t0 = time.perf_counter()
             r = bench(plant, kw, seeds, init, table=table)
-            goal = "yes" if r["hit"] >= 0.95 and r["distinct"] <= 150 else "no"
+            goal = "yes" if r["hit"] >= 0.95 and r["max"] <= 150 else "no"
             print(f"{plant:8} {name:14} {r['hit']:5.2f} {r['q50']:8.3f} {r['q95']:8.3f} "
-                  f"{r['distinct']:8.1f} {r['actual']:7.1f} {r['nominal']:7.1f} {goal:>5} "
+                  f"{r['distinct']:8.1f} {r['actual']:7.1f} {r['max']:5d} {r['nominal']:7.1f} {goal:>5} "
                   f"{time.perf_counter() - t0:5.1f}")
     for name, kw in presets().items():
         print(f"{name}: {kw}")

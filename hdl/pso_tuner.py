@@ -28,6 +28,17 @@ The result is the global best. ``improved`` is 1 only when its fitness is strict
 baseline's; otherwise the global best *is* the init codes (it only ever moves on a strict
 improvement), so the tuner never recommends worse gains than the channel had.
 
+Options that cut plant experiments (every evaluation is one in hardware):
+
+- ``skip_unmoved``: a particle whose rounded code did not move is not evaluated again;
+- ``memo_bits``: a :class:`~hdl.fitness_memo.FitnessMemo` answers a candidate whose codes were
+  already measured in this tune (by any particle) from RAM; with a repeatable (replica) fitness
+  the search is exactly the same, only the experiments change, and with a full memo
+  (``memo_bits = 3 B``) experiments equal distinct codes. The memo is invalidated at ``start``,
+  by a sweep that overlaps the baseline experiment;
+- ``stall_iterations``: stop after that many iterations without a global-best improvement;
+- ``eval_budget``: stop after that many experiments (a hard bound on the tuning time).
+
 Fixed-point formats
 -------------------
 ``F = frac_bits`` (default 8). One position LSB is ``2**-F`` code.
@@ -80,15 +91,21 @@ Timing (clock cycles, excluding the fitness windows)
 Iteration 0: 10 cycles per particle. Later iterations: 24 cycles per evaluated particle (2 read +
 18 update + 1 candidate + 1 eval_start + 1 compare + 1 write back), 22 per skipped particle;
 plus 1 cycle of ``done``. A fitness answered ``L`` cycles after ``eval_start`` adds ``L`` cycles.
-:attr:`PsoResult.cycles` gives the model's count of these overhead cycles.
+A memo hit costs what an evaluation does without the ``L`` (the lookup is made in the candidate
+cycle, answered in the eval_start cycle). With a memo, the baseline's compare waits
+(``memo_wait``) until the ``2**memo_bits``-cycle sweep begun at ``start`` is over: exactly
+``max(0, 2**memo_bits - 8 - L)`` cycles, none when the baseline experiment is longer than the
+sweep (on the chip, W ticks of d clocks each). :attr:`PsoResult.cycles` gives the model's count of the
+overhead cycles, without the fitness and memo waits.
 
 Cost (measured, ``benchmarks/bench_pso_tuner.py --synth``, Yosys ``synth_ice40``, tuner alone,
 paper preset): 1090 LUT4, 509 FF, 7 RAM40 (the 103-bit particle word spans 7 16-bit-wide blocks),
-no DSP; with ``-dsp``: 646 LUT4 and 1 MAC16.
+no DSP; with ``-dsp``: 646 LUT4 and 1 MAC16. Whole core (``swarmpid verilog --report``, 3
+channels): paper 1273 LUT4 / 634 FF / 7 RAM40; ``fast`` 1204 LUT4 / 636 FF / 23 RAM40 (the
+4096 x 17-bit memo is 18 of them; without it 1087 LUT4, 5 RAM40; a 512-entry memo, 8 RAM40).
 """
 
 from dataclasses import dataclass, field
-import math
 import numbers
 
 from amaranth.hdl import Const, MemoryData, Module, Mux, Signal, signed, unsigned
@@ -96,10 +113,14 @@ from amaranth.lib import data, wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
+from .fitness_memo import FitnessMemo, FitnessMemoModel, memo_max_bits
 from .lfsr import Lfsr, LfsrModel
 from .signatures import tuner_port_signature
+from .validation import check_bool as _check_bool, check_int as _check_int
+from .validation import check_real as _check_real
 
-__all__ = ["PSO_PRESETS", "PsoConfig", "PsoResult", "PsoTuner", "PsoTunerModel", "pso_preset"]
+__all__ = ["PSO_PRESETS", "PsoConfig", "PsoResult", "PsoTuner", "PsoTunerModel", "pso_preset",
+           "preset_for_bits"]
 
 
 LFSR_WIDTH = 16
@@ -110,19 +131,29 @@ CYCLES_INIT_PARTICLE = 10
 CYCLES_UPDATE_PARTICLE = 24
 CYCLES_SKIPPED_PARTICLE = 22
 CYCLES_DONE = 1
+# Index bits of memo_bits="auto": a 4096-word memo (17 of the UP5K's 30 RAM blocks at B = 4).
+AUTO_MEMO_BITS = 12
 # LFSR steps per particle: 2 per dimension while initialising, 6 per dimension while updating.
 _STEPS_INIT_DIM = 2
 _STEPS_UPDATE_DIM = 6
 
 
-#: Named parameter sets. ``paper``: the paper's P=50, I=50 with both efficiency options off.
-#: ``fast``: a proposal, the same swarm (same hardware) with both efficiency options on. On the
-#: synthetic landscapes (100 seeds, ``tests/test_pso_model.py``) it finds the optimum exactly as
-#: often as ``paper`` on the bowl and the deceptive landscape with ~0.27-0.31x the plant
-#: experiments, and less often on the structureless random table. Another issue tunes it.
+#: Named parameter sets.
+#:
+#: ``paper``: the paper's P = 50, I = 50 (2500 plant experiments), no efficiency option.
+#: ``paper-skip``: the same swarm with ``skip_unmoved`` and a 10-iteration stall stop (same
+#: hardware, ~0.27x the experiments); the mixed-signal scenarios use it, shortened.
+#: ``fast``: issue 7's preset, chosen by ``benchmarks/bench_presets.py`` on the three channels
+#: (replica mode, from the reset codes): a small swarm with strong attraction and a one-code
+#: velocity clamp, the fitness memo (no code is measured twice in a tune) and a budget of 150
+#: plant experiments. The optimum on all three plants in >= 97 of 100 seeds within the budget,
+#: at ~1/18 of the paper's experiments; less robust on structureless or deceptive landscapes
+#: (see the benchmark and tests/test_pso_model.py).
 PSO_PRESETS = {
     "paper": dict(particles=50, iterations=50, skip_unmoved=False, stall_iterations=0),
-    "fast": dict(particles=50, iterations=50, skip_unmoved=True, stall_iterations=10),
+    "paper-skip": dict(particles=50, iterations=50, skip_unmoved=True, stall_iterations=10),
+    "fast": dict(particles=14, iterations=25, w=1.0, c1=3.0, c2=2.0, v_max=1.0, frac_bits=4,
+                 skip_unmoved=True, stall_iterations=0, memo_bits="auto", eval_budget=150),
 }
 
 
@@ -132,7 +163,7 @@ def pso_preset(name, **overrides):
     Parameters
     ----------
     name : str
-        A key of :data:`PSO_PRESETS` (``"paper"`` or ``"fast"``).
+        A key of :data:`PSO_PRESETS` (``"paper"``, ``"paper-skip"`` or ``"fast"``).
     **overrides
         Any :class:`PsoTuner` constructor argument.
 
@@ -149,35 +180,30 @@ def pso_preset(name, **overrides):
     return kwargs
 
 
+def preset_for_bits(name, gain_bits, **overrides):
+    """:func:`pso_preset` for a B-bit chip, with ``gain_bits`` set and the preset's ``v_max``
+    scaled with the code range.
+
+    The presets' ``v_max`` values are in codes of a 4-bit grid; at B bits the swarm keeps its
+    speed relative to the grid with ``v_max * (2**B - 1) / 15`` (capped at the range). A
+    ``v_max`` in ``overrides`` is taken as given.
+
+    >>> preset_for_bits("fast", 6)["v_max"]
+    4.2
+    >>> preset_for_bits("fast", 6, v_max=2.0)["v_max"]
+    2.0
+    """
+    kwargs = pso_preset(name)
+    top = (1 << gain_bits) - 1
+    if kwargs.get("v_max") is not None and gain_bits != 4:
+        kwargs["v_max"] = min(kwargs["v_max"] * top / 15, top)
+    kwargs.update(overrides)
+    kwargs["gain_bits"] = gain_bits
+    return kwargs
+
+
 # ---------------------------------------------------------------------------------------------
 # Parameters, shared by the RTL and the model so that both validate and quantise identically.
-
-def _check_int(owner, name, value, lo, hi):
-    msg = f"{owner} {name} must be an integer in {lo}..{hi}, not {value!r}"
-    if not isinstance(value, numbers.Integral) or isinstance(value, bool):
-        raise TypeError(msg)
-    if not lo <= value <= hi:
-        raise ValueError(msg)
-    return int(value)
-
-
-def _check_real(owner, name, value, lo, hi, *, hi_open=False, lo_open=False):
-    lo_b = "(" if lo_open else "["
-    hi_b = ")" if hi_open else "]"
-    msg = f"{owner} {name} must be a number in {lo_b}{lo:g}, {hi:g}{hi_b}, not {value!r}"
-    if not isinstance(value, numbers.Real) or isinstance(value, bool):
-        raise TypeError(msg)
-    value = float(value)
-    if (not math.isfinite(value) or value < lo or value > hi or (lo_open and value == lo)
-            or (hi_open and value == hi)):
-        raise ValueError(msg)
-    return value
-
-
-def _check_bool(owner, name, value):
-    if not isinstance(value, bool):
-        raise TypeError(f"{owner} {name} must be a bool, not {value!r}")
-    return value
 
 
 class PsoConfig:
@@ -215,6 +241,15 @@ class PsoConfig:
         Width of the fitness input, 1..32.
     frac_bits : int
         Fractional bits F of positions and velocities, 1..8.
+    memo_bits : int or "auto"
+        Index bits k of the :class:`~hdl.fitness_memo.FitnessMemo`, 0..``min(3 B, 16)``; 0 = no
+        memo. With a memo a candidate whose codes were already measured in this tune takes its
+        fitness from memory instead of a new plant experiment; ``3 B`` remembers every code.
+        ``"auto"``: ``min(3 B, 12)``, every code up to B = 4 and a 4096-entry cache above.
+    eval_budget : int
+        Stop the tune after this many plant experiments (``eval_start`` pulses), 0..65535;
+        0 = no budget. The stop comes after the particle that ran the last experiment, so a tune
+        never runs more than ``eval_budget`` experiments; it returns the best found so far.
 
     Attributes
     ----------
@@ -235,7 +270,7 @@ class PsoConfig:
 
     def __init__(self, owner, *, particles=50, iterations=50, gain_bits=4, w=0.7, c1=1.5,
                  c2=1.5, v_max=None, seed=1, skip_unmoved=False, stall_iterations=0, channels=3,
-                 fitness_bits=16, frac_bits=8):
+                 fitness_bits=16, frac_bits=8, memo_bits=0, eval_budget=0):
         self.owner = owner
         self.particles = _check_int(owner, "particles", particles, 1, 64)
         self.iterations = _check_int(owner, "iterations", iterations, 1, 255)
@@ -253,6 +288,11 @@ class PsoConfig:
         self.stall_iterations = _check_int(owner, "stall_iterations", stall_iterations, 0, 255)
         self.channels = _check_int(owner, "channels", channels, 1, 64)
         self.fitness_bits = _check_int(owner, "fitness_bits", fitness_bits, 1, 32)
+        if isinstance(memo_bits, str) and memo_bits == "auto":
+            memo_bits = min(3 * self.gain_bits, AUTO_MEMO_BITS)
+        self.memo_bits = _check_int(owner, "memo_bits", memo_bits, 0,
+                                    memo_max_bits(self.gain_bits))
+        self.eval_budget = _check_int(owner, "eval_budget", eval_budget, 0, 65535)
         self.w_q = int(round(self.w * 256))
         self.c1_q = int(round(self.c1 * 256))
         self.c2_q = int(round(self.c2 * 256))
@@ -265,7 +305,8 @@ class PsoConfig:
                     gain_bits=self.gain_bits, w=self.w, c1=self.c1, c2=self.c2,
                     v_max=self.v_max, seed=self.seed, skip_unmoved=self.skip_unmoved,
                     stall_iterations=self.stall_iterations, channels=self.channels,
-                    fitness_bits=self.fitness_bits, frac_bits=self.frac_bits)
+                    fitness_bits=self.fitness_bits, frac_bits=self.frac_bits,
+                    memo_bits=self.memo_bits, eval_budget=self.eval_budget)
 
     def __repr__(self):
         args = ", ".join(f"{k}={v!r}" for k, v in self.kwargs().items())
@@ -307,17 +348,23 @@ class PsoResult:
     improved : bool
         ``fitness < init_fitness`` (the port's ``improved``). When False, ``codes == init_codes``.
     evals_nominal : int
-        Particle evaluation slots passed, skipped ones included (``P * iterations_run``).
+        Particle evaluation slots passed, skipped ones included (``P * iterations_run``, less
+        the slots a budget stop cut off).
     evals_actual : int
         ``eval_start`` pulses, i.e. plant experiments.
+    memo_hits : int
+        Evaluations answered by the fitness memo (``evals_nominal = evals_actual + memo_hits +``
+        skipped slots).
     iterations_run : int
-        Iterations completed (I unless the stall option stopped early).
+        Iterations begun (I unless the stall option or the budget stopped early; an iteration
+        cut short by the budget counts).
     stopped_early : bool
-        True when ``stall_iterations`` ended the tune before I iterations.
+        True when ``stall_iterations`` or ``eval_budget`` ended the tune before I iterations.
     history : list of list of tuple
         Per iteration, the candidate codes of particles 0..P-1 (skipped ones included).
     evaluated : list of list of bool
-        Per iteration and particle, False when the evaluation was skipped.
+        Per iteration and particle, False when no plant experiment ran (the slot was skipped,
+        or the fitness memo answered it).
     best_history : list of int
         Global-best fitness after each iteration.
     best_codes_history : list of tuple
@@ -330,7 +377,8 @@ class PsoResult:
         personal-best fitness) -- the RTL's :attr:`PsoTuner.state_memory` words.
     cycles : int
         Tuner clock cycles from the cycle after ``start`` to ``done`` inclusive (the ``busy``
-        cycles), minus the cycles spent waiting for ``fitness_valid``.
+        cycles), minus the cycles spent waiting for ``fitness_valid`` and for the memo's
+        invalidation sweep (``memo_wait``).
     """
 
     codes: tuple
@@ -348,6 +396,7 @@ class PsoResult:
     best_codes_history: list = field(repr=False)
     requests: list = field(repr=False)
     cycles: int = 0
+    memo_hits: int = 0
     trace: list = field(default=None, repr=False)
 
 
@@ -358,7 +407,7 @@ class PsoTunerModel:
     Parameters
     ----------
     particles, iterations, gain_bits, w, c1, c2, v_max, seed, skip_unmoved, stall_iterations,
-    channels, fitness_bits, frac_bits
+    channels, fitness_bits, frac_bits, memo_bits, eval_budget
         As :class:`PsoTuner` (see :class:`PsoConfig`).
 
     Attributes
@@ -464,22 +513,32 @@ class PsoTunerModel:
         xmax, vmax = cfg.x_max_q, cfg.v_max_q
         wq, c1q, c2q = cfg.w_q, cfg.c1_q, cfg.c2_q
         skip, stall_limit = cfg.skip_unmoved, cfg.stall_iterations
+        budget = cfg.eval_budget if 0 < cfg.eval_budget < P * I else 0
+        out_of_budget = False
         check = self._check_fitness
         pos = self._pos
 
         history, evaluated, best_hist, best_codes_hist, requests = [], [], [], [], []
-        nominal = actual = 0
+        nominal = actual = hits = 0
         cycles = 0
+        memo = None
+        if cfg.memo_bits:
+            memo = FitnessMemoModel(gain_bits=B, index_bits=cfg.memo_bits,
+                                    fitness_bits=cfg.fitness_bits)
+            memo.clear()
         states = [] if trace else None
 
         def snapshot():
-            states.append([(tuple(xs[p]), tuple(vs[p]), pbs[p], pbfs[p]) for p in range(P)])
+            # len(xs) < P only when the budget ran out in iteration 0.
+            states.append([(tuple(xs[p]), tuple(vs[p]), pbs[p], pbfs[p])
+                           for p in range(len(xs))])
 
         # ---- iteration 0: particle 0 at the init codes (the baseline), others random.
         xs, vs, pbs, pbfs = [], [], [], []
         gb = init
         gbf = init_f = 0
         it_cands = []
+        it_eval = []
         for p in range(P):
             x = [0, 0, 0]
             v = [0, 0, 0]
@@ -490,9 +549,16 @@ class PsoTunerModel:
                 pos += _STEPS_INIT_DIM
             cand = ((x[0] + half) >> F, (x[1] + half) >> F, (x[2] + half) >> F)
             nominal += 1
-            actual += 1
-            requests.append(cand)
-            f = check((yield cand))
+            f = None if memo is None else memo.lookup(cand)
+            memo_missed = f is None
+            if memo_missed:
+                actual += 1
+                requests.append(cand)
+                f = check((yield cand))
+                if memo is not None:
+                    memo.store(cand, f)
+            else:
+                hits += 1
             if p == 0:
                 gb, gbf, init_f = cand, f, f
             elif f < gbf:
@@ -502,11 +568,15 @@ class PsoTunerModel:
             pbs.append(cand)
             pbfs.append(f)
             it_cands.append(cand)
+            it_eval.append(memo_missed)
             cycles += CYCLES_INIT_PARTICLE
+            if budget and actual == budget:
+                out_of_budget = True
+                break
         if pos >= _LFSR_PERIOD:
             pos -= _LFSR_PERIOD
         history.append(it_cands)
-        evaluated.append([True] * P)
+        evaluated.append(it_eval)
         best_hist.append(gbf)
         best_codes_hist.append(gb)
         if trace:
@@ -515,8 +585,8 @@ class PsoTunerModel:
         # ---- iterations 1..I-1
         stall = 0
         iterations_run = 1
-        stopped_early = False
-        for _ in range(1, I):
+        stopped_early = out_of_budget
+        for _ in range(1, 1 if out_of_budget else I):
             improved_iter = False
             it_cands = []
             it_eval = []
@@ -556,16 +626,25 @@ class PsoTunerModel:
                     it_eval.append(False)
                     cycles += CYCLES_SKIPPED_PARTICLE
                     continue
-                it_eval.append(True)
-                actual += 1
-                requests.append(cand)
-                f = check((yield cand))
+                f = None if memo is None else memo.lookup(cand)
+                it_eval.append(f is None)
+                if f is None:
+                    actual += 1
+                    requests.append(cand)
+                    f = check((yield cand))
+                    if memo is not None:
+                        memo.store(cand, f)
+                else:
+                    hits += 1
                 if f < pbfs[p]:
                     pbs[p], pbfs[p] = cand, f
                 if f < gbf:
                     gb, gbf = cand, f
                     improved_iter = True
                 cycles += CYCLES_UPDATE_PARTICLE
+                if budget and actual == budget:
+                    out_of_budget = True
+                    break
             history.append(it_cands)
             evaluated.append(it_eval)
             best_hist.append(gbf)
@@ -573,6 +652,9 @@ class PsoTunerModel:
             if trace:
                 snapshot()
             iterations_run += 1
+            if out_of_budget:
+                stopped_early = True
+                break
             stall = 0 if improved_iter else stall + 1
             if stall_limit and stall == stall_limit and iterations_run < I:
                 stopped_early = True
@@ -584,7 +666,7 @@ class PsoTunerModel:
             improved=gbf < init_f, evals_nominal=nominal, evals_actual=actual,
             iterations_run=iterations_run, stopped_early=stopped_early, history=history,
             evaluated=evaluated, best_history=best_hist, best_codes_history=best_codes_hist,
-            requests=requests, cycles=cycles, trace=states)
+            requests=requests, cycles=cycles, memo_hits=hits, trace=states)
 
     def run(self, fitness, init_codes, *, trace=False):
         """Run one tune to the end with ``fitness`` answering every request.
@@ -662,6 +744,10 @@ class PsoTuner(wiring.Component):
         Width of ``fitness``, 1..32.
     frac_bits : int
         Fractional bits F of positions and velocities, 1..8.
+    memo_bits : int or "auto"
+        Index bits of the fitness memo, 0..``min(3 B, 16)``; 0 = none (see :class:`PsoConfig`).
+    eval_budget : int
+        Most plant experiments per tune, 0..65535; 0 = no budget.
 
     Attributes
     ----------
@@ -692,6 +778,11 @@ class PsoTuner(wiring.Component):
         Particle evaluation slots passed this tune (skipped ones included).
     evals_actual : Out(range(P * I + 1))
         ``eval_start`` pulses this tune.
+    memo_hits : Out(range(P * I + 1))
+        Evaluations answered by the fitness memo this tune (0 without a memo).
+    memo_wait : Out(1)
+        High while the tuner waits for the memo's invalidation sweep (after the baseline's
+        fitness came back sooner than ``2**memo_bits`` cycles after ``start``).
     best_fitness : Out(fitness_bits)
         Fitness of the global best.
     init_fitness : Out(fitness_bits)
@@ -727,6 +818,8 @@ class PsoTuner(wiring.Component):
             "particle": Out(6),
             "evals_nominal": Out(range(n_evals + 1)),
             "evals_actual": Out(range(n_evals + 1)),
+            "memo_hits": Out(range(n_evals + 1)),
+            "memo_wait": Out(1),
             "best_fitness": Out(cfg.fitness_bits),
             "init_fitness": Out(cfg.fitness_bits),
         }, src_loc_at=src_loc_at)
@@ -793,6 +886,7 @@ class PsoTuner(wiring.Component):
         step = Signal(range(6))
         nominal = Signal(range(P * I + 1))
         actual = Signal(range(P * I + 1))
+        hits = Signal(range(P * I + 1))
         cand_strobe = Signal()
         # Shared multiplier with a registered, rescaled output.
         mul_a = Signal(signed(aw))
@@ -835,6 +929,7 @@ class PsoTuner(wiring.Component):
             self.eval_channel.eq(ch_r), self.eval_block.eq(blk_r),
             self.iteration.eq(iteration), self.particle.eq(particle),
             self.evals_nominal.eq(nominal), self.evals_actual.eq(actual),
+            self.memo_hits.eq(hits),
             self.best_fitness.eq(gbf), self.init_fitness.eq(initf),
             self.cand_strobe.eq(cand_strobe),
             rd.addr.eq(particle),
@@ -844,6 +939,15 @@ class PsoTuner(wiring.Component):
         m.d.sync += cand_strobe.eq(0)
 
         last_particle = particle == P - 1
+
+        memo = None
+        if cfg.memo_bits:
+            m.submodules.memo = memo = FitnessMemo(gain_bits=B, index_bits=cfg.memo_bits,
+                                                   fitness_bits=fb)
+            # The memo is addressed by the candidate, except in CAND, where it is looked up with
+            # the code being formed so that the answer is there in EVAL (no extra cycle).
+            m.d.comb += [memo.kp.eq(cand[0]), memo.ki.eq(cand[1]), memo.kd.eq(cand[2]),
+                         memo.write_fitness.eq(fit_r)]
 
         with m.FSM(init="IDLE"):
             with m.State("IDLE"):
@@ -855,8 +959,11 @@ class PsoTuner(wiring.Component):
                         ch_r.eq(self.port.channel),
                         blk_r.eq(self.port.block),
                         particle.eq(0), iteration.eq(0), stall.eq(0), improved_iter.eq(0),
-                        dim.eq(0), step.eq(0), nominal.eq(0), actual.eq(0),
+                        dim.eq(0), step.eq(0), nominal.eq(0), actual.eq(0), hits.eq(0),
                     ]
+                    if memo is not None:
+                        # The sweep runs while the baseline is generated and measured.
+                        m.d.comb += memo.clear.eq(1)
                     m.next = "GEN"
 
             # Iteration 0: random code and velocity per dimension (2 cycles per dimension).
@@ -880,6 +987,9 @@ class PsoTuner(wiring.Component):
 
             with m.State("CAND"):
                 m.d.comb += self.port.busy.eq(1)
+                if memo is not None:
+                    m.d.comb += [memo.kp.eq(new_code[0]), memo.ki.eq(new_code[1]),
+                                 memo.kd.eq(new_code[2])]
                 m.d.sync += [cand.eq(new_code), cand_strobe.eq(1), nominal.eq(nominal + 1)]
                 moved = new_code.as_value() != old_code.as_value()
                 if cfg.skip_unmoved:
@@ -891,9 +1001,19 @@ class PsoTuner(wiring.Component):
                     m.next = "EVAL"
 
             with m.State("EVAL"):
-                m.d.comb += [self.port.busy.eq(1), self.eval_start.eq(1)]
-                m.d.sync += actual.eq(actual + 1)
-                m.next = "WAIT"
+                m.d.comb += self.port.busy.eq(1)
+                if memo is not None:
+                    with m.If(memo.hit):
+                        m.d.sync += [fit_r.eq(memo.hit_fitness), hits.eq(hits + 1)]
+                        m.next = "CMP"
+                    with m.Else():
+                        m.d.comb += self.eval_start.eq(1)
+                        m.d.sync += actual.eq(actual + 1)
+                        m.next = "WAIT"
+                else:
+                    m.d.comb += self.eval_start.eq(1)
+                    m.d.sync += actual.eq(actual + 1)
+                    m.next = "WAIT"
 
             with m.State("WAIT"):
                 m.d.comb += self.port.busy.eq(1)
@@ -903,18 +1023,30 @@ class PsoTuner(wiring.Component):
 
             with m.State("CMP"):
                 m.d.comb += self.port.busy.eq(1)
-                # Strict comparisons: a tie keeps the older best.
-                with m.If((iteration == 0) | (fit_r < cur.pbf)):
-                    m.d.sync += [cur.pb.eq(cand), cur.pbf.eq(fit_r)]
-                with m.If((iteration == 0) & (particle == 0)):
-                    m.d.sync += [gb.eq(cand), gbf.eq(fit_r), initf.eq(fit_r)]
-                with m.Elif(fit_r < gbf):
-                    m.d.sync += [gb.eq(cand), gbf.eq(fit_r), improved_iter.eq(1)]
-                m.next = "WR"
+                compare = Const(1)
+                if memo is not None:
+                    # Only the baseline can get here before the sweep ends; it waits, so that
+                    # its fitness is stored and every later lookup sees a clean memo.
+                    compare = ~memo.clearing
+                    m.d.comb += [self.memo_wait.eq(memo.clearing), memo.write.eq(compare)]
+                with m.If(compare):
+                    # Strict comparisons: a tie keeps the older best.
+                    with m.If((iteration == 0) | (fit_r < cur.pbf)):
+                        m.d.sync += [cur.pb.eq(cand), cur.pbf.eq(fit_r)]
+                    with m.If((iteration == 0) & (particle == 0)):
+                        m.d.sync += [gb.eq(cand), gbf.eq(fit_r), initf.eq(fit_r)]
+                    with m.Elif(fit_r < gbf):
+                        m.d.sync += [gb.eq(cand), gbf.eq(fit_r), improved_iter.eq(1)]
+                    m.next = "WR"
 
             with m.State("WR"):
                 m.d.comb += [self.port.busy.eq(1), wr.en.eq(1)]
-                with m.If(last_particle):
+                spent = Const(0)
+                if 0 < cfg.eval_budget < P * I:
+                    spent = actual == cfg.eval_budget
+                with m.If(spent):
+                    m.next = "DONE"
+                with m.Elif(last_particle):
                     m.d.sync += particle.eq(0)
                     with m.If(iteration == 0):
                         if I == 1:

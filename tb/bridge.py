@@ -138,8 +138,8 @@ class MixedSignalBridge:
         Channel presets, one per core channel (default the paper's three).
     pid_blocks : int
         Analog PID blocks M.
-    preset : {"paper", "fast"}
-        PSO preset; ``pso`` overrides single parameters.
+    preset : str
+        A key of :data:`hdl.pso_tuner.PSO_PRESETS` (default ``"paper-skip"``); ``pso`` overrides single parameters.
     pso : dict, optional
         PsoTuner parameter overrides (``particles``, ``iterations``, ``seed``, ...).
     mode : {"online", "replica"}
@@ -161,7 +161,7 @@ class MixedSignalBridge:
         Print progress to stderr.
     """
 
-    def __init__(self, channels=("motor", "thermal", "gyro"), pid_blocks=1, preset="fast",
+    def __init__(self, channels=("motor", "thermal", "gyro"), pid_blocks=1, preset="paper-skip",
                  pso=None, mode="online", window=250, t_o=3.0, settle=16, max_retunes=2,
                  initial_gains=None, clock_period=1e-6, progress=False):
         if mode not in ("online", "replica"):

@@ -428,7 +428,7 @@ def mismatch_sample(name, seed, design_codes, *, r_sigma=0.05, c_sigma=0.10, off
                              offset_sigma=offset_sigma, seed=(int(seed), int(index)))
     table = ev.table()
     b = ev.gain_bits
-    params = pso_preset("fast", seed=1) if pso is None else dict(pso)
+    params = pso_preset("paper-skip", seed=1) if pso is None else dict(pso)
     result = PsoTunerModel(gain_bits=b, **params).run(table.reshape((1 << b,) * 3),
                                                       tuple(design_codes))
     opt = tuple(int(c) for c in all_codes(b)[int(np.argmin(table))])

@@ -118,18 +118,23 @@ def service_bound(channels, pid_blocks, t_o, max_retunes, tuner_latency, sample_
     return waiting_bound(channels, pid_blocks, h)
 
 
-def pso_latency_bound(particles, iterations, eval_latency):
+def pso_latency_bound(particles, iterations, eval_latency, memo_bits=0, eval_budget=0):
     """Longest ``start`` -> ``done`` time L (cycles) of the on-chip PSO tuner.
 
-    ``10 P + 24 P (I - 1) + 1 + P I E``: 10 cycles per particle of iteration 0, 24 per particle
-    update, one ``done`` cycle (the tuner's own cycles, :attr:`PsoResult.cycles` with every slot
-    evaluated), plus ``E = eval_latency`` cycles from each ``eval_start`` to its
-    ``fitness_valid``, for all ``P * I`` slots (``skip_unmoved`` and ``stall_iterations`` only
-    shorten a tune). With the fitness accumulator, ``E <= W d + 1`` (:func:`accumulator_latency`).
-    Measured equal on the RTL (``tests/test_invariants.py``).
+    ``10 P + 24 P (I - 1) + 1 + X E + S``: 10 cycles per particle of iteration 0, 24 per
+    particle update, one ``done`` cycle (the tuner's own cycles, :attr:`PsoResult.cycles` with
+    every slot evaluated), plus ``E = eval_latency`` cycles from each ``eval_start`` to its
+    ``fitness_valid`` for ``X = P I`` experiments (``min(P I, eval_budget)`` with a budget), plus
+    ``S = 2**memo_bits`` for the memo's invalidation sweep when there is a memo (an upper bound:
+    the sweep overlaps the baseline). ``skip_unmoved``, ``stall_iterations``, memo hits and the
+    budget only shorten a tune. With the fitness accumulator, ``E <= W d + 1``
+    (:func:`accumulator_latency`). Measured equal on the RTL without memo and budget
+    (``tests/test_invariants.py``).
     """
     p, i = particles, iterations
-    return 10 * p + 24 * p * (i - 1) + 1 + p * i * eval_latency
+    experiments = p * i if not eval_budget else min(p * i, eval_budget)
+    sweep = (1 << memo_bits) if memo_bits else 0
+    return 10 * p + 24 * p * (i - 1) + 1 + experiments * eval_latency + sweep
 
 
 def accumulator_latency(window, sample_div=1):
@@ -792,7 +797,8 @@ def run_pso(params, pso, fitness, oob, resets, *, latency=2, noise=None, seed=0,
     rng = random.Random(seed)
     oracle = None if noise is not None else fitness
     cfg = core.pso_config
-    big_l = pso_latency_bound(cfg.particles, cfg.iterations, latency)
+    big_l = pso_latency_bound(cfg.particles, cfg.iterations, latency, cfg.memo_bits,
+                              cfg.eval_budget)
     monitor, _ = _monitor_for(params, "pso", big_l, check_bounds, fitness=oracle)
     fbits = (1 << 16) - 1
     model = PsoTunerModel(gain_bits=core.gain_bits, channels=core.channels, **pso)

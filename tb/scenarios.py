@@ -33,7 +33,7 @@ SLUGGISH = (2, 0, 0)
 
 #: Bridge parameters of the demo (small enough to run in seconds; ``preset="paper"`` with
 #: ``particles=50, iterations=50`` is the paper's schedule and takes minutes in online mode).
-DEFAULTS = dict(preset="fast", pso=dict(particles=10, iterations=10, seed=1), window=250,
+DEFAULTS = dict(preset="paper-skip", pso=dict(particles=10, iterations=10, seed=1), window=250,
                 t_o=3.0, settle=16, max_retunes=2)
 
 

@@ -54,7 +54,7 @@ import os
 
 import numpy as np
 
-from hdl.pso_tuner import PSO_PRESETS, PsoTunerModel, pso_preset
+from hdl.pso_tuner import PSO_PRESETS, PsoTunerModel, preset_for_bits
 from tb.tuning import DEFAULT_INIT, Progress, convergence_iteration, distinct, evals_to_best
 
 __all__ = ["STUDIES", "SweepConfig", "plan", "run_sweep", "execute", "write_outputs",
@@ -301,14 +301,11 @@ def _tuner_kwargs(preset, bits, seed, particles=None, iterations=None):
     """The preset's tuner arguments at ``bits``; a ``v_max`` given in codes (the presets' are
     chosen at 4 bits) is scaled with the code range, ``v_max * (2**B - 1) / 15``, so the
     swarm keeps its speed relative to the grid (a B-bit chip is elaborated with that value)."""
-    kw = pso_preset(preset)
+    kw = preset_for_bits(preset, bits, seed=seed)
     if particles is not None:
         kw["particles"] = particles
     if iterations is not None:
         kw["iterations"] = iterations
-    if kw.get("v_max") is not None and bits != 4:
-        kw["v_max"] = min(kw["v_max"] * ((1 << bits) - 1) / 15, (1 << bits) - 1)
-    kw.update(gain_bits=bits, seed=seed)
     return kw
 
 

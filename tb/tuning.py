@@ -75,7 +75,7 @@ import numpy as np
 from analog_models.channels import GainRanges
 from analog_models.closed_loop import LinearActuator, V_MID
 from hdl.exhaustive_search import exhaustive_search
-from hdl.pso_tuner import PSO_PRESETS, PsoResult, PsoTuner, PsoTunerModel, pso_preset
+from hdl.pso_tuner import PSO_PRESETS, PsoResult, PsoTuner, PsoTunerModel, preset_for_bits
 from tb.evaluation import CHANNEL_NAMES, Evaluator, channel_preset
 
 __all__ = ["parse_plant", "tf_channel", "make_evaluator", "OnlineEvaluator", "run_rtl",
@@ -484,7 +484,8 @@ def run_rtl(tuner_kwargs, fitness, init_codes, *, progress=None):
     :class:`~hdl.pso_tuner.PsoResult` built from what the RTL showed: the result port, the
     counters, every request (``eval_start``) and every candidate (``cand_strobe``); the
     best-fitness history is reconstructed from the answers (ties keep the older best, as in
-    the RTL). ``cycles`` are the busy cycles minus the fitness waits.
+    the RTL; a memo hit never beats the best). ``cycles`` are the busy cycles minus the fitness
+    and memo-sweep waits.
     """
     from amaranth.hdl import Elaboratable, Module, Signal
     from amaranth.sim import Simulator
@@ -499,7 +500,8 @@ def run_rtl(tuner_kwargs, fitness, init_codes, *, progress=None):
         def elaborate(self, platform):
             m = Module()
             m.submodules.dut = dut
-            with m.If(dut.port.busy):
+            # Waiting for the memo sweep is not the tuner's own work (PsoResult.cycles).
+            with m.If(dut.port.busy & ~dut.memo_wait):
                 m.d.sync += self.busy_cycles.eq(self.busy_cycles + 1)
             return m
 
@@ -546,6 +548,7 @@ def run_rtl(tuner_kwargs, fitness, init_codes, *, progress=None):
             improved=bool(ctx.get(dut.port.improved)), fitness=ctx.get(dut.best_fitness),
             init_fitness=ctx.get(dut.init_fitness), evals_nominal=ctx.get(dut.evals_nominal),
             evals_actual=ctx.get(dut.evals_actual), iterations_run=ctx.get(dut.iteration) + 1,
+            memo_hits=ctx.get(dut.memo_hits),
             cycles=ctx.get(top.busy_cycles) - waits, requests=requests, answers=answers,
             history=history, evaluated=evaluated)
 
@@ -568,9 +571,11 @@ def run_rtl(tuner_kwargs, fitness, init_codes, *, progress=None):
         init_codes=tuple(init_codes), init_fitness=int(out["init_fitness"]),
         improved=out["improved"], evals_nominal=int(out["evals_nominal"]),
         evals_actual=int(out["evals_actual"]), iterations_run=int(out["iterations_run"]),
-        stopped_early=int(out["iterations_run"]) < cfg.iterations, history=out["history"],
+        stopped_early=int(out["evals_nominal"]) < cfg.particles * cfg.iterations,
+        history=out["history"],
         evaluated=out["evaluated"], best_history=best_hist, best_codes_history=best_codes_hist,
-        requests=out["requests"], cycles=int(out["cycles"]))
+        requests=out["requests"], cycles=int(out["cycles"]),
+        memo_hits=int(out["memo_hits"]))
 
 
 # --------------------------------------------------------------------------- tuner runs
@@ -579,8 +584,10 @@ def tuner_kwargs(preset, gain_bits, seed, **overrides):
     if preset not in PSO_PRESETS:
         raise ValueError(f"unknown preset {preset!r}: choose one of "
                          f"{', '.join(sorted(PSO_PRESETS))}")
-    kw = pso_preset(preset, **{k: v for k, v in overrides.items() if v is not None})
-    kw.update(gain_bits=gain_bits, seed=seed)
+    # v_max scales with the code range (the presets' are chosen at 4 bits), as in the sweep.
+    kw = preset_for_bits(preset, gain_bits,
+                         **{k: v for k, v in overrides.items() if v is not None})
+    kw["seed"] = seed
     return kw
 
 
@@ -763,7 +770,8 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
         "improved": res.improved,
         "metrics": _metrics(ev.metrics(res.codes)),
         "evaluations": {"nominal": res.evals_nominal, "actual": res.evals_actual,
-                        "distinct": distinct(res), "to_best": evals_to_best(res)},
+                        "memo_hits": res.memo_hits, "distinct": distinct(res),
+                        "to_best": evals_to_best(res)},
         "iterations_run": res.iterations_run,
         "convergence_iteration": convergence_iteration(res),
         "stopped_early": res.stopped_early,
@@ -854,7 +862,7 @@ def result_text(r):
           f"improved {'yes' if r['improved'] else 'no'}",
         f"  step response: {_fmt_m(r['metrics'])}",
         f"  evaluations: {e['nominal']} nominal, {e['actual']} plant experiments, "
-        f"{e['distinct']} distinct codes; best found at evaluation {e['to_best']}, "
+        f"{e['memo_hits']} from the memo, {e['distinct']} distinct codes; best found at evaluation {e['to_best']}, "
         f"iteration {r['convergence_iteration']} of {r['iterations_run']}"
         + (" (stopped early)" if r["stopped_early"] else ""),
     ]

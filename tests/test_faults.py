@@ -252,7 +252,7 @@ def test_unstable_candidates_saturate_stay_finite_and_score_badly():
     # the tuner never ends on an unstable candidate, and never harms
     from hdl.pso_tuner import PsoTunerModel, pso_preset
     for seed in range(1, 11):
-        r = PsoTunerModel(**pso_preset("fast", particles=10, iterations=10, seed=seed)).run(
+        r = PsoTunerModel(**pso_preset("paper-skip", particles=10, iterations=10, seed=seed)).run(
             table.reshape(16, 16, 16), (2, 0, 0))
         assert rate[ev.index(np.array(r.codes))] <= STABLE
         assert r.fitness <= table[ev.index(np.array((2, 0, 0)))]

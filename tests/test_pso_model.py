@@ -177,6 +177,75 @@ def test_stall_stops_early():
     assert res.codes == (5, 5, 5)
 
 
+@settings(max_examples=60, deadline=None)
+@given(P=st.integers(1, 8), I=st.integers(1, 10), B=st.integers(2, 4),
+       seed=st.integers(1, 65535), land_seed=st.integers(0, 1000), skip=st.booleans(),
+       stall=st.integers(0, 3), memo=st.integers(1, 12), init=st.tuples(*[st.integers(0, 15)] * 3))
+def test_memo_changes_only_the_experiments(P, I, B, seed, land_seed, skip, stall, memo, init):
+    # With a repeatable fitness the memo's answers are the values a new experiment would give,
+    # so the whole search is the same; only the experiments change. Full memo: no code twice.
+    memo = min(memo, 3 * B)
+    top = (1 << B) - 1
+    init = tuple(c & top for c in init)
+    table = RandomTable(B, seed=land_seed, fitness_bits=6).table
+    kw = dict(particles=P, iterations=I, gain_bits=B, seed=seed, skip_unmoved=skip,
+              stall_iterations=stall)
+    plain = PsoTunerModel(**kw).run(table, init)
+    res = PsoTunerModel(**kw, memo_bits=memo).run(table, init)
+    for key in ("codes", "fitness", "init_fitness", "history", "best_history", "iterations_run",
+                "stopped_early", "evals_nominal", "cycles"):
+        assert getattr(res, key) == getattr(plain, key), key
+    assert res.evals_actual + res.memo_hits == plain.evals_actual
+    assert res.evals_actual == len(res.requests) == sum(map(sum, res.evaluated))
+    assert set(res.requests) == set(plain.requests)
+    if memo == 3 * B:
+        assert len(set(res.requests)) == len(res.requests)
+
+
+@settings(max_examples=60, deadline=None)
+@given(P=st.integers(1, 8), I=st.integers(1, 10), seed=st.integers(1, 65535),
+       land_seed=st.integers(0, 1000), skip=st.booleans(), memo=st.sampled_from([0, 5, 12]),
+       budget_share=st.floats(0.01, 1.2))
+def test_budget_caps_the_experiments(P, I, seed, land_seed, skip, memo, budget_share):
+    # The same search, cut after the budget-th experiment: its requests are a prefix of the
+    # unbudgeted run's and the result is the best of that prefix (first of equals).
+    table = RandomTable(4, seed=land_seed).table
+    kw = dict(particles=P, iterations=I, seed=seed, skip_unmoved=skip, memo_bits=memo)
+    plain = PsoTunerModel(**kw).run(table, (3, 3, 3))
+    budget = max(1, int(budget_share * plain.evals_actual))
+    res = PsoTunerModel(**kw, eval_budget=budget).run(table, (3, 3, 3))
+    assert res.evals_actual == min(budget, plain.evals_actual)
+    assert res.requests == plain.requests[:res.evals_actual]
+    values = [int(table[c]) for c in res.requests]
+    assert res.fitness == min(values) and res.codes == res.requests[values.index(min(values))]
+    if budget >= plain.evals_actual:
+        assert res.history == plain.history and res.stopped_early == plain.stopped_early
+    else:
+        assert res.stopped_early
+        assert res.evals_nominal < plain.evals_nominal
+        assert res.evaluated[-1][-1]      # the stop follows the particle that spent the budget
+
+
+def test_memo_and_budget_parameters():
+    assert PsoConfig("X", gain_bits=4, memo_bits="auto").memo_bits == 12
+    assert PsoConfig("X", gain_bits=2, memo_bits="auto").memo_bits == 6
+    assert PsoConfig("X", gain_bits=8, memo_bits="auto").memo_bits == 12
+    assert PsoConfig("X").memo_bits == 0 and PsoConfig("X").eval_budget == 0
+    for kwargs, exc, msg in [
+        (dict(gain_bits=4, memo_bits=13), ValueError,
+         "X memo_bits must be an integer in 0..12, not 13"),
+        (dict(gain_bits=8, memo_bits=17), ValueError,
+         "X memo_bits must be an integer in 0..16, not 17"),
+        (dict(memo_bits="full"), TypeError, "X memo_bits must be an integer in 0..12, not 'full'"),
+        (dict(eval_budget=-1), ValueError, "X eval_budget must be an integer in 0..65535, not -1"),
+        (dict(eval_budget=1.5), TypeError,
+         "X eval_budget must be an integer in 0..65535, not 1.5"),
+    ]:
+        with pytest.raises(exc) as info:
+            PsoConfig("X", **kwargs)
+        assert str(info.value) == msg
+
+
 def test_saturation_in_the_trace():
     model = PsoTunerModel(particles=8, iterations=10, seed=5, w=1.99, c1=4, c2=4, v_max=15)
     cfg = model.config
@@ -280,7 +349,10 @@ def test_model_fitness_validation(value, exc):
 #: init codes from numpy seed 1000 + seed). The floors are these measurements.
 MEASURED = {
     "paper": {"bowl": (100, 2500), "random": (18, 2500), "deceptive": (86, 2500)},
-    "fast": {"bowl": (100, 668), "random": (14, 776), "deceptive": (86, 732)},
+    "paper-skip": {"bowl": (100, 668), "random": (14, 776), "deceptive": (86, 732)},
+    # Tuned for the three channels, not for these landscapes: the 150-experiment budget and the
+    # small swarm cost hits on the structureless and the deceptive landscape.
+    "fast": {"bowl": (97, 135), "random": (3, 150), "deceptive": (47, 140.1)},
 }
 
 
@@ -296,13 +368,13 @@ def _hit_rates(preset, n=100):
     return hits, {k: v / n for k, v in evals.items()}
 
 
-@pytest.mark.parametrize("preset", ["paper", "fast"])
+@pytest.mark.parametrize("preset", ["paper", "paper-skip", "fast"])
 def test_hit_rate_over_100_seeds(preset):
     hits, evals = _hit_rates(preset)
     for name in ("bowl", "random", "deceptive"):
-        print(f"{preset:5s} {name:9s}: optimum found {hits[name]:3d}/100, "
+        print(f"{preset:10s} {name:9s}: optimum found {hits[name]:3d}/100, "
               f"{evals[name]:7.1f} plant experiments per tune")
     for name, (floor, mean_evals) in MEASURED[preset].items():
         assert hits[name] >= floor, name
         assert evals[name] <= mean_evals + 0.5, name
-    assert pso_preset(preset)["particles"] == 50
+    assert PsoConfig("X", **pso_preset(preset)).particles == (14 if preset == "fast" else 50)

@@ -28,12 +28,15 @@ class _Top(Elaboratable):
     def __init__(self, dut):
         self.dut = dut
         self.busy_cycles = Signal(32)
+        self.memo_wait_cycles = Signal(32)
 
     def elaborate(self, platform):
         m = Module()
         m.submodules.dut = self.dut
         with m.If(self.dut.port.busy):
             m.d.sync += self.busy_cycles.eq(self.busy_cycles + 1)
+        with m.If(self.dut.memo_wait):
+            m.d.sync += self.memo_wait_cycles.eq(self.memo_wait_cycles + 1)
         return m
 
 
@@ -57,8 +60,9 @@ def simulate_tuner(dut, fitness, inits, latency=None, read_memory=True):
     -------
     list of dict
         Per tune: codes, improved, fitness, init_fitness, evals_nominal, evals_actual,
-        iterations_run, requests, history, evaluated, cycles (busy cycles minus the cycles
-        waiting for fitness), wait_cycles, memory (list of (x, v, pb, pbf)).
+        iterations_run, memo_hits, requests, history, evaluated, cycles (busy cycles minus the
+        cycles waiting for fitness or for the memo sweep), wait_cycles, memory (list of
+        (x, v, pb, pbf)).
     """
     if latency is None:
         latency = lambda n: 1       # noqa: E731
@@ -77,6 +81,7 @@ def simulate_tuner(dut, fitness, inits, latency=None, read_memory=True):
             await ctx.tick()
             ctx.set(dut.port.start, 0)
             busy0 = ctx.get(top.busy_cycles)
+            memo0 = ctx.get(top.memo_wait_cycles)
             requests, history, evaluated, waits = [], [], [], 0
             while True:
                 # Values sampled in the strobe's cycle (until() returns after the edge).
@@ -113,7 +118,9 @@ def simulate_tuner(dut, fitness, inits, latency=None, read_memory=True):
                 evals_actual=ctx.get(dut.evals_actual),
                 iterations_run=ctx.get(dut.iteration) + 1,
                 requests=requests, history=history, evaluated=evaluated,
-                cycles=ctx.get(top.busy_cycles) - busy0 - waits, wait_cycles=waits,
+                cycles=(ctx.get(top.busy_cycles) - busy0 - waits
+                        - (ctx.get(top.memo_wait_cycles) - memo0)),
+                wait_cycles=waits, memo_hits=ctx.get(dut.memo_hits),
                 busy_after_done=ctx.get(dut.port.busy),
             )
             if read_memory:
@@ -132,7 +139,7 @@ def simulate_tuner(dut, fitness, inits, latency=None, read_memory=True):
 
 
 _KEYS = ("codes", "improved", "fitness", "init_fitness", "evals_nominal", "evals_actual",
-         "iterations_run", "requests", "history", "evaluated", "cycles")
+         "memo_hits", "iterations_run", "requests", "history", "evaluated", "cycles")
 
 
 def scoreboard(kwargs, fitness, inits, latency_seed=0):
@@ -146,7 +153,9 @@ def scoreboard(kwargs, fitness, inits, latency_seed=0):
         want = model.run(fitness, init, trace=True)
         for key in _KEYS:
             assert got[key] == getattr(want, key), f"tune {k}: {key} differs"
-        assert got["memory"] == want.trace[-1], f"tune {k}: particle memory differs"
+        # (A budget stop in iteration 0 leaves the words of particles never generated alone.)
+        n = len(want.trace[-1])
+        assert got["memory"][:n] == want.trace[-1], f"tune {k}: particle memory differs"
         assert not got["busy_after_done"]
         out.append(want)
     return out
@@ -185,6 +194,21 @@ SCOREBOARD_CASES = [
                   frac_bits=4)),
     ("deceptive", dict(particles=6, iterations=6, gain_bits=6, seed=65535, w=0.9, c1=1.0,
                        c2=2.5, v_max=20.5, frac_bits=3, fitness_bits=16)),
+    # Fitness memo: full (every code), and caches small enough that entries collide; sweeps
+    # longer and shorter than the baseline's generation + latency (memo_wait on and off).
+    ("bowl", dict(particles=8, iterations=10, seed=13, memo_bits=12)),
+    ("random", dict(particles=6, iterations=8, gain_bits=2, seed=14, memo_bits=6,
+                    skip_unmoved=True)),
+    ("deceptive", dict(particles=10, iterations=8, gain_bits=3, seed=15, memo_bits=3)),
+    ("random", dict(particles=5, iterations=6, gain_bits=2, seed=16, memo_bits=1,
+                    stall_iterations=2)),
+    ("bowl", dict(particles=14, iterations=12, seed=17, w=1.0, c1=3.0, c2=2.0, v_max=1.0,
+                  frac_bits=4, skip_unmoved=True, memo_bits=7)),
+    # Experiment budget: cut mid-iteration, in iteration 0, with the memo, with skipping.
+    ("bowl", dict(particles=6, iterations=10, seed=18, eval_budget=23)),
+    ("random", dict(particles=8, iterations=6, seed=19, eval_budget=5)),
+    ("deceptive", dict(particles=9, iterations=20, gain_bits=3, seed=20, memo_bits="auto",
+                       skip_unmoved=True, eval_budget=41)),
 ]
 
 
@@ -369,9 +393,12 @@ def test_presets():
     assert (cfg.particles, cfg.iterations, cfg.skip_unmoved, cfg.stall_iterations) == \
         (50, 50, False, 0)
     assert (cfg.w_q, cfg.c1_q, cfg.c2_q) == (179, 384, 384)
-    assert set(PSO_PRESETS) >= {"paper", "fast"}
+    assert set(PSO_PRESETS) == {"paper", "paper-skip", "fast"}
+    fast = PsoTuner.from_preset("fast").config
+    assert (fast.memo_bits, fast.eval_budget, fast.skip_unmoved) == (12, 150, True)
+    assert PsoTuner.from_preset("fast", gain_bits=2).config.memo_bits == 6
     assert PsoTuner.from_preset("paper", particles=8).config.particles == 8
-    with pytest.raises(ValueError, match="pso_preset name must be one of fast, paper, not 'x'"):
+    with pytest.raises(ValueError, match="pso_preset name must be one of fast, paper, paper-skip, not 'x'"):
         PsoTuner.from_preset("x")
     assert isinstance(paper.model(), PsoTunerModel)
 
@@ -382,7 +409,7 @@ def test_signature_members():
     assert set(members) == {
         "port", "cand_kp", "cand_ki", "cand_kd", "eval_start", "fitness_valid", "fitness",
         "cand_strobe", "eval_channel", "eval_block", "iteration", "particle", "evals_nominal",
-        "evals_actual", "best_fitness", "init_fitness"}
+        "evals_actual", "memo_hits", "memo_wait", "best_fitness", "init_fitness"}
     width = lambda name: Shape.cast(members[name].shape).width     # noqa: E731
     assert members["fitness"].flow.name == "In" and width("fitness") == 12
     assert members["cand_kp"].flow.name == "Out" and width("cand_kp") == 5
@@ -420,3 +447,35 @@ def test_scoreboard_paper_size_sweep(kind, preset):
         land = _land(kind, 4, seed)
         scoreboard(dict(PSO_PRESETS[preset], seed=seed), land, [(1, 14, 7), (8, 8, 8)],
                    latency_seed=seed)
+
+
+@pytest.mark.parametrize("memo_bits,latency", [(12, 1), (7, 3), (7, 200), (3, 1)])
+def test_memo_sweep_overlaps_the_baseline(memo_bits, latency):
+    # The sweep starts with `start`; the baseline's compare waits only for what is left of it
+    # after generation (6), candidate (1), eval_start (1) and the experiment (L cycles).
+    dut = PsoTuner(particles=3, iterations=2, seed=5, memo_bits=memo_bits)
+    top = _Top(dut)
+    sim = Simulator(top)
+    sim.add_clock(1e-6)
+    seen = {}
+
+    async def bench(ctx):
+        ctx.set(dut.port.start, 1)
+        await ctx.tick()
+        ctx.set(dut.port.start, 0)
+        while True:
+            es, done = await ctx.tick().sample(dut.eval_start, dut.port.done).until(
+                dut.eval_start | dut.port.done)
+            if done:
+                break
+            for _ in range(latency - 1):
+                await ctx.tick()
+            ctx.set(dut.fitness, 7)
+            ctx.set(dut.fitness_valid, 1)
+            await ctx.tick()
+            ctx.set(dut.fitness_valid, 0)
+        seen["wait"] = ctx.get(top.memo_wait_cycles)
+
+    sim.add_testbench(bench)
+    sim.run()
+    assert seen["wait"] == max(0, (1 << memo_bits) - 8 - latency)

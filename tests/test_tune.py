@@ -54,7 +54,7 @@ def test_json_record_has_the_documented_keys(capsys):
     assert TOP_KEYS | {"exhaustive", "baselines"} <= set(rec)
     assert set(rec["gains"]) == {"kp", "ki", "kd"}
     assert set(rec["metrics"]) >= {"overshoot_pct", "rise_time_s", "settling_time_s", "iae"}
-    assert set(rec["evaluations"]) == {"nominal", "actual", "distinct", "to_best"}
+    assert set(rec["evaluations"]) == {"nominal", "actual", "memo_hits", "distinct", "to_best"}
     ev = rec["evaluations"]
     assert ev["nominal"] == 6 * rec["iterations_run"]
     assert ev["distinct"] <= ev["actual"] <= ev["nominal"]
@@ -248,16 +248,14 @@ def test_tf_channel_builds_directly():
     assert ch.ranges.maxima == pytest.approx((1.0, 1.0, 1.0))
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the proposed preset (benchmarks/bench_presets.py "
-                   "PROPOSED_FAST) is not installed as PSO_PRESETS['fast'] yet: issue 7 is open")
 @pytest.mark.parametrize("plant", ["motor", "thermal", "gyro"])
 def test_fast_preset_meets_the_goal_of_issue_7(plant):
-    """>= 95 % exact-optimum hits over seeds 1..100 with <= 150 distinct evaluations (median)."""
+    """The exhaustive optimum in >= 95 of seeds 1..100 (replica mode, from the reset codes),
+    every tune with <= 150 plant experiments, and experiments = distinct codes (the memo)."""
     table = Evaluator(plant).table().reshape(16, 16, 16)
-    hits, dist = [], []
+    hits = 0
     for seed in range(1, 101):
         r = PsoTunerModel(**dict(PSO_PRESETS["fast"], seed=seed)).run(table, (0, 0, 0))
-        hits.append(r.fitness == table.min())
-        dist.append(len(set(r.requests)))
-    assert np.mean(hits) >= 0.95 and np.median(dist) <= 150
+        hits += r.fitness == table.min()
+        assert r.evals_actual == len(set(r.requests)) <= 150
+    assert hits >= 95

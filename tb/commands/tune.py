@@ -17,7 +17,8 @@ these keys (times in seconds, gains in V/V, 1/s, s; ``null`` for a time that nev
 
   plant, channel, mode, preset, engine, seed, gain_bits
   tuner            the tuner's parameters (particles, iterations, w, c1, c2, v_max,
-                   skip_unmoved, stall_iterations, frac_bits, fitness_bits, seed, gain_bits)
+                   skip_unmoved, stall_iterations, frac_bits, fitness_bits, seed, gain_bits,
+                   memo_bits, eval_budget); a preset's v_max is scaled to the gain bits
   window_s, window_ticks, tick_s   the evaluation window (s, accumulator ticks, s per tick)
   ranges           {kp_max, ki_max, kd_max}: the gains at the top code
   init_codes, init_fitness         the codes the tune started from and their fitness
@@ -28,7 +29,8 @@ these keys (times in seconds, gains in V/V, 1/s, s; ``null`` for a time that nev
   metrics          step response of ``codes`` (replica experiment): overshoot_pct,
                    rise_time_s, settling_time_s (2 %), iae (V s), peak_time_s, final_error (V)
   evaluations      {nominal: P x iterations run, actual: plant experiments (eval_start
-                   pulses), distinct: distinct codes evaluated, to_best: evaluations until the
+                   pulses), memo_hits: evaluations answered by the fitness memo,
+                   distinct: distinct codes evaluated, to_best: evaluations until the
                    final best was first requested}
   iterations_run, convergence_iteration (first iteration with the final best fitness),
   stopped_early, tuner_cycles (tuner clock cycles without the fitness waits), tune_time_s
@@ -48,6 +50,7 @@ import json
 import sys
 
 from tb.cli import UsageError
+from tb.commands.verilog import memo_bits_arg
 
 
 def _codes(text):
@@ -97,6 +100,11 @@ def add_arguments(parser):
     parser.add_argument("--particles", type=int, metavar="P", help="override the preset's P")
     parser.add_argument("--iterations", type=int, metavar="I",
                         help="override the preset's iterations")
+    parser.add_argument("--memo-bits", type=memo_bits_arg, metavar="K",
+                        help="override the preset's fitness memo (2**K entries; 0 = none, "
+                             "'auto' = min(3 B, 12))")
+    parser.add_argument("--eval-budget", type=int, metavar="X",
+                        help="override the preset's budget of plant experiments (0 = none)")
     parser.add_argument("--exhaustive", action="store_true",
                         help="also search all 2^(3B) codes and say whether the tuner hit "
                              "the optimum")
@@ -125,7 +133,8 @@ def run(args):
                   exhaustive=args.exhaustive,
                   baselines=BASELINE_GROUPS[args.baseline] if args.baseline else (),
                   init_codes=args.init, scenario=args.scenario,
-                  overrides={"particles": args.particles, "iterations": args.iterations},
+                  overrides={"particles": args.particles, "iterations": args.iterations,
+                             "memo_bits": args.memo_bits, "eval_budget": args.eval_budget},
                   progress=progress)
     if args.json:
         print(json.dumps(record, indent=None, sort_keys=False, allow_nan=False))

@@ -44,7 +44,7 @@ def add_core_arguments(parser):
     t = parser.add_argument_group("tuner parameters")
     t.add_argument("--tuner", choices=("pso", "external"), default="pso",
                    help="the on-chip PSO tuner, or the tuner port brought out to pins")
-    t.add_argument("--preset", choices=("paper", "fast"), default="paper",
+    t.add_argument("--preset", choices=_preset_names(), default="paper",
                    help="PSO parameter preset (the options below override it)")
     t.add_argument("--particles", type=int, metavar="P", help="swarm size P, 1..64")
     t.add_argument("--iterations", type=int, metavar="I", help="PSO iterations I, 1..255")
@@ -53,17 +53,38 @@ def add_core_arguments(parser):
                    help="reuse the fitness of particles whose rounded code did not move")
     t.add_argument("--stall-iterations", type=int, metavar="S",
                    help="stop after S iterations without improvement (0 = off)")
+    t.add_argument("--memo-bits", type=memo_bits_arg, metavar="K",
+                   help="fitness memo of 2**K entries so no code is measured twice in a tune "
+                        "(0 = none, 'auto' = min(3 B, 12))")
+    t.add_argument("--eval-budget", type=int, metavar="X",
+                   help="stop a tune after X plant experiments (0 = no budget)")
     t.add_argument("--fitness", choices=("accumulator", "external"), default="accumulator",
                    help="count the 1-bit sensor streams on chip, or take the fitness from pins")
     t.add_argument("--window", type=int, default=256, metavar="TICKS",
                    help="ticks per evaluation window of the fitness accumulator")
 
 
+def _preset_names():
+    from hdl.pso_tuner import PSO_PRESETS
+    return sorted(PSO_PRESETS)
+
+
+def memo_bits_arg(text):
+    """argparse type of ``--memo-bits``: an integer or ``auto``."""
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer or 'auto', not {text!r}") from None
+
+
 def pso_from_args(args):
     """PsoTuner keyword arguments from the preset and the overriding options."""
     from hdl.pso_tuner import pso_preset
     overrides = {}
-    for key in ("particles", "iterations", "seed", "stall_iterations"):
+    for key in ("particles", "iterations", "seed", "stall_iterations", "memo_bits",
+                "eval_budget"):
         if getattr(args, key, None) is not None:
             overrides[key] = getattr(args, key)
     if getattr(args, "skip_unmoved", None) is not None:
