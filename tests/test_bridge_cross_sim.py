@@ -40,6 +40,12 @@ SCENARIOS = {
     "momentary": (scenarios.momentary, {}),
     "sustained_online": (scenarios.sustained, {"mode": "online"}),
     "sustained_replica": (scenarios.sustained, {"mode": "replica"}),
+    # The fast preset's RTL options in Verilog: a 512-entry memo (its sweep outlasts the
+    # 50-tick baseline, so memo_wait runs), hits (24 experiments in 33 slots) and the budget.
+    "sustained_replica_memo": (scenarios.sustained, {
+        "mode": "replica", "preset": "fast",
+        "pso": dict(particles=3, iterations=12, seed=5, skip_unmoved=False, eval_budget=24,
+                    memo_bits=9, v_max=0.5)}),
 }
 
 _amaranth = {}
@@ -49,7 +55,7 @@ def _reference(name):
     """The Amaranth run of a scenario (once per pytest worker)."""
     if name not in _amaranth:
         func, kwargs = SCENARIOS[name]
-        _amaranth[name] = func(**kwargs, **SMALL)
+        _amaranth[name] = func(**{**SMALL, **kwargs})
     return _amaranth[name]
 
 
@@ -65,7 +71,7 @@ def test_scenario_records_equal_amaranth(simulator, name):
     _need(simulator)
     ref = _reference(name)
     func, kwargs = SCENARIOS[name]
-    got = func(backend=simulator, **kwargs, **SMALL)
+    got = func(backend=simulator, **{**SMALL, **kwargs})
     assert got.run.backend == simulator and ref.run.backend == "amaranth"
     diff = first_record_difference(ref.run, got.run, "amaranth", simulator)
     assert diff is None, diff
@@ -76,6 +82,9 @@ def test_scenario_records_equal_amaranth(simulator, name):
     assert len(got.run.digital) > 3 and got.run.ticks > 2000
     if name != "momentary":
         assert got.run.tunes and got.run.tunes[0]["improved"] and got.run.candidates
+    if name == "sustained_replica_memo":
+        tune = got.run.tunes[0]
+        assert tune["evals_actual"] == 24 < tune["evals_nominal"]
 
 
 def test_a_difference_is_reported_at_the_first_differing_record():

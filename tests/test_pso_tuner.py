@@ -479,3 +479,16 @@ def test_memo_sweep_overlaps_the_baseline(memo_bits, latency):
     sim.add_testbench(bench)
     sim.run()
     assert seen["wait"] == max(0, (1 << memo_bits) - 8 - latency)
+
+
+@pytest.mark.parametrize("plant", ["motor", "thermal", "gyro"])
+def test_scoreboard_fast_preset_on_a_channel(plant):
+    # The issue-7 preset as built (full memo, budget 150) on a channel's replica fitness table,
+    # two tunes back to back (the second must sweep the memo of the first away).
+    from tb.evaluation import Evaluator
+    table = Evaluator(plant).table().reshape(16, 16, 16)
+    res = scoreboard(dict(PSO_PRESETS["fast"], seed=3), lambda c: int(table[c]),
+                     [(0, 0, 0), (0, 0, 0)], latency_seed=3)
+    for r in res:
+        assert r.evals_actual == len(set(r.requests)) <= 150
+        assert r.memo_hits > 0 and r.fitness == table.min()
