@@ -101,8 +101,9 @@ overhead cycles, without the fitness and memo waits.
 Cost (measured, ``benchmarks/bench_pso_tuner.py --synth``, Yosys ``synth_ice40``, tuner alone,
 paper preset): 1090 LUT4, 509 FF, 7 RAM40 (the 103-bit particle word spans 7 16-bit-wide blocks),
 no DSP; with ``-dsp``: 646 LUT4 and 1 MAC16. Whole core (``swarmpid verilog --report``, 3
-channels): paper 1273 LUT4 / 634 FF / 7 RAM40; ``fast`` 1204 LUT4 / 636 FF / 23 RAM40 (the
-4096 x 17-bit memo is 18 of them; without it 1087 LUT4, 5 RAM40; a 512-entry memo, 8 RAM40).
+channels): paper 1273 LUT4 / 634 FF / 7 RAM40; ``fast`` 1184 LUT4 / 637 FF / 10 RAM40 (its
+1024 x 19-bit memo is 5 of them; without a memo 1087 LUT4 / 5 RAM40; 512 entries 8 RAM40,
+2048 entries 14, all 4096 codes 23).
 """
 
 from dataclasses import dataclass, field
@@ -131,8 +132,10 @@ CYCLES_INIT_PARTICLE = 10
 CYCLES_UPDATE_PARTICLE = 24
 CYCLES_SKIPPED_PARTICLE = 22
 CYCLES_DONE = 1
-# Index bits of memo_bits="auto": a 4096-word memo (17 of the UP5K's 30 RAM blocks at B = 4).
-AUTO_MEMO_BITS = 12
+# Index bits of memo_bits="auto": a 1024-word cache (5 RAM40 at B = 4). The full 4096-word memo
+# (18 RAM40) saves ~4 experiments per tune on the channels and finds the optimum as often
+# (``swarmpid sweep --study memo``).
+AUTO_MEMO_BITS = 10
 # LFSR steps per particle: 2 per dimension while initialising, 6 per dimension while updating.
 _STEPS_INIT_DIM = 2
 _STEPS_UPDATE_DIM = 6
@@ -145,10 +148,11 @@ _STEPS_UPDATE_DIM = 6
 #: hardware, ~0.27x the experiments); the mixed-signal scenarios use it, shortened.
 #: ``fast``: issue 7's preset, chosen by ``benchmarks/bench_presets.py`` on the three channels
 #: (replica mode, from the reset codes): a small swarm with strong attraction and a one-code
-#: velocity clamp, the fitness memo (no code is measured twice in a tune) and a budget of 150
-#: plant experiments. The optimum on all three plants in >= 97 of 100 seeds within the budget,
-#: at ~1/18 of the paper's experiments; less robust on structureless or deceptive landscapes
-#: (see the benchmark and tests/test_pso_model.py).
+#: velocity clamp, a 1024-entry fitness memo (a code measured before in the tune is not
+#: measured again) and a budget of 150 plant experiments. The optimum on all three plants in
+#: >= 97 of 100 seeds within the budget, at ~1/18 of the paper's experiments; less robust from
+#: other start codes and on structureless or deceptive landscapes (see the benchmark and
+#: tests/test_pso_model.py).
 PSO_PRESETS = {
     "paper": dict(particles=50, iterations=50, skip_unmoved=False, stall_iterations=0),
     "paper-skip": dict(particles=50, iterations=50, skip_unmoved=True, stall_iterations=10),
@@ -245,7 +249,7 @@ class PsoConfig:
         Index bits k of the :class:`~hdl.fitness_memo.FitnessMemo`, 0..``min(3 B, 16)``; 0 = no
         memo. With a memo a candidate whose codes were already measured in this tune takes its
         fitness from memory instead of a new plant experiment; ``3 B`` remembers every code.
-        ``"auto"``: ``min(3 B, 12)``, every code up to B = 4 and a 4096-entry cache above.
+        ``"auto"``: ``min(3 B, 10)``: every code up to B = 3, a 1024-entry cache above.
     eval_budget : int
         Stop the tune after this many plant experiments (``eval_start`` pulses), 0..65535;
         0 = no budget. The stop comes after the particle that ran the last experiment, so a tune

@@ -38,8 +38,17 @@ Studies
     ~10 s per bit count; skipped when no Yosys is found).
 ``presets``
     Each preset on each plant (what ``benchmarks/bench_presets.py`` prints).
+``memo``
+    Plant experiments and hit rate vs the size of the tuner's fitness memo (``memo_bits`` 0 =
+    none .. 12 = every 4-bit code) at the preset's schedule. Without an experiment budget the
+    search is the same at every size (the fitness is repeatable), only the experiments change;
+    under the preset's budget, re-measurements a small memo lets through use up the budget
+    and cost hits. RAM40 per size: ``swarmpid verilog --report --memo-bits K``.
 ``convergence`` (paper Fig. 4)
     The swarm of one tune per plant: every particle's candidate codes per iteration.
+
+The particles and iterations studies drop the preset's ``eval_budget``: a budget would cut the
+swarm size or iteration count being studied.
 
 Output per study: ``sweep_<study>.csv`` (one row per configuration, aggregated over seeds),
 ``sweep_<study>_runs.csv`` (one row per tune; for ``convergence`` one row per particle and
@@ -61,10 +70,11 @@ __all__ = ["STUDIES", "SweepConfig", "plan", "run_sweep", "execute", "write_outp
            "LazyFitness", "table_task", "runs_task", "local_optimum_task", "summarise",
            "synth_task"]
 
-STUDIES = ("particles", "iterations", "bits", "presets", "convergence")
+STUDIES = ("particles", "iterations", "bits", "presets", "convergence", "memo")
 DEFAULT_PARTICLES = (5, 10, 15, 20, 30, 40, 50)
 DEFAULT_ITERATIONS = (5, 10, 15, 20, 30, 40, 50)
 DEFAULT_BITS = (2, 3, 4, 5, 6, 7, 8)
+DEFAULT_MEMO_BITS = (0, 4, 6, 8, 9, 10, 11, 12)
 BLOCK = 8            # lazy fitness: codes per block edge
 LOCAL_RADIUS = 4     # local optimum search box: +- codes per gain
 
@@ -84,8 +94,8 @@ class SweepConfig:
     preset : str
         Base tuner preset (its w, c1, c2, skip/stall options) for the particles, iterations and
         bits studies.
-    particles, iterations, bits : sequence of int
-        Values of the studied axis.
+    particles, iterations, bits, memo_bits : sequence of int
+        Values of the studied axis (``memo_bits`` at 4 gain bits: 0..12).
     fixed_iterations : int
         Iterations of the particles study (paper: 50).
     table_max_bits : int
@@ -107,7 +117,8 @@ class SweepConfig:
 
     def __init__(self, studies=("particles",), plants=("motor", "thermal", "gyro"), seeds=20,
                  seed_start=1, preset="fast", particles=DEFAULT_PARTICLES,
-                 iterations=DEFAULT_ITERATIONS, bits=DEFAULT_BITS, fixed_iterations=50,
+                 iterations=DEFAULT_ITERATIONS, bits=DEFAULT_BITS,
+                 memo_bits=DEFAULT_MEMO_BITS, fixed_iterations=50,
                  table_max_bits=6, lazy_seeds=10, chunk=25, init_codes=DEFAULT_INIT,
                  controller="circuit", synth=True):
         def ints(name, values, lo, hi):
@@ -142,6 +153,7 @@ class SweepConfig:
         self.particles = ints("particles", particles, 1, 64)
         self.iterations = ints("iterations", iterations, 1, 255)
         self.bits = ints("bits", bits, 2, 8)
+        self.memo_bits = ints("memo bits", memo_bits, 0, 12)
         self.fixed_iterations = ints("fixed iterations", (fixed_iterations,), 1, 255)[0]
         self.table_max_bits = ints("table max bits", (table_max_bits,), 2, 8)[0]
         self.lazy_seeds = ints("lazy seeds", (lazy_seeds,), 1, 65535)[0]
@@ -297,28 +309,41 @@ def synth_task(args):
 
 
 # --------------------------------------------------------------------------- run tasks
-def _tuner_kwargs(preset, bits, seed, particles=None, iterations=None):
+def _tuner_kwargs(preset, bits, seed, particles=None, iterations=None, overrides=()):
     """The preset's tuner arguments at ``bits``; a ``v_max`` given in codes (the presets' are
     chosen at 4 bits) is scaled with the code range, ``v_max * (2**B - 1) / 15``, so the
-    swarm keeps its speed relative to the grid (a B-bit chip is elaborated with that value)."""
+    swarm keeps its speed relative to the grid (a B-bit chip is elaborated with that value).
+    ``overrides``: ``(name, value)`` pairs applied last."""
     kw = preset_for_bits(preset, bits, seed=seed)
     if particles is not None:
         kw["particles"] = particles
     if iterations is not None:
         kw["iterations"] = iterations
+    kw.update(dict(overrides))
     return kw
+
+
+def _study_overrides(study, memo_bits=None):
+    """Tuner overrides a study applies to its preset (hashable: sorted pairs)."""
+    if study in ("particles", "iterations"):
+        return (("eval_budget", 0),)
+    if study == "memo":
+        return (("memo_bits", memo_bits),)
+    return ()
 
 
 def runs_task(args):
     """Phase-2 task: tuner runs over a chunk of seeds.
 
     ``args = (study, plant, bits, preset, particles, iterations, seeds, init, table,
-    optimum, controller)``; ``table`` is the flat fitness table or None (lazy fitness);
-    ``optimum`` the grid optimum's fitness. Returns a list of row dicts, one per seed (for the convergence
+    optimum, controller[, overrides])``; ``table`` is the flat fitness table or None (lazy
+    fitness); ``optimum`` the grid optimum's fitness; ``overrides`` tuner parameter pairs
+    (:func:`_study_overrides`). Returns a list of row dicts, one per seed (for the convergence
     study one per particle and iteration).
     """
     (study, plant, bits, preset, particles, iterations, seeds, init, table, optimum,
-     controller) = args
+     controller) = args[:11]
+    overrides = args[11] if len(args) > 11 else ()
     n = 1 << bits
     if table is not None:
         fitness = np.asarray(table).reshape(n, n, n)
@@ -326,7 +351,7 @@ def runs_task(args):
         fitness = LazyFitness(plant, bits, controller)
     rows = []
     for seed in seeds:
-        kw = _tuner_kwargs(preset, bits, seed, particles, iterations)
+        kw = _tuner_kwargs(preset, bits, seed, particles, iterations, overrides)
         res = PsoTunerModel(**kw).run(fitness, init)
         if study == "convergence":
             for it, (cands, evald) in enumerate(zip(res.history, res.evaluated)):
@@ -342,9 +367,11 @@ def runs_task(args):
         q = (res.fitness / optimum) if optimum else (1.0 if res.fitness == 0 else math.inf)
         rows.append({
             "study": study, "plant": plant, "bits": bits, "preset": preset,
-            "particles": cfg.particles, "iterations": cfg.iterations, "seed": seed,
+            "particles": cfg.particles, "iterations": cfg.iterations,
+            "memo_bits": cfg.memo_bits, "eval_budget": cfg.eval_budget, "seed": seed,
             "fitness": res.fitness, "optimum": optimum, "hit": int(res.fitness <= optimum),
             "quality": q, "evals_nominal": res.evals_nominal, "evals_actual": res.evals_actual,
+            "memo_hits": res.memo_hits,
             "evals_distinct": distinct(res), "evals_to_best": evals_to_best(res),
             "convergence_iteration": convergence_iteration(res),
             "iterations_run": res.iterations_run, "kp": res.codes[0], "ki": res.codes[1],
@@ -425,29 +452,35 @@ def _table_jobs(plant, bits, controller):
 def plan(cfg):
     """The (plant, bits) pairs each study needs and its run configurations.
 
-    Returns ``{study: [(plant, bits, preset, particles, iterations, seeds), ...]}``.
+    Returns ``{study: [(plant, bits, preset, particles, iterations, seeds, overrides),
+    ...]}``.
     """
     out = {}
     for study in cfg.studies:
         jobs = []
         for plant in cfg.plants:
+            over = _study_overrides(study)
             if study == "particles":
                 for p in cfg.particles:
                     jobs.append((plant, 4, cfg.preset, p, cfg.fixed_iterations,
-                                 cfg.seed_list()))
+                                 cfg.seed_list(), over))
             elif study == "iterations":
                 for i in cfg.iterations:
-                    jobs.append((plant, 4, cfg.preset, None, i, cfg.seed_list()))
+                    jobs.append((plant, 4, cfg.preset, None, i, cfg.seed_list(), over))
             elif study == "bits":
                 for b in cfg.bits:
                     seeds = cfg.seed_list() if b <= cfg.table_max_bits \
                         else cfg.seed_list(cfg.lazy_seeds)
-                    jobs.append((plant, b, cfg.preset, None, None, seeds))
+                    jobs.append((plant, b, cfg.preset, None, None, seeds, over))
             elif study == "presets":
                 for name in sorted(PSO_PRESETS):
-                    jobs.append((plant, 4, name, None, None, cfg.seed_list()))
+                    jobs.append((plant, 4, name, None, None, cfg.seed_list(), over))
             elif study == "convergence":
-                jobs.append((plant, 4, cfg.preset, None, None, (cfg.seed_start,)))
+                jobs.append((plant, 4, cfg.preset, None, None, (cfg.seed_start,), over))
+            elif study == "memo":
+                for k in cfg.memo_bits:
+                    jobs.append((plant, 4, cfg.preset, None, None, cfg.seed_list(),
+                                 _study_overrides(study, k)))
         out[study] = jobs
     return out
 
@@ -565,13 +598,13 @@ def run_sweep(cfg, *, jobs=None, scheduler=None, progress=None):
     runs, summary = {}, {}
     for study, js in planned.items():
         rjobs = []
-        for plant, b, preset, p, it, seeds in js:
+        for plant, b, preset, p, it, seeds, over in js:
             if optima[(plant, b)]["codes"] is None:
                 continue
             table = tables.get((plant, b))
             for k in range(0, len(seeds), cfg.chunk):
                 rjobs.append((study, plant, b, preset, p, it, seeds[k:k + cfg.chunk],
-                              cfg.init_codes, table, optima[(plant, b)]["fitness"], ctl))
+                              cfg.init_codes, table, optima[(plant, b)]["fitness"], ctl, over))
         prog.note(f"study {study}: {len(rjobs)} tasks")
         res = execute(runs_task, rjobs, jobs=jobs, scheduler=scheduler, progress=prog,
                       label=f"{study} tasks")
@@ -621,35 +654,40 @@ def summarise(study, rows, optima, cfg, planned=()):
         return out
     groups = {}
     for r in rows:
-        key = (r["plant"], r["bits"], r["preset"], r["particles"], r["iterations"])
+        key = (r["plant"], r["bits"], r["preset"], r["particles"], r["iterations"],
+               r["memo_bits"])
         groups.setdefault(key, []).append(r)
     out = []
     nan = float("nan")
-    for plant, b, preset, p, it, seeds in planned:
+    for plant, b, preset, p, it, seeds, over in planned:
         opt = optima[(plant, b)]
         if opt["codes"] is not None:
             continue
-        kw = _tuner_kwargs(preset, b, 1, p, it)
+        cfg_kw = PsoTunerModel(**_tuner_kwargs(preset, b, 1, p, it, over)).config
         out.append({"study": study, "plant": plant, "bits": b, "preset": preset,
-                    "particles": kw["particles"], "iterations": kw["iterations"], "seeds": 0,
+                    "particles": cfg_kw.particles, "iterations": cfg_kw.iterations,
+                    "memo_bits": cfg_kw.memo_bits, "seeds": 0,
                     "hit_rate": nan, "quality_median": nan, "quality_p95": nan,
                     "fitness_median": nan, "evals_nominal_median": nan,
-                    "evals_actual_median": nan, "evals_distinct_median": nan,
+                    "evals_actual_median": nan, "evals_actual_max": nan,
+                    "memo_hits_median": nan, "evals_distinct_median": nan,
                     "evals_to_best_median": nan, "convergence_iteration_median": nan,
                     "iterations_run_median": nan, "optimum_fitness": None,
                     "optimum_codes": "", "optimum_method": opt["method"],
                     "grid_codes": (1 << b) ** 3})
     for key, rs in groups.items():
-        plant, bits, preset, p, it = key
+        plant, bits, preset, p, it, memo = key
         opt = optima[(plant, bits)]
         row = {"study": study, "plant": plant, "bits": bits, "preset": preset, "particles": p,
-               "iterations": it, "seeds": len(rs),
+               "iterations": it, "memo_bits": memo, "seeds": len(rs),
                "hit_rate": float(np.mean([r["hit"] for r in rs])),
                "quality_median": _pct([r["quality"] for r in rs], 50),
                "quality_p95": _pct([r["quality"] for r in rs], 95),
                "fitness_median": _pct([r["fitness"] for r in rs], 50),
                "evals_nominal_median": _pct([r["evals_nominal"] for r in rs], 50),
                "evals_actual_median": _pct([r["evals_actual"] for r in rs], 50),
+               "evals_actual_max": int(max(r["evals_actual"] for r in rs)),
+               "memo_hits_median": _pct([r["memo_hits"] for r in rs], 50),
                "evals_distinct_median": _pct([r["evals_distinct"] for r in rs], 50),
                "evals_to_best_median": _pct([r["evals_to_best"] for r in rs], 50),
                "convergence_iteration_median": _pct([r["convergence_iteration"] for r in rs],
@@ -669,7 +707,7 @@ def summarise(study, rows, optima, cfg, planned=()):
         out.append(row)
     order = {p: i for i, p in enumerate(cfg.plants)}
     out.sort(key=lambda r: (order.get(r["plant"], 0), r["bits"], r["preset"], r["particles"],
-                            r["iterations"]))
+                            r["iterations"], r["memo_bits"]))
     return out
 
 
@@ -832,6 +870,23 @@ def _plot(study, result):
                      + " vs gain bits")
         fig.tight_layout()
         return fig
+    if study == "memo":
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        for plant in plants:
+            rs = sorted([r for r in rows if r["plant"] == plant], key=lambda r: r["memo_bits"])
+            x = [r["memo_bits"] for r in rs]
+            axes[0].plot(x, [r["evals_actual_median"] for r in rs], "o-", label=plant)
+            axes[1].plot(x, [r["hit_rate"] for r in rs], "o-", label=plant)
+            axes[0].axhline(rs[-1]["evals_distinct_median"], color="gray", lw=0.8, ls=":")
+        axes[0].set_ylabel("plant experiments per tune (median)")
+        axes[1].set_ylabel("exact-optimum hit rate (a budget makes re-measurements cost hits)")
+        for ax in axes:
+            ax.set_xlabel("memo index bits (0 = no memo; 2**k entries)")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8)
+        fig.suptitle("Tuning cost vs fitness-memo size (dotted: distinct codes)")
+        fig.tight_layout()
+        return fig
     if study == "presets":
         presets = list(dict.fromkeys(r["preset"] for r in rows))
         fig, axes = plt.subplots(1, 2, figsize=(11, 4))
@@ -864,16 +919,19 @@ def summary_text(result):
                              f"swarm spread {rs[0]['swarm_spread_codes']:.2f} -> "
                              f"{rs[-1]['swarm_spread_codes']:.2f} codes")
             continue
-        lines.append(f"  {'plant':10} {'bits':>4} {'preset':>6} {'P':>3} {'I':>3} {'hit':>5} "
+        lines.append(f"  {'plant':10} {'bits':>4} {'preset':>10} {'P':>3} {'I':>3} {'memo':>4} "
+                     f"{'hit':>5} "
                      f"{'F/Fopt50':>8} {'F/Fopt95':>8} {'distinct':>8} {'actual':>7} "
                      f"{'nominal':>7} {'conv.it':>7} {'F_opt':>6}")
         for r in rows:
             if r["optimum_fitness"] is None:
-                lines.append(f"  {r['plant'][:10]:10} {r['bits']:>4} {r['preset']:>6} "
-                             f"{r['particles']:>3} {r['iterations']:>3}  {r['optimum_method']}")
+                lines.append(f"  {r['plant'][:10]:10} {r['bits']:>4} {r['preset']:>10} "
+                             f"{r['particles']:>3} {r['iterations']:>3} {r['memo_bits']:>4}  "
+                             f"{r['optimum_method']}")
                 continue
-            lines.append(f"  {r['plant'][:10]:10} {r['bits']:>4} {r['preset']:>6} "
-                         f"{r['particles']:>3} {r['iterations']:>3} {r['hit_rate']:>5.2f} "
+            lines.append(f"  {r['plant'][:10]:10} {r['bits']:>4} {r['preset']:>10} "
+                         f"{r['particles']:>3} {r['iterations']:>3} {r['memo_bits']:>4} "
+                         f"{r['hit_rate']:>5.2f} "
                          f"{r['quality_median']:>8.3f} {r['quality_p95']:>8.3f} "
                          f"{r['evals_distinct_median']:>8.1f} {r['evals_actual_median']:>7.1f} "
                          f"{r['evals_nominal_median']:>7.1f} "

@@ -218,18 +218,22 @@ def test_budget_caps_the_experiments(P, I, seed, land_seed, skip, memo, budget_s
     assert res.requests == plain.requests[:res.evals_actual]
     values = [int(table[c]) for c in res.requests]
     assert res.fitness == min(values) and res.codes == res.requests[values.index(min(values))]
-    if budget >= plain.evals_actual:
+    flat = [c for it in res.history for c in it]
+    assert flat == [c for it in plain.history for c in it][:len(flat)]
+    if budget > plain.evals_actual:
         assert res.history == plain.history and res.stopped_early == plain.stopped_early
-    else:
+    elif res.evals_nominal < plain.evals_nominal:
+        # (at budget == experiments, only skipped slots may be left out)
         assert res.stopped_early
-        assert res.evals_nominal < plain.evals_nominal
         assert res.evaluated[-1][-1]      # the stop follows the particle that spent the budget
+    else:
+        assert budget == plain.evals_actual and res.history == plain.history
 
 
 def test_memo_and_budget_parameters():
-    assert PsoConfig("X", gain_bits=4, memo_bits="auto").memo_bits == 12
-    assert PsoConfig("X", gain_bits=2, memo_bits="auto").memo_bits == 6
-    assert PsoConfig("X", gain_bits=8, memo_bits="auto").memo_bits == 12
+    assert PsoConfig("X", gain_bits=4, memo_bits="auto").memo_bits == 10
+    assert PsoConfig("X", gain_bits=3, memo_bits="auto").memo_bits == 9
+    assert PsoConfig("X", gain_bits=8, memo_bits="auto").memo_bits == 10
     assert PsoConfig("X").memo_bits == 0 and PsoConfig("X").eval_budget == 0
     for kwargs, exc, msg in [
         (dict(gain_bits=4, memo_bits=13), ValueError,
@@ -352,7 +356,7 @@ MEASURED = {
     "paper-skip": {"bowl": (100, 668), "random": (14, 776), "deceptive": (86, 732)},
     # Tuned for the three channels, not for these landscapes: the 150-experiment budget and the
     # small swarm cost hits on the structureless and the deceptive landscape.
-    "fast": {"bowl": (97, 135), "random": (3, 150), "deceptive": (47, 140.1)},
+    "fast": {"bowl": (96, 136.2), "random": (3, 150), "deceptive": (47, 140.7)},
 }
 
 

@@ -395,7 +395,7 @@ def test_presets():
     assert (cfg.w_q, cfg.c1_q, cfg.c2_q) == (179, 384, 384)
     assert set(PSO_PRESETS) == {"paper", "paper-skip", "fast"}
     fast = PsoTuner.from_preset("fast").config
-    assert (fast.memo_bits, fast.eval_budget, fast.skip_unmoved) == (12, 150, True)
+    assert (fast.memo_bits, fast.eval_budget, fast.skip_unmoved) == (10, 150, True)
     assert PsoTuner.from_preset("fast", gain_bits=2).config.memo_bits == 6
     assert PsoTuner.from_preset("paper", particles=8).config.particles == 8
     with pytest.raises(ValueError, match="pso_preset name must be one of fast, paper, paper-skip, not 'x'"):
@@ -483,12 +483,15 @@ def test_memo_sweep_overlaps_the_baseline(memo_bits, latency):
 
 @pytest.mark.parametrize("plant", ["motor", "thermal", "gyro"])
 def test_scoreboard_fast_preset_on_a_channel(plant):
-    # The issue-7 preset as built (full memo, budget 150) on a channel's replica fitness table,
-    # two tunes back to back (the second must sweep the memo of the first away).
+    # The issue-7 preset as built (1024-entry memo, budget 150) and with the full memo, on a
+    # channel's replica fitness table, two tunes back to back (the second must sweep the memo
+    # of the first away).
     from tb.evaluation import Evaluator
     table = Evaluator(plant).table().reshape(16, 16, 16)
-    res = scoreboard(dict(PSO_PRESETS["fast"], seed=3), lambda c: int(table[c]),
-                     [(0, 0, 0), (0, 0, 0)], latency_seed=3)
-    for r in res:
-        assert r.evals_actual == len(set(r.requests)) <= 150
-        assert r.memo_hits > 0 and r.fitness == table.min()
+    for memo in ("auto", 12):
+        res = scoreboard(dict(PSO_PRESETS["fast"], seed=3, memo_bits=memo),
+                         lambda c: int(table[c]), [(0, 0, 0), (0, 0, 0)], latency_seed=3)
+        for r in res:
+            assert r.evals_actual <= 150 and r.memo_hits > 0 and r.fitness == table.min()
+            if memo == 12:
+                assert r.evals_actual == len(set(r.requests))

@@ -38,7 +38,8 @@ def test_sweep_rows_are_the_model_runs(serial_result):
     runs = serial_result["runs"]["particles"]
     assert len(runs) == 2 * 4
     for r in runs:
-        kw = pso_preset("fast", particles=r["particles"], iterations=8, seed=r["seed"])
+        kw = pso_preset("fast", particles=r["particles"], iterations=8, seed=r["seed"],
+                        eval_budget=0)      # the particles study drops the budget
         want = PsoTunerModel(**kw).run(table, (0, 0, 0))
         assert (r["kp"], r["ki"], r["kd"]) == want.codes and r["fitness"] == want.fitness
         assert r["evals_distinct"] == len(set(want.requests))
@@ -53,6 +54,27 @@ def test_sweep_rows_are_the_model_runs(serial_result):
     conv = serial_result["runs"]["convergence"]
     p = pso_preset("fast")["particles"]
     assert {r["particle"] for r in conv} == set(range(p))
+
+
+def test_memo_study_changes_experiments_not_the_search_without_a_budget():
+    table = Evaluator("gyro").table().reshape(16, 16, 16)
+    res = run_sweep(SweepConfig(studies=("memo",), plants=("gyro",), seeds=6, preset="paper-skip",
+                                memo_bits=(0, 5, 12)), jobs=1)
+    runs = res["runs"]["memo"]
+    assert sorted({r["memo_bits"] for r in runs}) == [0, 5, 12]
+    by = {(r["memo_bits"], r["seed"]): r for r in runs}
+    for seed in range(1, 7):
+        plain, small, full = by[(0, seed)], by[(5, seed)], by[(12, seed)]
+        # paper-skip has no budget: the same search, fewer experiments with a bigger memo
+        assert plain["fitness"] == small["fitness"] == full["fitness"]
+        assert plain["evals_actual"] >= small["evals_actual"] >= full["evals_actual"]
+        assert full["evals_actual"] == full["evals_distinct"] < plain["evals_actual"]
+        assert small["evals_actual"] + small["memo_hits"] == plain["evals_actual"]
+        want = PsoTunerModel(**pso_preset("paper-skip", seed=seed, memo_bits=12)).run(
+            table, (0, 0, 0))
+        assert full["evals_actual"] == want.evals_actual
+    rows = res["summary"]["memo"]
+    assert [r["memo_bits"] for r in rows] == [0, 5, 12]
 
 
 def test_results_are_identical_on_every_executor(serial_result):

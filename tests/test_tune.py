@@ -93,9 +93,11 @@ RTL_CASES = [
     dict(particles=4, iterations=3, seed=1),
     dict(particles=5, iterations=4, seed=1234, skip_unmoved=True),
     dict(particles=6, iterations=6, seed=65535, skip_unmoved=True, stall_iterations=2),
-    # the parameters proposed for `fast` (w = 1, small v_max, 4 fraction bits), shortened
+    # the `fast` preset (w = 1, small v_max, 4 fraction bits, memo, budget), shortened
     dict(particles=14, iterations=5, seed=42, w=1.0, c1=3.0, c2=2.0, v_max=1.0, frac_bits=4,
          skip_unmoved=True),
+    dict(PSO_PRESETS["fast"], seed=7, eval_budget=60),
+    dict(PSO_PRESETS["fast"], seed=8, memo_bits=5, skip_unmoved=False, iterations=8),
 ]
 
 
@@ -107,7 +109,7 @@ def test_model_and_rtl_engines_give_identical_results(kw, gyro_table):
     rtl = run_tuner(kw, gyro_table, init, engine="rtl")
     for key in ("codes", "fitness", "init_fitness", "improved", "evals_nominal",
                 "evals_actual", "iterations_run", "stopped_early", "requests", "history",
-                "evaluated", "best_history", "best_codes_history", "cycles"):
+                "evaluated", "best_history", "best_codes_history", "cycles", "memo_hits"):
         assert getattr(rtl, key) == getattr(model, key), key
 
 
@@ -251,11 +253,11 @@ def test_tf_channel_builds_directly():
 @pytest.mark.parametrize("plant", ["motor", "thermal", "gyro"])
 def test_fast_preset_meets_the_goal_of_issue_7(plant):
     """The exhaustive optimum in >= 95 of seeds 1..100 (replica mode, from the reset codes),
-    every tune with <= 150 plant experiments, and experiments = distinct codes (the memo)."""
+    every tune with <= 150 plant experiments (so <= 150 distinct evaluations)."""
     table = Evaluator(plant).table().reshape(16, 16, 16)
     hits = 0
     for seed in range(1, 101):
         r = PsoTunerModel(**dict(PSO_PRESETS["fast"], seed=seed)).run(table, (0, 0, 0))
         hits += r.fitness == table.min()
-        assert r.evals_actual == len(set(r.requests)) <= 150
+        assert len(set(r.requests)) <= r.evals_actual <= 150
     assert hits >= 95

@@ -8,7 +8,9 @@ or per particle and iteration for ``convergence``) and ``sweep_<study>.png`` int
 Studies: ``particles`` (convergence time vs swarm size, paper Fig. 5), ``iterations``,
 ``bits`` (best fitness vs gain bits 2..8, exhaustive up to ``--table-max-bits``, a local
 search above; tuning cost; the core's iCE40 LUT4 / flip-flop counts from Yosys when available),
-``presets`` (each preset per plant), ``convergence`` (the swarm's codes per iteration, Fig. 4).
+``presets`` (each preset per plant), ``convergence`` (the swarm's codes per iteration, Fig. 4),
+``memo`` (plant experiments vs the size of the tuner's fitness memo). The particles and
+iterations studies run the preset without its experiment budget.
 
 Runs on the local cores (a process pool, progress on stderr) or, with ``--scheduler``, on a
 Dask distributed cluster; the results are identical either way.
@@ -94,10 +96,10 @@ def _connect(address):
 
 def add_arguments(parser):
     from hdl.pso_tuner import PSO_PRESETS
-    from tb.sweep import DEFAULT_BITS, DEFAULT_ITERATIONS, DEFAULT_PARTICLES
+    from tb.sweep import DEFAULT_BITS, DEFAULT_ITERATIONS, DEFAULT_MEMO_BITS, DEFAULT_PARTICLES
     parser.add_argument("--study", type=_names, default=("particles",), metavar="NAMES",
                         help="comma-separated: particles, iterations, bits, presets, "
-                             "convergence, or all")
+                             "convergence, memo, or all")
     parser.add_argument("--plants", type=_plants, default=("motor", "thermal", "gyro"),
                         metavar="PLANTS",
                         help="comma-separated plant specs, e.g. motor,tf:1;1,3,3,1,gyro")
@@ -106,7 +108,8 @@ def add_arguments(parser):
     parser.add_argument("--seed-start", type=int, default=1, metavar="S",
                         help="first LFSR seed")
     parser.add_argument("--preset", choices=sorted(PSO_PRESETS), default="fast",
-                        help="base tuner preset of the particles, iterations and bits studies")
+                        help="base tuner preset of the particles, iterations, bits and memo "
+                             "studies")
     parser.add_argument("--particles", type=_int_list, default=DEFAULT_PARTICLES,
                         metavar="LIST", help="swarm sizes of the particles study")
     parser.add_argument("--iterations", type=_int_list, default=DEFAULT_ITERATIONS,
@@ -115,6 +118,8 @@ def add_arguments(parser):
                         help="iterations of the particles study")
     parser.add_argument("--bits", type=_int_list, default=DEFAULT_BITS, metavar="LIST",
                         help="gain bits of the bits study (2..8)")
+    parser.add_argument("--memo-bits", type=_int_list, default=DEFAULT_MEMO_BITS,
+                        metavar="LIST", help="memo index bits of the memo study (0..12)")
     parser.add_argument("--table-max-bits", type=int, default=6, metavar="B",
                         help="largest bit count with a full fitness table (above: local "
                              "optimum search and lazily simulated fitness)")
@@ -154,6 +159,7 @@ def run(args):
     cfg = SweepConfig(studies=studies, plants=args.plants, seeds=args.seeds,
                       seed_start=args.seed_start, preset=args.preset,
                       particles=args.particles, iterations=args.iterations, bits=args.bits,
+                      memo_bits=args.memo_bits,
                       fixed_iterations=args.fixed_iterations,
                       table_max_bits=args.table_max_bits, lazy_seeds=args.lazy_seeds,
                       controller=args.controller, synth=not args.no_synth)
