@@ -20,6 +20,7 @@ to that tolerance and makes idle channels free.
 
 import numpy as np
 
+from analog_models.affine_stepper import AffineLoopStepper
 from analog_models.closed_loop import BatchedController
 from analog_models.comparator import WindowComparator
 
@@ -45,9 +46,13 @@ class AnalogChannel:
         step.
     rest_tolerance : float
         Relative state change per tick below which the channel counts as at rest.
+    fast : bool
+        Step the loop with :class:`~analog_models.affine_stepper.AffineLoopStepper` (affine
+        blocks where the loop is affine, checked, exact steps elsewhere; agrees with the exact
+        stepper to ~1e-13 V) instead of ``ClosedLoop.simulate`` alone.
     """
 
-    def __init__(self, evaluator, band=None, rest_tolerance=1e-7):
+    def __init__(self, evaluator, band=None, rest_tolerance=1e-7, fast=True):
         self.ev = evaluator
         ch = evaluator.channel
         self.channel = ch
@@ -58,6 +63,8 @@ class AnalogChannel:
         self.decimation = evaluator.decimation
         self.tick_seconds = evaluator.tick_seconds
         self.rest_tolerance = rest_tolerance
+        self.fast = bool(fast)
+        self._stepper = None
         self.comparator = WindowComparator(self.band)
         self._loops = {}
         self.scenario = None
@@ -92,6 +99,7 @@ class AnalogChannel:
             return
         self.scenario = scenario
         self.loop = self._loop_for(scenario)
+        self._stepper = None
         self.at_rest = False
 
     def set_codes(self, codes):
@@ -109,6 +117,7 @@ class AnalogChannel:
                 self.xc = new.equilibrium_state(self.u)   # bumpless connect
             self.controller = new
         self.codes = codes
+        self._stepper = None
         self.at_rest = False
 
     # -- time -----------------------------------------------------------------------------------
@@ -121,9 +130,14 @@ class AnalogChannel:
         if ticks <= 0:
             return None
         d = self.decimation
-        res = self.loop.simulate(self.controller, self.v_ref, ticks * d, x0=self.x,
-                                 p_prev=self.p_prev, controller_state=self.xc,
-                                 store=("v_meas", "e", "u"))
+        if self.fast:
+            if self._stepper is None:
+                self._stepper = AffineLoopStepper(self.loop, self.controller, self.v_ref)
+            res = self._stepper.simulate(ticks * d, self.x[0], self.p_prev, self.xc)
+        else:
+            res = self.loop.simulate(self.controller, self.v_ref, ticks * d, x0=self.x,
+                                     p_prev=self.p_prev, controller_state=self.xc,
+                                     store=("v_meas", "e", "u"))
         x_new = res.x_final[:, :self.x.shape[1]]
         scale = 1.0 + np.abs(self.x)
         moved = np.max(np.abs(x_new - self.x) / scale) / ticks
