@@ -79,7 +79,10 @@ class SwarmPidCore(wiring.Component):
       (``online`` evaluation: candidates go into the live loop, paper Fig. 10); a result that
       beats the old codes is written to the block's registers and to the channel's store;
     * a channel given up by the control box (``fault``) is flagged in ``faulted[n]`` and not
-      served again until its comparator is quiet on one of its ticks.
+      served again until its comparator is quiet on one of its ticks, or, with
+      ``fault_retry`` > 0, until ``fault_retry`` of its ticks have passed: then it may request
+      again (its driver holds whatever the failed attempt left, so without a retry a channel
+      whose plant recovers while its output sits on a rail is never served again).
 
     Parameters
     ----------
@@ -91,6 +94,9 @@ class SwarmPidCore(wiring.Component):
         Bits per gain code B, 2..8 (default 4, the paper's).
     t_o, settle, max_retunes : int
         Control-box timing in ticks of the served channel; see :class:`ControlBox`.
+    fault_retry : int
+        Ticks of a given-up channel after which it is unmasked even if its comparator is not
+        quiet, 0..16777216; 0 (default) = never (only a quiet tick unmasks it).
     sample_div : int or sequence of int
         Clock cycles per sample tick, one value for all channels or one per channel.
     initial_gains : (int, int, int) or sequence of them, optional
@@ -171,9 +177,11 @@ class SwarmPidCore(wiring.Component):
     def __init__(self, channels=3, pid_blocks=1, gain_bits=4, t_o=64, settle=8, max_retunes=3,
                  sample_div=1, initial_gains=None, tuner="pso", pso=None,
                  fitness="accumulator", window=256, beta_shift=0, alpha_shift=0,
-                 fitness_bits=16):
+                 fitness_bits=16, fault_retry=0):
         sample_div, initial_gains = check_core_params(channels, pid_blocks, gain_bits,
                                                       sample_div, initial_gains)
+        self.fault_retry = _int("SwarmPidCore", "fault_retry", fault_retry, 0, 1 << 24,
+                                "an integer in 0..16777216 (ticks; 0 = never)")
         if tuner not in ("pso", "external"):
             raise ValueError(f"SwarmPidCore tuner must be 'pso' or 'external', not {tuner!r}")
         if fitness not in ("accumulator", "external"):
@@ -330,7 +338,19 @@ class SwarmPidCore(wiring.Component):
 
         mod.d.comb += fault_set.eq(fault_expr)
         fault_clear = Signal(n)
-        mod.d.comb += fault_clear.eq(self.tick & ~self.out_of_band)
+        retry_due = Const(0, n)
+        if self.fault_retry:
+            # Per channel: ticks since it was flagged; the flag falls on the fault_retry-th.
+            retry_due = Signal(n)
+            for i in range(n):
+                age = Signal(range(self.fault_retry), name=f"fault_age{i}")
+                last = age == self.fault_retry - 1
+                mod.d.comb += retry_due[i].eq(self.tick[i] & last)
+                with mod.If(fault_set[i] | ~faulted[i]):
+                    mod.d.sync += age.eq(0)
+                with mod.Elif(self.tick[i]):
+                    mod.d.sync += age.eq(Mux(last, 0, age + 1))
+        mod.d.comb += fault_clear.eq(self.tick & (~self.out_of_band | retry_due))
         mod.d.sync += faulted.eq((faulted & ~fault_clear) | fault_set)
 
         if self.tuner_kind == "external":
@@ -402,12 +422,14 @@ class SwarmPidCoreModel:
     """
 
     def __init__(self, channels=3, pid_blocks=1, gain_bits=4, t_o=64, settle=8, max_retunes=3,
-                 sample_div=1, initial_gains=None):
+                 sample_div=1, initial_gains=None, fault_retry=0):
         from .allocator import AllocatorModel
         from .control_box import ControlBoxModel
         self.sample_div, self.initial_gains = check_core_params(
             channels, pid_blocks, gain_bits, sample_div, initial_gains,
             owner="SwarmPidCoreModel")
+        self.fault_retry = _int("SwarmPidCoreModel", "fault_retry", fault_retry, 0, 1 << 24,
+                                "an integer in 0..16777216 (ticks; 0 = never)")
         self.channels, self.pid_blocks, self.gain_bits = channels, pid_blocks, gain_bits
         self.alloc = AllocatorModel(channels, pid_blocks)
         self.ctrl = ControlBoxModel(channels, pid_blocks, gain_bits, t_o=t_o, settle=settle,
@@ -421,6 +443,7 @@ class SwarmPidCoreModel:
         self.store = [list(g) for g in self.initial_gains]
         self.regs = [[0, 0, 0] for _ in range(self.pid_blocks)]
         self.faulted = 0
+        self.fault_age = [0] * self.channels
         self.cycle = 0
 
     @property
@@ -473,7 +496,18 @@ class SwarmPidCoreModel:
                        cur_kd=[r[2] for r in self.regs],
                        busy=busy, done=done, kp=kp, ki=ki, kd=kd, improved=improved)
         self.regs = new_regs
-        self.faulted = (self.faulted & ~(tick & ~out_of_band)) | fault_set
+        retry_due = 0
+        if self.fault_retry:
+            for i in range(self.channels):
+                flagged = (self.faulted >> i) & 1
+                last = self.fault_age[i] == self.fault_retry - 1
+                if flagged and (tick >> i) & 1 and last:
+                    retry_due |= 1 << i
+                if (fault_set >> i) & 1 or not flagged:
+                    self.fault_age[i] = 0
+                elif (tick >> i) & 1:
+                    self.fault_age[i] = 0 if last else self.fault_age[i] + 1
+        self.faulted = (self.faulted & ~(tick & (~out_of_band | retry_due))) | fault_set
         for i, d in enumerate(self.sample_div):
             self.presc[i] = 0 if d == 1 or self.presc[i] == d - 1 else self.presc[i] + 1
         self.cycle += 1

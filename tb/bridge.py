@@ -139,7 +139,8 @@ class MixedSignalBridge:
     pid_blocks : int
         Analog PID blocks M.
     preset : str
-        A key of :data:`hdl.pso_tuner.PSO_PRESETS` (default ``"paper-skip"``); ``pso`` overrides single parameters.
+        A key of :data:`hdl.pso_tuner.PSO_PRESETS` (default ``"paper-skip"``); ``pso``
+        overrides single parameters.
     pso : dict, optional
         PsoTuner parameter overrides (``particles``, ``iterations``, ``seed``, ...).
     mode : {"online", "replica"}
@@ -152,6 +153,9 @@ class MixedSignalBridge:
         Quiet comparator ticks that release a block.
     max_retunes : int
         Tunes in a row without settling before a channel is flagged faulty.
+    fault_retry : float
+        Time equivalents after which a channel given up may request again although its
+        comparator never went quiet (the core's ``fault_retry``, converted to ticks); 0 = never.
     initial_gains : sequence of (kp, ki, kd), optional
         The channels' codes at reset.
     clock_period : float
@@ -163,7 +167,7 @@ class MixedSignalBridge:
 
     def __init__(self, channels=("motor", "thermal", "gyro"), pid_blocks=1, preset="paper-skip",
                  pso=None, mode="online", window=250, t_o=3.0, settle=16, max_retunes=2,
-                 initial_gains=None, clock_period=1e-6, progress=False):
+                 initial_gains=None, clock_period=1e-6, progress=False, fault_retry=0.0):
         if mode not in ("online", "replica"):
             raise ValueError(f"mode must be 'online' or 'replica', not {mode!r}")
         # what a simulator process needs to build the same bridge (tb.bridge_backends)
@@ -171,7 +175,7 @@ class MixedSignalBridge:
                                pso=None if pso is None else dict(pso), mode=mode,
                                window=window, t_o=t_o, settle=settle, max_retunes=max_retunes,
                                initial_gains=initial_gains, clock_period=clock_period,
-                               progress=False)
+                               progress=False, fault_retry=fault_retry)
         self.mode = mode
         self.names = tuple(channels)
         self.evaluators = [Evaluator(name, window_ticks=window) for name in self.names]
@@ -183,7 +187,9 @@ class MixedSignalBridge:
         self._core_params = dict(channels=len(self.names), pid_blocks=pid_blocks, gain_bits=4,
                                  t_o=self.t_o_ticks, settle=settle, max_retunes=max_retunes,
                                  sample_div=1, initial_gains=initial_gains, tuner="pso",
-                                 pso=params, fitness="accumulator", window=window)
+                                 pso=params, fitness="accumulator", window=window,
+                                 fault_retry=max(0, int(round(fault_retry
+                                                              * self.time_equivalent))))
         # built now so that a bad parameter fails here; the first run simulates this one
         self.core = SwarmPidCore(**self._core_params)
         self._fresh = True

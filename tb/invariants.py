@@ -14,8 +14,9 @@ Invariants (checked every cycle by :class:`CoreMonitor`; a violation raises
    tuner (:func:`queue_bound`).
 3. *Fault policy*: the fault flag of a channel rises only in the cycle after the release of an
    assignment that had exactly ``max_retunes`` tunings, and falls only after a tick of the
-   channel with its comparator quiet; an assignment never gets more than ``max_retunes``
-   tunings.
+   channel with its comparator quiet or (``fault_retry`` > 0) on the ``fault_retry``-th tick
+   of the channel since it rose, and then it must; an assignment never gets more than
+   ``max_retunes`` tunings.
 4. *Codes on the switches*: a busy block that is not being tuned shows its channel's stored
    codes (from the cycle after its assign on); while TUNING with the on-chip tuner it shows the
    tuner's candidate (online evaluation).
@@ -334,6 +335,9 @@ class CoreMonitor:
     fitness : callable, optional
         ``fitness(channel, codes) -> int``, a repeatable fitness of the codes (the "measured"
         fitness the tuner sees); with it, every store change must strictly improve it.
+    fault_retry : int
+        The core's ``fault_retry``: a fault flag may also fall on the ``fault_retry``-th tick
+        of its channel since it was raised (0 = only on a quiet tick).
 
     Use: once per cycle, :meth:`observe` with that cycle's outputs, its ``out_of_band``, whether
     reset is asserted in it, and (external tuner) the port inputs the tuner drove.
@@ -341,8 +345,9 @@ class CoreMonitor:
 
     def __init__(self, channels, pid_blocks, gain_bits, max_retunes, initial_gains, *,
                  tuner="external", wait_bound=None, hold_bound=None, queue_bound=None,
-                 fitness=None):
+                 fitness=None, fault_retry=0):
         self.n, self.m, self.b = channels, pid_blocks, gain_bits
+        self.fault_retry = fault_retry
         self.max_retunes = max_retunes
         self.initial = [tuple(g) for g in initial_gains]
         self.tuner = tuner
@@ -365,6 +370,7 @@ class CoreMonitor:
         self.tune_started = False        # a tune began since the last reset
         self.prev_tunings = [0] * m
         self.prev2_busy = 0
+        self.fault_ticks = [0] * n       # ticks of a flagged channel since its flag rose
 
     def _fail(self, what):
         raise InvariantViolation(f"cycle {self.cycle}: {what}")
@@ -444,8 +450,22 @@ class CoreMonitor:
                                    f"tunings, not max_retunes = {self.max_retunes}")
                     st.faults += 1
             cleared = prev["faulted"] & ~faulted
-            if cleared & ~(prev["tick"] & ~self.prev_oob):
-                self._fail(f"fault flags {cleared:#x} cleared without a quiet tick")
+            allowed = prev["tick"] & ~self.prev_oob
+            for c in range(n):
+                bit = 1 << c
+                if prev["faulted"] & bit and prev["tick"] & bit:
+                    self.fault_ticks[c] += 1
+                    if self.fault_retry and self.fault_ticks[c] == self.fault_retry:
+                        allowed |= bit
+                if not faulted & bit or newly & bit:
+                    self.fault_ticks[c] = 0
+            if cleared & ~allowed:
+                self._fail(f"fault flags {cleared:#x} cleared without a quiet tick"
+                           + (f" or {self.fault_retry} ticks" if self.fault_retry else ""))
+            if self.fault_retry:
+                late = [c for c in range(n) if self.fault_ticks[c] > self.fault_retry]
+                if late:
+                    self._fail(f"channels {late} still faulted after {self.fault_retry} ticks")
             for j in range(m):
                 if p_sel[j] and not select[j] and not newly & p_sel[j]:
                     st.settled_releases += 1
@@ -653,7 +673,7 @@ def _monitor_for(params, tuner, latency, check_bounds, fitness=None):
     core = SwarmPidCoreModel(**{k: v for k, v in params.items()
                                 if k in ("channels", "pid_blocks", "gain_bits", "t_o",
                                          "settle", "max_retunes", "sample_div",
-                                         "initial_gains")})
+                                         "initial_gains", "fault_retry")})
     n, m = core.channels, core.pid_blocks
     if check_bounds:
         wait, hold, queue = _bounds(params, latency, m, n)
@@ -661,7 +681,7 @@ def _monitor_for(params, tuner, latency, check_bounds, fitness=None):
         wait = hold = queue = None
     return CoreMonitor(n, m, core.gain_bits, core.ctrl.max_retunes, core.initial_gains,
                        tuner=tuner, wait_bound=wait, hold_bound=hold, queue_bound=queue,
-                       fitness=fitness), core
+                       fitness=fitness, fault_retry=core.fault_retry), core
 
 
 def run_external(params, oob, resets, *, latency=7, seed=0, p_improved=0.5,

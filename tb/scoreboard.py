@@ -142,10 +142,11 @@ class CoreAdapter(ModelAdapter):
     inputs = ("out_of_band",) + tuple("tuner__" + k for k in _TUNER_IN)
 
     def __init__(self, channels=3, pid_blocks=1, gain_bits=4, t_o=64, settle=8, max_retunes=3,
-                 sample_div=1, initial_gains=None, model=None):
+                 sample_div=1, initial_gains=None, fault_retry=0, model=None):
         self.n, self.m, self.b = channels, pid_blocks, gain_bits
         self.model = model or SwarmPidCoreModel(channels, pid_blocks, gain_bits, t_o, settle,
-                                                max_retunes, sample_div, initial_gains)
+                                                max_retunes, sample_div, initial_gains,
+                                                fault_retry=fault_retry)
 
     def outputs(self):
         o = self.model.outputs()

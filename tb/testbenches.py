@@ -56,8 +56,12 @@ DUT_PARAMS = {
     "allocator": ("channels", "pid_blocks"),
     "control_box": ("channels", "pid_blocks", "gain_bits", "t_o", "settle", "max_retunes"),
     "core": ("channels", "pid_blocks", "gain_bits", "t_o", "settle", "max_retunes",
-             "sample_div", "initial_gains"),
+             "sample_div", "initial_gains", "fault_retry"),
 }
+
+
+#: Design parameters added after the first testbenches, with the design's default value.
+OPTIONAL_PARAMS = {"core": {"fault_retry": 0}}
 
 
 def _core_external(**params):
@@ -143,8 +147,7 @@ class Testbench:
 
     def dut_params(self, **overrides):
         """The design's parameters for this run."""
-        p = self.params(**overrides)
-        return {k: p[k] for k in DUT_PARAMS[self.dut] if k in p}
+        return dut_params_from(self.dut, self.params(**overrides))
 
     def make_dut(self, **overrides):
         return make_dut(self.dut, self.dut_params(**overrides))
@@ -185,8 +188,12 @@ def _end(loop, log, **counts):
 
 
 def dut_params_from(kind, scope):
-    """The design parameters of ``kind`` picked from ``scope`` (a testbench's ``locals()``)."""
-    return {k: scope[k] for k in DUT_PARAMS[kind]}
+    """The design parameters of ``kind`` picked from ``scope`` (a testbench's ``locals()``);
+    an optional parameter (:data:`OPTIONAL_PARAMS`) that the testbench does not take or
+    leaves at its default is left out, so that equal designs keep equal keys (one build)."""
+    optional = OPTIONAL_PARAMS.get(kind, {})
+    return {k: scope[k] for k in DUT_PARAMS[kind]
+            if k in scope and not (k in optional and scope[k] == optional[k])}
 
 
 # -- allocator -------------------------------------------------------------------------------
@@ -374,10 +381,11 @@ async def core_contention(be, channels=3, pid_blocks=1, gain_bits=4, t_o=12, set
 @testbench("core")
 async def core_stuck(be, channels=3, pid_blocks=1, gain_bits=4, t_o=12, settle=3,
                      max_retunes=2, sample_div=1, initial_gains=_CORE["initial_gains"],
-                     stuck=0, other=1, other_start=10, other_service=3,
+                     fault_retry=0, stuck=0, other=1, other_start=10, other_service=3,
                      results=((3, 3, 3, 1), (10, 11, 12, 1)), latency=6, cycles=80):
     """A channel stuck out of band: tuned ``max_retunes`` times, then given up (fault) and
-    masked, so that the other channel waiting behind it is served."""
+    masked, so that the other channel waiting behind it is served; with ``fault_retry`` it
+    requests again after that many ticks."""
     eps = [Pulse(stuck, 0, None), UntilServed(other, other_start, other_service)]
     return await core_bench(be, dut_params_from("core", locals()), eps, cycles,
                             latency=latency, results=results)
@@ -385,7 +393,8 @@ async def core_stuck(be, channels=3, pid_blocks=1, gain_bits=4, t_o=12, settle=3
 
 @testbench("core")
 async def core_random(be, channels=3, pid_blocks=2, gain_bits=4, t_o=9, settle=2,
-                      max_retunes=1, sample_div=(1, 2, 3), initial_gains=None, seed=7,
+                      max_retunes=1, sample_div=(1, 2, 3), initial_gains=None, fault_retry=0,
+                      seed=7,
                       p_start=0.02, p_stop=0.04, p_improve=0.5, latency=7, cycles=1500):
     """Random bursty disturbances on every channel, two blocks, per-channel sample rates, a
     random tuner: the whole core against its model (as ``tests/test_core.py`` does it

@@ -29,6 +29,8 @@ from tb.transactions import StreamMismatch, assert_same_stream
 JOBS = [Job(name) for name in TESTBENCHES] + [
     Job("allocator_random", channels=16, pid_blocks=3, seed=4, cycles=600, max_hold=6),
     Job("core_stuck", max_retunes=1),
+    Job("core_stuck", max_retunes=1, fault_retry=5, cycles=160),
+    Job("core_random", seed=12, cycles=800, fault_retry=9),
     Job("core_random", seed=11, cycles=800),
     Job("core_throughput", sample=False, period=500, cycles=20000),
 ]
@@ -99,7 +101,7 @@ def test_a_testbench_that_raises_in_the_simulator_is_reported_by_job(simulator):
 def test_bundle_holds_each_designs_own_verilog():
     x = CrossSim("icarus", JOBS)
     kinds = [job.design for job in JOBS]
-    assert len(x.bundle.texts) == len({repr(k) for k in kinds}) == 6
+    assert len(x.bundle.texts) == len({repr(k) for k in kinds}) == 8
     for (kind, params), module, text in zip(
             [d for d in dict((repr(k), k) for k in kinds).values()], x.bundle.modules,
             x.bundle.texts):

@@ -30,9 +30,9 @@ NAMES = ("motor", "thermal", "gyro")
 OVERLOAD = {"load_torque": 4.0e-3}     # beyond what the 6 V drive holds at 5000 rpm
 
 
-def _bridge(channels=NAMES, mode="online", pso=PSO, gains=None):
+def _bridge(channels=NAMES, mode="online", pso=PSO, gains=None, **extra):
     params = dict(scenarios.DEFAULTS)
-    params.update(pso=pso, window=WINDOW)
+    params.update(pso=pso, window=WINDOW, **extra)
     gains = gains or [scenarios.SLUGGISH] * len(channels)
     return MixedSignalBridge(channels=channels, mode=mode, initial_gains=gains, **params)
 
@@ -343,13 +343,21 @@ def test_a_disturbance_that_never_clears_is_given_up_and_does_not_starve_the_oth
     assert m.v_meas < m.v_ref - m.band and m.u == pytest.approx(b.evaluators[0].circuit.rails[1])
 
 
-@pytest.mark.xfail(strict=True, reason="a channel given up is masked until its comparator is "
-                   "quiet, but the PWM driver holds the control voltage the failed attempt left "
-                   "(the +rail for the overloaded motor): when the overload goes the motor "
-                   "over-speeds (3.29 V for 2.5 V), the comparator never goes quiet and the "
-                   "channel is never served again")
-def test_a_channel_given_up_is_served_again_once_its_plant_recovers():
-    b = _bridge(mode="replica")
+@pytest.mark.xfail(strict=True, reason="without fault_retry a channel given up is masked until "
+                   "its comparator is quiet, but the PWM driver holds the control voltage the "
+                   "failed attempt left (the +rail for the overloaded motor): when the overload "
+                   "goes the motor over-speeds (3.29 V for 2.5 V), the comparator never goes "
+                   "quiet and the channel is never served again")
+def test_without_fault_retry_a_channel_given_up_is_never_served_again():
+    _given_up_then_recovers(0.0)
+
+
+def test_with_fault_retry_a_channel_given_up_is_served_again_once_its_plant_recovers():
+    _given_up_then_recovers(5.0)
+
+
+def _given_up_then_recovers(retry):
+    b = _bridge(mode="replica", fault_retry=retry)
     te = b.time_equivalent
     events = [Event(2 * te, 0, OVERLOAD), Event(30 * te, 0, None)]
     run = run_with_channels(b, FaultyChannel, events=events, duration=50 * te)

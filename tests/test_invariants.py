@@ -65,7 +65,8 @@ def core_params(draw):
     gains = draw(st.lists(st.tuples(st.integers(0, top), st.integers(0, top),
                                     st.integers(0, top)), min_size=n, max_size=n))
     return dict(channels=n, pid_blocks=m, gain_bits=b, t_o=t_o, settle=settle,
-                max_retunes=draw(st.integers(1, 3)), sample_div=div, initial_gains=gains)
+                max_retunes=draw(st.integers(1, 3)), sample_div=div, initial_gains=gains,
+                fault_retry=draw(st.sampled_from([0, 0, 1, 2, 7, 40])))
 
 
 latencies = st.integers(1, 30) | st.tuples(st.integers(1, 10), st.integers(10, 40))
@@ -418,3 +419,42 @@ def test_a_million_cycles_on_the_model(m):
     oob, rst = plan_masks(plan, 16, cycles)
     stats = run_model(params, oob, rst, latency=(1, 20), seed=m)
     assert stats.cycles == cycles and stats.faults > 0 and stats.loads > 0
+
+
+# --------------------------------------------------------------------------------------------
+# fault retry
+
+
+@pytest.mark.parametrize("retry", [0, 1, 30])
+def test_fault_retry_serves_a_channel_that_never_goes_quiet_again(retry):
+    # Channel 0 is disturbed for ever: given up after max_retunes tunings. Without a retry it
+    # stays masked; with one it requests again after `retry` of its ticks, is given up again,
+    # and so on -- while channel 1 is still served within the bound. RTL == model every cycle.
+    params = dict(channels=2, pid_blocks=1, t_o=4, settle=2, max_retunes=1, fault_retry=retry,
+                  sample_div=(2, 1))
+    oob = [0b01 | (0b10 if t % 300 < 3 else 0) for t in range(1500)]
+    stats = run_external(params, oob, [False] * len(oob), latency=5, p_improved=0.0)
+    if retry:
+        assert stats.faults >= 3
+    else:
+        assert stats.faults == 1
+    assert stats.max_wait <= service_bound(2, 1, 4, 1, 5, 2)
+
+
+def test_monitor_catches_a_core_that_does_not_retry(monkeypatch):
+    params = dict(channels=2, pid_blocks=1, t_o=4, settle=2, max_retunes=1, fault_retry=10)
+    step = SwarmPidCoreModel.step
+
+    def forgetful(self, *args, **kw):
+        self.fault_age = [0] * self.channels      # the retry counter never advances
+        return step(self, *args, **kw)
+
+    monkeypatch.setattr(SwarmPidCoreModel, "step", forgetful)
+    with pytest.raises(InvariantViolation, match="still faulted after 10 ticks"):
+        _monitored_model(params, [0b01] * 400, p_improved=0.0)
+
+
+def test_fault_retry_is_validated():
+    with pytest.raises(ValueError, match="SwarmPidCore fault_retry must be an integer in "
+                                         r"0\.\.16777216 \(ticks; 0 = never\), not -1"):
+        SwarmPidCore(fault_retry=-1)

@@ -37,6 +37,9 @@ def add_core_arguments(parser):
                    help="quiet comparator ticks that count as 'error back in the band'")
     g.add_argument("--max-retunes", type=int, default=3, metavar="K",
                    help="tunings in a row without settling before a channel is flagged faulty")
+    g.add_argument("--fault-retry", type=int, default=0, metavar="TICKS",
+                   help="ticks after which a faulted channel may request again although its "
+                        "comparator never went quiet (0 = never)")
     g.add_argument("--sample-div", type=_int_list, default=1, metavar="D[,D...]",
                    help="clock cycles per sample tick, one for all channels or one per channel")
 
@@ -97,6 +100,7 @@ def core_from_args(args):
     return SwarmPidCore(channels=args.channels, pid_blocks=args.pid_blocks,
                         gain_bits=args.gain_bits, t_o=args.t_o, settle=args.settle,
                         max_retunes=args.max_retunes, sample_div=args.sample_div,
+                        fault_retry=args.fault_retry,
                         tuner=args.tuner, pso=pso_from_args(args), fitness=args.fitness,
                         window=args.window)
 
