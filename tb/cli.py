@@ -20,6 +20,7 @@ COMMANDS = {
     "waves": ("waves", "inspect a VCD file: list signals, values at times, tables over a range"),
     "tune": ("tune", "tune one plant with the PSO tuner; classical baselines beside it"),
     "sweep": ("sweep", "design-space studies of the PSO tuner (bits, particles, presets)"),
+    "scenario": ("scenario", "run a mixed-signal scenario from a JSON or TOML file"),
 }
 
 

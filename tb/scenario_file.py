@@ -1,0 +1,276 @@
+"""Mixed-signal scenarios described in a file: parse, validate, run (``swarmpid scenario``).
+
+A scenario file is JSON (``.json``) or TOML (``.toml``) with these keys; all but ``events`` and
+``duration`` are optional (defaults: the demo's bridge parameters, :data:`tb.scenarios.DEFAULTS`):
+
+==================  ========================================================================
+key                 meaning
+==================  ========================================================================
+``name``            output file stem (letters, digits, ``_``, ``-``); default the file's stem
+``channels``        list of channel presets, ``motor``, ``thermal``, ``gyro`` (default all
+                    three), each a core channel in that order
+``pid_blocks``      analog PID blocks M (default 1)
+``mode``            ``online`` or ``replica`` candidate evaluation (default ``online``)
+``preset``          tuner preset (a key of :data:`hdl.pso_tuner.PSO_PRESETS`)
+``pso``             tuner parameter overrides, e.g. ``{"particles": 10, "iterations": 10}``
+``window``          ticks per evaluation window W
+``t_o``, ``fault_retry``  in time equivalents (t.e. = one PSO iteration = P x W ticks)
+``settle``, ``max_retunes``  control-box parameters
+``initial_gains``   one ``[kp, ki, kd]`` for all channels or one per channel (default
+                    ``[2, 0, 0]``: the demo's sluggish P-only codes)
+``events``          list of ``{"at": T, "channel": NAME_OR_INDEX, "disturbance": D}``: at
+                    ``T`` t.e. the channel's plant becomes ``D``: a scenario name of that
+                    channel (``load``, ``flywheel``; ``draught``, ``cold``; ``payload``,
+                    ``drag``), a table of plant parameter changes, or ``null`` (nominal)
+``duration``        length of the run in t.e.
+==================  ========================================================================
+
+Every mistake is reported before anything runs, as one :class:`ScenarioFileError` line naming
+the file and the key (``events[2].channel``), so a long run never dies half-way on a typo.
+"""
+
+import json
+import math
+import os
+import re
+import tomllib
+from dataclasses import dataclass, field
+
+from tb import scenarios
+
+__all__ = ["ScenarioFileError", "ScenarioSpec", "load_scenario", "run_scenario"]
+
+_KEYS = {"name", "channels", "pid_blocks", "mode", "preset", "pso", "window", "t_o",
+         "fault_retry", "settle", "max_retunes", "initial_gains", "events", "duration"}
+_CHANNELS = ("motor", "thermal", "gyro")
+#: longest run accepted, in t.e. (a typo of 1e6 would otherwise run for days)
+MAX_DURATION = 1000.0
+
+
+class ScenarioFileError(ValueError):
+    """A scenario file that cannot be run; the message is one line."""
+
+
+@dataclass
+class ScenarioSpec:
+    """A validated scenario: bridge parameters, events (t.e.), duration (t.e.)."""
+
+    name: str
+    bridge: dict
+    events: list = field(default_factory=list)      # (at_te, channel_index, disturbance)
+    duration: float = 0.0
+    built: object = field(default=None, repr=False)  # the MixedSignalBridge, checked
+
+
+def _fail(path, where, what):
+    raise ScenarioFileError(f"{path}: {where}: {what}")
+
+
+def _number(path, where, v, lo, hi=None, *, integer=False):
+    kind = "an integer" if integer else "a number"
+    ok_type = isinstance(v, int) if integer else isinstance(v, (int, float))
+    if isinstance(v, bool) or not ok_type or (not integer and not math.isfinite(v)):
+        _fail(path, where, f"must be {kind}, not {v!r}")
+    if v < lo or (hi is not None and v > hi):
+        rng = f">= {lo}" if hi is None else f"in {lo}..{hi}"
+        _fail(path, where, f"must be {kind} {rng}, not {v!r}")
+    return v
+
+
+def _read(path):
+    try:
+        with open(path, "rb") as f:
+            raw = f.read()
+    except FileNotFoundError:
+        raise ScenarioFileError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ScenarioFileError(f"{path}: is a directory, not a scenario file") from None
+    except OSError as exc:
+        raise ScenarioFileError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ScenarioFileError(f"{path}: not UTF-8 text") from None
+    if path.endswith(".toml"):
+        try:
+            return tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ScenarioFileError(f"{path}: not valid TOML: {exc}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ScenarioFileError(f"{path}: not valid JSON: {exc.msg} at line {exc.lineno}, "
+                                f"column {exc.colno}") from None
+
+
+def load_scenario(path):
+    """Read and validate a scenario file; return a :class:`ScenarioSpec`.
+
+    Raises
+    ------
+    ScenarioFileError
+        For anything that would stop the run (message: ``"<path>: <key>: <what>"``).
+    """
+    from hdl.pso_tuner import PSO_PRESETS, PsoConfig, pso_preset
+    from tb.evaluation import Evaluator
+
+    data = _read(path)
+    if not isinstance(data, dict):
+        _fail(path, "top level", f"must be a table of keys, not {type(data).__name__}")
+    unknown = sorted(set(data) - _KEYS)
+    if unknown:
+        _fail(path, unknown[0], f"unknown key (known: {', '.join(sorted(_KEYS))})")
+    for key in ("events", "duration"):
+        if key not in data:
+            _fail(path, key, "missing")
+
+    stem = os.path.splitext(os.path.basename(path))[0]
+    name = data.get("name", stem)
+    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_-]{1,64}", name):
+        _fail(path, "name", f"must be 1..64 letters, digits, '_' or '-', not {name!r}")
+
+    channels = data.get("channels", list(_CHANNELS))
+    if (not isinstance(channels, list) or not channels
+            or not all(isinstance(c, str) for c in channels)):
+        _fail(path, "channels", f"must be a non-empty list of channel names, not {channels!r}")
+    for i, c in enumerate(channels):
+        if c not in _CHANNELS:
+            _fail(path, f"channels[{i}]", f"unknown channel {c!r} (one of {', '.join(_CHANNELS)})")
+    n = len(channels)
+    if n > 16:
+        _fail(path, "channels", f"at most 16 channels, not {n}")
+
+    bridge = {"channels": tuple(channels)}
+    d = scenarios.DEFAULTS
+    bridge["pid_blocks"] = _number(path, "pid_blocks", data.get("pid_blocks", 1), 1, n,
+                                   integer=True)
+    mode = data.get("mode", "online")
+    if mode not in ("online", "replica"):
+        _fail(path, "mode", f"must be 'online' or 'replica', not {mode!r}")
+    bridge["mode"] = mode
+    preset = data.get("preset", d["preset"])
+    if preset not in PSO_PRESETS:
+        _fail(path, "preset", f"unknown preset {preset!r} (one of "
+                              f"{', '.join(sorted(PSO_PRESETS))})")
+    bridge["preset"] = preset
+    pso = data.get("pso", d["pso"])
+    if not isinstance(pso, dict):
+        _fail(path, "pso", f"must be a table of tuner parameters, not {pso!r}")
+    for key in ("gain_bits", "channels", "fitness_bits"):
+        if key in pso:
+            _fail(path, f"pso.{key}", "is set by the bridge, not the scenario")
+    try:
+        PsoConfig("PsoTuner", **pso_preset(preset, **pso))
+    except TypeError as exc:
+        msg = str(exc)
+        if "unexpected keyword" in msg:
+            bad = msg.rsplit("'", 2)[-2] if "'" in msg else "?"
+            _fail(path, f"pso.{bad}", "unknown tuner parameter")
+        _fail(path, "pso", msg)
+    except ValueError as exc:
+        _fail(path, "pso", str(exc))
+    bridge["pso"] = dict(pso)
+    bridge["window"] = _number(path, "window", data.get("window", d["window"]), 1, 1 << 20,
+                               integer=True)
+    bridge["t_o"] = _number(path, "t_o", data.get("t_o", d["t_o"]), 0, 1000)
+    bridge["fault_retry"] = _number(path, "fault_retry", data.get("fault_retry", 0), 0, 1000)
+    bridge["settle"] = _number(path, "settle", data.get("settle", d["settle"]), 1, None,
+                               integer=True)
+    bridge["max_retunes"] = _number(path, "max_retunes",
+                                    data.get("max_retunes", d["max_retunes"]), 0, 255,
+                                    integer=True)
+
+    gains = data.get("initial_gains", list(scenarios.SLUGGISH))
+    flat = (isinstance(gains, list) and len(gains) == 3
+            and all(isinstance(c, int) and not isinstance(c, bool) for c in gains))
+    triples = [gains] * n if flat else gains
+    if (not isinstance(triples, list) or len(triples) != n
+            or not all(isinstance(g, list) and len(g) == 3 for g in triples)):
+        _fail(path, "initial_gains", f"must be one [kp, ki, kd] or one per channel ({n}), "
+                                     f"not {gains!r}")
+    for i, g in enumerate(triples):
+        for j, c in enumerate(g):
+            _number(path, f"initial_gains[{i}][{j}]", c, 0, 15, integer=True)
+    bridge["initial_gains"] = [tuple(g) for g in triples]
+
+    duration = _number(path, "duration", data["duration"], 0, MAX_DURATION)
+    if duration <= 0:
+        _fail(path, "duration", f"must be > 0 t.e., not {duration!r}")
+    events = data["events"]
+    if not isinstance(events, list):
+        _fail(path, "events", f"must be a list, not {events!r}")
+    parsed = []
+    evaluators = {}
+    for k, ev in enumerate(events):
+        where = f"events[{k}]"
+        if not isinstance(ev, dict):
+            _fail(path, where, f"must be a table with at, channel, disturbance, not {ev!r}")
+        extra = sorted(set(ev) - {"at", "channel", "disturbance"})
+        if extra:
+            _fail(path, f"{where}.{extra[0]}", "unknown key (known: at, channel, disturbance)")
+        for key in ("at", "channel"):
+            if key not in ev:
+                _fail(path, f"{where}.{key}", "missing")
+        at = _number(path, f"{where}.at", ev["at"], 0, duration)
+        ch = ev["channel"]
+        if isinstance(ch, str):
+            if ch not in channels:
+                _fail(path, f"{where}.channel", f"{ch!r} is not one of the scenario's "
+                                                f"channels ({', '.join(channels)})")
+            idx = channels.index(ch)
+        else:
+            idx = _number(path, f"{where}.channel", ch, 0, n - 1, integer=True)
+        dist = ev.get("disturbance")
+        cname = channels[idx]
+        if cname not in evaluators:
+            evaluators[cname] = Evaluator(cname)
+        chan = evaluators[cname].channel
+        if isinstance(dist, str):
+            if dist not in chan.scenarios:
+                _fail(path, f"{where}.disturbance", f"{cname} has no scenario {dist!r} (one "
+                                                    f"of {', '.join(sorted(chan.scenarios))})")
+        elif isinstance(dist, dict):
+            try:
+                chan.disturbed(dist)
+            except (TypeError, ValueError) as exc:
+                _fail(path, f"{where}.disturbance", str(exc).splitlines()[0])
+        elif dist is not None:
+            _fail(path, f"{where}.disturbance", f"must be a scenario name, a table of plant "
+                                                f"parameters or null, not {dist!r}")
+        parsed.append((float(at), idx, dist))
+    parsed.sort(key=lambda e: e[0])
+    # The bridge checks the combinations (settle vs t_o, ...) when it builds the core: build it
+    # now, so that they too fail before the run.
+    from tb.bridge import MixedSignalBridge
+    try:
+        built = MixedSignalBridge(**bridge)
+    except (TypeError, ValueError) as exc:
+        _fail(path, "parameters", str(exc).splitlines()[0])
+    return ScenarioSpec(name=name, bridge=bridge, events=parsed, duration=float(duration),
+                        built=built)
+
+
+def run_scenario(spec, *, backend="amaranth", vcd=None, progress=False):
+    """Run a :class:`ScenarioSpec` on the bridge; return a :class:`tb.scenarios.ScenarioResult`
+    whose ``notes`` hold per-channel outcomes (``final_error``, ``in_band``, ``tunes``,
+    ``faulted``)."""
+    from tb.bridge import Event, MixedSignalBridge
+    b = spec.built if spec.built is not None else MixedSignalBridge(**spec.bridge)
+    spec.built = None                   # a bridge runs once from its fresh core
+    b.progress = progress
+    te = b.time_equivalent
+    events = [Event(int(round(at * te)), idx, dist) for at, idx, dist in spec.events]
+    run = b.run(events, duration=int(round(spec.duration * te)), vcd=vcd, backend=backend)
+    per = []
+    for i, ch in enumerate(b.analog):
+        tunes = [t for t in run.tunes if t["channel"] == i]
+        per.append({
+            "channel": ch.name, "final_v_meas": ch.v_meas, "v_ref": ch.v_ref,
+            "final_error": ch.v_ref - ch.v_meas, "in_band": abs(ch.v_ref - ch.v_meas) < ch.band,
+            "tunes": len(tunes), "improved_tunes": sum(bool(t["improved"]) for t in tunes),
+            "final_codes": list(run.digital[-1]["store"][i]) if run.digital else None,
+            "faulted": bool(run.digital and (run.digital[-1]["faulted"] >> i) & 1),
+        })
+    notes = {"time_equivalent_ticks": te, "ticks": run.ticks, "wall": run.wall,
+             "channels": per, "tunes": run.tunes}
+    return scenarios.ScenarioResult(spec.name, b, run, events, notes)

@@ -1,0 +1,151 @@
+# amaranth: UnusedElaboratable=no
+"""``swarmpid scenario FILE``: scenarios from JSON/TOML files, their checks and outputs."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import vcdvcd
+
+from tb.scenario_file import ScenarioFileError, load_scenario
+
+pytestmark = pytest.mark.filterwarnings("ignore::amaranth.hdl.UnusedElaboratable")
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+#: The overload of tests/test_faults.py as a file: the motor overloaded from 2 to 30 t.e.
+OVERLOAD = {
+    "name": "overload", "mode": "replica", "pso": {"particles": 4, "iterations": 3, "seed": 5},
+    "window": 50,
+    "events": [{"at": 2, "channel": "motor", "disturbance": {"load_torque": 4.0e-3}},
+               {"at": 30, "channel": "motor", "disturbance": None},
+               {"at": 5, "channel": "gyro", "disturbance": "drag"}],
+    "duration": 50,
+}
+
+
+def _cli(*argv):
+    return subprocess.run([sys.executable, "-m", "tb.cli", "scenario", *argv], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600)
+
+
+def _write(tmp_path, data, name="s.json"):
+    path = tmp_path / name
+    path.write_text(data if isinstance(data, str) else json.dumps(data))
+    return str(path)
+
+
+@pytest.mark.parametrize("retry,recovers", [(5, True), (0, False)])
+def test_overload_scenario_runs_and_writes_waves_and_summary(tmp_path, retry, recovers):
+    spec = dict(OVERLOAD, fault_retry=retry, name=f"overload{retry}")
+    out = tmp_path / "out"
+    res = _cli(_write(tmp_path, spec), "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    summary = json.loads((out / f"overload{retry}.json").read_text())
+    motor, thermal, gyro = summary["channels"]
+    assert motor["tunes"] >= 2 and summary["ticks"] == 50 * summary["time_equivalent_ticks"]
+    # The driver is left on the +rail by the failed attempts; only a retry brings it back.
+    assert motor["in_band"] is recovers
+    assert thermal["tunes"] == 0 and thermal["in_band"]
+    assert gyro["in_band"]                         # the drag is the PID's job (tier 1)
+    assert ("in band" if recovers else "OUT OF BAND") in res.stdout.splitlines()[0]
+    vcd = vcdvcd.VCDVCD(str(out / f"overload{retry}.vcd"))
+    names = set(vcd.references_to_ids)
+    assert {"analog.motor.v_meas", "analog.gyro.pid_out"} <= {n.split("[")[0] for n in names}
+    assert (out / f"overload{retry}.gtkw").exists()
+
+
+def test_toml_and_json_give_the_same_scenario(tmp_path):
+    toml = """
+name = "overload"
+mode = "replica"
+window = 50
+duration = 50
+pso = { particles = 4, iterations = 3, seed = 5 }
+events = [
+  { at = 2, channel = "motor", disturbance = { load_torque = 4.0e-3 } },
+  { at = 30, channel = "motor" },
+  { at = 5, channel = "gyro", disturbance = "drag" },
+]
+"""
+    a = load_scenario(_write(tmp_path, OVERLOAD))
+    b = load_scenario(_write(tmp_path, toml, "s.toml"))
+    assert (a.name, a.bridge, a.events, a.duration) == (b.name, b.bridge, b.events, b.duration)
+    assert a.events[1] == (5.0, 2, "drag")           # sorted by time; channel by name -> index
+
+
+def test_check_validates_and_writes_nothing(tmp_path):
+    out = tmp_path / "out"
+    res = _cli(_write(tmp_path, OVERLOAD), "--check", "--out", str(out))
+    assert res.returncode == 0 and "ok: 3 channels, 3 events, 50 t.e." in res.stdout
+    assert res.stderr == "" and not out.exists()
+
+
+BAD = [
+    ("[1, 2]", "top level: must be a table of keys, not list"),
+    ('{"events": [], "duration": 5, "colour": 1}', "colour: unknown key"),
+    ('{"events": []}', "duration: missing"),
+    ('{"events": [], "duration": 0}', "duration: must be > 0 t.e., not 0"),
+    ('{"events": [], "duration": 5000}', "duration: must be a number in 0..1000.0, not 5000"),
+    ('{"events": [], "duration": 5, "channels": ["motor", "lidar"]}',
+     "channels[1]: unknown channel 'lidar'"),
+    ('{"events": [], "duration": 5, "mode": "batch"}', "mode: must be 'online' or 'replica'"),
+    ('{"events": [], "duration": 5, "preset": "slow"}', "preset: unknown preset 'slow'"),
+    ('{"events": [], "duration": 5, "pso": {"particles": 0}}',
+     "pso: PsoTuner particles must be an integer in 1..64, not 0"),
+    ('{"events": [], "duration": 5, "pso": {"gain_bits": 6}}', "pso.gain_bits: is set by"),
+    ('{"events": [], "duration": 5, "window": 2.5}', "window: must be an integer, not 2.5"),
+    ('{"events": [], "duration": 5, "initial_gains": [1, 2]}', "initial_gains: must be one"),
+    ('{"events": [], "duration": 5, "initial_gains": [1, 2, 16]}',
+     "initial_gains[0][2]: must be an integer in 0..15, not 16"),
+    ('{"events": [{"at": 9, "channel": "motor"}], "duration": 5}',
+     "events[0].at: must be a number in 0..5, not 9"),
+    ('{"events": [{"at": 1, "channel": "lidar"}], "duration": 5}',
+     "events[0].channel: 'lidar' is not one of the scenario's channels"),
+    ('{"events": [{"at": 1, "channel": 7}], "duration": 5}',
+     "events[0].channel: must be an integer in 0..2, not 7"),
+    ('{"events": [{"channel": 0}], "duration": 5}', "events[0].at: missing"),
+    ('{"events": [{"at": 1, "channel": 0, "when": 2}], "duration": 5}',
+     "events[0].when: unknown key"),
+    ('{"events": [{"at": 1, "channel": "thermal", "disturbance": "load"}], "duration": 5}',
+     "events[0].disturbance: thermal has no scenario 'load'"),
+    ('{"events": [{"at": 1, "channel": 0, "disturbance": {"no_such": 1}}], "duration": 5}',
+     "events[0].disturbance: DcMotor has no parameter 'no_such'"),
+    ('{"events": [{"at": 1, "channel": 0, "disturbance": 3}], "duration": 5}',
+     "events[0].disturbance: must be a scenario name"),
+    ('{"events": [], "duration": 5, "settle": 100000}',
+     "parameters: ControlBox settle must be an integer in 1..t_o"),
+    ('{"events": [,], "duration": 5}', "not valid JSON: Expecting value at line 1, column 13"),
+    ("\xff\xfe", "not UTF-8 text"),
+]
+
+
+@pytest.mark.parametrize("content,message", BAD, ids=[m.split(":")[0] for _, m in BAD])
+def test_bad_files_give_one_line_exit_2_and_no_output(tmp_path, content, message):
+    path = tmp_path / "s.json"
+    path.write_bytes(content.encode("latin-1") if content.startswith("\xff") else
+                     content.encode())
+    out = tmp_path / "out"
+    res = _cli(str(path), "--out", str(out))
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
+    assert lines[0].startswith(f"swarmpid scenario: error: {path}: ") and message in lines[0]
+    assert res.stdout == "" and not out.exists()
+
+
+def test_missing_and_wrong_kind_files(tmp_path):
+    for target, message in [(tmp_path / "nope.json", "no such file"),
+                            (tmp_path, "is a directory, not a scenario file")]:
+        with pytest.raises(ScenarioFileError, match=message):
+            load_scenario(str(target))
+        res = _cli(str(target))
+        assert res.returncode == 2 and message in res.stderr
+
+
+@pytest.mark.parametrize("name", sorted(os.listdir(os.path.join(ROOT, "examples"))))
+def test_the_example_files_are_valid(name):
+    spec = load_scenario(os.path.join(ROOT, "examples", name))
+    assert spec.events and spec.duration > 0
