@@ -532,6 +532,16 @@ class PsoTunerModel:
             memo.clear()
         states = [] if trace else None
 
+        def measure(cand):
+            # One plant experiment: the eval_start, the answer, the memo's copy of it.
+            nonlocal actual
+            actual += 1
+            requests.append(cand)
+            f = check((yield cand))
+            if memo is not None:
+                memo.store(cand, f)
+            return f
+
         def snapshot():
             # len(xs) < P only when the budget ran out in iteration 0.
             states.append([(tuple(xs[p]), tuple(vs[p]), pbs[p], pbfs[p])
@@ -556,11 +566,7 @@ class PsoTunerModel:
             f = None if memo is None else memo.lookup(cand)
             memo_missed = f is None
             if memo_missed:
-                actual += 1
-                requests.append(cand)
-                f = check((yield cand))
-                if memo is not None:
-                    memo.store(cand, f)
+                f = yield from measure(cand)
             else:
                 hits += 1
             if p == 0:
@@ -633,11 +639,7 @@ class PsoTunerModel:
                 f = None if memo is None else memo.lookup(cand)
                 it_eval.append(f is None)
                 if f is None:
-                    actual += 1
-                    requests.append(cand)
-                    f = check((yield cand))
-                    if memo is not None:
-                        memo.store(cand, f)
+                    f = yield from measure(cand)
                 else:
                     hits += 1
                 if f < pbfs[p]:

@@ -176,17 +176,18 @@ class Evaluator:
         ovs_bits = self.ovs_sensor.run(vm, ref, np.full(vm.shape[:-1], direction))
         return err_bits.astype(np.uint8), ovs_bits.astype(np.uint8)
 
-    def bits(self, codes):
-        """The two sensor bit streams (b, W) each, for code triples (b, 3)."""
+    def _chunk_bits(self, codes):
+        """The sensor bit streams of ``codes``, ``chunk`` candidates per step experiment."""
         codes = np.atleast_2d(np.asarray(codes, dtype=int))
-        errs, ovss = [], []
         for lo in range(0, len(codes), self.chunk):
             part = codes[lo:lo + self.chunk]
             res = self.channel.step_response(self.controllers(part), loop=self.loop,
                                              store=("v_meas", "e"))
-            eb, ob = self.sensor_bits(res.v_meas, res.e)
-            errs.append(eb)
-            ovss.append(ob)
+            yield self.sensor_bits(res.v_meas, res.e)
+
+    def bits(self, codes):
+        """The two sensor bit streams (b, W) each, for code triples (b, 3)."""
+        errs, ovss = zip(*self._chunk_bits(codes))
         return np.concatenate(errs), np.concatenate(ovss)
 
     def bit_table(self):
@@ -208,15 +209,10 @@ class Evaluator:
 
     def counts(self, codes):
         """``(err_count, ovs_count)`` arrays for code triples (b, 3)."""
-        codes = np.atleast_2d(np.asarray(codes, dtype=int))
-        errs, ovss = [], []
-        for lo in range(0, len(codes), self.chunk):
-            part = codes[lo:lo + self.chunk]
-            res = self.channel.step_response(self.controllers(part), loop=self.loop,
-                                             store=("v_meas", "e"))
-            eb, ob = self.sensor_bits(res.v_meas, res.e)
-            errs.append(eb.sum(axis=-1, dtype=np.int64))
-            ovss.append(ob.sum(axis=-1, dtype=np.int64))
+        # summed per chunk: a 6-bit grid's whole bit table would not fit in memory comfortably
+        sums = [(eb.sum(axis=-1, dtype=np.int64), ob.sum(axis=-1, dtype=np.int64))
+                for eb, ob in self._chunk_bits(codes)]
+        errs, ovss = zip(*sums)
         return np.concatenate(errs), np.concatenate(ovss)
 
     def fitness(self, codes):
