@@ -61,6 +61,16 @@ class ScenarioSpec:
     duration: float = 0.0
     built: object = field(default=None, repr=False)  # the MixedSignalBridge, checked
 
+    def discard(self):
+        """Drop the checked bridge without running it (and without Amaranth's warning that
+        its core was never elaborated)."""
+        if self.built is not None:
+            core = self.built.core
+            for obj in [core] + [v for v in vars(core).values()
+                                 if hasattr(v, "_MustUse__silence")]:
+                obj._MustUse__silence = True
+            self.built = None
+
 
 def _fail(path, where, what):
     raise ScenarioFileError(f"{path}: {where}: {what}")

@@ -11,8 +11,6 @@ import vcdvcd
 
 from tb.scenario_file import ScenarioFileError, load_scenario
 
-pytestmark = pytest.mark.filterwarnings("ignore::amaranth.hdl.UnusedElaboratable")
-
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 #: The overload of tests/test_faults.py as a file: the motor overloaded from 2 to 30 t.e.
@@ -72,6 +70,8 @@ events = [
 """
     a = load_scenario(_write(tmp_path, OVERLOAD))
     b = load_scenario(_write(tmp_path, toml, "s.toml"))
+    a.discard()
+    b.discard()
     assert (a.name, a.bridge, a.events, a.duration) == (b.name, b.bridge, b.events, b.duration)
     assert a.events[1] == (5.0, 2, "drag")           # sorted by time; channel by name -> index
 
@@ -148,4 +148,5 @@ def test_missing_and_wrong_kind_files(tmp_path):
 @pytest.mark.parametrize("name", sorted(os.listdir(os.path.join(ROOT, "examples"))))
 def test_the_example_files_are_valid(name):
     spec = load_scenario(os.path.join(ROOT, "examples", name))
+    spec.discard()
     assert spec.events and spec.duration > 0

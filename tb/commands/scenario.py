@@ -45,7 +45,7 @@ def run(args):
     if args.check:
         print(f"{args.file}: ok: {len(spec.bridge['channels'])} channels, "
               f"{len(spec.events)} events, {spec.duration:g} t.e.")
-        spec.built.core = None          # never simulated: nothing to warn about
+        spec.discard()
         return 0
     missing = backend_missing(args.backend)
     if missing:
