@@ -24,9 +24,17 @@ def add_arguments(parser):
     parser.add_argument("--iterations", type=int, default=10, metavar="I",
                         help="PSO iterations (the paper uses 50)")
     parser.add_argument("--seed", type=int, default=1, metavar="S", help="PSO LFSR seed")
+    parser.add_argument("--preset", choices=_preset_names(), default="paper-skip",
+                        help="tuner preset (its swarm size and iterations are replaced by "
+                             "--particles and --iterations)")
     parser.add_argument("--backend", choices=BACKENDS, default="amaranth",
                         help="where the digital side runs: Amaranth's simulator, or the "
                              "generated Verilog under cocotb on Icarus or Verilator")
+
+
+def _preset_names():
+    from hdl.pso_tuner import PSO_PRESETS
+    return sorted(PSO_PRESETS)
 
 
 def run(args):
@@ -35,12 +43,14 @@ def run(args):
     from tb.cli import UsageError
     from tb.demo import run_demo
     # check the tuner parameters and the simulator before minutes of simulation
-    PsoConfig("PsoTuner", particles=args.particles, iterations=args.iterations,
-              seed=args.seed)
+    from hdl.pso_tuner import pso_preset
+    PsoConfig("PsoTuner", **pso_preset(args.preset, particles=args.particles,
+                                       iterations=args.iterations, seed=args.seed))
     missing = backend_missing(args.backend)
     if missing:
         raise UsageError(f"--backend {args.backend}: {missing}")
-    overrides = {"pso": dict(particles=args.particles, iterations=args.iterations,
+    overrides = {"preset": args.preset,
+                 "pso": dict(particles=args.particles, iterations=args.iterations,
                              seed=args.seed)}
     if args.backend != "amaranth":
         overrides["backend"] = args.backend
