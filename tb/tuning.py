@@ -844,7 +844,8 @@ def result_text(r):
     lines = [
         f"plant {r['plant']}: {r['mode']} mode, preset {r['preset']} "
         f"(P={t['particles']}, I={t['iterations']}, skip_unmoved={t['skip_unmoved']}, "
-        f"stall={t['stall_iterations']}), engine {r['engine']}, seed {r['seed']}, "
+        f"stall={t['stall_iterations']}, memo={t['memo_bits']} bits, "
+        f"budget={t['eval_budget'] or 'none'}), engine {r['engine']}, seed {r['seed']}, "
         f"{r['gain_bits']}-bit codes",
         f"  window {_fmt_s(r['window_s'])} ({r['window_ticks']} ticks of "
         f"{_fmt_s(r['tick_s'])}); ranges Kp <= {r['ranges']['kp_max']:.4g}, "
