@@ -161,14 +161,16 @@ class AffineLoopStepper:
         if np.any(xc < self._xmin) or np.any(xc > self._xmax):
             return None, None, False
         g = self.loop.state_guard
-        if np.any(np.abs(Z[1:, :N]) > g):
+        # the exact loop clips every state, the controller's too, to +-state_guard
+        if np.any(np.abs(Z[1:]) > g) or not np.all(np.isfinite(out)):
             return None, None, False
         md = self.loop.model
         y = Z[:n, :N] @ md.Cd + self._c_out
-        if np.max(np.abs(self.loop.plant.output_map(y) - v)) > tol:
+        # written as "not <=" so that a NaN from a map fails the check too
+        if not np.max(np.abs(self.loop.plant.output_map(y) - v)) <= tol:
             return None, None, False
         p = self._drive(u)
-        if np.max(np.abs(p - (L["ki"] * u + L["k0"]))) > tol * (1.0 + np.max(np.abs(p))):
+        if not np.max(np.abs(p - (L["ki"] * u + L["k0"]))) <= tol * (1.0 + np.max(np.abs(p))):
             return None, None, False
         return out.T, Z[n], True
 

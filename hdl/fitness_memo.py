@@ -26,7 +26,8 @@ The RAM is read every cycle at the address of the codes on ``kp/ki/kd``; ``hit``
 ``hit_fitness`` in the next cycle answer for those codes. ``write`` stores ``write_fitness`` for the
 codes on ``kp/ki/kd`` in the same cycle (seen by lookups from the next cycle on). ``clear`` starts a
 sweep that writes every word invalid, one per cycle: ``clearing`` is high for the ``2**k`` cycles
-after the ``clear`` cycle; ``write`` is ignored and ``hit`` is 0 while it is high. The tuner starts
+after the ``clear`` cycle; ``write`` is ignored and ``hit`` is 0 while it is high and in the
+cycle after (a lookup made in the sweep's last cycle reads its word before the sweep clears it). The tuner starts
 the sweep at ``start`` so that it overlaps the baseline experiment. Reset leaves the contents as
 they are (a real RAM powers up with garbage): only a sweep makes them valid.
 """
@@ -95,7 +96,7 @@ class FitnessMemoModel:
         # only matters before the first sweep, when the tuner does not look).
         self.words = [None] * self.depth
         self._sweep = 0             # words left to clear
-        self._read = None           # (index, tag) presented in the previous cycle
+        self._read = None           # (index, tag, word, clearing) of the previous cycle
 
     # -- transaction level (what the tuner relies on)
     def clear(self):
@@ -132,14 +133,15 @@ class FitnessMemoModel:
         """
         hit, fit = 0, 0
         if self._read is not None:
-            index, tag, word = self._read
+            index, tag, word, read_clearing = self._read
             if word is not None:
                 fit = word[2]
-                hit = int(bool(word[0]) and word[1] == tag and not self.clearing)
+                hit = int(bool(word[0]) and word[1] == tag and not self.clearing
+                          and not read_clearing)
         clearing = int(self.clearing)
         index, tag = memo_index_tag(codes, self.gain_bits, self.index_bits)
         # The read port samples the RAM before this edge's write lands (not transparent).
-        self._read = (index, tag, self.words[index])
+        self._read = (index, tag, self.words[index], self.clearing)
         if self.clearing:
             self.words[self.depth - self._sweep] = (0, 0, 0)
             self._sweep -= 1
@@ -236,13 +238,14 @@ class FitnessMemo(wiring.Component):
         tag_r = Signal(self.tag_bits)
         sweep = Signal(range(self.depth + 1))
         clearing = Signal()
+        clearing_r = Signal()          # the read in flight was made while clearing
         m.d.comb += clearing.eq(sweep != 0)
-        m.d.sync += tag_r.eq(tag)
+        m.d.sync += [tag_r.eq(tag), clearing_r.eq(clearing)]
 
         m.d.comb += [
             rd.addr.eq(index),
             self.clearing.eq(clearing),
-            self.hit.eq(rd.data.valid & (rd.data.tag == tag_r) & ~clearing),
+            self.hit.eq(rd.data.valid & (rd.data.tag == tag_r) & ~clearing & ~clearing_r),
             self.hit_fitness.eq(rd.data.fitness),
         ]
         with m.If(clearing):

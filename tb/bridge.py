@@ -188,8 +188,9 @@ class MixedSignalBridge:
                                  t_o=self.t_o_ticks, settle=settle, max_retunes=max_retunes,
                                  sample_div=1, initial_gains=initial_gains, tuner="pso",
                                  pso=params, fitness="accumulator", window=window,
-                                 fault_retry=max(0, int(round(fault_retry
-                                                              * self.time_equivalent))))
+                                 fault_retry=(max(1, int(round(fault_retry
+                                                               * self.time_equivalent)))
+                                              if fault_retry > 0 else 0))
         # built now so that a bad parameter fails here; the first run simulates this one
         self.core = SwarmPidCore(**self._core_params)
         self._fresh = True

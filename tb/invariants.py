@@ -463,7 +463,9 @@ class CoreMonitor:
                 self._fail(f"fault flags {cleared:#x} cleared without a quiet tick"
                            + (f" or {self.fault_retry} ticks" if self.fault_retry else ""))
             if self.fault_retry:
-                late = [c for c in range(n) if self.fault_ticks[c] > self.fault_retry]
+                # the flag must fall at the edge after the R-th tick, not one tick later
+                late = [c for c in range(n) if faulted >> c & 1 and not newly >> c & 1
+                        and self.fault_ticks[c] >= self.fault_retry]
                 if late:
                     self._fail(f"channels {late} still faulted after {self.fault_retry} ticks")
             for j in range(m):

@@ -29,6 +29,7 @@ Every mistake is reported before anything runs, as one :class:`ScenarioFileError
 the file and the key (``events[2].channel``), so a long run never dies half-way on a typo.
 """
 
+import inspect
 import json
 import math
 import os
@@ -147,6 +148,10 @@ def load_scenario(path):
         if c not in _CHANNELS:
             _fail(path, f"channels[{i}]", f"unknown channel {c!r} (one of {', '.join(_CHANNELS)})")
     n = len(channels)
+    dup = next((c for c in channels if channels.count(c) > 1), None)
+    if dup is not None:
+        # the waves name a channel's analog nets by its preset: two would collide
+        _fail(path, "channels", f"{dup!r} appears twice; each channel at most once")
     if n > 16:
         _fail(path, "channels", f"at most 16 channels, not {n}")
 
@@ -159,7 +164,7 @@ def load_scenario(path):
         _fail(path, "mode", f"must be 'online' or 'replica', not {mode!r}")
     bridge["mode"] = mode
     preset = data.get("preset", d["preset"])
-    if preset not in PSO_PRESETS:
+    if not isinstance(preset, str) or preset not in PSO_PRESETS:
         _fail(path, "preset", f"unknown preset {preset!r} (one of "
                               f"{', '.join(sorted(PSO_PRESETS))})")
     bridge["preset"] = preset
@@ -169,15 +174,13 @@ def load_scenario(path):
     for key in ("gain_bits", "channels", "fitness_bits"):
         if key in pso:
             _fail(path, f"pso.{key}", "is set by the bridge, not the scenario")
+    known = set(inspect.signature(PsoConfig).parameters) - {"owner"}
+    bad = sorted(k for k in pso if k not in known)
+    if bad:
+        _fail(path, f"pso.{bad[0]}", f"unknown tuner parameter (known: {', '.join(sorted(known))})")
     try:
         PsoConfig("PsoTuner", **pso_preset(preset, **pso))
-    except TypeError as exc:
-        msg = str(exc)
-        if "unexpected keyword" in msg:
-            bad = msg.rsplit("'", 2)[-2] if "'" in msg else "?"
-            _fail(path, f"pso.{bad}", "unknown tuner parameter")
-        _fail(path, "pso", msg)
-    except ValueError as exc:
+    except (TypeError, ValueError) as exc:
         _fail(path, "pso", str(exc))
     bridge["pso"] = dict(pso)
     bridge["window"] = _number(path, "window", data.get("window", d["window"]), 1, 1 << 20,
@@ -241,9 +244,14 @@ def load_scenario(path):
                                                     f"of {', '.join(sorted(chan.scenarios))})")
         elif isinstance(dist, dict):
             try:
-                chan.disturbed(dist)
-            except (TypeError, ValueError) as exc:
+                changed = chan.disturbed(dist).closed_loop().model.n_states
+            except (TypeError, ValueError, AttributeError) as exc:
                 _fail(path, f"{where}.disturbance", str(exc).splitlines()[0])
+            nominal = chan.closed_loop().model.n_states
+            if changed != nominal:
+                # the live loop carries its state across the event: the plant's order must stay
+                _fail(path, f"{where}.disturbance", f"changes the plant's order ({nominal} -> "
+                                                    f"{changed} states); change values only")
         elif dist is not None:
             _fail(path, f"{where}.disturbance", f"must be a scenario name, a table of plant "
                                                 f"parameters or null, not {dist!r}")

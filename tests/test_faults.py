@@ -366,3 +366,9 @@ def _given_up_then_recovers(retry):
     assert [t for t in _served(run, 0) if t > 30 * te], "never served again"
     m = b.analog[0]
     assert abs(m.v_meas - m.v_ref) < m.band
+
+
+def test_a_fault_retry_below_one_tick_is_one_tick_not_never():
+    b = _bridge(fault_retry=1e-4)
+    assert b._core_params["fault_retry"] == 1
+    assert _bridge(fault_retry=0)._core_params["fault_retry"] == 0

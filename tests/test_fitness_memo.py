@@ -131,3 +131,24 @@ def test_sweep_takes_depth_cycles_and_invalidates_everything():
     hits = [h for h, _, _ in got[66:-1]]
     assert hits == [0] * len(hits)
     assert all(int(w.valid) == 0 for w in got[-1])
+
+
+def test_a_lookup_in_the_sweeps_last_cycle_does_not_hit():
+    # The read port is not transparent: a lookup made in the sweep's last cycle reads its word
+    # before the sweep's write lands; the answer, in the first cycle after the sweep, must be a
+    # miss (found by review: it was a stale hit).
+    B, k = 2, 3
+    dut = FitnessMemo(gain_bits=B, index_bits=k)
+    depth = 1 << k
+    code = next(c for c in itertools.product(range(4), repeat=3)
+                if memo_index_tag(c, B, k)[0] == depth - 1)
+    ops = [((0, 0, 0), 0, 0, 1)] + [((0, 0, 0), 0, 0, 0)] * depth
+    ops += [(code, 1, 42, 0), ((0, 0, 0), 0, 0, 1)] + [((0, 0, 0), 0, 0, 0)] * (depth - 1)
+    ops += [(code, 0, 0, 0), ((0, 0, 0), 0, 0, 0)]
+    got = _simulate(dut, ops)
+    model = dut.model()
+    want = [model.cycle(c, write=w, write_fitness=f, clear=cl) for c, w, f, cl in ops]
+    assert got[:-1] == want
+    last = len(ops) - 1                  # the cycle after the lookup
+    assert got[last - 1][2] == 1 and got[last][2] == 0     # the lookup was in the last sweep cycle
+    assert got[last][0] == 0

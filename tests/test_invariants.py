@@ -458,3 +458,19 @@ def test_fault_retry_is_validated():
     with pytest.raises(ValueError, match="SwarmPidCore fault_retry must be an integer in "
                                          r"0\.\.16777216 \(ticks; 0 = never\), not -1"):
         SwarmPidCore(fault_retry=-1)
+
+
+def test_monitor_catches_a_retry_one_tick_late(monkeypatch):
+    params = dict(channels=2, pid_blocks=1, t_o=4, settle=2, max_retunes=1, fault_retry=10)
+    step = SwarmPidCoreModel.step
+
+    def late(self, *args, **kw):
+        self.fault_retry = 11                     # the monitor was told 10
+        try:
+            return step(self, *args, **kw)
+        finally:
+            self.fault_retry = 10
+
+    monkeypatch.setattr(SwarmPidCoreModel, "step", late)
+    with pytest.raises(InvariantViolation, match="still faulted after 10 ticks"):
+        _monitored_model(params, [0b01] * 400, p_improved=0.0)

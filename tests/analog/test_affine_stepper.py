@@ -92,3 +92,14 @@ def test_rejects_a_batch():
     ch = gyro_channel()
     with pytest.raises(ValueError, match="must hold one candidate, not 2"):
         AffineLoopStepper(ch.closed_loop(), ideal_pid([1.0, 2.0], 1.0, 0.0, 1e-3), 3.0)
+
+
+def test_the_state_guard_also_clips_controller_states():
+    # ClosedLoop.simulate clips every state to +-state_guard, the controller's too; a block
+    # whose controller state crosses it is not affine (found by review).
+    from analog_models.closed_loop import ClosedLoop, LinearActuator
+    from analog_models.lti_plant import LtiPlant
+    loop = ClosedLoop(LtiPlant(([1], [10.0, 1])), LinearActuator(gain=1.0), 1e-3, state_guard=2.0)
+    ctl = ideal_pid(0.1, 0.0, 1e-4, 1e-3)        # the derivative filter heads to ~3 V > 2
+    st = _compare(loop, ctl, 3.0, [0.0], 0.0, [[0.0, 0.0]], calls=1, n=640)
+    assert st.exact_samples > 0
