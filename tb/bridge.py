@@ -200,6 +200,13 @@ class MixedSignalBridge:
 
     # -------------------------------------------------------------------------------------
 
+    def discard(self):
+        """Give up a bridge that will not run: its core was built only to check parameters, so
+        Amaranth's warning that it was never elaborated is silenced."""
+        core = self.core
+        for obj in [core] + [v for v in vars(core).values() if hasattr(v, "_MustUse__silence")]:
+            obj._MustUse__silence = True
+
     def run(self, events=(), duration=None, vcd=None, idle_stop=None, backend="amaranth",
             channel_factory=None):
         """Simulate up to ``duration`` ticks with scenario ``events``; return a

@@ -66,10 +66,7 @@ class ScenarioSpec:
         """Drop the checked bridge without running it (and without Amaranth's warning that
         its core was never elaborated)."""
         if self.built is not None:
-            core = self.built.core
-            for obj in [core] + [v for v in vars(core).values()
-                                 if hasattr(v, "_MustUse__silence")]:
-                obj._MustUse__silence = True
+            self.built.discard()
             self.built = None
 
 

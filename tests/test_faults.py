@@ -369,6 +369,7 @@ def _given_up_then_recovers(retry):
 
 
 def test_a_fault_retry_below_one_tick_is_one_tick_not_never():
-    b = _bridge(fault_retry=1e-4)
-    assert b._core_params["fault_retry"] == 1
-    assert _bridge(fault_retry=0)._core_params["fault_retry"] == 0
+    for retry, ticks in ((1e-4, 1), (0, 0)):
+        b = _bridge(fault_retry=retry)
+        assert b._core_params["fault_retry"] == ticks
+        b.discard()
