@@ -542,6 +542,14 @@ class PsoTunerModel:
                 memo.store(cand, f)
             return f
 
+        def end_iteration(cands, evald):
+            history.append(cands)
+            evaluated.append(evald)
+            best_hist.append(gbf)
+            best_codes_hist.append(gb)
+            if trace:
+                snapshot()
+
         def snapshot():
             # len(xs) < P only when the budget ran out in iteration 0.
             states.append([(tuple(xs[p]), tuple(vs[p]), pbs[p], pbfs[p])
@@ -585,12 +593,7 @@ class PsoTunerModel:
                 break
         if pos >= _LFSR_PERIOD:
             pos -= _LFSR_PERIOD
-        history.append(it_cands)
-        evaluated.append(it_eval)
-        best_hist.append(gbf)
-        best_codes_hist.append(gb)
-        if trace:
-            snapshot()
+        end_iteration(it_cands, it_eval)
 
         # ---- iterations 1..I-1
         stall = 0
@@ -651,12 +654,7 @@ class PsoTunerModel:
                 if budget and actual == budget:
                     out_of_budget = True
                     break
-            history.append(it_cands)
-            evaluated.append(it_eval)
-            best_hist.append(gbf)
-            best_codes_hist.append(gb)
-            if trace:
-                snapshot()
+            end_iteration(it_cands, it_eval)
             iterations_run += 1
             if out_of_budget:
                 stopped_early = True

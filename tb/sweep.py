@@ -786,6 +786,25 @@ def write_outputs(result, out_dir, *, plots=True):
     return paths
 
 
+def _per_plant_lines(plt, rows, plants, x_key, xlabel, panels, extra=0):
+    """One panel per ``(y_key, ylabel)`` of ``panels``, a line per plant over ``x_key``, and
+    ``extra`` empty panels after them; returns ``(fig, axes)``."""
+    n = len(panels) + extra
+    fig, axes = plt.subplots(1, n, figsize=(4.7 * n, 4), squeeze=False)
+    axes = axes[0]
+    for plant in plants:
+        rs = sorted([r for r in rows if r["plant"] == plant], key=lambda r: r[x_key])
+        x = [r[x_key] for r in rs]
+        for ax, (key, _) in zip(axes, panels):
+            ax.plot(x, [r[key] for r in rs], "o-", label=plant)
+    for ax, (_, label) in zip(axes, panels):
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    return fig, axes
+
+
 def _plot(study, result):
     import matplotlib
     matplotlib.use("Agg")
@@ -814,37 +833,18 @@ def _plot(study, result):
         fig.tight_layout()
         return fig
     if study == "particles":
-        fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-        for plant in plants:
-            rs = sorted([r for r in rows if r["plant"] == plant], key=lambda r: r["particles"])
-            x = [r["particles"] for r in rs]
-            axes[0].plot(x, [r["convergence_iteration_median"] for r in rs], "o-", label=plant)
-            axes[1].plot(x, [r["evals_to_best_median"] for r in rs], "o-", label=plant)
-            axes[2].plot(x, [r["hit_rate"] for r in rs], "o-", label=plant)
-        axes[0].set_ylabel("iterations to final best (median)")
-        axes[1].set_ylabel("evaluations to final best (median)")
-        axes[2].set_ylabel("exact-optimum hit rate")
-        for ax in axes:
-            ax.set_xlabel("particles")
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=8)
+        fig, _ = _per_plant_lines(plt, rows, plants, "particles", "particles", [
+            ("convergence_iteration_median", "iterations to final best (median)"),
+            ("evals_to_best_median", "evaluations to final best (median)"),
+            ("hit_rate", "exact-optimum hit rate")])
         fig.suptitle("Convergence time vs number of particles (paper Fig. 5)")
         fig.tight_layout()
         return fig
     if study == "iterations":
-        fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-        for plant in plants:
-            rs = sorted([r for r in rows if r["plant"] == plant], key=lambda r: r["iterations"])
-            x = [r["iterations"] for r in rs]
-            axes[0].plot(x, [r["hit_rate"] for r in rs], "o-", label=plant)
-            axes[1].plot(x, [r["quality_p95"] for r in rs], "o-", label=plant)
-            axes[2].plot(x, [r["evals_distinct_median"] for r in rs], "o-", label=plant)
-        for ax, lab in zip(axes, ("exact-optimum hit rate", "F/F_opt, 95th percentile",
-                                  "distinct evaluations (median)")):
-            ax.set_xlabel("iterations")
-            ax.set_ylabel(lab)
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=8)
+        fig, _ = _per_plant_lines(plt, rows, plants, "iterations", "iterations", [
+            ("hit_rate", "exact-optimum hit rate"),
+            ("quality_p95", "F/F_opt, 95th percentile"),
+            ("evals_distinct_median", "distinct evaluations (median)")])
         fig.tight_layout()
         return fig
     if study == "bits":
@@ -884,25 +884,22 @@ def _plot(study, result):
         fig.tight_layout()
         return fig
     if study == "memo":
-        has_ram = any(r.get("ram40") is not None for r in rows)
-        fig, axes = plt.subplots(1, 3 if has_ram else 2, figsize=(16 if has_ram else 11, 4))
+        panels = [("evals_actual_median", "plant experiments per tune (median)"),
+                  ("hit_rate", "exact-optimum hit rate")]
+        ram = {r["memo_bits"]: r["ram40"] for r in rows if r.get("ram40") is not None}
+        fig, axes = _per_plant_lines(plt, rows, plants, "memo_bits",
+                                     "memo index bits (0 = no memo; 2**k entries)", panels,
+                                     extra=1 if ram else 0)
         for plant in plants:
-            rs = sorted([r for r in rows if r["plant"] == plant], key=lambda r: r["memo_bits"])
-            x = [r["memo_bits"] for r in rs]
-            axes[0].plot(x, [r["evals_actual_median"] for r in rs], "o-", label=plant)
-            axes[1].plot(x, [r["hit_rate"] for r in rs], "o-", label=plant)
-            axes[0].axhline(rs[-1]["evals_distinct_median"], color="gray", lw=0.8, ls=":")
-        axes[0].set_ylabel("plant experiments per tune (median)")
-        axes[1].set_ylabel("exact-optimum hit rate")
-        if has_ram:
-            ram = {r["memo_bits"]: r["ram40"] for r in rows if r.get("ram40") is not None}
+            last = max((r for r in rows if r["plant"] == plant), key=lambda r: r["memo_bits"])
+            axes[0].axhline(last["evals_distinct_median"], color="gray", lw=0.8, ls=":")
+        if ram:
             ks = sorted(ram)
             axes[2].plot(ks, [ram[k] for k in ks], "o-", label="RAM40 (4 kbit)")
             axes[2].set_ylabel("iCE40 RAM blocks of the digital core")
-        for ax in axes:
-            ax.set_xlabel("memo index bits (0 = no memo; 2**k entries)")
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=8)
+            axes[2].set_xlabel("memo index bits")
+            axes[2].grid(alpha=0.3)
+            axes[2].legend(fontsize=8)
         fig.suptitle("Tuning cost vs fitness-memo size (dotted: distinct codes)")
         fig.tight_layout()
         return fig

@@ -50,7 +50,7 @@ import json
 import sys
 
 from tb.cli import UsageError
-from tb.commands.verilog import memo_bits_arg
+from tb.commands.verilog import add_memo_budget_arguments
 
 
 def _codes(text):
@@ -100,11 +100,7 @@ def add_arguments(parser):
     parser.add_argument("--particles", type=int, metavar="P", help="override the preset's P")
     parser.add_argument("--iterations", type=int, metavar="I",
                         help="override the preset's iterations")
-    parser.add_argument("--memo-bits", type=memo_bits_arg, metavar="K",
-                        help="override the preset's fitness memo (2**K entries; 0 = none, "
-                             "'auto' = min(3 B, 12))")
-    parser.add_argument("--eval-budget", type=int, metavar="X",
-                        help="override the preset's budget of plant experiments (0 = none)")
+    add_memo_budget_arguments(parser)
     parser.add_argument("--exhaustive", action="store_true",
                         help="also search all 2^(3B) codes and say whether the tuner hit "
                              "the optimum")

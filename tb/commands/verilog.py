@@ -56,11 +56,7 @@ def add_core_arguments(parser):
                    help="reuse the fitness of particles whose rounded code did not move")
     t.add_argument("--stall-iterations", type=int, metavar="S",
                    help="stop after S iterations without improvement (0 = off)")
-    t.add_argument("--memo-bits", type=memo_bits_arg, metavar="K",
-                   help="fitness memo of 2**K entries so no code is measured twice in a tune "
-                        "(0 = none, 'auto' = min(3 B, 12))")
-    t.add_argument("--eval-budget", type=int, metavar="X",
-                   help="stop a tune after X plant experiments (0 = no budget)")
+    add_memo_budget_arguments(t)
     t.add_argument("--fitness", choices=("accumulator", "external"), default="accumulator",
                    help="count the 1-bit sensor streams on chip, or take the fitness from pins")
     t.add_argument("--window", type=int, default=256, metavar="TICKS",
@@ -70,6 +66,16 @@ def add_core_arguments(parser):
 def _preset_names():
     from hdl.pso_tuner import PSO_PRESETS
     return sorted(PSO_PRESETS)
+
+
+def add_memo_budget_arguments(parser):
+    """``--memo-bits`` and ``--eval-budget`` (``verilog`` and ``tune``); unset = the preset's."""
+    from hdl.pso_tuner import AUTO_MEMO_BITS
+    parser.add_argument("--memo-bits", type=memo_bits_arg, metavar="K",
+                        help="fitness memo of 2**K entries, so that no code is measured twice "
+                             f"in a tune (0 = none, 'auto' = min(3 B, {AUTO_MEMO_BITS}))")
+    parser.add_argument("--eval-budget", type=int, metavar="X",
+                        help="stop a tune after X plant experiments (0 = no budget)")
 
 
 def memo_bits_arg(text):
