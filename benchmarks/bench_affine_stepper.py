@@ -21,7 +21,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 import numpy as np  # noqa: E402
 
 from analog_models.affine_stepper import AffineLoopStepper  # noqa: E402
-from tb.evaluation import Evaluator  # noqa: E402
+from tb.bridge.evaluation import Evaluator  # noqa: E402
 
 
 def main(argv=None):

@@ -1,6 +1,6 @@
 """Cycles per second of the same testbenches on Amaranth's simulator, Icarus and Verilator.
 
-Three testbenches of :mod:`tb.testbenches`, chosen to show where the time goes:
+Three testbenches of :mod:`tb.verif.testbenches`, chosen to show where the time goes:
 
 * ``core_random``: per-cycle Python (drivers, six monitors, the lock-step scoreboard stepping
   ``SwarmPidCoreModel``), the way the verification testbenches run;
@@ -25,10 +25,10 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from tb.backend import AmaranthBackend  # noqa: E402
-from tb.cross_sim import SIMULATORS, CrossSim, Job, simulator_missing  # noqa: E402
-from tb.testbenches import TESTBENCHES  # noqa: E402
-from tb.transactions import first_difference  # noqa: E402
+from tb.verif.backend import AmaranthBackend  # noqa: E402
+from tb.verif.cross_sim import SIMULATORS, CrossSim, Job, simulator_missing  # noqa: E402
+from tb.verif.testbenches import TESTBENCHES  # noqa: E402
+from tb.verif.transactions import first_difference  # noqa: E402
 
 
 def _cases(scale):

@@ -17,8 +17,8 @@ import time
 
 from amaranth.sim import Simulator
 
-from tb import scenarios
-from tb.harness import BridgeHarness
+from tb.app import scenarios
+from tb.bridge.harness import BridgeHarness
 from hdl.core import SwarmPidCore
 
 

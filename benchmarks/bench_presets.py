@@ -1,6 +1,6 @@
 """Tuner presets per plant: exact-optimum hit rate, F/F_opt, and plant experiments.
 
-For each plant (replica mode, :class:`tb.evaluation.Evaluator` table, 4-bit codes) and each
+For each plant (replica mode, :class:`tb.bridge.evaluation.Evaluator` table, 4-bit codes) and each
 preset of :data:`hdl.pso_tuner.PSO_PRESETS`, 100 seeds (LFSR seeds 1..100) of the bit-exact
 model (:class:`hdl.pso_tuner.PsoTunerModel`) from the registers' reset codes (0, 0, 0):
 
@@ -31,7 +31,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 import numpy as np  # noqa: E402
 
 from hdl.pso_tuner import PSO_PRESETS, PsoTunerModel  # noqa: E402
-from tb.evaluation import Evaluator  # noqa: E402
+from tb.bridge.evaluation import Evaluator  # noqa: E402
 
 def presets():
     return dict(PSO_PRESETS)

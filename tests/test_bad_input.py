@@ -1,10 +1,10 @@
 """Bad input catalogue for the ``swarmpid`` CLI (issue 8), and atomic output files.
 
-Every case runs ``python -m tb.cli ...`` in a subprocess and must end with exit status 2 and
+Every case runs ``python -m tb.app.cli ...`` in a subprocess and must end with exit status 2 and
 exactly one line on stderr, no traceback, nothing else (warnings at exit included). Two kinds
 of cases:
 
-* generic ones, built from :data:`tb.cli.COMMANDS` and each command's own argparse parser when
+* generic ones, built from :data:`tb.app.cli.COMMANDS` and each command's own argparse parser when
   this module is collected, so commands added later are covered: an unknown option, a missing
   required argument, a bad value for every option that converts its value (int, float, or a
   custom type that rejects ``#bad#``) or has choices;
@@ -28,12 +28,12 @@ import time
 
 import pytest
 
-import tb.atomic
-import tb.cli
-from tb.cli import COMMANDS, build_parser
+import tb.io.atomic
+import tb.app.cli
+from tb.app.cli import COMMANDS, build_parser
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SWARMPID = [sys.executable, "-m", "tb.cli"]
+SWARMPID = [sys.executable, "-m", "tb.app.cli"]
 
 GOOD_VCD = """$timescale 1 ns $end
 $scope module top $end
@@ -257,7 +257,7 @@ def _marks(case):
                                        for c in CATALOGUE])
 def test_catalogue(cmd, args, files):
     if cmd not in COMMANDS:
-        pytest.skip(f"{cmd!r} is not registered in tb.cli.COMMANDS yet")
+        pytest.skip(f"{cmd!r} is not registered in tb.app.cli.COMMANDS yet")
     unreadable = _unreadable(files) if "{unreadable}" in args else None
     argv = [cmd] + [a.replace("{files}", str(files)).replace("{unreadable}", unreadable or "")
                     for a in args]
@@ -303,7 +303,7 @@ class _FailingFile:
 
 
 def _fail_nth_atomic_write(monkeypatch, n, budget=100, exc=None):
-    """Make the n-th (1-based) temporary file that :mod:`tb.atomic` opens for writing fail
+    """Make the n-th (1-based) temporary file that :mod:`tb.io.atomic` opens for writing fail
     after ``budget`` bytes (a full disk, or ``exc``)."""
     exc = exc or OSError(errno.ENOSPC, "No space left on device")
     seen = []
@@ -317,7 +317,7 @@ def _fail_nth_atomic_write(monkeypatch, n, budget=100, exc=None):
                 return _FailingFile(f, budget, exc)
         return f
 
-    monkeypatch.setattr(tb.atomic, "open", counting_open, raising=False)
+    monkeypatch.setattr(tb.io.atomic, "open", counting_open, raising=False)
     return seen
 
 
@@ -330,11 +330,11 @@ def _no_temporaries(folder):
 def test_verilog_failing_mid_write_keeps_the_good_file(tmp_path, monkeypatch, capsys, exc,
                                                        status):
     out = tmp_path / "core.v"
-    assert tb.cli.main(["verilog", "-o", str(out)]) == 0
+    assert tb.app.cli.main(["verilog", "-o", str(out)]) == 0
     good = out.read_bytes()
     _fail_nth_atomic_write(monkeypatch, 1, budget=5000, exc=exc)
     capsys.readouterr()
-    assert tb.cli.main(["verilog", "-o", str(out), "--channels", "5"]) == status
+    assert tb.app.cli.main(["verilog", "-o", str(out), "--channels", "5"]) == status
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
     assert out.read_bytes() == good
@@ -343,14 +343,14 @@ def test_verilog_failing_mid_write_keeps_the_good_file(tmp_path, monkeypatch, ca
 
 def test_verilog_to_a_new_file_that_fails_leaves_nothing(tmp_path, monkeypatch, capsys):
     _fail_nth_atomic_write(monkeypatch, 1, budget=1000)
-    assert tb.cli.main(["verilog", "-o", str(tmp_path / "new.v")]) == 2
+    assert tb.app.cli.main(["verilog", "-o", str(tmp_path / "new.v")]) == 2
     assert os.listdir(tmp_path) == []
 
 
 @pytest.fixture(scope="module")
 def cached_scenarios(tmp_path_factory):
     """The demo's three scenario runs, small, computed once: (result, digital VCD bytes)."""
-    from tb import scenarios
+    from tb.app import scenarios
     small = dict(pso=dict(particles=4, iterations=3, seed=5), window=50)
     d = tmp_path_factory.mktemp("digital")
     cache = {}
@@ -362,7 +362,7 @@ def cached_scenarios(tmp_path_factory):
 
 
 def _fake_scenarios(monkeypatch, cache):
-    from tb import demo
+    from tb.app import demo
 
     def fake(name):
         def run(progress=False, vcd=None, **kwargs):
@@ -390,7 +390,7 @@ def _complete(path):
         json.loads(data)
         return True
     if path.endswith(".vcd"):
-        from tb.vcd import read_vcd
+        from tb.io.vcd import read_vcd
         read_vcd(path, signals=[])
         return True
     if path.endswith(".gtkw"):
@@ -435,8 +435,8 @@ def test_demo_failing_mid_run_leaves_whole_files_only(where, exc, status, tmp_pa
                 return _FailingFile(f, 2000, exc)
             return f
 
-        monkeypatch.setattr(tb.atomic, "open", failing_open, raising=False)
-    assert tb.cli.main(["demo", "--out", str(out)]) == status
+        monkeypatch.setattr(tb.io.atomic, "open", failing_open, raising=False)
+    assert tb.app.cli.main(["demo", "--out", str(out)]) == status
     err = capsys.readouterr().err.strip().splitlines()
     assert err and len(err[-1]) > 0
     if status == 2:
@@ -456,7 +456,7 @@ def test_demo_that_succeeds_replaces_every_file_whole(tmp_path, monkeypatch, cap
     out.mkdir()
     for name in DEMO_FILES:
         (out / name).write_bytes(b"GOOD\n")
-    assert tb.cli.main(["demo", "--out", str(out)]) == 0
+    assert tb.app.cli.main(["demo", "--out", str(out)]) == 0
     assert sorted(os.listdir(out)) == sorted(DEMO_FILES)
     for name in DEMO_FILES:
         assert _complete(str(out / name)), name
@@ -468,7 +468,7 @@ def test_atomic_write_of_csv_text_is_all_or_nothing(tmp_path, monkeypatch):
     path.write_text("a,b\n1,2\n")
     _fail_nth_atomic_write(monkeypatch, 1, budget=10)
     with pytest.raises(OSError):
-        with tb.atomic.atomic_write(path) as f:
+        with tb.io.atomic.atomic_write(path) as f:
             f.write("a,b\n" + "3,4\n" * 1000)
     assert path.read_text() == "a,b\n1,2\n" and _no_temporaries(tmp_path) == []
 

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from tb.baselines import (BASELINE_GROUPS, BASELINE_METHODS, compute_baselines, fopdt_fit,
+from tb.studies.baselines import (BASELINE_GROUPS, BASELINE_METHODS, compute_baselines, fopdt_fit,
                           loop_plant, reaction_curve, relay_experiment, simc_integrating_rule,
                           simc_rule, snap_gains, ultimate_gain, zn_step_rule, zn_ultimate_rule)
-from tb.evaluation import Evaluator
-from tb.tuning import tf_channel
+from tb.bridge.evaluation import Evaluator
+from tb.studies.tuning import tf_channel
 
 K, TAU, THETA = 2.0, 5.0, 1.0
 

@@ -3,7 +3,7 @@
 Icarus Verilog and on Verilator (through cocotb, ``MixedSignalBridge.run(backend=...)``) gives
 exactly the records of the Amaranth run.
 
-Compared per run (:data:`tb.bridge_backends.RECORDS`): the digital record (grants, control-box
+Compared per run (:data:`tb.bridge.backends.RECORDS`): the digital record (grants, control-box
 states, codes on the switches, gain store, tuner busy, evaluations, comparator bits, faults),
 the candidate sequence, the tunes (result codes, improved, fitness, evaluation counts), every
 input the bridge gave the core with its cycle, the analog samples, the cycle count and the
@@ -11,7 +11,7 @@ number of analog wake-ups. A mismatch names the first differing record.
 
 The scenarios use the small parameters of ``tests/test_scenarios.py``; one Verilog build per
 simulator serves them all (cached in ``sim_build/xsim``). A simulator is skipped only when it
-is absent (``tb.cross_sim.simulator_missing``).
+is absent (``tb.verif.cross_sim.simulator_missing``).
 """
 
 import copy
@@ -23,12 +23,12 @@ import vcdvcd
 
 from hdl.core import SwarmPidCore
 from hdl.verilog import to_verilog
-from tb import scenarios
-from tb.bridge import MixedSignalBridge
-from tb.bridge_backends import RECORDS, bridge_source, first_record_difference
-from tb.cross_sim import SIMULATORS, simulator_missing
-from tb.faults import FaultyChannel
-from tb.harness_component import CORE_MODULE
+from tb.app import scenarios
+from tb.bridge.mixed_signal import MixedSignalBridge
+from tb.bridge.backends import RECORDS, bridge_source, first_record_difference
+from tb.verif.cross_sim import SIMULATORS, simulator_missing
+from tb.studies.faults import FaultyChannel
+from tb.bridge.harness_component import CORE_MODULE
 
 SMALL = dict(pso=dict(particles=4, iterations=3, seed=5), window=50)
 
@@ -172,16 +172,16 @@ def test_icarus_vcd_has_the_amaranth_time_axis(tmp_path):
 
 
 def test_demo_backend_option_reaches_the_bridge(monkeypatch):
-    import tb.demo
-    from tb import cli
+    import tb.app.demo
+    from tb.app import cli
     seen = {}
 
     def fake_run_demo(out_dir, mode="online", overrides=None):
         seen.update(out=out_dir, overrides=overrides)
         return 0
 
-    monkeypatch.setattr(tb.demo, "run_demo", fake_run_demo)
-    monkeypatch.setattr("tb.bridge_backends.backend_missing", lambda backend: None)
+    monkeypatch.setattr(tb.app.demo, "run_demo", fake_run_demo)
+    monkeypatch.setattr("tb.bridge.backends.backend_missing", lambda backend: None)
     assert cli.main(["demo", "--backend", "verilator", "--out", "w", "--particles", "4"]) == 0
     assert seen["overrides"]["backend"] == "verilator"
     assert cli.main(["demo", "--out", "w"]) == 0
@@ -198,8 +198,8 @@ def test_demo_backend_option_reaches_the_bridge(monkeypatch):
 
 
 def test_demo_backend_that_is_missing_is_a_one_line_usage_error(monkeypatch, capsys):
-    from tb import cli
-    monkeypatch.setattr("tb.bridge_backends.backend_missing",
+    from tb.app import cli
+    monkeypatch.setattr("tb.bridge.backends.backend_missing",
                         lambda backend: "iverilog is not on PATH")
     assert cli.main(["demo", "--backend", "icarus", "--out", "w"]) == 2
     err = capsys.readouterr().err

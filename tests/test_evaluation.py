@@ -5,7 +5,7 @@ import pytest
 
 from analog_models.channels import all_codes
 from hdl.exhaustive_search import exhaustive_search
-from tb.evaluation import Evaluator
+from tb.bridge.evaluation import Evaluator
 
 
 @pytest.fixture(scope="module")

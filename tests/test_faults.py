@@ -2,10 +2,10 @@
 """Faults on the mixed-signal bridge (issue 8): what the chip does with each.
 
 Every test runs the RTL core (on-chip PSO tuner, fitness accumulator) closed around the analog
-channels, with a fault injected by :class:`tb.faults.FaultyChannel` through a bridge event.
+channels, with a fault injected by :class:`tb.studies.faults.FaultyChannel` through a bridge event.
 Bridge parameters are the scenario defaults with a small swarm (P = 4, I = 3, W = 50 ticks), so
 1 t.e. = 200 ticks, t_o = 600 ticks, max_retunes = 2, and a tune lasts at most
-L = 845 ticks (:func:`tb.invariants.pso_latency_bound`); a block then holds one channel at most
+L = 845 ticks (:func:`tb.verif.invariants.pso_latency_bound`); a block then holds one channel at most
 H = 3496 ticks and a disturbed channel waits at most D = 6995 ticks (N = 3, M = 1).
 """
 
@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 from analog_models.channels import all_codes
-from tb import scenarios
-from tb.bridge import Event, MixedSignalBridge
-from tb.evaluation import Evaluator
-from tb.faults import Fault, FaultyChannel, run_with_channels, unstable_channel
-from tb.invariants import (accumulator_latency, hold_bound, pso_latency_bound,
+from tb.app import scenarios
+from tb.bridge.mixed_signal import Event, MixedSignalBridge
+from tb.bridge.evaluation import Evaluator
+from tb.studies.faults import Fault, FaultyChannel, run_with_channels, unstable_channel
+from tb.verif.invariants import (accumulator_latency, hold_bound, pso_latency_bound,
                            service_bound)
 
 # a bridge builds its core in __init__; the tests that only read its parameters leave it unused

@@ -5,13 +5,13 @@ What runs where:
 
 * RTL: :class:`~hdl.core.SwarmPidCore` (``tuner="external"``, a scripted tuner with an exact
   latency) in Amaranth's simulator, in lockstep with :class:`~hdl.core.SwarmPidCoreModel`
-  (equal outputs every cycle, including across resets), under :class:`tb.invariants.
+  (equal outputs every cycle, including across resets), under :class:`tb.verif.invariants.
   CoreMonitor`;
 * RTL with the on-chip PSO tuner (``fitness="external"``): every candidate checked against
   :class:`~hdl.pso_tuner.PsoTunerModel`, every installed code checked for "do no harm";
 * the model alone for the long (10^6-cycle) run.
 
-The stimulus is hypothesis-drawn :class:`tb.invariants.DisturbancePlan` s: bursts, disturbances
+The stimulus is hypothesis-drawn :class:`tb.verif.invariants.DisturbancePlan` s: bursts, disturbances
 that never clear, chattering comparators, random background bursts, and reset pulses at any
 cycle. The default run simulates ~10^5 cycles in total; ``-m slow`` adds ~1.5 x 10^6.
 """
@@ -26,7 +26,7 @@ from hdl.allocator import AllocatorModel, waiting_bound
 from hdl.control_box import ControlBoxModel
 from hdl.core import SwarmPidCore, SwarmPidCoreModel
 from hdl.landscapes import Bowl, Deceptive
-from tb.invariants import (CoreMonitor, DisturbancePlan, InvariantViolation,
+from tb.verif.invariants import (CoreMonitor, DisturbancePlan, InvariantViolation,
                            accumulator_latency, hold_bound, plan_masks, pso_latency_bound,
                            queue_bound, run_external, run_model, run_pso, service_bound)
 

@@ -486,7 +486,7 @@ def test_scoreboard_fast_preset_on_a_channel(plant):
     # The issue-7 preset as built (1024-entry memo, budget 150) and with the full memo, on a
     # channel's replica fitness table, two tunes back to back (the second must sweep the memo
     # of the first away).
-    from tb.evaluation import Evaluator
+    from tb.bridge.evaluation import Evaluator
     table = Evaluator(plant).table().reshape(16, 16, 16)
     for memo in ("auto", 12):
         res = scoreboard(dict(PSO_PRESETS["fast"], seed=3, memo_bits=memo),

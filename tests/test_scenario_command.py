@@ -9,7 +9,7 @@ import sys
 import pytest
 import vcdvcd
 
-from tb.scenario_file import ScenarioFileError, load_scenario
+from tb.app.scenario_file import ScenarioFileError, load_scenario
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -25,7 +25,7 @@ OVERLOAD = {
 
 
 def _cli(*argv):
-    return subprocess.run([sys.executable, "-m", "tb.cli", "scenario", *argv], cwd=ROOT,
+    return subprocess.run([sys.executable, "-m", "tb.app.cli", "scenario", *argv], cwd=ROOT,
                           capture_output=True, text=True, timeout=600)
 
 

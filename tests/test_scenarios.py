@@ -5,8 +5,8 @@ import pytest
 import vcdvcd
 
 from hdl.pso_tuner import PsoTunerModel
-from tb import scenarios
-from tb.evaluation import Evaluator
+from tb.app import scenarios
+from tb.bridge.evaluation import Evaluator
 
 SMALL = dict(pso=dict(particles=4, iterations=3, seed=5), window=50)
 
@@ -89,7 +89,7 @@ def test_contention_serves_every_channel_in_round_robin_order():
 
 
 def test_demo_vcd_holds_digital_and_real_valued_analog_nets(tmp_path):
-    from tb.demo import _run_scenario
+    from tb.app.demo import _run_scenario
     res = _run_scenario(scenarios.momentary, str(tmp_path), **SMALL)
     path = res.notes["vcd"]
     vcd = vcdvcd.VCDVCD(path)

@@ -19,15 +19,15 @@ import asyncio
 import pytest
 
 from hdl.core import SwarmPidCore
-from tb.backend import AmaranthBackend, SimBackend
-from tb.drivers import (CachedBackend, CycleLoop, FakeTuner, ProtocolError, PulseTrain,
+from tb.verif.backend import AmaranthBackend, SimBackend
+from tb.verif.drivers import (CachedBackend, CycleLoop, FakeTuner, ProtocolError, PulseTrain,
                         pack)
-from tb.monitors import core_monitors, onehot_index
-from tb.scoreboard import (CoreAdapter, FairnessChecker, InvariantError, ModelPorts,
+from tb.verif.monitors import core_monitors, onehot_index
+from tb.verif.scoreboard import (CoreAdapter, FairnessChecker, InvariantError, ModelPorts,
                            ScoreboardError, check_stream)
-from tb.drivers import UntilServed
-from tb.testbenches import TESTBENCHES, _CORE, core_bench, run_amaranth
-from tb.transactions import (StreamMismatch, Transaction, TransactionLog, assert_same_stream,
+from tb.verif.drivers import UntilServed
+from tb.verif.testbenches import TESTBENCHES, _CORE, core_bench, run_amaranth
+from tb.verif.transactions import (StreamMismatch, Transaction, TransactionLog, assert_same_stream,
                              dumps, first_difference, loads)
 
 
@@ -484,8 +484,8 @@ def test_testbench_parameters_are_checked():
 
 def test_a_testbench_for_a_registered_design_kind_runs_from_its_own_module():
     from hdl.gain_registers import GainRegisters
-    from tb.monitors import GainMonitor
-    from tb.testbenches import DUT_PARAMS, register_dut, testbench
+    from tb.verif.monitors import GainMonitor
+    from tb.verif.testbenches import DUT_PARAMS, register_dut, testbench
 
     with pytest.raises(ValueError, match="already registered"):
         register_dut("core", ("channels",), SwarmPidCore)
@@ -516,5 +516,5 @@ def test_a_testbench_for_a_registered_design_kind_runs_from_its_own_module():
     finally:
         TESTBENCHES.pop("test_gains_load", None)
         DUT_PARAMS.pop("test_gains", None)
-        from tb import testbenches
+        from tb.verif import testbenches
         testbenches._FACTORIES.pop("test_gains", None)

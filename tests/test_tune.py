@@ -1,7 +1,7 @@
 """`swarmpid tune` and tb/tuning.py: plants, JSON record, engines, online mode, bad input.
 
-The command runs in-process through :func:`tb.cli.main` with ``tune`` added to
-``tb.cli.COMMANDS`` for the test (it works before and after the lead registers it), which
+The command runs in-process through :func:`tb.app.cli.main` with ``tune`` added to
+``tb.app.cli.COMMANDS`` for the test (it works before and after the lead registers it), which
 exercises the real option parsing and the one-line error reporting.
 """
 
@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-import tb.cli
+import tb.app.cli
 from hdl.pso_tuner import PSO_PRESETS, PsoTunerModel
-from tb.evaluation import Evaluator
-from tb.tuning import (OnlineEvaluator, make_evaluator, parse_plant, parse_tf, run_tuner,
+from tb.bridge.evaluation import Evaluator
+from tb.studies.tuning import (OnlineEvaluator, make_evaluator, parse_plant, parse_tf, run_tuner,
                        tf_channel, tune)
 
 SMALL = ["--particles", "6", "--iterations", "4"]
@@ -29,13 +29,13 @@ TOP_KEYS = {"plant", "channel", "mode", "preset", "engine", "seed", "gain_bits",
 
 @pytest.fixture(autouse=True)
 def _register(monkeypatch):
-    commands = dict(tb.cli.COMMANDS)
+    commands = dict(tb.app.cli.COMMANDS)
     commands.setdefault("tune", ("tune", "tune one plant with the PSO tuner"))
-    monkeypatch.setattr(tb.cli, "COMMANDS", commands)
+    monkeypatch.setattr(tb.app.cli, "COMMANDS", commands)
 
 
 def _run(capsys, *argv):
-    status = tb.cli.main(["tune", *argv])
+    status = tb.app.cli.main(["tune", *argv])
     out, err = capsys.readouterr()
     return status, out, err
 
@@ -234,7 +234,7 @@ BAD = [
 @pytest.mark.parametrize("argv,message", BAD, ids=[" ".join(a) for a, _ in BAD])
 def test_bad_input_is_one_line_on_stderr_with_status_2(capsys, argv, message):
     try:
-        status = tb.cli.main(["tune", *argv])
+        status = tb.app.cli.main(["tune", *argv])
     except SystemExit as exc:            # argparse errors exit from the parser
         status = exc.code
     out, err = capsys.readouterr()

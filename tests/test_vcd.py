@@ -1,4 +1,4 @@
-"""tb.vcd: analog nets as VCD reals, joining them with Amaranth's VCD, GTKWave save files, the
+"""tb.io.vcd: analog nets as VCD reals, joining them with Amaranth's VCD, GTKWave save files, the
 reader (also on VCDs in other tools' styles) and its errors."""
 
 import gzip
@@ -11,7 +11,7 @@ from amaranth import Elaboratable, Module, Signal
 from amaranth.lib import enum
 from amaranth.sim import Simulator
 
-from tb.vcd import (AnalogVcdWriter, Timescale, VcdError, VcdVar, format_time, format_value,
+from tb.io.vcd import (AnalogVcdWriter, Timescale, VcdError, VcdVar, format_time, format_value,
                     merge_vcd, merge_vcd_files, parse_time, read_vcd, read_vcd_header,
                     to_vcd_units, write_analog_vcd, write_gtkw)
 

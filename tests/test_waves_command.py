@@ -1,7 +1,7 @@
 """`swarmpid waves FILE`: listing, --signals, --at, --from/--to/--step, errors.
 
-The command is run in-process through :func:`tb.cli.main` with ``waves`` added to
-``tb.cli.COMMANDS`` for the test (so it works before and after the command is registered),
+The command is run in-process through :func:`tb.app.cli.main` with ``waves`` added to
+``tb.app.cli.COMMANDS`` for the test (so it works before and after the command is registered),
 which exercises the real option parsing and the one-line error reporting.
 """
 
@@ -10,9 +10,9 @@ import argparse
 import numpy as np
 import pytest
 
-import tb.cli
-from tb.commands import waves
-from tb.vcd import merge_vcd, write_analog_vcd
+import tb.app.cli
+from tb.app.commands import waves
+from tb.io.vcd import merge_vcd, write_analog_vcd
 from tests.vcd_samples import ICARUS
 
 
@@ -53,10 +53,10 @@ sRUN %
 
 @pytest.fixture
 def swarmpid(monkeypatch, capsys):
-    monkeypatch.setitem(tb.cli.COMMANDS, "waves", ("waves", "inspect a VCD file"))
+    monkeypatch.setitem(tb.app.cli.COMMANDS, "waves", ("waves", "inspect a VCD file"))
 
     def run(*argv):
-        status = tb.cli.main(["waves", *map(str, argv)])
+        status = tb.app.cli.main(["waves", *map(str, argv)])
         out, err = capsys.readouterr()
         return status, out, err
     return run
@@ -247,15 +247,15 @@ def test_help_and_a_parser_built_by_hand(icarus, capsys):
     assert waves.run(args) == 0
     assert capsys.readouterr().out == "SIGNAL  @5ns\ntb.clk  1\n"
     args = parser.parse_args([str(icarus), "--at", "5 parsecs"])
-    with pytest.raises(tb.cli.UsageError, match=r"^--at: bad time '5 parsecs'"):
+    with pytest.raises(tb.app.cli.UsageError, match=r"^--at: bad time '5 parsecs'"):
         waves.run(args)
     assert waves.__doc__.strip().splitlines()[0].startswith("Inspect a VCD file")
 
 
 def test_help_shows_no_placeholder_defaults(monkeypatch, capsys):
-    monkeypatch.setitem(tb.cli.COMMANDS, "waves", ("waves", "inspect a VCD file"))
+    monkeypatch.setitem(tb.app.cli.COMMANDS, "waves", ("waves", "inspect a VCD file"))
     with pytest.raises(SystemExit) as info:
-        tb.cli.main(["waves", "--help"])
+        tb.app.cli.main(["waves", "--help"])
     assert info.value.code == 0
     out = capsys.readouterr().out
     assert out.startswith("usage: swarmpid waves")

@@ -11,7 +11,7 @@ import pytest
 from analog_models.affine_stepper import AffineLoopStepper
 from analog_models.channels import gyro_channel
 from analog_models.closed_loop import ideal_pid
-from tb.evaluation import Evaluator
+from tb.bridge.evaluation import Evaluator
 
 TOL = 1e-10
 

@@ -49,8 +49,8 @@ import argparse
 import json
 import sys
 
-from tb.cli import UsageError
-from tb.commands.verilog import add_memo_budget_arguments
+from tb.app.cli import UsageError
+from tb.app.commands.verilog import add_memo_budget_arguments
 
 
 def _codes(text):
@@ -112,8 +112,8 @@ def add_arguments(parser):
 
 
 def run(args):
-    from tb.baselines import BASELINE_GROUPS
-    from tb.tuning import Progress, result_text, tune
+    from tb.studies.baselines import BASELINE_GROUPS
+    from tb.studies.tuning import Progress, result_text, tune
     if not 1 <= args.seed <= 65535:
         raise UsageError(f"--seed must be in 1..65535, not {args.seed}")
     if not 2 <= args.gain_bits <= 8:

@@ -4,7 +4,7 @@ Every baseline runs its identification experiment on the channel's own plant mod
 sensor + AFE + actuator, the nonlinear maps included), turns the result into physical gains
 ``(Kp, Ki, Kd)`` of the parallel PID ``u = Kp e + Ki int e + Kd de/dt`` (the chip's form,
 ``docs/architecture.md``), snaps them to the nearest chip codes and scores the codes with the same
-:class:`~tb.evaluation.Evaluator` fitness and step metrics as the PSO result.
+:class:`~tb.bridge.evaluation.Evaluator` fitness and step metrics as the PSO result.
 
 Methods
 -------

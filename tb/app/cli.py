@@ -1,6 +1,6 @@
 """The ``swarmpid`` command line.
 
-Every sub-command lives in its own module under :mod:`tb.commands` and provides
+Every sub-command lives in its own module under :mod:`tb.app.commands` and provides
 ``add_arguments(parser)`` and ``run(args)``. Errors a user can cause (a bad option, a parameter
 a block rejects, a missing or malformed file) end as one line on stderr and exit status 2; no
 traceback is shown for them (set ``SWARMPID_DEBUG=1`` to see one).
@@ -13,7 +13,7 @@ import sys
 
 __all__ = ["main", "UsageError"]
 
-#: sub-command name -> (module under tb.commands, one-line help)
+#: sub-command name -> (module under tb.app.commands, one-line help)
 COMMANDS = {
     "verilog": ("verilog", "write Verilog of the digital core (top module swarmpid_core)"),
     "demo": ("demo", "run the paper's experiment end to end"),
@@ -43,7 +43,7 @@ def build_parser():
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name, (module, help_text) in COMMANDS.items():
-        mod = importlib.import_module(f"tb.commands.{module}")
+        mod = importlib.import_module(f"tb.app.commands.{module}")
         p = sub.add_parser(name, help=help_text, description=mod.__doc__.strip().splitlines()[0],
                            formatter_class=argparse.ArgumentDefaultsHelpFormatter)
         mod.add_arguments(p)
@@ -73,4 +73,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(importlib.import_module("tb.cli").main())  # one UsageError class under -m
+    sys.exit(importlib.import_module("tb.app.cli").main())  # one UsageError class under -m

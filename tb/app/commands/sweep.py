@@ -21,7 +21,7 @@ import os
 import sys
 import tempfile
 
-from tb.cli import UsageError
+from tb.app.cli import UsageError
 
 
 def _int_list(text):
@@ -49,7 +49,7 @@ def _names(text):
 def _plants(text):
     """Comma-separated plant specs; the commas inside a ``tf:`` spec's coefficient lists stay
     with it (a new plant starts at a preset name or at ``tf:``)."""
-    from tb.evaluation import CHANNEL_NAMES
+    from tb.bridge.evaluation import CHANNEL_NAMES
     out = []
     for part in text.split(","):
         tok = part.strip()
@@ -96,7 +96,7 @@ def _connect(address):
 
 def add_arguments(parser):
     from hdl.pso_tuner import PSO_PRESETS
-    from tb.sweep import DEFAULT_BITS, DEFAULT_ITERATIONS, DEFAULT_MEMO_BITS, DEFAULT_PARTICLES
+    from tb.studies.sweep import DEFAULT_BITS, DEFAULT_ITERATIONS, DEFAULT_MEMO_BITS, DEFAULT_PARTICLES
     parser.add_argument("--study", type=_names, default=("particles",), metavar="NAMES",
                         help="comma-separated: particles, iterations, bits, presets, "
                              "convergence, memo, or all")
@@ -142,8 +142,8 @@ def add_arguments(parser):
 
 
 def run(args):
-    from tb.sweep import STUDIES, SweepConfig, run_sweep, summary_text, write_outputs
-    from tb.tuning import Progress, parse_plant
+    from tb.studies.sweep import STUDIES, SweepConfig, run_sweep, summary_text, write_outputs
+    from tb.studies.tuning import Progress, parse_plant
     studies = STUDIES if args.study == ("all",) else args.study
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs must be >= 1, not {args.jobs}")

@@ -1,7 +1,7 @@
 """The paper's experiments as bridge scenarios (Figs. 4, 8, 9, 10, and the contention case).
 
 Times are in the paper's *time equivalents* (t.e.): one PSO iteration, ``particles x window``
-ticks of the bridge (:attr:`tb.bridge.MixedSignalBridge.time_equivalent`). Every channel starts
+ticks of the bridge (:attr:`tb.bridge.mixed_signal.MixedSignalBridge.time_equivalent`). Every channel starts
 at rest on its set point (``v_final`` of its preset) with sluggish P-only codes ``(2, 0, 0)``:
 enough to ride out a short disturbance, not enough to remove the steady error of a lasting one.
 
@@ -18,12 +18,12 @@ enough to ride out a short disturbance, not enough to remove the steady error of
 
 Every scenario takes the bridge's parameters as keyword overrides, and ``backend``
 (``"amaranth"``, ``"icarus"``, ``"verilator"``) and ``channel_factory``, which go to
-:meth:`~tb.bridge.MixedSignalBridge.run`.
+:meth:`~tb.bridge.mixed_signal.MixedSignalBridge.run`.
 """
 
 from dataclasses import dataclass
 
-from tb.bridge import Event, MixedSignalBridge
+from tb.bridge.mixed_signal import Event, MixedSignalBridge
 
 __all__ = ["ScenarioResult", "momentary", "sustained", "contention", "DEFAULTS",
            "SLUGGISH"]

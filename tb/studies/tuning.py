@@ -1,7 +1,7 @@
 """Tune one plant with the chip's PSO tuner: plants, fitness modes, engines, the result record.
 
-This is the logic behind ``swarmpid tune`` (:mod:`tb.commands.tune`); the sweep
-(:mod:`tb.sweep`) and the benchmarks use it too.
+This is the logic behind ``swarmpid tune`` (:mod:`tb.app.commands.tune`); the sweep
+(:mod:`tb.studies.sweep`) and the benchmarks use it too.
 
 Plants
 ------
@@ -28,7 +28,7 @@ Plants
       Sample period ``dt = W / 2000`` (the loop is simulated exactly between samples);
     * **gain ranges**: without ``--kp-max/--ki-max/--kd-max``, the top codes of Kp and Kd are
       twice the Ziegler-Nichols gains of the plant (ultimate-gain rule where the linear plant
-      has a finite ultimate gain, else the reaction-curve rule; :mod:`tb.baselines`), so the
+      has a finite ultimate gain, else the reaction-curve rule; :mod:`tb.studies.baselines`), so the
       ZN point sits mid-range with room on both sides; the top Ki is ``Kp_max / T_sum`` (an
       integral time of the sum of time constants, as in Kuhn's T-sum rule: ZN's ``Ti = 2 L``
       is far too short for lag-dominant plants and put the optimum at Ki code 0-1 on the
@@ -41,7 +41,7 @@ Plants
 Fitness modes
 -------------
 ``replica`` (default)
-    :class:`tb.evaluation.Evaluator`: every candidate runs the same step experiment from the
+    :class:`tb.bridge.evaluation.Evaluator`: every candidate runs the same step experiment from the
     same state; up to 6 bits the whole ``2**(3B)`` table is computed once in batches and the
     tuner reads it (so ``--exhaustive`` costs nothing more); above, the fitness is simulated
     on demand in aligned 8x8x8 blocks (:class:`BlockFitness`) unless ``--exhaustive`` asks
@@ -76,7 +76,7 @@ from analog_models.channels import GainRanges
 from analog_models.closed_loop import LinearActuator, V_MID
 from hdl.exhaustive_search import exhaustive_search
 from hdl.pso_tuner import PSO_PRESETS, PsoResult, PsoTuner, PsoTunerModel, preset_for_bits
-from tb.evaluation import CHANNEL_NAMES, Evaluator, channel_preset
+from tb.bridge.evaluation import CHANNEL_NAMES, Evaluator, channel_preset
 
 __all__ = ["parse_plant", "tf_channel", "make_evaluator", "OnlineEvaluator", "run_rtl",
            "run_tuner", "tune", "Progress", "result_text", "json_safe", "DEFAULT_INIT",
@@ -284,7 +284,7 @@ def tf_channel(num, den, delay=0.0, *, window=None, ranges=None, name=None):
 
 def _zn_estimate(channel):
     """ZN PID gains of a channel: ultimate-gain rule if available, else reaction curve."""
-    from tb.baselines import loop_plant, reaction_curve, ultimate_gain, zn_step_rule, \
+    from tb.studies.baselines import loop_plant, reaction_curve, ultimate_gain, zn_step_rule, \
         zn_ultimate_rule
     try:
         res = ultimate_gain(loop_plant(channel))
@@ -685,7 +685,7 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
     exhaustive : bool
         Also compute the exhaustive optimum (replica table).
     baselines : sequence of str
-        Methods of :data:`tb.baselines.BASELINE_METHODS` to run beside the tuner.
+        Methods of :data:`tb.studies.baselines.BASELINE_METHODS` to run beside the tuner.
     init_codes : tuple of int
         The channel's codes before the tune (evaluated first; default the registers' reset).
     scenario : str, optional
@@ -697,7 +697,7 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
     Returns
     -------
     dict
-        Keys documented in :mod:`tb.commands.tune`.
+        Keys documented in :mod:`tb.app.commands.tune`.
     """
     t0 = time.perf_counter()
     if mode not in MODES:
@@ -790,7 +790,7 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
             "hit": bool(fit_ref == ex.fitness), "quality": ex.quality(fit_ref),
             "evaluations": ex.evaluations}
     if baselines:
-        from tb.baselines import compute_baselines
+        from tb.studies.baselines import compute_baselines
         prog.note(f"baselines: {', '.join(baselines)}")
         rows = []
         opt = int(table.min()) if table is not None else None

@@ -18,7 +18,7 @@ import json
 import os
 import sys
 
-from tb.bridge_backends import BACKENDS
+from tb.bridge.backends import BACKENDS
 
 
 def add_arguments(parser):
@@ -33,11 +33,11 @@ def add_arguments(parser):
 
 
 def run(args):
-    from tb.atomic import atomic_write
-    from tb.bridge_backends import backend_missing
-    from tb.cli import UsageError
-    from tb.demo import _run_scenario
-    from tb.scenario_file import ScenarioFileError, load_scenario, run_scenario
+    from tb.io.atomic import atomic_write
+    from tb.bridge.backends import backend_missing
+    from tb.app.cli import UsageError
+    from tb.app.demo import _run_scenario
+    from tb.app.scenario_file import ScenarioFileError, load_scenario, run_scenario
     try:
         spec = load_scenario(args.file)
     except ScenarioFileError as exc:

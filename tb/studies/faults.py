@@ -2,7 +2,7 @@
 
 Nothing here changes the chip or its models: faults are testbench-side replacements of parts of
 a channel's analog path, and mismatch is a differently drawn :class:`~analog_models.pid_circuit.
-PidCircuit` behind the same :class:`~tb.evaluation.Evaluator` interface.
+PidCircuit` behind the same :class:`~tb.bridge.evaluation.Evaluator` interface.
 
 Faults (:class:`Fault`, applied by :class:`FaultyChannel`)
 ----------------------------------------------------------
@@ -17,20 +17,20 @@ Faults (:class:`Fault`, applied by :class:`FaultyChannel`)
 ``clear``
     Remove every fault of the channel (the comparator and sensor are healthy again).
 
-A fault is scheduled like a plant disturbance, as a bridge :class:`~tb.bridge.Event` whose
+A fault is scheduled like a plant disturbance, as a bridge :class:`~tb.bridge.mixed_signal.Event` whose
 ``scenario`` is the :class:`Fault`: ``Event(tick, channel, Fault("comparator_high"))``. The
 bridge wakes at the event and calls the channel's ``set_scenario`` with it, which
 :class:`FaultyChannel` intercepts. Plant disturbances (named scenarios, dicts) pass through.
 
-:meth:`MixedSignalBridge.run` builds its :class:`~tb.analog_channel.AnalogChannel` objects
+:meth:`MixedSignalBridge.run` builds its :class:`~tb.bridge.analog_channel.AnalogChannel` objects
 itself at the start of every run; :func:`run_with_channels` runs a bridge with
 :class:`FaultyChannel` (or another class) through its ``channel_factory`` argument (for an
-older bridge without it, by swapping the class :mod:`tb.bridge` instantiates during the run).
+older bridge without it, by swapping the class :mod:`tb.bridge.mixed_signal` instantiates during the run).
 
 Plants that go unstable
 -----------------------
 :func:`unstable_channel` is the plant ``1/(s + 1)^3`` (ultimate gain 8) with the default gain
-ranges of :func:`tb.tuning.tf_channel` (top Kp code = 2 x Ziegler-Nichols = 1.2 Ku): 577 of the
+ranges of :func:`tb.studies.tuning.tf_channel` (top Kp code = 2 x Ziegler-Nichols = 1.2 Ku): 577 of the
 4096 candidates make the linear loop unstable, and the loop then runs into the PID's rails.
 
 Component mismatch (:class:`MismatchedEvaluator`)
@@ -38,7 +38,7 @@ Component mismatch (:class:`MismatchedEvaluator`)
 One Monte Carlo sample is one chip: the unit elements of the two resistor banks (Kp's R2, Ki's
 Ri) get a relative sigma ``r_sigma``, those of the capacitor bank (Kd's Cd) ``c_sigma``, and the
 four op-amps (P, I, D, summer) input offsets drawn from N(0, ``offset_sigma``). The
-:class:`~tb.evaluation.Evaluator` closed loop uses the linear state space of the PID circuit,
+:class:`~tb.bridge.evaluation.Evaluator` closed loop uses the linear state space of the PID circuit,
 which leaves offsets out; :class:`OffsetController` adds them exactly (for ideal op-amps inside
 the rails, the equations of :class:`~analog_models.pid_circuit.PidSimulator`)::
 
@@ -62,8 +62,8 @@ import numpy as np
 
 from analog_models.banks import SwitchedCapacitorBank
 from analog_models.closed_loop import BatchedController
-from tb.analog_channel import AnalogChannel, _hold_controller as _hold
-from tb.evaluation import Evaluator, circuit_for
+from tb.bridge.analog_channel import AnalogChannel, _hold_controller as _hold
+from tb.bridge.evaluation import Evaluator, circuit_for
 
 __all__ = ["Fault", "FAULT_KINDS", "FaultyChannel", "run_with_channels", "unstable_channel",
            "OffsetController", "MismatchedEvaluator", "draw_chip", "MISMATCH", "nominal_design",
@@ -111,7 +111,7 @@ class _StuckOutputPlant:
 
 
 class FaultyChannel(AnalogChannel):
-    """An :class:`~tb.analog_channel.AnalogChannel` into which faults can be injected.
+    """An :class:`~tb.bridge.analog_channel.AnalogChannel` into which faults can be injected.
 
     Faults arrive through :meth:`set_scenario` (a bridge event) or :meth:`inject`. Without a
     fault it behaves exactly like its base class. The healthy comparator keeps running behind
@@ -209,13 +209,13 @@ def _run_accepts_factory(bridge):
 def run_with_channels(bridge, channel_class=FaultyChannel, **run_kwargs):
     """``bridge.run(**run_kwargs)`` with the analog channels built as ``channel_class``.
 
-    ``channel_class(evaluator)`` must return an :class:`~tb.analog_channel.AnalogChannel`.
+    ``channel_class(evaluator)`` must return an :class:`~tb.bridge.analog_channel.AnalogChannel`.
     :meth:`MixedSignalBridge.run` takes it as its ``channel_factory``; a bridge without that
-    hook gets the name ``AnalogChannel`` in :mod:`tb.bridge` replaced during the run.
+    hook gets the name ``AnalogChannel`` in :mod:`tb.bridge.mixed_signal` replaced during the run.
     """
     if _run_accepts_factory(bridge):
         return bridge.run(channel_factory=channel_class, **run_kwargs)
-    import tb.bridge as bridge_module
+    import tb.bridge.mixed_signal as bridge_module
     with _patched(bridge_module, "AnalogChannel", channel_class):
         return bridge.run(**run_kwargs)
 
@@ -231,9 +231,9 @@ def _patched(module, name, value):
 
 
 def unstable_channel():
-    """``1/(s + 1)^3`` as a channel (:func:`tb.tuning.tf_channel` rules: step 0 -> 1, window
+    """``1/(s + 1)^3`` as a channel (:func:`tb.studies.tuning.tf_channel` rules: step 0 -> 1, window
     12 s, Kp up to 9.6 = 1.2 x the ultimate gain 8, Ki up to 3.2 /s, Kd up to 4.35 s)."""
-    from tb.tuning import tf_channel
+    from tb.studies.tuning import tf_channel
     return tf_channel([1.0], [1.0, 3.0, 3.0, 1.0], name="lag3")
 
 
@@ -289,7 +289,7 @@ def _offset_controllers(circuit, codes):
 
 @dataclass
 class MismatchedEvaluator(Evaluator):
-    """An :class:`~tb.evaluation.Evaluator` whose PID circuit is one Monte Carlo chip.
+    """An :class:`~tb.bridge.evaluation.Evaluator` whose PID circuit is one Monte Carlo chip.
 
     Extra parameters (besides those of :class:`Evaluator`)
     ------------------------------------------------------

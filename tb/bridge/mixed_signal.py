@@ -4,7 +4,7 @@ Time base
 ---------
 The core's prescalers are set to 1: **one clock cycle is one sample tick of every channel**, and a
 tick of channel ``n`` stands for ``tick_seconds[n]`` of that channel's analog time (motor 0.8 ms,
-thermal 0.4 s, gyro 0.4 ms with the default 250-tick window; see :class:`tb.evaluation.Evaluator`).
+thermal 0.4 s, gyro 0.4 ms with the default 250-tick window; see :class:`tb.bridge.evaluation.Evaluator`).
 A slow thermal plant and a fast gyro loop thus share one clock without the slow one needing
 millions of cycles; a real chip would divide one clock by per-channel prescalers, which the core
 has (``sample_div``) and the bridge simply sets to 1. The paper's *time equivalent* (one PSO
@@ -19,11 +19,11 @@ evaluation window), and on every tick only while some channel is moving and its 
 matters (a served channel in ACTIVE, or a disturbed channel waiting). On each wake it brings every
 channel up to the current tick with the configuration it had (exact ZOH steps in one vectorised
 call), applies events, reads the digital outputs and reconfigures the channels. A channel at rest
-costs nothing (:class:`tb.analog_channel.AnalogChannel`).
+costs nothing (:class:`tb.bridge.analog_channel.AnalogChannel`).
 
 An evaluation window costs one wake-up: at ``eval_start`` the bridge computes the candidate's
 sensor bit streams for the whole window and writes them into the harness's bit player
-(:class:`tb.harness.BridgeHarness`), which the simulation then reads natively.
+(:class:`tb.bridge.harness.BridgeHarness`), which the simulation then reads natively.
 
 Evaluation modes
 ----------------
@@ -37,13 +37,13 @@ meanwhile.
 Backends
 --------
 The coupling loop (:meth:`MixedSignalBridge._couple`) talks to the digital side only through
-:class:`tb.bridge_backends.BridgeBackend` (get, set, load the player, tick, sleep until a time or
+:class:`tb.bridge.backends.BridgeBackend` (get, set, load the player, tick, sleep until a time or
 a digest change). ``run(backend="amaranth")`` (the default) runs it as a testbench of Amaranth's
-simulator on :class:`tb.harness.BridgeHarness`; ``backend="icarus"`` or ``"verilator"`` runs the
+simulator on :class:`tb.bridge.harness.BridgeHarness`; ``backend="icarus"`` or ``"verilator"`` runs the
 same loop inside a cocotb simulator process on the generated Verilog (the core's own
-``to_verilog`` output in :class:`tb.harness_component.BridgeHarnessComponent`), with the same
+``to_verilog`` output in :class:`tb.bridge.harness_component.BridgeHarnessComponent`), with the same
 wake-up cycles, so the records are identical (``tests/test_bridge_cross_sim.py``). See
-:mod:`tb.bridge_backends` for the phase rule that keeps the cycles equal.
+:mod:`tb.bridge.backends` for the phase rule that keeps the cycles equal.
 """
 
 import sys
@@ -56,10 +56,10 @@ from amaranth.sim import Simulator
 from hdl.control_box import BlockState
 from hdl.core import SwarmPidCore
 from hdl.pso_tuner import pso_preset
-from tb.analog_channel import AnalogChannel
-from tb.bridge_backends import BACKENDS, AmaranthBridgeBackend, run_on_simulator
-from tb.evaluation import Evaluator
-from tb.harness import BridgeHarness
+from tb.bridge.analog_channel import AnalogChannel
+from tb.bridge.backends import BACKENDS, AmaranthBridgeBackend, run_on_simulator
+from tb.bridge.evaluation import Evaluator
+from tb.bridge.harness import BridgeHarness
 
 __all__ = ["Event", "MixedSignalBridge", "BridgeRun"]
 
@@ -103,7 +103,7 @@ class BridgeRun:
         Every input the bridge gave the core, with its time: replaying it drives the same RTL
         through the same run without the analog side (``benchmarks/bench_bridge.py``).
     backend : str
-        Where the digital side ran (:data:`tb.bridge_backends.BACKENDS`).
+        Where the digital side ran (:data:`tb.bridge.backends.BACKENDS`).
     analog_wall : float
         Seconds of ``wall`` spent in the analog models (stepping channels, window bit streams,
         replica tables, reconfiguration).
@@ -170,7 +170,7 @@ class MixedSignalBridge:
                  initial_gains=None, clock_period=1e-6, progress=False, fault_retry=0.0):
         if mode not in ("online", "replica"):
             raise ValueError(f"mode must be 'online' or 'replica', not {mode!r}")
-        # what a simulator process needs to build the same bridge (tb.bridge_backends)
+        # what a simulator process needs to build the same bridge (tb.bridge.backends)
         self._init_args = dict(channels=tuple(channels), pid_blocks=pid_blocks, preset=preset,
                                pso=None if pso is None else dict(pso), mode=mode,
                                window=window, t_o=t_o, settle=settle, max_retunes=max_retunes,
@@ -218,12 +218,12 @@ class MixedSignalBridge:
 
         ``backend``: where the digital side runs, ``"amaranth"`` (Amaranth's simulator, the
         default), ``"icarus"`` or ``"verilator"`` (the generated Verilog under cocotb, the
-        coupling loop inside the simulator process; :mod:`tb.bridge_backends`). The records are
+        coupling loop inside the simulator process; :mod:`tb.bridge.backends`). The records are
         the same on all three (``tests/test_bridge_cross_sim.py``). ``vcd``: Amaranth's VCD of
         the harness, or on a cocotb backend the simulator's own VCD of the Verilog.
 
         ``channel_factory(evaluator)`` makes each channel's analog side (default
-        :class:`~tb.analog_channel.AnalogChannel`; fault-injecting subclasses, for instance).
+        :class:`~tb.bridge.analog_channel.AnalogChannel`; fault-injecting subclasses, for instance).
         On a cocotb backend it is pickled into the simulator process, so it must be a class or
         a module-level function.
         """
@@ -231,7 +231,7 @@ class MixedSignalBridge:
             raise ValueError(f"MixedSignalBridge backend must be one of "
                              f"{', '.join(BACKENDS)}, not {backend!r}")
         t_start = time.perf_counter()
-        # the module's AnalogChannel at call time (tb.faults may have swapped it)
+        # the module's AnalogChannel at call time (tb.studies.faults may have swapped it)
         factory = AnalogChannel if channel_factory is None else channel_factory
         events = list(events)
         if duration is None:
@@ -272,7 +272,7 @@ class MixedSignalBridge:
         return BridgeRun(analog=[[] for _ in self.analog], events=list(events))
 
     async def _couple(self, be, run, events, duration, idle_stop):
-        """The coupling loop, on a :class:`tb.bridge_backends.BridgeBackend`."""
+        """The coupling loop, on a :class:`tb.bridge.backends.BridgeBackend`."""
         m = self._core_params["pid_blocks"]
         n = self._core_params["channels"]
         replica_cache = {}

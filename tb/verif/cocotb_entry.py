@@ -1,21 +1,21 @@
 """cocotb test module of the cross-simulation: runs testbenches inside the simulator.
 
-Loaded by cocotb in the simulator process (``test_module="tb.cocotb_entry"``), started by
-:mod:`tb.cross_sim`, which passes the path of a JSON spec in ``SWARMPID_XSIM_SPEC``::
+Loaded by cocotb in the simulator process (``test_module="tb.verif.cocotb_entry"``), started by
+:mod:`tb.verif.cross_sim`, which passes the path of a JSON spec in ``SWARMPID_XSIM_SPEC``::
 
     {"period_ns": 10,
      "instances": {"d0": {"prefix": "d0__", "ports": {"select": [3, false], ...}}, ...},
      "jobs": [{"id": 0, "testbench": "core_momentary", "params": {...},
-               "module": "tb.testbenches", "instance": "d0"}],
+               "module": "tb.verif.testbenches", "instance": "d0"}],
      "out": "/path/results.json"}
 
 ``run_jobs`` runs every job in order on the one toplevel: reset, run the testbench on the
-:class:`~tb.cocotb_backend.CocotbBackend` of its design instance, record the transactions (or
+:class:`~tb.verif.cocotb_backend.CocotbBackend` of its design instance, record the transactions (or
 the exception) and the time it took. The results go to ``out`` as JSON, written atomically,
 also when a job fails, so that pytest reports the failing job by name instead of a simulator
 exit status.
 
-``run_bridge`` runs the mixed-signal bridge (:mod:`tb.bridge_backends`) instead; ``probe_startup``
+``run_bridge`` runs the mixed-signal bridge (:mod:`tb.bridge.backends`) instead; ``probe_startup``
 only the start-up.
 """
 
@@ -27,9 +27,9 @@ import traceback
 
 import cocotb
 
-from tb.atomic import atomic_write
-from tb.cocotb_backend import CocotbSession, UnresolvedValueError
-from tb.testbenches import TESTBENCHES
+from tb.io.atomic import atomic_write
+from tb.verif.cocotb_backend import CocotbSession, UnresolvedValueError
+from tb.verif.testbenches import TESTBENCHES
 
 
 def _write(path, obj):
@@ -65,8 +65,8 @@ async def run_jobs(dut):
         record = {"id": job["id"], "ok": True}
         t0 = time.perf_counter()
         try:
-            # a testbench registered outside tb.testbenches registers itself on import
-            importlib.import_module(job.get("module", "tb.testbenches"))
+            # a testbench registered outside tb.verif.testbenches registers itself on import
+            importlib.import_module(job.get("module", "tb.verif.testbenches"))
             txs = await TESTBENCHES[job["testbench"]](be, **job["params"])
             record["transactions"] = [t.to_json() for t in txs]
         except Exception as e:
@@ -80,7 +80,7 @@ async def run_jobs(dut):
 
 @cocotb.test()
 async def probe_startup(dut):
-    """Start-up alone (``tb.cross_sim.probe_startup``): report whether the outputs are defined
+    """Start-up alone (``tb.verif.cross_sim.probe_startup``): report whether the outputs are defined
     after it, and what every output reads, without running a testbench."""
     with open(os.environ["SWARMPID_XSIM_SPEC"]) as f:
         spec = json.load(f)
@@ -103,6 +103,6 @@ async def probe_startup(dut):
 @cocotb.test()
 async def run_bridge(dut):
     """The mixed-signal bridge on the Verilog (``MixedSignalBridge.run(backend=...)``; see
-    :func:`tb.bridge_backends.cocotb_bridge_test`)."""
-    from tb.bridge_backends import cocotb_bridge_test
+    :func:`tb.bridge.backends.cocotb_bridge_test`)."""
+    from tb.bridge.backends import cocotb_bridge_test
     await cocotb_bridge_test(dut)

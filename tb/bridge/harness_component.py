@@ -1,6 +1,6 @@
 """The bridge harness as a Verilog-convertible component, for the cocotb bridge backends.
 
-:class:`tb.harness.BridgeHarness` (the Amaranth backend's harness) is an ``Elaboratable`` with
+:class:`tb.bridge.harness.BridgeHarness` (the Amaranth backend's harness) is an ``Elaboratable`` with
 an Amaranth ``Memory`` as its sensor bit player, written by the bridge with ``ctx.set`` on the
 memory's data. From cocotb, a Verilog memory would have to be written word by word through VPI
 (``W`` calls per window, and memory access differs between simulators), so the Verilog form has
@@ -14,7 +14,7 @@ the same logic with one difference in where the player's bits live:
   the address is truncated to the memory's address width (word 0 when ``window`` is a power
   of two) and an address beyond the depth reads 0 (Amaranth's simulator; measured).
 * ``cycle`` (48 bits, clock cycles since reset) and ``digest`` (the watched core outputs
-  concatenated, :attr:`tb.harness.BridgeHarness.WATCH`) are output ports: the cocotb backend
+  concatenated, :attr:`tb.bridge.harness.BridgeHarness.WATCH`) are output ports: the cocotb backend
   waits on a change of ``digest`` and checks its own cycle count against ``cycle``.
 * every port of the core except ``err_bit``/``ovs_bit`` (driven inside from the player) is a
   port of the harness with the same name and layout.
@@ -31,7 +31,7 @@ from amaranth.lib.wiring import In, Out
 
 from hdl.core import SwarmPidCore
 from hdl.verilog import to_verilog
-from tb.harness import BridgeHarness
+from tb.bridge.harness import BridgeHarness
 
 __all__ = ["BridgeHarnessComponent", "CORE_MODULE", "bridge_verilog", "DRIVEN_INSIDE"]
 
@@ -42,7 +42,7 @@ DRIVEN_INSIDE = ("err_bit", "ovs_bit")
 
 
 class BridgeHarnessComponent(wiring.Component):
-    """:class:`~tb.harness.BridgeHarness` with the player as a port, around an ``Instance``
+    """:class:`~tb.bridge.harness.BridgeHarness` with the player as a port, around an ``Instance``
     of the core's Verilog (module docstring).
 
     Parameters
@@ -124,7 +124,7 @@ def bridge_verilog(core, window):
     """``(component, verilog_text_of_the_core)`` for a bridge build.
 
     The core's text is ``to_verilog(core, name=CORE_MODULE)``; the component (to be converted
-    by the caller, usually through :class:`tb.cross_sim.Bundle`) instantiates it.
+    by the caller, usually through :class:`tb.verif.cross_sim.Bundle`) instantiates it.
     """
     core_text = to_verilog(core, name=CORE_MODULE)
     return BridgeHarnessComponent(core, window), core_text

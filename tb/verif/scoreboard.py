@@ -7,7 +7,7 @@ every output port as well. A difference raises :class:`ScoreboardError` in the c
 naming the first differing transaction (or port).
 
 The invariant checkers are model-independent: they follow a transaction stream (live, as
-:class:`~tb.transactions.TransactionLog` subscribers, or afterwards with :func:`check_stream`)
+:class:`~tb.verif.transactions.TransactionLog` subscribers, or afterwards with :func:`check_stream`)
 and raise :class:`InvariantError` when the stream breaks a property the design documents:
 
 * :class:`ExclusivityChecker`: a block serves at most one channel, a channel is on at most one
@@ -23,9 +23,9 @@ from hdl.allocator import AllocatorModel, waiting_bound
 from hdl.control_box import BlockState, ControlBoxModel
 from hdl.core import SwarmPidCoreModel
 
-from .backend import unpack
-from .drivers import pack
-from .transactions import TransactionLog
+from tb.verif.backend import unpack
+from tb.verif.drivers import pack
+from tb.verif.transactions import TransactionLog
 
 __all__ = ["ScoreboardError", "InvariantError", "ModelPorts", "ModelAdapter",
            "AllocatorAdapter", "ControlBoxAdapter", "CoreAdapter", "LockstepScoreboard",
@@ -168,7 +168,7 @@ class CoreAdapter(ModelAdapter):
 class LockstepScoreboard:
     """Checks a design against its reference model, cycle by cycle, at transaction level.
 
-    Use as a :class:`~tb.drivers.CycleLoop` checker (it must see every cycle). Each call:
+    Use as a :class:`~tb.verif.drivers.CycleLoop` checker (it must see every cycle). Each call:
 
     1. puts the model's outputs of this cycle and the design's inputs into a
        :class:`ModelPorts` view and samples the mirror monitors (built by ``monitors`` over that

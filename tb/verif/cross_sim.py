@@ -1,4 +1,4 @@
-"""Cross-simulation: the testbenches of :mod:`tb.testbenches` on the generated Verilog.
+"""Cross-simulation: the testbenches of :mod:`tb.verif.testbenches` on the generated Verilog.
 
 A :class:`Job` names a registered testbench and its parameter overrides. :class:`CrossSim`
 takes a list of jobs and a simulator (``"icarus"`` or ``"verilator"``):
@@ -18,7 +18,7 @@ takes a list of jobs and a simulator (``"icarus"`` or ``"verilator"``):
    the simulator and its version, the build options and cocotb's version, and locked, so that
    parallel pytest workers build once and share (builds beyond the four newest per simulator
    are removed once unused for a day);
-3. it runs all jobs in one simulator process (:mod:`tb.cocotb_entry`) and returns one
+3. it runs all jobs in one simulator process (:mod:`tb.verif.cocotb_entry`) and returns one
    :class:`Result` per job: the transactions, or the exception the testbench raised in the
    simulator.
 
@@ -31,7 +31,7 @@ headers, which breaks every model Verilator splits into several C++ files
 
 Also here: :func:`probe_startup` (does a design come out of the start-up with every output
 defined?) and :func:`lint` / :func:`lint_report` (``verilator --lint-only -Wall``).
-``python -m tb.cross_sim run|lint`` runs them from the shell.
+``python -m tb.verif.cross_sim run|lint`` runs them from the shell.
 
 Example::
 
@@ -57,10 +57,10 @@ from pathlib import Path
 
 from hdl.verilog import to_verilog
 
-from .atomic import atomic_write
-from .backend import port_map
-from .testbenches import TESTBENCHES, make_dut, run_amaranth
-from .transactions import Transaction, assert_same_stream
+from tb.io.atomic import atomic_write
+from tb.verif.backend import port_map
+from tb.verif.testbenches import TESTBENCHES, make_dut, run_amaranth
+from tb.verif.transactions import Transaction, assert_same_stream
 
 __all__ = ["SIMULATORS", "Job", "Result", "CrossSimError", "Bundle", "CrossSim", "build",
            "run_cocotb", "probe_startup", "simulator_missing", "verilator_bin_dir", "run_jobs",
@@ -301,7 +301,7 @@ class Bundle:
             inst.append(f"  {module} d{k} (\n    " + ",\n    ".join(conns) + "\n  );")
         names = ["clk", "rst"] + [p + n for p, ports in zip(self.prefixes, self.part_ports)
                                   for n in ports]
-        return ("// cross-simulation bundle written by tb.cross_sim: a module of wires around "
+        return ("// cross-simulation bundle written by tb.verif.cross_sim: a module of wires around "
                 "the designs below\n"
                 f"module {TOP}({', '.join(names)});\n" + "\n".join(decl) + "\n"
                 + "\n".join(inst) + "\nendmodule\n")
@@ -436,7 +436,7 @@ def _prune(root, simulator, keep, max_builds=4, min_age=86400.0):
 
 def run_cocotb(simulator, build_dir, spec, testcase="run_jobs", keep=False, plusargs=(),
                test_args=(), icarus_vcd=False):
-    """Run one test of :mod:`tb.cocotb_entry` on a build; return what it wrote (a dict).
+    """Run one test of :mod:`tb.verif.cocotb_entry` on a build; return what it wrote (a dict).
 
     ``spec`` is the entry's JSON spec without ``out``; each run gets its own folder inside the
     build folder, so parallel runs of one build do not collide. ``plusargs`` and ``test_args``
@@ -453,7 +453,7 @@ def run_cocotb(simulator, build_dir, spec, testcase="run_jobs", keep=False, plus
     with _sim_environment(simulator):
         try:
             _runner(simulator, icarus_vcd).test(
-                test_module="tb.cocotb_entry", testcase=testcase, hdl_toplevel=TOP,
+                test_module="tb.verif.cocotb_entry", testcase=testcase, hdl_toplevel=TOP,
                 hdl_toplevel_lang="verilog", build_dir=build_dir, test_dir=run_dir,
                 timescale=TIMESCALE, extra_env={"SWARMPID_XSIM_SPEC": str(spec_path)},
                 log_file=log, results_xml=str(run_dir / "results.xml"),
@@ -574,7 +574,7 @@ class CrossSim:
 def probe_startup(simulator, component, kick_comb="auto", build_root=None):
     """Start ``component``'s Verilog as the cross-simulation does and report the outcome.
 
-    Runs :meth:`~tb.cocotb_backend.CocotbSession.start` (inputs to 0, optional comb trigger
+    Runs :meth:`~tb.verif.cocotb_backend.CocotbSession.start` (inputs to 0, optional comb trigger
     kick, one reset cycle) on the design alone and returns ``{"ok": bool, "error": str,
     "kicked": int, "values": {output: binstr}}``: whether every output is defined after the
     start-up, and what each output reads.
@@ -593,7 +593,7 @@ def run_jobs(simulator, jobs, **kwargs):
 
 
 def compare(job, result, reference=None):
-    """Raise :class:`~tb.transactions.StreamMismatch` unless ``result`` (a :class:`Result`)
+    """Raise :class:`~tb.verif.transactions.StreamMismatch` unless ``result`` (a :class:`Result`)
     has the same transactions as the Amaranth run of ``job`` (``reference``, computed if not
     given); the message names the first differing transaction."""
     if reference is None:
@@ -699,10 +699,10 @@ def lint_report(component, name="swarmpid_core"):
 
 
 def main(argv=None):
-    """``python -m tb.cross_sim lint`` | ``run [--sim S] [TESTBENCH...]``."""
+    """``python -m tb.verif.cross_sim lint`` | ``run [--sim S] [TESTBENCH...]``."""
     import argparse
     from hdl.core import SwarmPidCore
-    ap = argparse.ArgumentParser(prog="python -m tb.cross_sim", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m tb.verif.cross_sim", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
     sub.add_parser("lint", help="Verilator lint of the core (defaults, and tuner=external)")
     r = sub.add_parser("run", help="testbenches on a simulator, compared with Amaranth")

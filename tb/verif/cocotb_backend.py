@@ -1,9 +1,9 @@
-""":class:`~tb.backend.SimBackend` over a cocotb 2 ``dut`` handle (Icarus Verilog, Verilator).
+""":class:`~tb.verif.backend.SimBackend` over a cocotb 2 ``dut`` handle (Icarus Verilog, Verilator).
 
-The testbenches of :mod:`tb.testbenches` run unchanged on the generated Verilog through this
-backend. Ports have the same names as on :class:`~tb.backend.AmaranthBackend` (the Verilog port
+The testbenches of :mod:`tb.verif.testbenches` run unchanged on the generated Verilog through this
+backend. Ports have the same names as on :class:`~tb.verif.backend.AmaranthBackend` (the Verilog port
 names: signature paths joined with ``__``), optionally behind a prefix when several designs
-share one toplevel (:mod:`tb.cross_sim`); values are plain ints, arrays packed.
+share one toplevel (:mod:`tb.verif.cross_sim`); values are plain ints, arrays packed.
 
 Timing (the ``SimBackend`` contract). The clock is cocotb's :class:`~cocotb.clock.Clock` on
 ``clk`` with a 50 % duty cycle (its C implementation on every simulator, see
@@ -22,7 +22,7 @@ write is applied in a later phase of the current time step, so reading the handl
 show the old value, while Amaranth's ``ctx.set`` is visible at once. Outputs that depend
 combinationally on inputs set in the same cycle would therefore show the new value only after
 the next tick; no port of the core's blocks does (their outputs are registered), and
-:class:`~tb.drivers.CachedBackend` relies on the same property.
+:class:`~tb.verif.drivers.CachedBackend` relies on the same property.
 
 X and Z: the rule. Values are never resolved silently. Reading a port that is not all 0/1
 raises :class:`UnresolvedValueError` naming the port, the value and the cycle. To give the design
@@ -55,7 +55,7 @@ from cocotb.clock import Clock
 from cocotb.simtime import convert, get_sim_time
 from cocotb.triggers import FallingEdge, RisingEdge, Timer
 
-from .backend import SimBackend
+from tb.verif.backend import SimBackend
 
 __all__ = ["CocotbSession", "CocotbBackend", "UnresolvedValueError", "is_four_state"]
 
@@ -208,7 +208,7 @@ class CocotbBackend(SimBackend):
     ----------
     session : CocotbSession
     ports : dict
-        ``{name: (width, is_input)}`` (as :func:`tb.backend.port_map` gives, widths as ints):
+        ``{name: (width, is_input)}`` (as :func:`tb.verif.backend.port_map` gives, widths as ints):
         the design's ports, without the prefix.
     prefix : str
         Prepended to every port name to find the handle.

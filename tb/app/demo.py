@@ -1,6 +1,6 @@
 """``swarmpid demo``: the paper's experiment end to end, with waves, figures and a summary.
 
-Runs the scenarios of :mod:`tb.scenarios` on the mixed-signal bridge (RTL of the core + analog
+Runs the scenarios of :mod:`tb.app.scenarios` on the mixed-signal bridge (RTL of the core + analog
 models of the paper's three channels), and writes into the output folder:
 
 * ``<scenario>.vcd``: the core's digital signals and the analog nets (plant outputs, references,
@@ -20,9 +20,9 @@ import time
 import numpy as np
 
 from analog_models.opamp import OpAmp
-from tb import scenarios
-from tb.atomic import atomic_path, atomic_write
-from tb.evaluation import Evaluator
+from tb.app import scenarios
+from tb.io.atomic import atomic_path, atomic_write
+from tb.bridge.evaluation import Evaluator
 
 __all__ = ["run_demo"]
 
@@ -63,7 +63,7 @@ def _analog_nets(result):
 
 
 def _write_waves(result, out_dir, digital_vcd):
-    from tb.vcd import AnalogVcdWriter, merge_vcd, read_vcd_header, write_gtkw
+    from tb.io.vcd import AnalogVcdWriter, merge_vcd, read_vcd_header, write_gtkw
     name = result.name
     end = result.run.ticks * result.bridge.clock_period
     writer = AnalogVcdWriter(timescale="1 ns")

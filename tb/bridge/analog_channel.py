@@ -38,7 +38,7 @@ class AnalogChannel:
 
     Parameters
     ----------
-    evaluator : tb.evaluation.Evaluator
+    evaluator : tb.bridge.evaluation.Evaluator
         Gives the channel preset, the PID circuit for its gain ranges, the sensors and the
         tick length.
     band : float, optional

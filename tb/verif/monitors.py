@@ -1,10 +1,10 @@
 """Monitors: sample level signals once per cycle and emit a :class:`Transaction` per change.
 
 A monitor reads ports through anything with ``get(name)`` and ``cycle`` (a
-:class:`~tb.backend.SimBackend`, or a :class:`~tb.scoreboard.ModelPorts` view of a reference
+:class:`~tb.verif.backend.SimBackend`, or a :class:`~tb.verif.scoreboard.ModelPorts` view of a reference
 model, so the scoreboard turns the model's outputs into transactions with the *same* monitor
 code). The testbench calls :meth:`Monitor.sample` once per cycle, after the drivers have set the
-inputs of that cycle (the cycle loop in :mod:`tb.drivers` does this); port values are read
+inputs of that cycle (the cycle loop in :mod:`tb.verif.drivers` does this); port values are read
 packed (element 0 in the low bits, as ``SimBackend`` documents).
 
 Reset baselines. Every monitor starts from the design's documented reset values (allocator
@@ -16,8 +16,8 @@ transactions in cycle 0 (which also shows across simulators that reset left the 
 
 from hdl.control_box import BlockState
 
-from .backend import unpack
-from .transactions import Transaction, TransactionLog
+from tb.verif.backend import unpack
+from tb.verif.transactions import Transaction, TransactionLog
 
 __all__ = ["Monitor", "AllocatorMonitor", "ControlStateMonitor", "GainMonitor", "StoreMonitor",
            "TunerPortMonitor", "FaultMonitor", "StrobeMonitor", "onehot_index", "core_monitors"]
@@ -70,7 +70,7 @@ class AllocatorMonitor(Monitor):
     Emits ``grant(block, channel, select)`` when block ``m``'s select word becomes non-zero and
     ``release(block, channel)`` when it returns to zero; a direct change from one non-zero word
     to another (no idle cycle between two channels) is emitted as a release followed by a grant
-    in the same cycle, which :class:`~tb.scoreboard.ExclusivityChecker` rejects as a
+    in the same cycle, which :class:`~tb.verif.scoreboard.ExclusivityChecker` rejects as a
     break-before-make violation. ``channel`` is -1 for a select word that is not one-hot; the
     raw word is kept in ``select`` so the checker can say what it saw.
     """

@@ -1,7 +1,7 @@
 """Where the mixed-signal bridge's digital side runs: Amaranth's simulator, or the generated
 Verilog under cocotb (Icarus Verilog, Verilator).
 
-The coupling loop of :class:`tb.bridge.MixedSignalBridge` (``_couple``) is written against
+The coupling loop of :class:`tb.bridge.mixed_signal.MixedSignalBridge` (``_couple``) is written against
 :class:`BridgeBackend`, five operations:
 
 ``get(name, index=None)``
@@ -21,11 +21,11 @@ The coupling loop of :class:`tb.bridge.MixedSignalBridge` (``_couple``) is writt
 and ``cycle``, the harness's cycle counter after the last wake.
 
 :class:`AmaranthBridgeBackend` maps them one to one onto the ``ctx`` calls the bridge made
-before the abstraction existed, on :class:`tb.harness.BridgeHarness`, so the Amaranth runs are
+before the abstraction existed, on :class:`tb.bridge.harness.BridgeHarness`, so the Amaranth runs are
 unchanged.
 
 :class:`CocotbBridgeBackend` runs the same loop inside the simulator process on the Verilog of
-:class:`tb.harness_component.BridgeHarnessComponent`: the core's own ``to_verilog`` output
+:class:`tb.bridge.harness_component.BridgeHarnessComponent`: the core's own ``to_verilog`` output
 inside a wrapper with the cycle counter, the digest and the player as a ``2 * window``-bit input
 port.
 
@@ -62,13 +62,13 @@ harness's ``cycle`` port.
 Running the loop in the simulator process
 -----------------------------------------
 :func:`run_on_simulator` (the caller side of ``MixedSignalBridge.run(backend="icarus")``)
-converts the harness and the core to Verilog, builds it with :func:`tb.cross_sim.build` (cached
-under ``sim_build/xsim``), and starts ``tb.cocotb_entry.run_bridge`` on it with a pickle of the
+converts the harness and the core to Verilog, builds it with :func:`tb.verif.cross_sim.build` (cached
+under ``sim_build/xsim``), and starts ``tb.verif.cocotb_entry.run_bridge`` on it with a pickle of the
 bridge's parameters and evaluators, the events and the channel factory (which must therefore
 be picklable: a class or a module-level function). :func:`cocotb_bridge_test` (in the simulator) starts the
-design (:class:`tb.cocotb_backend.CocotbSession`: inputs 0, Icarus' comb kick, one reset cycle;
+design (:class:`tb.verif.cocotb_backend.CocotbSession`: inputs 0, Icarus' comb kick, one reset cycle;
 cycle 0 is the falling edge after it, Amaranth's time 0), rebuilds the bridge, runs the loop and
-pickles the :class:`~tb.bridge.BridgeRun` and the analog channels back. The cocotb clock period
+pickles the :class:`~tb.bridge.mixed_signal.BridgeRun` and the analog channels back. The cocotb clock period
 is the bridge's ``clock_period``, so the simulator's VCD has the same time axis as Amaranth's.
 
 Waves (``vcd=``) on the cocotb backends: the simulator's own VCD of the whole Verilog
@@ -121,7 +121,7 @@ def backend_missing(backend):
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, not {backend!r}")
     if backend == "amaranth":
         return None
-    from tb.cross_sim import simulator_missing
+    from tb.verif.cross_sim import simulator_missing
     return simulator_missing(backend)
 
 
@@ -158,7 +158,7 @@ class BridgeBackend(abc.ABC):
 
 
 class AmaranthBridgeBackend(BridgeBackend):
-    """The bridge's ``ctx`` calls on :class:`tb.harness.BridgeHarness` in Amaranth's simulator.
+    """The bridge's ``ctx`` calls on :class:`tb.bridge.harness.BridgeHarness` in Amaranth's simulator.
 
     Parameters
     ----------
@@ -233,7 +233,7 @@ class CocotbBridgeBackend(BridgeBackend):
 
     Parameters
     ----------
-    session : tb.cocotb_backend.CocotbSession
+    session : tb.verif.cocotb_backend.CocotbSession
         Started; the backend's cycle 0 is the session's ``t0`` (the falling edge after reset).
     core : SwarmPidCore
         Gives the element layouts of the array ports (not simulated).
@@ -286,7 +286,7 @@ class CocotbBridgeBackend(BridgeBackend):
             try:
                 v = int(h.value)
             except ValueError:
-                from tb.cocotb_backend import UnresolvedValueError
+                from tb.verif.cocotb_backend import UnresolvedValueError
                 raise UnresolvedValueError(f"harness port {name} reads {str(h.value)!r} in "
                                            f"cycle {self._cycle}") from None
             self._cache[name] = v
@@ -376,7 +376,7 @@ class CocotbBridgeBackend(BridgeBackend):
 
 # -- comparing runs ------------------------------------------------------------------------------
 
-#: The records of a :class:`~tb.bridge.BridgeRun` that must be equal on every backend: the
+#: The records of a :class:`~tb.bridge.mixed_signal.BridgeRun` that must be equal on every backend: the
 #: counts, the digital record (grants, states, codes on the switches, store, tuner busy,
 #: evaluations, comparator bits, faults), the candidates, the tunes (results and fitness), every
 #: input given to the core, and the analog samples (the same inputs give the same floats).
@@ -395,7 +395,7 @@ def first_record_difference(ref, got, ref_name="amaranth", got_name="cocotb"):
     """``None`` if the two runs have the same :data:`RECORDS`, else a message naming the first
     differing record (the earliest tick over all the record lists; then the counts).
 
-    ``ref`` and ``got`` are :class:`~tb.bridge.BridgeRun` objects (or dicts of the records).
+    ``ref`` and ``got`` are :class:`~tb.bridge.mixed_signal.BridgeRun` objects (or dicts of the records).
     """
     def field_of(run, name):
         return run[name] if isinstance(run, dict) else getattr(run, name)
@@ -447,9 +447,9 @@ def _period_ns(clock_period):
 
 def bridge_source(core, window, simulator):
     """``(verilog, bundle)`` of a bridge build: the harness wrapper (top
-    :data:`tb.cross_sim.TOP`), the core's own Verilog and, for Icarus, the dump module."""
-    from tb.cross_sim import Bundle
-    from tb.harness_component import bridge_verilog
+    :data:`tb.verif.cross_sim.TOP`), the core's own Verilog and, for Icarus, the dump module."""
+    from tb.verif.cross_sim import Bundle
+    from tb.bridge.harness_component import bridge_verilog
     comp, core_text = bridge_verilog(core, window)
     bundle = Bundle([("bridge", comp)])
     top = bundle.top()
@@ -469,17 +469,17 @@ def _say(bridge, text):
 
 def run_on_simulator(bridge, simulator, core, events, duration, idle_stop, factory, vcd):
     """``MixedSignalBridge.run`` on ``simulator``: build, run the loop in the simulator
-    process, return the :class:`~tb.bridge.BridgeRun` (and set ``bridge.analog``).
+    process, return the :class:`~tb.bridge.mixed_signal.BridgeRun` (and set ``bridge.analog``).
 
     Raises
     ------
-    tb.cross_sim.CrossSimError
+    tb.verif.cross_sim.CrossSimError
         If the simulator is missing, the build fails, or the loop raised in the simulator
         (with its traceback).
     ValueError
         If the channel factory or an event cannot be pickled for the simulator process.
     """
-    from tb.cross_sim import CrossSimError, build, run_cocotb
+    from tb.verif.cross_sim import CrossSimError, build, run_cocotb
     t_start = time.perf_counter()
     missing = backend_missing(simulator)
     if missing:
@@ -518,7 +518,7 @@ def run_on_simulator(bridge, simulator, core, events, duration, idle_stop, facto
         try:
             result_path = run_dir / "bridge.pkl"
             if not result_path.exists():
-                from tb.cross_sim import _tail
+                from tb.verif.cross_sim import _tail
                 raise CrossSimError(f"bridge on {simulator} wrote no result; end of "
                                     f"{data_['log']}:\n{_tail(data_['log'])}")
             result = pickle.loads(result_path.read_bytes())
@@ -547,7 +547,7 @@ def run_on_simulator(bridge, simulator, core, events, duration, idle_stop, facto
 def _shift_vcd(src, dst, offset):
     """Copy VCD ``src`` to ``dst`` with every time reduced by ``offset`` (clamped at 0; the
     changes before ``offset`` are the start-up, and their end state is the state at 0)."""
-    from tb.atomic import atomic_write
+    from tb.io.atomic import atomic_write
     with open(src) as fin, atomic_write(dst) as fout:
         last = None
         pending = None
@@ -570,13 +570,13 @@ def _shift_vcd(src, dst, offset):
 
 
 async def cocotb_bridge_test(dut):
-    """The body of ``tb.cocotb_entry.run_bridge``: one bridge run on the toplevel ``dut``.
+    """The body of ``tb.verif.cocotb_entry.run_bridge``: one bridge run on the toplevel ``dut``.
 
     Writes ``bridge.pkl`` beside the spec's ``out`` (``{"ok", "run", "analog", "t0_steps"}``
     or ``{"ok": False, "error", "traceback"}``) and a small JSON status to ``out``.
     """
-    from tb.atomic import atomic_write
-    from tb.cocotb_backend import CocotbSession
+    from tb.io.atomic import atomic_write
+    from tb.verif.cocotb_backend import CocotbSession
     spec_path = os.environ["SWARMPID_XSIM_SPEC"]
     with open(spec_path) as f:
         spec = json.load(f)
@@ -592,7 +592,7 @@ async def cocotb_bridge_test(dut):
         outputs = [prefix + n for n, (_, i) in ports.items() if not i]
         session = CocotbSession(dut, period_ns=spec["period_ns"])
         await session.start(inputs, outputs)
-        from tb.bridge import MixedSignalBridge
+        from tb.bridge.mixed_signal import MixedSignalBridge
         bridge = MixedSignalBridge(**payload["init"])
         bridge.evaluators = payload["evaluators"]
         be = CocotbBridgeBackend(session, bridge.core, ports, prefix, bridge.clock_period)

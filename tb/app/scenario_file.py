@@ -1,7 +1,7 @@
 """Mixed-signal scenarios described in a file: parse, validate, run (``swarmpid scenario``).
 
 A scenario file is JSON (``.json``) or TOML (``.toml``) with these keys; all but ``events`` and
-``duration`` are optional (defaults: the demo's bridge parameters, :data:`tb.scenarios.DEFAULTS`):
+``duration`` are optional (defaults: the demo's bridge parameters, :data:`tb.app.scenarios.DEFAULTS`):
 
 ==================  ========================================================================
 key                 meaning
@@ -37,7 +37,7 @@ import re
 import tomllib
 from dataclasses import dataclass, field
 
-from tb import scenarios
+from tb.app import scenarios
 
 __all__ = ["ScenarioFileError", "ScenarioSpec", "load_scenario", "run_scenario"]
 
@@ -120,7 +120,7 @@ def load_scenario(path):
         For anything that would stop the run (message: ``"<path>: <key>: <what>"``).
     """
     from hdl.pso_tuner import PSO_PRESETS, PsoConfig, pso_preset
-    from tb.evaluation import Evaluator
+    from tb.bridge.evaluation import Evaluator
 
     data = _read(path)
     if not isinstance(data, dict):
@@ -256,7 +256,7 @@ def load_scenario(path):
     parsed.sort(key=lambda e: e[0])
     # The bridge checks the combinations (settle vs t_o, ...) when it builds the core: build it
     # now, so that they too fail before the run.
-    from tb.bridge import MixedSignalBridge
+    from tb.bridge.mixed_signal import MixedSignalBridge
     try:
         built = MixedSignalBridge(**bridge)
     except (TypeError, ValueError) as exc:
@@ -266,10 +266,10 @@ def load_scenario(path):
 
 
 def run_scenario(spec, *, backend="amaranth", vcd=None, progress=False):
-    """Run a :class:`ScenarioSpec` on the bridge; return a :class:`tb.scenarios.ScenarioResult`
+    """Run a :class:`ScenarioSpec` on the bridge; return a :class:`tb.app.scenarios.ScenarioResult`
     whose ``notes`` hold per-channel outcomes (``final_error``, ``in_band``, ``tunes``,
     ``faulted``)."""
-    from tb.bridge import Event, MixedSignalBridge
+    from tb.bridge.mixed_signal import Event, MixedSignalBridge
     b = spec.built if spec.built is not None else MixedSignalBridge(**spec.bridge)
     spec.built = None                   # a bridge runs once from its fresh core
     b.progress = progress

@@ -11,7 +11,7 @@ simulator model, cached in ``sim_build/xsim``). The VCD is then the simulator's 
 the Verilog (signal names as in the Verilog), merged with the analog nets as usual.
 """
 
-from tb.bridge_backends import BACKENDS
+from tb.bridge.backends import BACKENDS
 
 
 def add_arguments(parser):
@@ -39,9 +39,9 @@ def _preset_names():
 
 def run(args):
     from hdl.pso_tuner import PsoConfig
-    from tb.bridge_backends import backend_missing
-    from tb.cli import UsageError
-    from tb.demo import run_demo
+    from tb.bridge.backends import backend_missing
+    from tb.app.cli import UsageError
+    from tb.app.demo import run_demo
     # check the tuner parameters and the simulator before minutes of simulation
     from hdl.pso_tuner import pso_preset
     PsoConfig("PsoTuner", **pso_preset(args.preset, particles=args.particles,

@@ -1,4 +1,4 @@
-"""Async drivers and the cycle loop that runs them, on any :class:`~tb.backend.SimBackend`.
+"""Async drivers and the cycle loop that runs them, on any :class:`~tb.verif.backend.SimBackend`.
 
 ``SimBackend`` has one thread of control (``tick``), so concurrent drivers are run by
 :class:`CycleLoop`, a small cooperative scheduler: a driver is an ``async`` coroutine that sets
@@ -22,7 +22,7 @@ cycles. That is the fast path for long runs with sparse stimuli.
 
 import random
 
-from .backend import SimBackend, unpack
+from tb.verif.backend import SimBackend, unpack
 
 __all__ = ["CycleLoop", "CachedBackend", "ProtocolError", "Pulse", "UntilServed", "PulseTrain",
            "DisturbanceDriver", "BurstyDriver", "RandomReleaser", "FakeTuner",
@@ -30,7 +30,7 @@ __all__ = ["CycleLoop", "CachedBackend", "ProtocolError", "Pulse", "UntilServed"
 
 
 def pack(values, width):
-    """Inverse of :func:`tb.backend.unpack`: element 0 in the low bits."""
+    """Inverse of :func:`tb.verif.backend.unpack`: element 0 in the low bits."""
     out = 0
     for i, v in enumerate(values):
         out |= (int(v) & ((1 << width) - 1)) << (width * i)
@@ -112,7 +112,7 @@ class CycleLoop:
 
     Examples
     --------
-    >>> from tb.backend import AmaranthBackend
+    >>> from tb.verif.backend import AmaranthBackend
     >>> from hdl.allocator import Allocator
     >>> async def bench(be):
     ...     loop = CycleLoop(be)

@@ -8,8 +8,8 @@ parameters give the same text on every machine.
 import argparse
 import sys
 
-from tb.atomic import atomic_write
-from tb.cli import UsageError
+from tb.io.atomic import atomic_write
+from tb.app.cli import UsageError
 
 
 def _int_list(text):
@@ -140,7 +140,7 @@ def run(args):
     if args.fmax and not args.report:
         raise UsageError("--fmax needs --report")
     if args.report:
-        from tb.synthesis import synth_ice40_report
+        from tb.studies.synthesis import synth_ice40_report
         print("synthesizing with Yosys synth_ice40 (the first run on a machine takes ~30 s "
               "longer) ...", file=sys.stderr)
         try:
@@ -155,7 +155,7 @@ def run(args):
         print(f"  fits iCE40 UP5K (5280 LUT4, 30 RAM40, 8 MAC16): "
               f"{'yes' if r['lut4'] <= 5280 and r['ram40'] <= 30 and r['mac16'] <= 8 else 'no'}")
         if args.fmax:
-            from tb.synthesis import core_ports, ice40_fmax
+            from tb.studies.synthesis import core_ports, ice40_fmax
             print("placing and routing with nextpnr-ice40 (a few minutes) ...", file=sys.stderr)
             try:
                 fmax = ice40_fmax(text, core_ports(core))

@@ -17,7 +17,7 @@ value changes, ``x``/``z``/other 9-state characters, ``$dumpvars``/``$dumpall``/
 Times inside a VCD are integers in units of its ``$timescale``; helpers convert between those
 and text such as ``"12us"`` (:func:`parse_time`, :func:`to_vcd_units`, :func:`format_time`).
 
-Everything written goes through :mod:`tb.atomic`: a failed run leaves no half-written file.
+Everything written goes through :mod:`tb.io.atomic`: a failed run leaves no half-written file.
 """
 
 import datetime
@@ -37,7 +37,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from tb.atomic import atomic_write
+from tb.io.atomic import atomic_write
 
 __all__ = [
     "VcdError", "Timescale", "VcdVar", "VcdFile",
@@ -785,7 +785,7 @@ class AnalogVcdWriter:
         count = 0
         with atomic_write(path) as f:
             writer = pyvcd.VCDWriter(f, timescale=str(self.timescale), comment=self.comment,
-                                     version="swarmpid tb.vcd.AnalogVcdWriter")
+                                     version="swarmpid tb.io.vcd.AnalogVcdWriter")
             variables = []
             for name, _, vals in nets:
                 *scope, leaf = name.split(".")
@@ -935,7 +935,7 @@ def merge_vcd_files(in_paths, out_path, *, timescale=None):
 
         with atomic_write(out_path) as out:
             out.write(f"$date {datetime.datetime.now().isoformat(' ', 'seconds')} $end\n")
-            out.write("$version swarmpid tb.vcd.merge_vcd $end\n")
+            out.write("$version swarmpid tb.io.vcd.merge_vcd $end\n")
             out.write(f"$comment merged from {sources} $end\n")
             out.write(f"$timescale {out_ts} $end\n")
             out.write("\n".join(header_lines(root)))
@@ -1032,7 +1032,7 @@ def write_gtkw(vcd_path, out_path, groups, *, analog_height=4, datafmt="hex", st
     written = {}
     with atomic_write(out_path) as f:
         save = GTKWSave(f)
-        save.comment("written by swarmpid tb.vcd.write_gtkw")
+        save.comment("written by swarmpid tb.io.vcd.write_gtkw")
         save.dumpfile(os.path.abspath(os.fspath(vcd_path)))
         save.savefile(os.path.abspath(os.fspath(out_path)))
         for top in dict.fromkeys(v.scope[0] for v in header.vars if v.scope):

@@ -1,8 +1,8 @@
 """The reusable testbenches: ``async def name(be, **params) -> list[Transaction]``.
 
-Each one is written against :class:`~tb.backend.SimBackend` only, so it runs unchanged on
+Each one is written against :class:`~tb.verif.backend.SimBackend` only, so it runs unchanged on
 Amaranth's simulator (:func:`run_amaranth`) and, through cocotb, on the generated Verilog under
-Icarus Verilog or Verilator (:mod:`tb.cross_sim`). It builds a :class:`~tb.drivers.CycleLoop`
+Icarus Verilog or Verilator (:mod:`tb.verif.cross_sim`). It builds a :class:`~tb.verif.drivers.CycleLoop`
 with drivers, monitors, a lock-step scoreboard against the block's reference model and the
 invariant checkers; any violation raises in the cycle it happens. It returns the monitors'
 transaction stream, ended by one ``bench.end`` transaction with a few counts, which is what the
@@ -15,7 +15,7 @@ its whole configuration: the ones named in :data:`DUT_PARAMS` for its kind confi
 be sent to a simulator process as is.
 
 Writing a new one: an ``async def`` taking the backend and keyword parameters with defaults
-(the design's parameters among them), building a :class:`~tb.drivers.CycleLoop` with drivers,
+(the design's parameters among them), building a :class:`~tb.verif.drivers.CycleLoop` with drivers,
 monitors and checkers, and returning the transactions::
 
     @testbench("core")
@@ -25,7 +25,7 @@ monitors and checkers, and returning the transactions::
                                 cycles)
 
 Then ``run_amaranth("core_my_case")`` runs it on Amaranth, and
-``tb.cross_sim.CrossSim("icarus", [Job("core_my_case")]).run()`` on the Verilog. A testbench
+``tb.verif.cross_sim.CrossSim("icarus", [Job("core_my_case")]).run()`` on the Verilog. A testbench
 may live in another module: the simulator process imports the module that defines it
 (``Testbench.module``) before looking it up, and :func:`register_dut` adds a kind of design.
 """
@@ -38,15 +38,15 @@ from hdl.allocator import Allocator
 from hdl.control_box import BlockState, ControlBox
 from hdl.core import SwarmPidCore
 
-from .backend import AmaranthBackend, unpack
-from .drivers import (BlockEpisode, BurstyDriver, ControlBoxStimulus, CycleLoop,
+from tb.verif.backend import AmaranthBackend, unpack
+from tb.verif.drivers import (BlockEpisode, BurstyDriver, ControlBoxStimulus, CycleLoop,
                       DisturbanceDriver, FakeTuner, Pulse, PulseTrain, RandomReleaser,
                       UntilServed)
-from .monitors import (AllocatorMonitor, ControlStateMonitor, StrobeMonitor, TunerPortMonitor,
+from tb.verif.monitors import (AllocatorMonitor, ControlStateMonitor, StrobeMonitor, TunerPortMonitor,
                        core_monitors)
-from .scoreboard import (AllocatorAdapter, ControlBoxAdapter, CoreAdapter, ExclusivityChecker,
+from tb.verif.scoreboard import (AllocatorAdapter, ControlBoxAdapter, CoreAdapter, ExclusivityChecker,
                          FairnessChecker, LockstepScoreboard, StateChecker)
-from .transactions import Transaction, TransactionLog
+from tb.verif.transactions import Transaction, TransactionLog
 
 __all__ = ["TESTBENCHES", "DUT_PARAMS", "Testbench", "testbench", "make_dut", "register_dut",
            "run_amaranth", "core_bench", "dut_params_from"]
@@ -238,7 +238,7 @@ async def control_box_two_tier(be, channels=3, pid_blocks=2, gain_bits=4, t_o=10
                                p_improve=0.75, episodes=None, cycles=300):
     """The control box's 2-tier flow, its tuner FIFO and its fault policy.
 
-    :class:`~tb.drivers.ControlBoxStimulus` plays allocator, plants and gain registers: per
+    :class:`~tb.verif.drivers.ControlBoxStimulus` plays allocator, plants and gain registers: per
     block a list of episodes (momentary: tier 1; sustained: queued, tuned, then back in band;
     stuck: given up with ``fault``), blocks ticking at different rates so that both queue
     for the one tuner. A seeded fake tuner answers with random codes (improved with
@@ -318,11 +318,11 @@ async def core_bench(be, dut, episodes, cycles, latency=6, seed=0, results=None,
     dut : dict
         The core's parameters (:data:`DUT_PARAMS` ``["core"]``).
     episodes : list
-        :class:`~tb.drivers.Pulse`, :class:`~tb.drivers.UntilServed` or
-        :class:`~tb.drivers.PulseTrain` disturbances.
+        :class:`~tb.verif.drivers.Pulse`, :class:`~tb.verif.drivers.UntilServed` or
+        :class:`~tb.verif.drivers.PulseTrain` disturbances.
     cycles : int
     latency, seed, results, p_improve
-        The :class:`~tb.drivers.FakeTuner`'s.
+        The :class:`~tb.verif.drivers.FakeTuner`'s.
     """
     n, m, b = dut["channels"], dut["pid_blocks"], dut["gain_bits"]
     loop = CycleLoop(be)
