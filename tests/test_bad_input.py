@@ -390,7 +390,7 @@ def _complete(path):
         json.loads(data)
         return True
     if path.endswith(".vcd"):
-        from tb.io.vcd import read_vcd
+        from tb.io.vcd_read import read_vcd
         read_vcd(path, signals=[])
         return True
     if path.endswith(".gtkw"):

@@ -1,5 +1,5 @@
-"""tb.io.vcd: analog nets as VCD reals, joining them with Amaranth's VCD, GTKWave save files, the
-reader (also on VCDs in other tools' styles) and its errors."""
+"""tb.io.vcd_write, vcd_read, vcd_time: analog nets as VCD reals, joining them with Amaranth's
+VCD, GTKWave save files, the reader (also on VCDs in other tools' styles) and its errors."""
 
 import gzip
 import os
@@ -11,9 +11,10 @@ from amaranth import Elaboratable, Module, Signal
 from amaranth.lib import enum
 from amaranth.sim import Simulator
 
-from tb.io.vcd import (AnalogVcdWriter, Timescale, VcdError, VcdVar, format_time, format_value,
-                    merge_vcd, merge_vcd_files, parse_time, read_vcd, read_vcd_header,
-                    to_vcd_units, write_analog_vcd, write_gtkw)
+from tb.io.vcd_read import VcdError, VcdVar, format_value, read_vcd, read_vcd_header
+from tb.io.vcd_time import Timescale, format_time, parse_time, to_vcd_units
+from tb.io.vcd_write import (AnalogVcdWriter, merge_vcd, merge_vcd_files, write_analog_vcd,
+                             write_gtkw)
 
 CLOCK_S = 1e-6
 CYCLES = 30

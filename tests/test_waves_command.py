@@ -12,7 +12,7 @@ import pytest
 
 import tb.app.cli
 from tb.app.commands import waves
-from tb.io.vcd import merge_vcd, write_analog_vcd
+from tb.io.vcd_write import merge_vcd, write_analog_vcd
 from tests.vcd_samples import ICARUS
 
 

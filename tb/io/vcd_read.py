@@ -1,0 +1,520 @@
+"""Reading VCD files: the declarations and value changes of any VCD, and display text of values.
+
+:func:`read_vcd` and :func:`read_vcd_header` stream one pass over the file with
+:class:`VcdReader`, a small parser of the IEEE 1364 VCD format plus the GTKWave ``string``
+extension. It reads what Amaranth, pyvcd, Icarus Verilog, Verilator and GTKWave write: ``$var``
+of any type, vectors with a separate bit-select (``data [7:0]``), aliases (several names for one
+identifier), ``b``/``r``/``s`` value changes, ``x``/``z``/other 9-state characters,
+``$dumpvars``/``$dumpall``/``$dumpon``/``$dumpoff`` blocks and ``$comment`` anywhere,
+gzip-compressed files. Malformed input raises :class:`VcdError` (a :class:`ValueError`) with a
+one-line message ``"<file>:<line>: <what>"``.
+
+Why not vcdvcd (which the tests use as an independent check of what is written): it drops
+``string`` value changes (Amaranth's FSM states and enums), cannot open gzip files, accepts most
+malformed files silently and never returns on an unterminated ``$comment``; it is no faster.
+The measurement is in docs/architecture.md, section "VCD reading".
+"""
+
+import fnmatch
+import gzip
+import io
+import os
+import re
+import zlib
+from bisect import bisect_right
+from dataclasses import dataclass
+
+from tb.io.vcd_time import Timescale
+
+__all__ = ["VcdError", "VcdVar", "VcdFile", "VcdReader", "DEFAULT_SCOPE_TYPE",
+           "read_vcd", "read_vcd_header", "format_value"]
+
+
+class VcdError(ValueError):
+    """A VCD file that cannot be read or combined; the message is one line."""
+
+
+
+@dataclass(frozen=True)
+class VcdVar:
+    """One ``$var`` declaration.
+
+    Attributes
+    ----------
+    scope : tuple of str
+        Names of the enclosing scopes, outermost first.
+    name : str
+        The reference as written (Amaranth's struct fields keep their leading backslash).
+    var_type : str
+        ``wire``, ``reg``, ``real``, ``string``, ``integer``, ... as declared.
+    size : int
+        Width in bits as declared (reals: 1 or 64; Amaranth's strings: 1).
+    ident : str
+        The identifier code in the value changes; aliases share it.
+    select : str
+        A separate bit-select after the reference (``[7:0]`` in ``data [7:0]``), else ``""``.
+    """
+
+    scope: tuple
+    name: str
+    var_type: str
+    size: int
+    ident: str
+    select: str = ""
+
+    @property
+    def full_name(self):
+        """Hierarchical name: scopes, name and bit-select, ``"bench.top.cnt"``."""
+        return ".".join(self.scope + (self.name,)) + self.select
+
+    @property
+    def is_real(self):
+        """Whether the var holds reals (``real``, ``realtime``, ``shortreal``)."""
+        return self.var_type in ("real", "realtime", "shortreal")
+
+    @property
+    def is_string(self):
+        """Whether the var holds strings (GTKWave's extension; Amaranth's FSM states, enums)."""
+        return self.var_type == "string"
+
+    @property
+    def gtkw_name(self):
+        """The name GTKWave save files use: vectors carry a ``[msb:0]`` suffix."""
+        if self.select or self.is_real or self.is_string or self.size <= 1:
+            return self.full_name
+        return f"{self.full_name}[{self.size - 1}:0]"
+
+    def _names(self):
+        names = {self.full_name, self.gtkw_name}
+        if self.select:
+            names.add(".".join(self.scope + (self.name,)))
+        if self.name.startswith("\\"):      # Amaranth's struct fields / memory rows: \s.a
+            names.add(".".join(self.scope + (self.name[1:],)) + self.select)
+        return names
+
+    def matches(self, pattern):
+        """Whether ``pattern`` (an :mod:`fnmatch` glob, case-sensitive, or an exact name) matches
+        the full name (with or without the bit-select, GTKWave's ``[msb:0]``, or the leading
+        backslash of an escaped name)."""
+        names = self._names()
+        return pattern in names or any(fnmatch.fnmatchcase(n, pattern) for n in names)
+
+
+_SCALAR = frozenset("01xXzZuUwWlLhH-")
+_VECTOR_RE = re.compile(r"[bB][01xXzZuUwWlLhH-]+\Z")
+#: the scope type of a ``$scope`` that names none (``$scope top $end``)
+DEFAULT_SCOPE_TYPE = "module"
+_KEYWORDS = frozenset("$comment $date $enddefinitions $scope $timescale $upscope $var $version "
+                      "$dumpall $dumpoff $dumpon $dumpvars".split())
+
+
+class VcdFile:
+    """A VCD's header and (optionally) its value changes.
+
+    Attributes
+    ----------
+    path : str
+    timescale : Timescale or None
+        ``None`` when the file has no ``$timescale``.
+    date, version : str
+    comments : list of str
+        Header ``$comment`` texts.
+    vars : list of VcdVar
+        In declaration order; aliases appear once per name.
+    scope_types : dict
+        Scope path (tuple) -> scope type (``module``, ``begin``, ...).
+    end_time : int or None
+        The last timestamp in the file (``None`` when only the header was read).
+    change_counts : dict
+        Identifier -> number of value changes (when the body was read).
+    declarations : list of tuple
+        The header's scopes and vars in file order: ``("scope", path)`` (a tuple of names) or
+        ``("var", VcdVar)``; what :func:`~tb.io.vcd_write.merge_vcd_files` rebuilds headers from.
+    """
+
+    def __init__(self, path):
+        self.path = os.fspath(path)
+        self.timescale = None
+        self.date = ""
+        self.version = ""
+        self.comments = []
+        self.vars = []
+        self.scope_types = {}
+        self.declarations = []
+        self.end_time = None
+        self.change_counts = {}
+        self._changes = {}     # ident -> ([times], [value tokens])
+
+    @property
+    def idents(self):
+        """Identifier -> list of the vars (names) sharing it."""
+        out = {}
+        for var in self.vars:
+            out.setdefault(var.ident, []).append(var)
+        return out
+
+    def select(self, patterns):
+        """Vars matching any of ``patterns`` (globs or names), in file order.
+
+        Raises
+        ------
+        ValueError
+            When a pattern matches no signal (the message names it).
+        """
+        patterns = list(patterns)
+        chosen = []
+        for pattern in patterns:
+            hits = [v for v in self.vars if v.matches(pattern)]
+            if not hits:
+                raise ValueError(f"no signal in {self.path} matches {pattern!r}")
+            chosen.extend(hits)
+        seen = set(chosen)
+        return [v for v in self.vars if v in seen]
+
+    def var(self, name):
+        """The first var with this exact name (full, or one of the forms :meth:`VcdVar.matches`
+        accepts); :class:`KeyError` if there is none."""
+        for var in self.vars:
+            if name in var._names():
+                return var
+        raise KeyError(name)
+
+    def _entry(self, var):
+        ident = var.ident if isinstance(var, VcdVar) else var
+        entry = self._changes.get(ident)
+        if entry is None:
+            if self.change_counts.get(ident):
+                raise KeyError(f"changes of {ident!r} were not loaded (see read_vcd's signals)")
+            return [], []
+        return entry
+
+    def changes(self, var):
+        """``[(time, value token), ...]`` of a var (or identifier); ``[]`` if it never changes.
+        Tokens are as in the file: ``"0"``, ``"b1010"``, ``"r1.5"``, ``"sIDLE"``.
+        :class:`KeyError` if its changes were not loaded."""
+        times, values = self._entry(var)
+        return list(zip(times, values))
+
+    def value_at(self, var, time):
+        """The value token of ``var`` at ``time`` (VCD units, int or Fraction): the last change
+        at or before it, ``None`` before the first change. :class:`KeyError` if its changes
+        were not loaded."""
+        times, values = self._entry(var)
+        i = bisect_right(times, time)
+        return values[i - 1] if i else None
+
+
+class VcdReader:
+    """One streaming pass over a VCD (plain or gzip): first :meth:`read_header`, then
+    :meth:`changes`; use as a context manager (it closes the file).
+
+    Memory stays bounded: the file is read line by line and nothing is kept but the header.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+
+    Attributes
+    ----------
+    header : VcdFile
+        Filled in by :meth:`read_header` (``end_time`` and ``change_counts`` by
+        :meth:`changes`, once exhausted).
+    end_time : int or None
+        The latest timestamp seen so far by :meth:`changes`.
+
+    Raises
+    ------
+    OSError
+        When the file cannot be opened.
+    """
+
+    def __init__(self, path):
+        self.path = os.fspath(path)
+        self.lineno = 0
+        with open(self.path, "rb") as probe:
+            magic = probe.read(2)
+        if magic == b"\x1f\x8b":
+            self._file = io.TextIOWrapper(gzip.open(self.path, "rb"), encoding="utf-8",
+                                          errors="replace")
+        else:
+            self._file = open(self.path, encoding="utf-8", errors="replace")
+        self._tokens = self._gen_tokens()
+        self.header = VcdFile(self.path)
+        self.end_time = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self._file.close()
+
+    def _gen_tokens(self):
+        try:
+            for self.lineno, line in enumerate(self._file, 1):
+                yield from line.split()
+        except (EOFError, OSError, zlib.error) as exc:   # a damaged .gz
+            raise VcdError(f"{self.path}: cannot read: {exc}") from None
+
+    def error(self, what):
+        """Raise :class:`VcdError` ``"<file>:<line>: <what>"`` at the current line."""
+        raise VcdError(f"{self.path}:{self.lineno}: {what}")
+
+    def _until_end(self, keyword):
+        parts = []
+        for tok in self._tokens:
+            if tok == "$end":
+                return parts
+            if tok in _KEYWORDS and keyword not in ("$comment", "$date", "$version"):
+                break          # e.g. "$var wire 1 ! a" with the next "$var" on the next line
+            parts.append(tok)
+        self.error(f"{keyword} without $end")
+
+    def read_header(self):
+        """Parse the declarations up to ``$enddefinitions``.
+
+        Returns
+        -------
+        VcdFile
+            :attr:`header`, without value changes.
+
+        Raises
+        ------
+        VcdError
+            For a malformed or cut-off header, or a file that is not a VCD.
+        """
+        h = self.header
+        scope = []
+        seen_any = False
+        for tok in self._tokens:
+            if not seen_any and not tok.startswith("$"):
+                self.error(f"not a VCD file (it starts with {_short(tok)})")
+            seen_any = True
+            if tok == "$enddefinitions":
+                self._until_end(tok)
+                break
+            elif tok in ("$date", "$version", "$comment"):
+                text = " ".join(self._until_end(tok))
+                if tok == "$date":
+                    h.date = text
+                elif tok == "$version":
+                    h.version = text
+                else:
+                    h.comments.append(text)
+            elif tok == "$timescale":
+                text = " ".join(self._until_end(tok))
+                try:
+                    h.timescale = Timescale.parse(text)
+                except ValueError:
+                    self.error(f"bad $timescale {text!r}")
+            elif tok == "$scope":
+                parts = self._until_end(tok)
+                if len(parts) == 2:
+                    kind, name = parts
+                elif len(parts) == 1:
+                    kind, name = DEFAULT_SCOPE_TYPE, parts[0]
+                else:
+                    self.error(f"bad $scope {' '.join(parts)!r}")
+                scope.append(name)
+                path = tuple(scope)
+                h.scope_types.setdefault(path, kind)
+                h.declarations.append(("scope", path))
+            elif tok == "$upscope":
+                self._until_end(tok)
+                if not scope:
+                    self.error("$upscope without an open $scope")
+                scope.pop()
+            elif tok == "$var":
+                parts = self._until_end(tok)
+                if len(parts) < 4:
+                    self.error(f"bad $var {' '.join(parts)!r}: needs type, size, identifier "
+                               f"and name")
+                kind, size, ident, name = parts[:4]
+                if not size.isdigit():
+                    self.error(f"bad $var size {size!r} for {name!r}")
+                var = VcdVar(tuple(scope), name, kind, int(size), ident, "".join(parts[4:]))
+                h.vars.append(var)
+                h.declarations.append(("var", var))
+            elif tok.startswith("$"):
+                self._until_end(tok)   # $attrbegin, $timezero, ...: not needed here
+            else:
+                self.error(f"unexpected {_short(tok)} in the header")
+        else:
+            if not seen_any:
+                raise VcdError(f"{self.path}: empty file, not a VCD")
+            self.error("no $enddefinitions (not a VCD file, or its header is cut off)")
+        if scope:
+            self.error(f"$scope {'.'.join(scope)} is never closed")
+        return h
+
+    def changes(self, wanted=None):
+        """Yield ``(time, ident, value token)`` of the value changes, in file order.
+
+        Parameters
+        ----------
+        wanted : set of str, optional
+            Identifiers to yield; all by default. Every change is checked and counted
+            (``header.change_counts``) either way.
+
+        Raises
+        ------
+        VcdError
+            For a malformed value change, a bad or backward timestamp, an undeclared identifier.
+        """
+        known = {v.ident for v in self.header.vars}
+        counts = self.header.change_counts
+        for ident in known:
+            counts[ident] = 0
+        t = 0
+        self.end_time = 0
+        tokens = self._tokens
+        for tok in tokens:
+            c = tok[0]
+            if c == "#":
+                try:
+                    nt = int(tok[1:])
+                except ValueError:
+                    self.error(f"bad timestamp {_short(tok)}")
+                if nt < t:
+                    self.error(f"time goes backwards ({tok} after #{t})")
+                t = self.end_time = nt
+                continue
+            if c == "$":
+                if tok == "$comment":
+                    self._until_end(tok)
+                elif tok not in ("$dumpvars", "$dumpall", "$dumpon", "$dumpoff", "$end"):
+                    self.error(f"unexpected {_short(tok)} after $enddefinitions")
+                continue
+            if c in _SCALAR and len(tok) > 1:
+                ident, value = tok[1:], c
+            elif c in "bBrRsS":
+                ident = next(tokens, None)
+                if ident is None:
+                    self.error(f"value {_short(tok)} without an identifier")
+                if c in "bB":
+                    if not _VECTOR_RE.match(tok):
+                        self.error(f"bad vector value {_short(tok)}")
+                elif c in "rR":
+                    try:
+                        float(tok[1:])
+                    except ValueError:
+                        self.error(f"bad real value {_short(tok)}")
+                value = tok
+            else:
+                self.error(f"bad value change {_short(tok)}")
+            if ident not in known:
+                self.error(f"value change for undeclared identifier {ident!r}")
+            counts[ident] += 1
+            if wanted is None or ident in wanted:
+                yield t, ident, value
+        self.header.end_time = self.end_time
+
+
+def _short(tok, n=40):
+    return repr(tok if len(tok) <= n else tok[:n] + "...")
+
+
+def read_vcd_header(path):
+    """Read only the declarations of a VCD (fast: the value changes are not parsed).
+
+    Returns
+    -------
+    VcdFile
+        With ``end_time`` = ``None`` and no changes loaded.
+
+    Raises
+    ------
+    VcdError
+        For a malformed header; :class:`OSError` when the file cannot be opened.
+    """
+    with VcdReader(path) as r:
+        return r.read_header()
+
+
+def read_vcd(path, signals=None):
+    """Read a VCD: its declarations and the value changes of ``signals``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    signals : iterable of str or VcdVar, optional
+        Globs/names (as :meth:`VcdFile.select`) or vars whose changes to keep; all by default.
+        The whole file is checked either way, and every identifier's change count is recorded.
+
+    Raises
+    ------
+    VcdError
+        For malformed content (one line: file, line number, what is wrong); ValueError when a
+        glob matches nothing; OSError when the file cannot be opened.
+    """
+    with VcdReader(path) as r:
+        vcd = r.read_header()
+        wanted = None
+        if signals is not None:
+            signals = list(signals)
+            patterns = [s for s in signals if not isinstance(s, VcdVar)]
+            chosen = [s for s in signals if isinstance(s, VcdVar)]
+            if patterns:
+                chosen += vcd.select(patterns)
+            wanted = {v.ident for v in chosen}
+        store = vcd._changes
+        for t, ident, value in r.changes(wanted):
+            entry = store.get(ident)
+            if entry is None:
+                entry = store[ident] = ([], [])
+            entry[0].append(t)
+            entry[1].append(value)
+    return vcd
+
+
+_STRING_ESCAPE_RE = re.compile(r"\\(x[0-9a-fA-F]{2}|[tnr\\])")
+
+
+def _unescape(m):
+    """Undo pyvcd's ``\\x20`` and ``\\\\``; control characters stay escaped (one line per row)."""
+    code = m.group(1)
+    if code[0] == "x":
+        ch = chr(int(code[1:], 16))
+        return ch if ch.isprintable() else m.group(0)
+    return "\\" if code == "\\" else m.group(0)
+
+
+def format_value(var, token, radix="dec"):
+    """Display text of a value token of ``var``.
+
+    Reals: 6 significant digits; strings: as stored, with pyvcd's ``\\x20`` (space) and
+    ``\\\\`` escapes undone; bit vectors: ``radix`` ``dec`` (unsigned),
+    ``hex`` or ``bin``; a value with x/z bits is shown as ``x``/``z`` when all bits are, else in
+    binary (``hex``: per nibble, mixed nibbles as ``X``/``Z``). ``None`` (before the first
+    change) -> ``"-"``.
+    """
+    if token is None:
+        return "-"
+    c = token[0]
+    if c in "rR":
+        return f"{float(token[1:]):.6g}"
+    if c in "sS":
+        # pyvcd escapes \t \n \r, space (\x20) and backslash in string values
+        return _STRING_ESCAPE_RE.sub(_unescape, token[1:]) or '""'
+    bits = (token[1:] if c in "bB" else token).lower()
+    width = max(var.size if isinstance(var, VcdVar) else 1, len(bits))
+    pad = bits[0] if bits[0] in "xz" else "0"
+    bits = pad * (width - len(bits)) + bits
+    if set(bits) <= {"0", "1"}:
+        if width == 1 or radix == "bin":
+            return bits
+        return format(int(bits, 2), "x" if radix == "hex" else "d")
+    if len(set(bits)) == 1:
+        return bits[0]
+    if radix == "hex":
+        bits = "0" * (-len(bits) % 4) + bits
+        out = []
+        for i in range(0, len(bits), 4):
+            nib = bits[i:i + 4]
+            if set(nib) <= {"0", "1"}:
+                out.append(format(int(nib, 2), "x"))
+            elif len(set(nib)) == 1:
+                out.append(nib[0])
+            else:
+                out.append("Z" if "z" in nib and "x" not in nib else "X")
+        return "".join(out)
+    return bits

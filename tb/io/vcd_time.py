@@ -1,0 +1,139 @@
+"""VCD times: the ``$timescale`` and times as text such as ``"12us"``.
+
+Times inside a VCD are integers in units of its ``$timescale``; these helpers convert between
+those and text (:func:`parse_time`, :func:`to_vcd_units`, :func:`format_time`), exactly (with
+:class:`~fractions.Fraction`), so a time given in ``us`` lands on the right VCD tick.
+"""
+
+import re
+from fractions import Fraction
+from typing import NamedTuple
+
+__all__ = ["TIME_UNITS", "Timescale", "parse_time", "to_vcd_units", "format_time", "best_unit"]
+
+#: unit -> power of ten of one unit in seconds
+_UNIT_EXP = {"s": 0, "ms": -3, "us": -6, "ns": -9, "ps": -12, "fs": -15}
+#: the time units, largest first
+TIME_UNITS = tuple(_UNIT_EXP)
+_UNIT_ALIASES = {"µs": "us", "μs": "us", "sec": "s"}
+_TIMESCALE_RE = re.compile(r"\s*(\d+)\s*([a-zA-Zµμ]+)\s*\Z")
+
+
+class Timescale(NamedTuple):
+    """A VCD ``$timescale``: ``magnitude`` (a power of ten: 1, 10, 100) times ``unit``."""
+
+    magnitude: int
+    unit: str
+
+    @classmethod
+    def parse(cls, text):
+        """``"1 ns"``, ``"10ps"``, ``"1fs"`` -> :class:`Timescale`; else :class:`ValueError`."""
+        m = _TIMESCALE_RE.match(str(text))
+        unit = m and _UNIT_ALIASES.get(m.group(2), m.group(2).lower())
+        if not m or unit not in _UNIT_EXP or not _is_power_of_ten(int(m.group(1))):
+            raise ValueError(f"Timescale must be a power of ten and a unit (s, ms, us, ns, ps, "
+                             f"fs) such as '1 ns', not {str(text)!r}")
+        return cls(int(m.group(1)), unit)
+
+    @property
+    def exponent(self):
+        """The timescale as a power of ten of seconds (``1 ns`` -> -9, ``10 ps`` -> -11)."""
+        return len(str(self.magnitude)) - 1 + _UNIT_EXP[self.unit]
+
+    @property
+    def seconds(self):
+        """One VCD time unit in seconds (float)."""
+        return 10.0 ** self.exponent
+
+    def __str__(self):
+        return f"{self.magnitude} {self.unit}"
+
+
+def _is_power_of_ten(n):
+    text = str(n)
+    return text[0] == "1" and set(text[1:]) <= {"0"}
+
+
+_TIME_RE = re.compile(r"\s*((?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?)\s*([a-zA-Zµμ]*)\s*\Z")
+
+
+def parse_time(text):
+    """Parse a time such as ``"12us"``, ``"3.5 ms"``, ``"100ns"`` or ``"250"``.
+
+    Returns
+    -------
+    (Fraction, str or None)
+        The number (exact) and its unit (one of s, ms, us, ns, ps, fs), or ``None`` for a plain
+        number, which means VCD time units.
+
+    Raises
+    ------
+    ValueError
+        For anything else (negative numbers, unknown units), with a one-line message.
+    """
+    m = _TIME_RE.match(str(text))
+    unit = None
+    if m and m.group(2):
+        unit = _UNIT_ALIASES.get(m.group(2), m.group(2).lower())
+    if not m or (unit is not None and unit not in _UNIT_EXP):
+        raise ValueError(f"bad time {str(text)!r}: use a non-negative number with an optional "
+                         f"unit s, ms, us, ns, ps or fs (e.g. 12us, 3.5ms, 100ns); a plain "
+                         f"number is in VCD time units")
+    return Fraction(m.group(1)), unit
+
+
+def to_vcd_units(time, timescale):
+    """Convert a time to (exact, possibly fractional) VCD time units.
+
+    ``time`` is text for :func:`parse_time`, or a ``(value, unit)`` pair it returned.
+    A time with a unit needs a ``timescale`` (:class:`Timescale`); a plain number is returned as
+    it is.
+    """
+    value, unit = parse_time(time) if isinstance(time, str) else time
+    if unit is None:
+        return Fraction(value)
+    if timescale is None:
+        raise ValueError(f"the file has no $timescale: give times as plain numbers (VCD time "
+                         f"units), not with a unit ({_fmt_number(value)}{unit})")
+    return Fraction(value) * Fraction(10) ** (_UNIT_EXP[unit] - timescale.exponent)
+
+
+def _fmt_number(value, digits=12):
+    """An exact decimal (Fraction or int) in short text: 3.5, 12, 0.000125."""
+    value = Fraction(value)
+    if value.denominator == 1:
+        return str(value.numerator)
+    # every time here is a decimal fraction; fall back to rounding for others
+    text = f"{float(value):.{digits}g}"
+    if "e" in text:
+        text = format(float(value), f".{digits}f").rstrip("0").rstrip(".")
+    return text
+
+
+def format_time(units, timescale, unit=None):
+    """Text for a time given in VCD ``units`` (int or Fraction): ``"3.5us"``.
+
+    The unit is the largest one in which the value is at least 1 (``unit`` forces one); zero is
+    ``"0"``. Without a timescale the plain number is returned.
+    """
+    units = Fraction(units)
+    if timescale is None or (units == 0 and unit is None):
+        return _fmt_number(units)
+    seconds = units * Fraction(10) ** timescale.exponent
+    if unit is None:
+        unit = best_unit(units, timescale)
+    return _fmt_number(seconds / Fraction(10) ** _UNIT_EXP[unit]) + unit
+
+
+def best_unit(units, timescale):
+    """The largest unit (s ... fs) in which a time of ``units`` VCD units is at least 1; the
+    timescale's unit for 0; ``None`` without a timescale."""
+    if timescale is None:
+        return None
+    seconds = Fraction(units) * Fraction(10) ** timescale.exponent
+    if seconds == 0:
+        return timescale.unit
+    for name, exp in _UNIT_EXP.items():  # s, ms, us, ... (largest first)
+        if seconds >= Fraction(10) ** exp:
+            return name
+    return "fs"
