@@ -630,11 +630,5 @@ def test_verilog_conversion(n, nb):
 
 
 @pytest.mark.iverilog
-def test_verilog_compiles_with_icarus(tmp_path):
-    import shutil
-    import subprocess
-    if shutil.which("iverilog") is None:
-        pytest.skip("iverilog not on PATH")
-    src = tmp_path / "allocator.v"
-    src.write_text(verilog.convert(Allocator(16, 4), name="allocator"))
-    subprocess.run(["iverilog", "-g2012", "-o", str(tmp_path / "a.out"), str(src)], check=True)
+def test_verilog_compiles_with_icarus(iverilog_compile):
+    iverilog_compile(verilog.convert(Allocator(16, 4), name="allocator"))

@@ -2,8 +2,6 @@
 """SwarmPidCore: RTL against its composed reference model, the 2-tier flow, Verilog."""
 
 import random
-import shutil
-import subprocess
 
 import pytest
 from amaranth.sim import Simulator
@@ -238,14 +236,7 @@ GRID = [dict(channels=n, pid_blocks=m, gain_bits=b)
 
 @pytest.mark.parametrize("params", GRID, ids=lambda p: "n{channels}m{pid_blocks}b{gain_bits}"
                          .format(**p))
-def test_verilog_converts_and_compiles_with_icarus(params, tmp_path):
+def test_verilog_converts_and_compiles_with_icarus(params, iverilog_compile):
     text = to_verilog(SwarmPidCore(**params))
     assert "module swarmpid_core" in text
-    if shutil.which("iverilog") is None:
-        pytest.skip("iverilog not installed (CI installs it)")
-    src = tmp_path / "core.v"
-    src.write_text(text)
-    proc = subprocess.run(["iverilog", "-g2012", "-s", "swarmpid_core", "-o",
-                           str(tmp_path / "core.vvp"), str(src)],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
+    iverilog_compile(text, top="swarmpid_core")

@@ -159,11 +159,5 @@ def test_verilog_conversion(gain_bits):
 
 
 @pytest.mark.iverilog
-def test_verilog_compiles_with_icarus(tmp_path):
-    import shutil
-    import subprocess
-    if shutil.which("iverilog") is None:
-        pytest.skip("iverilog not on PATH")
-    src = tmp_path / "gain_registers.v"
-    src.write_text(verilog.convert(GainRegisters(4, reset=(1, 2, 3)), name="gain_registers"))
-    subprocess.run(["iverilog", "-g2012", "-o", str(tmp_path / "a.out"), str(src)], check=True)
+def test_verilog_compiles_with_icarus(iverilog_compile):
+    iverilog_compile(verilog.convert(GainRegisters(4, reset=(1, 2, 3)), name="gain_registers"))

@@ -6,14 +6,14 @@ What runs where:
 * RTL: :class:`~hdl.core.SwarmPidCore` (``tuner="external"``, a scripted tuner with an exact
   latency) in Amaranth's simulator, in lockstep with :class:`~hdl.core.SwarmPidCoreModel`
   (equal outputs every cycle, including across resets), under :class:`tb.verif.invariants.
-  CoreMonitor`;
+  CoreMonitor` (:mod:`tb.verif.core_runs`);
 * RTL with the on-chip PSO tuner (``fitness="external"``): every candidate checked against
   :class:`~hdl.pso_tuner.PsoTunerModel`, every installed code checked for "do no harm";
 * the model alone for the long (10^6-cycle) run.
 
-The stimulus is hypothesis-drawn :class:`tb.verif.invariants.DisturbancePlan` s: bursts, disturbances
-that never clear, chattering comparators, random background bursts, and reset pulses at any
-cycle. The default run simulates ~10^5 cycles in total; ``-m slow`` adds ~1.5 x 10^6.
+The stimulus is hypothesis-drawn :class:`tb.verif.disturbances.DisturbancePlan` s: bursts,
+disturbances that never clear, chattering comparators, random background bursts, and reset
+pulses at any cycle. The default run simulates ~10^5 cycles in total; ``-m slow`` adds ~1.5 x 10^6.
 """
 
 import random
@@ -26,9 +26,11 @@ from hdl.allocator import AllocatorModel, waiting_bound
 from hdl.control_box import ControlBoxModel
 from hdl.core import SwarmPidCore, SwarmPidCoreModel
 from hdl.landscapes import Bowl, Deceptive
-from tb.verif.invariants import (CoreMonitor, DisturbancePlan, InvariantViolation,
-                           accumulator_latency, hold_bound, plan_masks, pso_latency_bound,
-                           queue_bound, run_external, run_model, run_pso, service_bound)
+from tb.verif.bounds import (accumulator_latency, hold_bound, pso_latency_bound, queue_bound,
+                            service_bound)
+from tb.verif.core_runs import run_external, run_model, run_pso
+from tb.verif.disturbances import DisturbancePlan, plan_masks
+from tb.verif.invariants import CoreMonitor, InvariantError
 
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                       HealthCheck.data_too_large])
@@ -304,7 +306,7 @@ def test_monitor_catches_a_fixed_priority_allocator(monkeypatch):
         return list(zip(free, ready))
 
     monkeypatch.setattr(AllocatorModel, "grants", fixed_priority)
-    with pytest.raises(InvariantViolation, match="channel 2 has waited"):
+    with pytest.raises(InvariantError, match="channel 2 has waited"):
         _monitored_model(params, oob)
 
 
@@ -318,7 +320,7 @@ def test_monitor_catches_a_double_grant(monkeypatch):
         return [(b, ready[0]) for b in free] if ready else []
 
     monkeypatch.setattr(AllocatorModel, "grants", greedy)
-    with pytest.raises(InvariantViolation, match="on two blocks"):
+    with pytest.raises(InvariantError, match="on two blocks"):
         _monitored_model(params, [0b0001] * 50)
 
 
@@ -331,7 +333,7 @@ def test_monitor_catches_a_control_box_that_ignores_improved(monkeypatch):
         return step(self, **kw)
 
     monkeypatch.setattr(ControlBoxModel, "step", careless)
-    with pytest.raises(InvariantViolation, match="without an improved done"):
+    with pytest.raises(InvariantError, match="without an improved done"):
         _monitored_model(params, [0b01] * 400, p_improved=0.0)
 
 
@@ -347,7 +349,7 @@ def test_monitor_catches_a_reset_that_keeps_the_gain_store(monkeypatch):
 
     monkeypatch.setattr(SwarmPidCoreModel, "reset", partial)
     oob = [0b01] * 300
-    with pytest.raises(InvariantViolation, match="not clean after reset"):
+    with pytest.raises(InvariantError, match="not clean after reset"):
         run_model(params, oob, [t == 250 for t in range(300)], latency=5, p_improved=1.0)
 
 
@@ -361,7 +363,7 @@ def test_monitor_catches_codes_that_are_not_the_channels():
     mon.observe(outs, 0b10)            # the assign cycle: registers still loading
     outs = dict(model.step(0b10))
     outs["kp"] = [1]                   # channel 1's block showing channel 0's Kp
-    with pytest.raises(InvariantViolation, match="shows codes"):
+    with pytest.raises(InvariantError, match="shows codes"):
         mon.observe(outs, 0b10)
 
 
@@ -450,7 +452,7 @@ def test_monitor_catches_a_core_that_does_not_retry(monkeypatch):
         return step(self, *args, **kw)
 
     monkeypatch.setattr(SwarmPidCoreModel, "step", forgetful)
-    with pytest.raises(InvariantViolation, match="still faulted after 10 ticks"):
+    with pytest.raises(InvariantError, match="still faulted after 10 ticks"):
         _monitored_model(params, [0b01] * 400, p_improved=0.0)
 
 
@@ -472,5 +474,5 @@ def test_monitor_catches_a_retry_one_tick_late(monkeypatch):
             self.fault_retry = 10
 
     monkeypatch.setattr(SwarmPidCoreModel, "step", late)
-    with pytest.raises(InvariantViolation, match="still faulted after 10 ticks"):
+    with pytest.raises(InvariantError, match="still faulted after 10 ticks"):
         _monitored_model(params, [0b01] * 400, p_improved=0.0)

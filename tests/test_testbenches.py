@@ -21,14 +21,14 @@ import pytest
 from hdl.core import SwarmPidCore
 from tb.verif.backend import AmaranthBackend, SimBackend
 from tb.verif.drivers import (CachedBackend, CycleLoop, FakeTuner, ProtocolError, PulseTrain,
-                        pack)
+                              UntilServed, pack)
+from tb.verif.invariants import InvariantError
 from tb.verif.monitors import core_monitors, onehot_index
-from tb.verif.scoreboard import (CoreAdapter, FairnessChecker, InvariantError, ModelPorts,
-                           ScoreboardError, check_stream)
-from tb.verif.drivers import UntilServed
-from tb.verif.testbenches import TESTBENCHES, _CORE, core_bench, run_amaranth
-from tb.verif.transactions import (StreamMismatch, Transaction, TransactionLog, assert_same_stream,
-                             dumps, first_difference, loads)
+from tb.verif.scoreboard import (CoreAdapter, FairnessChecker, ModelPorts, ScoreboardError,
+                                 check_stream)
+from tb.verif.testbenches import CORE_PARAMS, TESTBENCHES, core_bench, run_amaranth
+from tb.verif.transactions import (StreamMismatch, Transaction, TransactionLog,
+                                   assert_same_stream, dumps, first_difference, loads)
 
 
 def T(cycle, source, kind, **fields):
@@ -181,7 +181,7 @@ def test_bulk_ticks_sample_the_same_states_as_the_model():
     # monitors at the same cycles (0 and the pulse edges 5, 7, 45, 47, ...).
     cycles, period, width = 400, 40, 2
     got = run_amaranth("core_throughput", cycles=cycles, period=period, width=width)
-    model = CoreAdapter(**{k: _CORE[k] for k in _CORE})
+    model = CoreAdapter(**{k: CORE_PARAMS[k] for k in CORE_PARAMS})
     view = ModelPorts()
     want = TransactionLog()
     mons = core_monitors(view, 3, 1, 4, want)
@@ -257,8 +257,8 @@ def test_scoreboard_compares_ports_that_no_monitor_watches():
 
 def test_scoreboard_raises_when_the_model_times_out_one_tick_early():
     # The RTL has t_o = 12; a model with t_o = 11 queues at cycle 17 instead of 18.
-    rtl = dict(_CORE)
-    wrong = dict(_CORE, t_o=11)
+    rtl = dict(CORE_PARAMS)
+    wrong = dict(CORE_PARAMS, t_o=11)
 
     async def bench(be):
         return await core_bench(be, wrong, [UntilServed(2, 4, None, 5)], 80,
@@ -485,7 +485,7 @@ def test_testbench_parameters_are_checked():
 def test_a_testbench_for_a_registered_design_kind_runs_from_its_own_module():
     from hdl.gain_registers import GainRegisters
     from tb.verif.monitors import GainMonitor
-    from tb.verif.testbenches import DUT_PARAMS, register_dut, testbench
+    from tb.verif.testbenches import register_dut, testbench, unregister_dut
 
     with pytest.raises(ValueError, match="already registered"):
         register_dut("core", ("channels",), SwarmPidCore)
@@ -515,6 +515,4 @@ def test_a_testbench_for_a_registered_design_kind_runs_from_its_own_module():
             T(1, "gains", "load", block=0, kp=5, ki=5, kd=5)]
     finally:
         TESTBENCHES.pop("test_gains_load", None)
-        DUT_PARAMS.pop("test_gains", None)
-        from tb.verif import testbenches
-        testbenches._FACTORIES.pop("test_gains", None)
+        unregister_dut("test_gains")

@@ -1,9 +1,9 @@
 """:class:`~tb.verif.backend.SimBackend` over a cocotb 2 ``dut`` handle (Icarus Verilog, Verilator).
 
-The testbenches of :mod:`tb.verif.testbenches` run unchanged on the generated Verilog through this
-backend. Ports have the same names as on :class:`~tb.verif.backend.AmaranthBackend` (the Verilog port
-names: signature paths joined with ``__``), optionally behind a prefix when several designs
-share one toplevel (:mod:`tb.verif.cross_sim`); values are plain ints, arrays packed.
+The testbenches of :mod:`tb.verif.testbenches` run unchanged on the generated Verilog through
+this backend. Ports have the same names as on :class:`~tb.verif.backend.AmaranthBackend` (the
+Verilog port names: signature paths joined with ``__``), optionally behind a prefix when several
+designs share one toplevel (:mod:`tb.verif.cross_sim`); values are plain ints, arrays packed.
 
 Timing (the ``SimBackend`` contract). The clock is cocotb's :class:`~cocotb.clock.Clock` on
 ``clk`` with a 50 % duty cycle (its C implementation on every simulator, see

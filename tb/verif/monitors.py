@@ -1,11 +1,11 @@
 """Monitors: sample level signals once per cycle and emit a :class:`Transaction` per change.
 
 A monitor reads ports through anything with ``get(name)`` and ``cycle`` (a
-:class:`~tb.verif.backend.SimBackend`, or a :class:`~tb.verif.scoreboard.ModelPorts` view of a reference
-model, so the scoreboard turns the model's outputs into transactions with the *same* monitor
-code). The testbench calls :meth:`Monitor.sample` once per cycle, after the drivers have set the
-inputs of that cycle (the cycle loop in :mod:`tb.verif.drivers` does this); port values are read
-packed (element 0 in the low bits, as ``SimBackend`` documents).
+:class:`~tb.verif.backend.SimBackend`, or a :class:`~tb.verif.scoreboard.ModelPorts` view of a
+reference model, so the scoreboard turns the model's outputs into transactions with the *same*
+monitor code). The testbench calls :meth:`Monitor.sample` once per cycle, after the drivers have
+set the inputs of that cycle (the cycle loop in :mod:`tb.verif.drivers` does this); port values
+are read packed (element 0 in the low bits, as ``SimBackend`` documents).
 
 Reset baselines. Every monitor starts from the design's documented reset values (allocator
 blocks free, control-box states IDLE, block gain registers 0, no fault), so a value that

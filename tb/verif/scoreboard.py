@@ -8,7 +8,8 @@ naming the first differing transaction (or port).
 
 The invariant checkers are model-independent: they follow a transaction stream (live, as
 :class:`~tb.verif.transactions.TransactionLog` subscribers, or afterwards with :func:`check_stream`)
-and raise :class:`InvariantError` when the stream breaks a property the design documents:
+and raise :class:`~tb.verif.invariants.InvariantError` when the stream breaks a property the
+design documents:
 
 * :class:`ExclusivityChecker`: a block serves at most one channel, a channel is on at most one
   block, select words are one-hot, a block is idle for at least one cycle between two channels
@@ -25,9 +26,10 @@ from hdl.core import SwarmPidCoreModel
 
 from tb.verif.backend import unpack
 from tb.verif.drivers import pack
+from tb.verif.invariants import InvariantError
 from tb.verif.transactions import TransactionLog
 
-__all__ = ["ScoreboardError", "InvariantError", "ModelPorts", "ModelAdapter",
+__all__ = ["ScoreboardError", "ModelPorts", "ModelAdapter",
            "AllocatorAdapter", "ControlBoxAdapter", "CoreAdapter", "LockstepScoreboard",
            "ExclusivityChecker", "StateChecker", "FairnessChecker", "check_stream",
            "chan_bits"]
@@ -35,10 +37,6 @@ __all__ = ["ScoreboardError", "InvariantError", "ModelPorts", "ModelAdapter",
 
 class ScoreboardError(AssertionError):
     """The design under test and its reference model disagree."""
-
-
-class InvariantError(AssertionError):
-    """A transaction stream breaks a documented property of the design."""
 
 
 def chan_bits(channels):

@@ -2,9 +2,10 @@
 
 Each one is written against :class:`~tb.verif.backend.SimBackend` only, so it runs unchanged on
 Amaranth's simulator (:func:`run_amaranth`) and, through cocotb, on the generated Verilog under
-Icarus Verilog or Verilator (:mod:`tb.verif.cross_sim`). It builds a :class:`~tb.verif.drivers.CycleLoop`
-with drivers, monitors, a lock-step scoreboard against the block's reference model and the
-invariant checkers; any violation raises in the cycle it happens. It returns the monitors'
+Icarus Verilog or Verilator (:mod:`tb.verif.cross_sim`). It builds a
+:class:`~tb.verif.drivers.CycleLoop` with drivers, monitors, a lock-step scoreboard against the
+block's reference model and the invariant checkers; any violation raises in the cycle it
+happens. It returns the monitors'
 transaction stream, ended by one ``bench.end`` transaction with a few counts, which is what the
 cross-simulation compares.
 
@@ -40,15 +41,17 @@ from hdl.core import SwarmPidCore
 
 from tb.verif.backend import AmaranthBackend, unpack
 from tb.verif.drivers import (BlockEpisode, BurstyDriver, ControlBoxStimulus, CycleLoop,
-                      DisturbanceDriver, FakeTuner, Pulse, PulseTrain, RandomReleaser,
-                      UntilServed)
-from tb.verif.monitors import (AllocatorMonitor, ControlStateMonitor, StrobeMonitor, TunerPortMonitor,
-                       core_monitors)
-from tb.verif.scoreboard import (AllocatorAdapter, ControlBoxAdapter, CoreAdapter, ExclusivityChecker,
-                         FairnessChecker, LockstepScoreboard, StateChecker)
+                              DisturbanceDriver, FakeTuner, Pulse, PulseTrain, RandomReleaser,
+                              UntilServed)
+from tb.verif.monitors import (AllocatorMonitor, ControlStateMonitor, StrobeMonitor,
+                               TunerPortMonitor, core_monitors)
+from tb.verif.scoreboard import (AllocatorAdapter, ControlBoxAdapter, CoreAdapter,
+                                 ExclusivityChecker, FairnessChecker, LockstepScoreboard,
+                                 StateChecker)
 from tb.verif.transactions import Transaction, TransactionLog
 
 __all__ = ["TESTBENCHES", "DUT_PARAMS", "Testbench", "testbench", "make_dut", "register_dut",
+           "unregister_dut", "CORE_PARAMS",
            "run_amaranth", "core_bench", "dut_params_from"]
 
 #: Design parameters per kind of design under test, in constructor order.
@@ -89,6 +92,18 @@ def register_dut(kind, params, factory):
         raise ValueError(f"design kind {kind!r} is already registered")
     DUT_PARAMS[kind] = tuple(params)
     _FACTORIES[kind] = factory
+
+
+def unregister_dut(kind):
+    """Remove a kind of design added by :func:`register_dut` (nothing if it is not there).
+
+    Parameters
+    ----------
+    kind : str
+        The kind given to :func:`register_dut`.
+    """
+    DUT_PARAMS.pop(kind, None)
+    _FACTORIES.pop(kind, None)
 
 
 def make_dut(kind, params):
@@ -276,8 +291,8 @@ async def control_box_two_tier(be, channels=3, pid_blocks=2, gain_bits=4, t_o=10
 #: Core parameters shared by the directed core testbenches: one Verilog build serves them all.
 #: t_o = 12 ticks and settle = 3 (a tick per clock): the paper's Fig. 8 pulse of 2 ticks is
 #: handled by tier 1, a disturbance that outlasts 12 ticks is tuned.
-_CORE = dict(channels=3, pid_blocks=1, gain_bits=4, t_o=12, settle=3, max_retunes=2,
-             sample_div=1, initial_gains=((5, 6, 7), (4, 4, 4), (8, 2, 1)))
+CORE_PARAMS = dict(channels=3, pid_blocks=1, gain_bits=4, t_o=12, settle=3, max_retunes=2,
+                   sample_div=1, initial_gains=((5, 6, 7), (4, 4, 4), (8, 2, 1)))
 
 
 def _served_and_tuned(be, channels, pid_blocks, gain_bits):
@@ -344,7 +359,7 @@ async def core_bench(be, dut, episodes, cycles, latency=6, seed=0, results=None,
 
 @testbench("core")
 async def core_momentary(be, channels=3, pid_blocks=1, gain_bits=4, t_o=12, settle=3,
-                         max_retunes=2, sample_div=1, initial_gains=_CORE["initial_gains"],
+                         max_retunes=2, sample_div=1, initial_gains=CORE_PARAMS["initial_gains"],
                          channel=1, start=6, stop=8, cycles=40):
     """Paper Fig. 8: a pulse on one channel in cycles ``start <= c < stop``; the PID with its
     current gains brings the error back, the tuner is not called."""
@@ -354,7 +369,7 @@ async def core_momentary(be, channels=3, pid_blocks=1, gain_bits=4, t_o=12, sett
 
 @testbench("core")
 async def core_sustained(be, channels=3, pid_blocks=1, gain_bits=4, t_o=12, settle=3,
-                         max_retunes=2, sample_div=1, initial_gains=_CORE["initial_gains"],
+                         max_retunes=2, sample_div=1, initial_gains=CORE_PARAMS["initial_gains"],
                          channel=2, start=4, after_tune=5, results=((9, 3, 2, 1),),
                          latency=6, cycles=80):
     """Paper Figs. 9-10: a lasting disturbance that the old gains cannot handle; the channel
@@ -367,7 +382,7 @@ async def core_sustained(be, channels=3, pid_blocks=1, gain_bits=4, t_o=12, sett
 
 @testbench("core")
 async def core_contention(be, channels=3, pid_blocks=1, gain_bits=4, t_o=12, settle=3,
-                          max_retunes=2, sample_div=1, initial_gains=_CORE["initial_gains"],
+                          max_retunes=2, sample_div=1, initial_gains=CORE_PARAMS["initial_gains"],
                           start=5, service=(4, None, 2), after_tune=3,
                           results=((9, 3, 2, 1),), latency=6, cycles=70):
     """All channels disturbed in the same cycle with one PID block: each is served in
@@ -380,7 +395,7 @@ async def core_contention(be, channels=3, pid_blocks=1, gain_bits=4, t_o=12, set
 
 @testbench("core")
 async def core_stuck(be, channels=3, pid_blocks=1, gain_bits=4, t_o=12, settle=3,
-                     max_retunes=2, sample_div=1, initial_gains=_CORE["initial_gains"],
+                     max_retunes=2, sample_div=1, initial_gains=CORE_PARAMS["initial_gains"],
                      fault_retry=0, stuck=0, other=1, other_start=10, other_service=3,
                      results=((3, 3, 3, 1), (10, 11, 12, 1)), latency=6, cycles=80):
     """A channel stuck out of band: tuned ``max_retunes`` times, then given up (fault) and
@@ -421,7 +436,7 @@ async def core_random(be, channels=3, pid_blocks=2, gain_bits=4, t_o=9, settle=2
 
 @testbench("core")
 async def core_throughput(be, channels=3, pid_blocks=1, gain_bits=4, t_o=12, settle=3,
-                          max_retunes=2, sample_div=1, initial_gains=_CORE["initial_gains"],
+                          max_retunes=2, sample_div=1, initial_gains=CORE_PARAMS["initial_gains"],
                           period=40, width=2, cycles=20000, sample=True):
     """Long run with sparse stimuli for throughput: a train of momentary pulses (tier 1 only,
     so the tuner port stays idle), and the loop jumping from one pulse edge to the next
