@@ -75,7 +75,7 @@ def main():
                               pso=dict(particles=a.particles, iterations=a.iterations, seed=1))
     run = res.run
     cycles = run.ticks
-    params = res.bridge._core_params
+    params = res.bridge.core_params
     t_replay = _replay(params, a.window, run.stimulus, cycles)
     t_bare = _bare(params, a.window, cycles)
     print(f"sustained scenario, {a.mode} mode, P={a.particles} I={a.iterations} W={a.window}: "

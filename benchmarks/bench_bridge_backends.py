@@ -4,7 +4,7 @@ The sustained-disturbance scenario (:func:`tb.app.scenarios.sustained`, the demo
 default: 10 particles x 10 iterations, 250-tick window, online evaluation) runs once per
 backend in one invocation, the digital side on Amaranth's simulator or on the generated Verilog
 under cocotb (``MixedSignalBridge.run(backend=...)``). Every run's records are compared with
-the Amaranth run's (:func:`tb.bridge.backends.first_record_difference`), so the rates are for
+the Amaranth run's (:func:`tb.bridge.records.first_record_difference`), so the rates are for
 runs that did exactly the same work.
 
 Per backend it prints
@@ -30,8 +30,9 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from tb import scenarios  # noqa: E402
-from tb.bridge.backends import BACKENDS, backend_missing, first_record_difference  # noqa: E402
+from tb.app import scenarios  # noqa: E402
+from tb.bridge.backends import BACKENDS, backend_missing  # noqa: E402
+from tb.bridge.records import first_record_difference  # noqa: E402
 
 
 def _run(backend, params, mode):

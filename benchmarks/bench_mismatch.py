@@ -3,8 +3,8 @@
 Each sample is one chip: every unit resistor of the Kp (R2) and Ki (Ri) banks with a relative
 sigma ``--r-sigma`` (default 5 %), every unit capacitor of the Kd (Cd) bank ``--c-sigma``
 (10 %), and the input offsets of the PID circuit's four op-amps drawn from N(0,
-``--offset-sigma``) (2 mV), one independent circuit per channel (:class:`tb.studies.faults.
-MismatchedEvaluator`; offsets enter the closed loop exactly, :class:`tb.studies.faults.
+``--offset-sigma``) (2 mV), one independent circuit per channel (:class:`tb.studies.mismatch.
+MismatchedEvaluator`; offsets enter the closed loop exactly, :class:`tb.studies.mismatch.
 OffsetController`). Per channel (motor, thermal, gyro; replica fitness, W = 250 ticks):
 
 * **without retuning**: the nominal chip's codes (the exhaustive optimum of the nominal
@@ -36,7 +36,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 import pytest  # noqa: E402
 
-from tb.studies.faults import monte_carlo, summarize  # noqa: E402
+from tb.studies.mismatch import monte_carlo, summarize  # noqa: E402
 
 
 def _fmt(xs):

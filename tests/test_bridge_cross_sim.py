@@ -3,7 +3,7 @@
 Icarus Verilog and on Verilator (through cocotb, ``MixedSignalBridge.run(backend=...)``) gives
 exactly the records of the Amaranth run.
 
-Compared per run (:data:`tb.bridge.backends.RECORDS`): the digital record (grants, control-box
+Compared per run (:data:`tb.bridge.records.RECORDS`): the digital record (grants, control-box
 states, codes on the switches, gain store, tuner busy, evaluations, comparator bits, faults),
 the candidate sequence, the tunes (result codes, improved, fitness, evaluation counts), every
 input the bridge gave the core with its cycle, the analog samples, the cycle count and the
@@ -11,7 +11,7 @@ number of analog wake-ups. A mismatch names the first differing record.
 
 The scenarios use the small parameters of ``tests/test_scenarios.py``; one Verilog build per
 simulator serves them all (cached in ``sim_build/xsim``). A simulator is skipped only when it
-is absent (``tb.verif.cross_sim.simulator_missing``).
+is absent (the ``need_simulator`` fixture of ``conftest.py``).
 """
 
 import copy
@@ -25,8 +25,9 @@ from hdl.core import SwarmPidCore
 from hdl.verilog import to_verilog
 from tb.app import scenarios
 from tb.bridge.mixed_signal import MixedSignalBridge
-from tb.bridge.backends import RECORDS, bridge_source, first_record_difference
-from tb.verif.cross_sim import SIMULATORS, simulator_missing
+from tb.bridge.backends import bridge_source
+from tb.bridge.records import RECORDS, first_record_difference
+from tb.verif.cross_sim import SIMULATORS
 from tb.studies.faults import FaultyChannel
 from tb.bridge.harness_component import CORE_MODULE
 
@@ -59,16 +60,10 @@ def _reference(name):
     return _amaranth[name]
 
 
-def _need(simulator):
-    missing = simulator_missing(simulator)
-    if missing:
-        pytest.skip(f"{simulator}: {missing}")
-
-
 @pytest.mark.parametrize("name", list(SCENARIOS))
 @pytest.mark.parametrize("simulator", SIMULATORS)
-def test_scenario_records_equal_amaranth(simulator, name):
-    _need(simulator)
+def test_scenario_records_equal_amaranth(simulator, name, need_simulator):
+    need_simulator(simulator)
     ref = _reference(name)
     func, kwargs = SCENARIOS[name]
     got = func(backend=simulator, **{**SMALL, **kwargs})
@@ -111,7 +106,7 @@ def test_a_difference_is_reported_at_the_first_differing_record():
 def test_bridge_build_simulates_the_cores_own_verilog():
     b = MixedSignalBridge(**SMALL)
     text, bundle = bridge_source(b.core, b.window, "verilator")
-    own = to_verilog(SwarmPidCore(**b._core_params), name=CORE_MODULE)
+    own = to_verilog(SwarmPidCore(**b.core_params), name=CORE_MODULE)
     assert own in text
     # the wrapper instantiates it once; the harness logic is the only other module
     assert len(re.findall(rf"^\s*{CORE_MODULE} core\b", text, re.M)) == 1
@@ -121,20 +116,20 @@ def test_bridge_build_simulates_the_cores_own_verilog():
     assert "err_bit" not in ports and "ovs_bit" not in ports
 
 
-def test_channel_factory_builds_the_channels_on_amaranth_and_in_the_simulator():
+def test_channel_factory_builds_the_channels_on_amaranth_and_in_the_simulator(need_simulator):
     ref = _reference("momentary")
     got = scenarios.momentary(channel_factory=FaultyChannel, **SMALL)
     assert all(type(ch) is FaultyChannel for ch in got.bridge.analog)
     assert first_record_difference(ref.run, got.run) is None
-    _need("icarus")
+    need_simulator("icarus")
     got = scenarios.momentary(backend="icarus", channel_factory=FaultyChannel, **SMALL)
     assert all(type(ch) is FaultyChannel for ch in got.bridge.analog)
     diff = first_record_difference(ref.run, got.run, "amaranth", "icarus")
     assert diff is None, diff
 
 
+@pytest.mark.iverilog
 def test_a_channel_factory_that_cannot_reach_the_simulator_is_rejected_before_the_build():
-    _need("icarus")
     b = MixedSignalBridge(**SMALL)
     with pytest.raises(ValueError, match=r"channel_factory and events must be picklable for "
                                          r"the icarus backend"):
@@ -152,8 +147,8 @@ def test_unknown_backend_is_rejected():
     gc.collect()
 
 
+@pytest.mark.iverilog
 def test_icarus_vcd_has_the_amaranth_time_axis(tmp_path):
-    _need("icarus")
     ref = _reference("momentary")
     path = tmp_path / "momentary.vcd"
     got = scenarios.momentary(backend="icarus", vcd=str(path), **SMALL)

@@ -5,8 +5,8 @@ Every test runs the RTL core (on-chip PSO tuner, fitness accumulator) closed aro
 channels, with a fault injected by :class:`tb.studies.faults.FaultyChannel` through a bridge event.
 Bridge parameters are the scenario defaults with a small swarm (P = 4, I = 3, W = 50 ticks), so
 1 t.e. = 200 ticks, t_o = 600 ticks, max_retunes = 2, and a tune lasts at most
-L = 845 ticks (:func:`tb.verif.invariants.pso_latency_bound`); a block then holds one channel at most
-H = 3496 ticks and a disturbed channel waits at most D = 6995 ticks (N = 3, M = 1).
+L = 845 ticks (:func:`tb.verif.bounds.pso_latency_bound`); a block then holds one channel at
+most H = 3496 ticks and a disturbed channel waits at most D = 6995 ticks (N = 3, M = 1).
 """
 
 import control
@@ -18,8 +18,8 @@ from tb.app import scenarios
 from tb.bridge.mixed_signal import Event, MixedSignalBridge
 from tb.bridge.evaluation import Evaluator
 from tb.studies.faults import Fault, FaultyChannel, run_with_channels, unstable_channel
-from tb.verif.invariants import (accumulator_latency, hold_bound, pso_latency_bound,
-                           service_bound)
+from tb.verif.bounds import (accumulator_latency, hold_bound, pso_latency_bound,
+                            service_bound)
 
 # a bridge builds its core in __init__; the tests that only read its parameters leave it unused
 pytestmark = pytest.mark.filterwarnings("ignore::amaranth.hdl.UnusedElaboratable")
@@ -371,5 +371,5 @@ def _given_up_then_recovers(retry):
 def test_a_fault_retry_below_one_tick_is_one_tick_not_never():
     for retry, ticks in ((1e-4, 1), (0, 0)):
         b = _bridge(fault_retry=retry)
-        assert b._core_params["fault_retry"] == ticks
+        assert b.core_params["fault_retry"] == ticks
         b.discard()

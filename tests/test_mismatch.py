@@ -12,7 +12,7 @@ import pytest
 
 from analog_models.pid_circuit import PidCircuit
 from tb.bridge.evaluation import Evaluator
-from tb.studies.faults import MISMATCH, MismatchedEvaluator, monte_carlo, summarize
+from tb.studies.mismatch import MISMATCH, MismatchedEvaluator, monte_carlo, summarize
 
 #: The IAE bound claimed with retuning: at most this times the nominal design's IAE on the
 #: nominal circuit, in every sample (the 200-chip study's worst cases: see the benchmark).

@@ -24,11 +24,25 @@ from analog_models.affine_stepper import AffineLoopStepper
 from analog_models.closed_loop import BatchedController
 from analog_models.comparator import WindowComparator
 
-__all__ = ["AnalogChannel"]
+__all__ = ["AnalogChannel", "hold_controller"]
 
 
-def _hold_controller(rails):
-    """A one-state 'controller' whose output is its state: the PWM driver's held input."""
+def hold_controller(rails):
+    """The PWM driver's held input as a controller: one state, which is its output.
+
+    While no PID block serves a channel, the analog multiplexer leaves the driver's input on
+    its hold capacitor; this stands in for the PID circuit then.
+
+    Parameters
+    ----------
+    rails : (float, float)
+        The channel's ``(u_min, u_max)`` (V relative to ``V_MID``).
+
+    Returns
+    -------
+    analog_models.closed_loop.BatchedController
+        A batch of one, with no input and a constant state (set it to the held voltage).
+    """
     z = np.zeros((1, 1, 1))
     return BatchedController(z, z[:, :, 0], np.ones((1, 1)), np.zeros(1), rails[0], rails[1])
 
@@ -76,7 +90,7 @@ class AnalogChannel:
         self.p_prev = float(np.asarray(op.p).reshape(-1)[0])
         self.u = self.loop.actuator_inverse(op.actuator)
         self.codes = None
-        self.controller = _hold_controller(ch.rails)
+        self.controller = hold_controller(ch.rails)
         self.xc = np.array([[self.u]])
         self.comp_state = self.comparator.initial_state((1,), self.tick_seconds)
         self.out_of_band = 0
@@ -109,7 +123,7 @@ class AnalogChannel:
             return
         if codes is None:
             # the driver's input holds the last control voltage
-            self.controller = _hold_controller(self.channel.rails)
+            self.controller = hold_controller(self.channel.rails)
             self.xc = np.array([[self.u]])
         else:
             new = self.ev.controllers(np.array([codes]))

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from analog_models.channels import GainRanges, all_channels, all_codes
-from analog_models.closed_loop import BatchedController
+from analog_models.closed_loop import BatchedController, ideal_pid
 from analog_models.delta_sigma import AbsErrorSensor, OvershootSensor
 from analog_models.pid_circuit import PidCircuit
 from hdl.fitness_accumulator import window_fitness
@@ -148,7 +148,6 @@ class Evaluator:
                                                       *self.circuit.state_limits())
         kp, ki, kd = self.ranges.gains(codes)
         tau = np.where(kd > 0, kd / self.channel.derivative_n, self.channel.dt)
-        from analog_models.closed_loop import ideal_pid
         return ideal_pid(kp, ki, kd, tau, *self.channel.rails)
 
     def step_response(self, codes):
@@ -220,6 +219,11 @@ class Evaluator:
         err, ovs = self.counts(codes)
         return window_fitness(err, ovs, beta_shift=self.beta_shift, alpha_shift=self.alpha_shift,
                               fitness_bits=self.fitness_bits).astype(np.int64)
+
+    @property
+    def has_table(self):
+        """Whether :meth:`table` is already computed (a :meth:`lookup` then costs nothing)."""
+        return self._table is not None
 
     def table(self):
         """Fitness of every code triple, indexed ``kp << 2B | ki << B | kd`` (cached)."""

@@ -17,7 +17,49 @@ generated Verilog is the core's alone.
 from amaranth.hdl import Cat, Elaboratable, Module, Signal, Value
 from amaranth.lib.memory import Memory
 
-__all__ = ["BridgeHarness"]
+__all__ = ["BridgeHarness", "WATCH", "watched", "play_window"]
+
+#: Core outputs whose change the analog side must see (concatenated in the harness's digest).
+WATCH = ("select", "kp", "ki", "kd", "state", "eval_start", "cand_strobe", "tuner_busy")
+
+
+def watched(ports):
+    """The digest: the :data:`WATCH` outputs of ``ports`` (the core, or a harness component
+    with the core's port names) concatenated, as one value."""
+    return Cat(*(Value.cast(getattr(ports, name)) for name in WATCH))
+
+
+def play_window(m, ports, word, position, window, err_bit, ovs_bit):
+    """The sensor bit player's gating, for both harnesses (Amaranth's and the Verilog one).
+
+    Same timing as the :class:`~hdl.fitness_accumulator.FitnessAccumulator`: the window opens
+    the cycle after ``eval_start`` (``position`` back to 0) and each following sample tick of
+    the evaluated channel consumes one word, until ``window`` words are played; the word drives
+    ``err_bit``/``ovs_bit`` of every block that is tuning.
+
+    Parameters
+    ----------
+    m : amaranth.hdl.Module
+    ports : object
+        The core's ``tick``, ``eval_channel``, ``eval_start`` and ``tuning`` (the core, or a
+        harness component with the core's port names).
+    word : Value
+        The player's 2-bit word at ``position`` (bit 0 ``err_bit``, bit 1 ``ovs_bit``).
+    position : Signal(range(window + 1))
+        Ticks of the current window already played (driven here, in ``sync``).
+    window : int
+        Ticks per window.
+    err_bit, ovs_bit : Value
+        The core's sensor inputs, one bit per PID block (driven here, in ``comb``).
+    """
+    sample = ports.tick.bit_select(ports.eval_channel, 1)
+    with m.If(ports.eval_start):
+        m.d.sync += position.eq(0)
+    with m.Elif(sample & (position < window)):
+        m.d.sync += position.eq(position + 1)
+    for j in range(len(err_bit)):
+        with m.If(ports.tuning[j]):
+            m.d.comb += [err_bit[j].eq(word[0]), ovs_bit[j].eq(word[1])]
 
 
 class BridgeHarness(Elaboratable):
@@ -45,8 +87,8 @@ class BridgeHarness(Elaboratable):
         ``changed()`` signals that change in different delta cycles of one time step.
     """
 
-    #: Core outputs whose change the analog side must see.
-    WATCH = ("select", "kp", "ki", "kd", "state", "eval_start", "cand_strobe", "tuner_busy")
+    #: Core outputs whose change the analog side must see (:data:`WATCH`).
+    WATCH = WATCH
 
     def __init__(self, core, window):
         self.core = core
@@ -54,8 +96,7 @@ class BridgeHarness(Elaboratable):
         self.cycle = Signal(48)
         self.player = Memory(shape=2, depth=window, init=[])
         self.position = Signal(range(window + 1))
-        width = sum(len(Value.cast(getattr(core, name))) for name in self.WATCH)
-        self.digest = Signal(width)
+        self.digest = Signal(len(watched(core)))
 
     def elaborate(self, platform):
         m = Module()
@@ -64,17 +105,7 @@ class BridgeHarness(Elaboratable):
         m.submodules.player = self.player
         rd = self.player.read_port(domain="comb")
         m.d.sync += self.cycle.eq(self.cycle + 1)
-        m.d.comb += self.digest.eq(Cat(*(Value.cast(getattr(core, name))
-                                         for name in self.WATCH)))
-        sample = core.tick.bit_select(core.eval_channel, 1)
+        m.d.comb += self.digest.eq(watched(core))
         m.d.comb += rd.addr.eq(self.position)
-        # Same timing as the FitnessAccumulator: the window opens the cycle after eval_start and
-        # each following sample tick consumes one word.
-        with m.If(core.eval_start):
-            m.d.sync += self.position.eq(0)
-        with m.Elif(sample & (self.position < self.window)):
-            m.d.sync += self.position.eq(self.position + 1)
-        for j in range(core.pid_blocks):
-            with m.If(core.tuning[j]):
-                m.d.comb += [core.err_bit[j].eq(rd.data[0]), core.ovs_bit[j].eq(rd.data[1])]
+        play_window(m, core, rd.data, self.position, self.window, core.err_bit, core.ovs_bit)
         return m

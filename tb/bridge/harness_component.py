@@ -1,7 +1,7 @@
 """The bridge harness as a Verilog-convertible component, for the cocotb bridge backends.
 
-:class:`tb.bridge.harness.BridgeHarness` (the Amaranth backend's harness) is an ``Elaboratable`` with
-an Amaranth ``Memory`` as its sensor bit player, written by the bridge with ``ctx.set`` on the
+:class:`tb.bridge.harness.BridgeHarness` (the Amaranth backend's harness) is an ``Elaboratable``
+with an Amaranth ``Memory`` as its sensor bit player, written by the bridge with ``ctx.set`` on the
 memory's data. From cocotb, a Verilog memory would have to be written word by word through VPI
 (``W`` calls per window, and memory access differs between simulators), so the Verilog form has
 the same logic with one difference in where the player's bits live:
@@ -14,7 +14,7 @@ the same logic with one difference in where the player's bits live:
   the address is truncated to the memory's address width (word 0 when ``window`` is a power
   of two) and an address beyond the depth reads 0 (Amaranth's simulator; measured).
 * ``cycle`` (48 bits, clock cycles since reset) and ``digest`` (the watched core outputs
-  concatenated, :attr:`tb.bridge.harness.BridgeHarness.WATCH`) are output ports: the cocotb backend
+  concatenated, :data:`tb.bridge.harness.WATCH`) are output ports: the cocotb backend
   waits on a change of ``digest`` and checks its own cycle count against ``cycle``.
 * every port of the core except ``err_bit``/``ovs_bit`` (driven inside from the player) is a
   port of the harness with the same name and layout.
@@ -25,13 +25,13 @@ name=CORE_MODULE)``, the core's Verilog exactly as a user gets it. So what runs 
 and Verilator is the user's Verilog of the core inside a small simulation-only wrapper.
 """
 
-from amaranth.hdl import Cat, ClockSignal, Instance, Module, ResetSignal, Shape, Signal, Value
+from amaranth.hdl import ClockSignal, Instance, Module, ResetSignal, Shape, Signal, Value
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
 from hdl.core import SwarmPidCore
 from hdl.verilog import to_verilog
-from tb.bridge.harness import BridgeHarness
+from tb.bridge.harness import play_window, watched
 
 __all__ = ["BridgeHarnessComponent", "CORE_MODULE", "bridge_verilog", "DRIVEN_INSIDE"]
 
@@ -69,9 +69,8 @@ class BridgeHarnessComponent(wiring.Component):
         self.window = int(window)
         members = {name: member for name, member in core.signature.members.items()
                    if name not in DRIVEN_INSIDE}
-        width = sum(len(Value.cast(getattr(core, name))) for name in BridgeHarness.WATCH)
         members["cycle"] = Out(48)
-        members["digest"] = Out(width)
+        members["digest"] = Out(len(watched(core)))
         members["player"] = In(2 * self.window)
         self.core_members = [n for n in core.signature.members if n not in DRIVEN_INSIDE]
         super().__init__(members)
@@ -91,10 +90,8 @@ class BridgeHarnessComponent(wiring.Component):
         m.submodules.core = Instance(CORE_MODULE, **ports)
 
         m.d.sync += self.cycle.eq(self.cycle + 1)
-        m.d.comb += self.digest.eq(Cat(*(Value.cast(getattr(self, name))
-                                         for name in BridgeHarness.WATCH)))
-        # The player, as in BridgeHarness: the window opens the cycle after eval_start and each
-        # following sample tick of the evaluated channel consumes one word.
+        m.d.comb += self.digest.eq(watched(self))
+        # The player: its word at the position here, its gating shared with BridgeHarness
         position = Signal(range(self.window + 1))
         word = Signal(2)
         # position == window: BridgeHarness feeds it to a read port of range(window), which
@@ -109,14 +106,7 @@ class BridgeHarnessComponent(wiring.Component):
                     m.d.comb += word.eq(self.player[2 * after:2 * after + 2])
             with m.Default():
                 m.d.comb += word.eq(0)
-        sample = self.tick.bit_select(self.eval_channel, 1)
-        with m.If(self.eval_start):
-            m.d.sync += position.eq(0)
-        with m.Elif(sample & (position < self.window)):
-            m.d.sync += position.eq(position + 1)
-        for j in range(nb):
-            with m.If(self.tuning[j]):
-                m.d.comb += [err[j].eq(word[0]), ovs[j].eq(word[1])]
+        play_window(m, self, word, position, self.window, err, ovs)
         return m
 
 

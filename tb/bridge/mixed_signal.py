@@ -4,11 +4,12 @@ Time base
 ---------
 The core's prescalers are set to 1: **one clock cycle is one sample tick of every channel**, and a
 tick of channel ``n`` stands for ``tick_seconds[n]`` of that channel's analog time (motor 0.8 ms,
-thermal 0.4 s, gyro 0.4 ms with the default 250-tick window; see :class:`tb.bridge.evaluation.Evaluator`).
-A slow thermal plant and a fast gyro loop thus share one clock without the slow one needing
-millions of cycles; a real chip would divide one clock by per-channel prescalers, which the core
-has (``sample_div``) and the bridge simply sets to 1. The paper's *time equivalent* (one PSO
-iteration) is ``particles x window`` ticks (:attr:`MixedSignalBridge.time_equivalent`).
+thermal 0.4 s, gyro 0.4 ms with the default 250-tick window; see
+:class:`tb.bridge.evaluation.Evaluator`). A slow thermal plant and a fast gyro loop thus share
+one clock without the slow one needing millions of cycles; a real chip would divide one clock
+by per-channel prescalers, which the core has (``sample_div``) and the bridge simply sets to 1.
+The paper's *time equivalent* (one PSO iteration) is ``particles x window`` ticks
+(:attr:`MixedSignalBridge.time_equivalent`).
 
 How the analog side advances
 ----------------------------
@@ -36,31 +37,33 @@ meanwhile.
 
 Backends
 --------
-The coupling loop (:meth:`MixedSignalBridge._couple`) talks to the digital side only through
+The coupling loop (:class:`tb.bridge.coupling.CouplingLoop`, started by
+:meth:`MixedSignalBridge.run_on`) talks to the digital side only through
 :class:`tb.bridge.backends.BridgeBackend` (get, set, load the player, tick, sleep until a time or
 a digest change). ``run(backend="amaranth")`` (the default) runs it as a testbench of Amaranth's
-simulator on :class:`tb.bridge.harness.BridgeHarness`; ``backend="icarus"`` or ``"verilator"`` runs the
-same loop inside a cocotb simulator process on the generated Verilog (the core's own
+simulator on :class:`tb.bridge.harness.BridgeHarness`; ``backend="icarus"`` or ``"verilator"``
+runs the same loop inside a cocotb simulator process on the generated Verilog (the core's own
 ``to_verilog`` output in :class:`tb.bridge.harness_component.BridgeHarnessComponent`), with the same
 wake-up cycles, so the records are identical (``tests/test_bridge_cross_sim.py``). See
-:mod:`tb.bridge.backends` for the phase rule that keeps the cycles equal.
+:mod:`tb.bridge.simulator_side` for the phase rule that keeps the cycles equal.
 """
 
-import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-import numpy as np
+from amaranth.hdl import Fragment
 from amaranth.sim import Simulator
 
-from hdl.control_box import BlockState
 from hdl.core import SwarmPidCore
 from hdl.pso_tuner import pso_preset
 from tb.bridge.analog_channel import AnalogChannel
 from tb.bridge.backends import BACKENDS, AmaranthBridgeBackend, run_on_simulator
+from tb.bridge.coupling import CouplingLoop
 from tb.bridge.evaluation import Evaluator
 from tb.bridge.harness import BridgeHarness
+from tb.bridge.records import BridgeRun
 
+# BridgeRun is defined with the other records (tb.bridge.records) and kept importable from here
 __all__ = ["Event", "MixedSignalBridge", "BridgeRun"]
 
 
@@ -71,62 +74,6 @@ class Event:
     tick: int
     channel: int
     scenario: object
-
-
-@dataclass
-class BridgeRun:
-    """What a bridge run recorded.
-
-    Attributes
-    ----------
-    ticks : int
-        Simulated clock cycles (= ticks).
-    wall : float
-        Wall-clock seconds of the simulation.
-    wakes : int
-        Times the analog side woke up.
-    analog : list of list of (tick, v_meas, e, u)
-        Per channel, the samples of every tick it was stepped (a channel at rest holds its last
-        value).
-    digital : list of dict
-        Core outputs at every wake where one of them changed: ``tick``, ``select``, ``state``,
-        ``codes`` (per block), ``store`` (per channel), ``tuner_busy``, ``evals_actual``,
-        ``out_of_band``, ``faulted``.
-    candidates : list of (tick, channel, iteration, particle, codes, evaluated)
-        Every particle candidate the tuner presented.
-    tunes : list of dict
-        Per finished tune: ``channel``, ``start``, ``end`` (ticks), ``init_codes``,
-        ``result_codes``, ``improved``, ``evals_actual``, ``evals_nominal``, ``best_fitness``,
-        ``init_fitness``.
-    events : list of Event
-    stimulus : list of (tick, out_of_band, player words or None)
-        Every input the bridge gave the core, with its time: replaying it drives the same RTL
-        through the same run without the analog side (``benchmarks/bench_bridge.py``).
-    backend : str
-        Where the digital side ran (:data:`tb.bridge.backends.BACKENDS`).
-    analog_wall : float
-        Seconds of ``wall`` spent in the analog models (stepping channels, window bit streams,
-        replica tables, reconfiguration).
-    setup_wall : float
-        Seconds outside the coupling loop: elaboration (Amaranth), or Verilog conversion,
-        build and simulator start-up (cocotb backends).
-    build_wall : float
-        Of ``setup_wall``, the simulator build (0.0 when cached or on Amaranth).
-    """
-
-    ticks: int = 0
-    wall: float = 0.0
-    wakes: int = 0
-    analog: list = field(default_factory=list)
-    digital: list = field(default_factory=list)
-    candidates: list = field(default_factory=list)
-    tunes: list = field(default_factory=list)
-    events: list = field(default_factory=list)
-    stimulus: list = field(default_factory=list)
-    backend: str = "amaranth"
-    analog_wall: float = 0.0
-    setup_wall: float = 0.0
-    build_wall: float = 0.0
 
 
 class MixedSignalBridge:
@@ -170,7 +117,7 @@ class MixedSignalBridge:
                  initial_gains=None, clock_period=1e-6, progress=False, fault_retry=0.0):
         if mode not in ("online", "replica"):
             raise ValueError(f"mode must be 'online' or 'replica', not {mode!r}")
-        # what a simulator process needs to build the same bridge (tb.bridge.backends)
+        # what a simulator process needs to build the same bridge (init_args)
         self._init_args = dict(channels=tuple(channels), pid_blocks=pid_blocks, preset=preset,
                                pso=None if pso is None else dict(pso), mode=mode,
                                window=window, t_o=t_o, settle=settle, max_retunes=max_retunes,
@@ -200,12 +147,31 @@ class MixedSignalBridge:
 
     # -------------------------------------------------------------------------------------
 
+    @property
+    def init_args(self):
+        """The constructor's arguments, normalised (a new dict).
+
+        ``MixedSignalBridge(**bridge.init_args)`` builds an equal bridge: this is how a cocotb
+        backend rebuilds it in the simulator process (:func:`tb.bridge.backends.run_on_simulator`),
+        with ``progress`` off there.
+        """
+        return dict(self._init_args)
+
+    @property
+    def core_params(self):
+        """The :class:`~hdl.core.SwarmPidCore` parameters of the bridge's core (a new dict):
+        ``t_o``, ``fault_retry``, ``window`` ... already converted to ticks."""
+        return dict(self._core_params)
+
     def discard(self):
         """Give up a bridge that will not run: its core was built only to check parameters, so
-        Amaranth's warning that it was never elaborated is silenced."""
-        core = self.core
-        for obj in [core] + [v for v in vars(core).values() if hasattr(v, "_MustUse__silence")]:
-            obj._MustUse__silence = True
+        Amaranth's warning that it was never elaborated is silenced.
+
+        The core is elaborated (Amaranth's public criterion of "used", a few tens of ms) and a
+        later :meth:`run` would build a fresh one.
+        """
+        Fragment.get(self.core, None)
+        self._fresh = False
 
     def run(self, events=(), duration=None, vcd=None, idle_stop=None, backend="amaranth",
             channel_factory=None):
@@ -231,7 +197,6 @@ class MixedSignalBridge:
             raise ValueError(f"MixedSignalBridge backend must be one of "
                              f"{', '.join(BACKENDS)}, not {backend!r}")
         t_start = time.perf_counter()
-        # the module's AnalogChannel at call time (tb.studies.faults may have swapped it)
         factory = AnalogChannel if channel_factory is None else channel_factory
         events = list(events)
         if duration is None:
@@ -248,12 +213,12 @@ class MixedSignalBridge:
             return run_on_simulator(self, backend, core, events, duration, idle_stop, factory,
                                     vcd)
         self.harness = harness = BridgeHarness(core, self.window)
-        run = self._start_run(events, factory)
         period = self.clock_period
+        done = []
 
         async def bench(ctx):
             be = AmaranthBridgeBackend(ctx, core, harness, period)
-            await self._couple(be, run, events, duration, idle_stop)
+            done.append(await self.run_on(be, events, duration, idle_stop, factory))
 
         sim = Simulator(harness)
         sim.add_clock(period)
@@ -263,158 +228,39 @@ class MixedSignalBridge:
                 sim.run()
         else:
             sim.run()
+        run, = done
         run.setup_wall = time.perf_counter() - t_start - run.wall
         return run
 
-    def _start_run(self, events, factory):
-        """Fresh analog channels (``factory(evaluator)`` each) and an empty record."""
+    async def run_on(self, backend, events, duration, idle_stop=None, channel_factory=None):
+        """One run of the coupling loop on a started digital side; return its :class:`BridgeRun`.
+
+        :meth:`run` calls it inside Amaranth's simulator, and
+        :func:`tb.bridge.simulator_side.cocotb_bridge_test` inside a cocotb simulator process.
+        The analog channels are built fresh (``bridge.analog``).
+
+        Parameters
+        ----------
+        backend : tb.bridge.backends.BridgeBackend
+            The digital side, at cycle 0 (just after reset) of a core built with
+            :attr:`core_params`.
+        events : sequence of Event
+        duration : int
+            Ticks to run at most.
+        idle_stop : int, optional
+            As in :meth:`run`.
+        channel_factory : callable, optional
+            As in :meth:`run` (default :class:`~tb.bridge.analog_channel.AnalogChannel`).
+
+        Returns
+        -------
+        BridgeRun
+            With ``backend`` set to the backend's name; ``setup_wall`` and ``build_wall`` are
+            the caller's to fill.
+        """
+        factory = AnalogChannel if channel_factory is None else channel_factory
         self.analog = [factory(ev) for ev in self.evaluators]
-        return BridgeRun(analog=[[] for _ in self.analog], events=list(events))
-
-    async def _couple(self, be, run, events, duration, idle_stop):
-        """The coupling loop, on a :class:`tb.bridge.backends.BridgeBackend`."""
-        m = self._core_params["pid_blocks"]
-        n = self._core_params["channels"]
-        replica_cache = {}
-        clock = time.perf_counter
-        analog_wall = 0.0
-        now = 0
-        pending = sorted(events, key=lambda e: e.tick)
-        window_end = [None] * n          # tick up to which a channel's window is computed
-        tune = None
-        last_digital = None
-        idle_since = None
-        wall0 = last_report = clock()
-        while True:
-            run.wakes += 1
-            # 1. bring every channel up to now with the configuration it had
-            t_a = clock()
-            for i, ch in enumerate(self.analog):
-                if window_end[i] is not None and window_end[i] > now:
-                    continue
-                window_end[i] = None
-                if ch.tick < now:
-                    if ch.at_rest:
-                        ch.tick = now          # frozen: nothing moved
-                    else:
-                        ch.advance(now - ch.tick, run.analog[i])
-            # 2. scenario events due now
-            while pending and pending[0].tick <= now:
-                ev = pending.pop(0)
-                self.analog[ev.channel].set_scenario(ev.scenario)
-            analog_wall += clock() - t_a
-            # 3. the digital outputs that drive the analog side
-            select = [be.get("select", j) for j in range(m)]
-            states = [be.get("state", j) for j in range(m)]
-            codes = [(be.get("kp", j), be.get("ki", j), be.get("kd", j)) for j in range(m)]
-            store = [(be.get("store_kp", i), be.get("store_ki", i), be.get("store_kd", i))
-                     for i in range(n)]
-            busy = be.get("tuner_busy")
-            t_a = clock()
-            for i, ch in enumerate(self.analog):
-                block = next((j for j in range(m) if (select[j] >> i) & 1), None)
-                if block is None:
-                    ch.set_codes(None)
-                elif self.mode == "replica" and states[block] is BlockState.TUNING:
-                    ch.set_codes(store[i])     # the replica gets the candidates
-                else:
-                    ch.set_codes(codes[block])
-            analog_wall += clock() - t_a
-            # 4. candidates and evaluation windows
-            if be.get("cand_strobe"):
-                chan = be.get("eval_channel")
-                cand = (be.get("cand_kp"), be.get("cand_ki"), be.get("cand_kd"))
-                run.candidates.append((now, chan, be.get("iteration"), be.get("particle"), cand,
-                                       bool(be.get("eval_start"))))
-            if be.get("eval_start"):
-                chan = be.get("eval_channel")
-                cand = (be.get("cand_kp"), be.get("cand_ki"), be.get("cand_kd"))
-                t_a = clock()
-                if self.mode == "online":
-                    ch = self.analog[chan]
-                    err, ovs = ch.window_bits(self.window, run.analog[chan])
-                    window_end[chan] = ch.tick
-                else:
-                    ev = self.evaluators[chan]
-                    key = (chan, repr(self.analog[chan].scenario))
-                    if key not in replica_cache:
-                        replica_cache[key] = Evaluator(
-                            self.names[chan], window_ticks=self.window,
-                            scenario=self.analog[chan].scenario).bit_table()
-                    eb, ob = replica_cache[key]
-                    row = ev.index(cand)
-                    err, ovs = eb[row], ob[row]
-                words = (err.astype(int) | (ovs.astype(int) << 1)).tolist()
-                analog_wall += clock() - t_a
-                be.load_player(words)
-                run.stimulus.append((now, None, words))
-            if busy and tune is None:
-                chan = be.get("eval_channel")
-                tune = {"channel": chan, "start": now, "init_codes": store[chan]}
-            elif not busy and tune is not None:
-                chan = tune["channel"]
-                tune.update(end=now,
-                            result_codes=(be.get("result_kp"), be.get("result_ki"),
-                                          be.get("result_kd")),
-                            improved=bool(be.get("improved")),
-                            evals_actual=be.get("evals_actual"),
-                            evals_nominal=be.get("evals_nominal"),
-                            best_fitness=be.get("best_fitness"),
-                            init_fitness=be.get("init_fitness"))
-                run.tunes.append(tune)
-                tune = None
-            # 5. comparator bits
-            oob = sum(ch.out_of_band << i for i, ch in enumerate(self.analog))
-            if not run.stimulus or run.stimulus[-1][1] != oob:
-                run.stimulus.append((now, oob, None))
-            be.set("out_of_band", oob)
-            digital = (select, [s.name for s in states], codes, store, busy,
-                       be.get("faulted"), oob)
-            if digital != last_digital:
-                run.digital.append({"tick": now, "select": select,
-                                    "state": [s.name for s in states], "codes": codes,
-                                    "store": store, "tuner_busy": busy,
-                                    "evals_actual": be.get("evals_actual"),
-                                    "out_of_band": oob, "faulted": be.get("faulted")})
-                last_digital = digital
-            if self.progress and clock() - last_report > 2.0:
-                last_report = clock()
-                print(f"  ... tick {now}/{duration} ({100 * now / duration:.0f} %), "
-                      f"{now / (last_report - wall0):.0f} ticks/s", file=sys.stderr)
-            idle = (not pending and not busy and all(st is BlockState.IDLE for st in states)
-                    and all(ch.at_rest for ch in self.analog))
-            if not idle:
-                idle_since = None
-            elif idle_since is None:
-                idle_since = now
-            if now >= duration or (idle_stop is not None and idle_since is not None
-                                   and now - idle_since >= idle_stop):
-                break
-            # 6. sleep until something needs the analog side
-            watched = any(not ch.at_rest and window_end[i] is None
-                          and self._comparator_matters(i, select, states)
-                          for i, ch in enumerate(self.analog))
-            if watched:
-                await be.tick()
-            else:
-                wake = duration
-                if idle_stop is not None and idle_since is not None:
-                    wake = min(wake, idle_since + idle_stop)
-                if pending:
-                    wake = min(wake, pending[0].tick)
-                for w in window_end:
-                    if w is not None:
-                        wake = min(wake, w)
-                # mid-cycle wake-ups: inputs set there apply to that cycle's edge
-                await be.sleep(max(wake - now, 1))
-            now = be.cycle
-        run.ticks = now
-        run.wall = clock() - wall0
-        run.analog_wall = analog_wall
-
-    def _comparator_matters(self, i, select, states):
-        """Whether channel ``i``'s comparator bit can change what the core does now."""
-        for j, sel in enumerate(select):
-            if (sel >> i) & 1:
-                return states[j] is BlockState.ACTIVE
-        return True   # unserved: a change is a request to the allocator
+        run = BridgeRun(analog=[[] for _ in self.analog], events=list(events),
+                        backend=backend.name)
+        await CouplingLoop(self, backend, run, events, duration, idle_stop).run_loop()
+        return run

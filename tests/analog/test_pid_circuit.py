@@ -447,7 +447,7 @@ def test_piecewise_exact_capacitor_update_vs_ode_solver():
     vos = 2e-3
     pid = PidCircuit(integrator_attenuation=1.0, offsets=[0, vos, vos, 0])
     codes = [0, 3, 4]
-    p = pid._params(codes)
+    p = pid.code_parameters(codes)
     k = p["k_int"][0]
     n_hf = p["n_hf"][0]
     tau_s = p["tau_d_sat"][0]

@@ -1,0 +1,320 @@
+"""The coupling loop of the mixed-signal bridge: one wake-up of the analog side, phase by phase.
+
+:class:`CouplingLoop` runs one :class:`~tb.bridge.mixed_signal.MixedSignalBridge` run on a
+:class:`~tb.bridge.backends.BridgeBackend`. Every wake-up goes through the same phases, one
+method each:
+
+1. :meth:`~CouplingLoop.catch_up`: bring every channel up to now with the configuration it had
+   (a channel inside a computed evaluation window is already there), then apply the scenario
+   events due now;
+2. :meth:`~CouplingLoop.read_outputs` and :meth:`~CouplingLoop.configure_channels`: the
+   digital outputs that drive the analog side, and the switch codes they put on each channel;
+3. :meth:`~CouplingLoop.record_candidate`, :meth:`~CouplingLoop.load_window`,
+   :meth:`~CouplingLoop.track_tune`: the tuner's candidates, the sensor bits of an evaluation
+   window into the harness's bit player, the start and end of a tune;
+4. :meth:`~CouplingLoop.drive_comparators` and :meth:`~CouplingLoop.record_digital`: the
+   comparator bits to the core, and the digital record where something changed;
+5. :meth:`~CouplingLoop.finished` or :meth:`~CouplingLoop.sleep`: the end of the run, or
+   sleep until something needs the analog side (the next tick while a comparator bit matters,
+   else the next scheduled time or a change of the watched outputs).
+
+The order of the backend calls within a wake is part of the behaviour (a ``get`` after a
+``set`` sees the core's combinational response on Amaranth), so the phases keep it.
+"""
+
+import sys
+import time
+from dataclasses import dataclass
+
+from hdl.control_box import BlockState
+from tb.bridge.evaluation import Evaluator
+from tb.io.progress import Progress
+
+__all__ = ["CouplingLoop", "CoreOutputs"]
+
+
+@dataclass
+class CoreOutputs:
+    """The core outputs that drive the analog side, as read at one wake-up.
+
+    Attributes
+    ----------
+    select : list of int
+        Per block, the channel-select bits of its multiplexer.
+    states : list of BlockState
+        Per block, its control box's state.
+    codes : list of (int, int, int)
+        Per block, the (kp, ki, kd) codes on its switches.
+    store : list of (int, int, int)
+        Per channel, its codes in the gain store.
+    busy : int
+        The tuner is busy.
+    """
+
+    select: list
+    states: list
+    codes: list
+    store: list
+    busy: int
+
+    def block_of(self, channel):
+        """The block serving ``channel``, or ``None``."""
+        return next((j for j, sel in enumerate(self.select) if (sel >> channel) & 1), None)
+
+
+class CouplingLoop:
+    """One bridge run's coupling loop on a backend (module docstring).
+
+    Parameters
+    ----------
+    bridge : tb.bridge.mixed_signal.MixedSignalBridge
+        Its ``analog`` channels are fresh for this run; ``evaluators``, ``names``, ``window``,
+        ``mode``, ``progress`` and ``core_params`` are read.
+    backend : tb.bridge.backends.BridgeBackend
+    run : tb.bridge.records.BridgeRun
+        Filled in place.
+    events : sequence of Event
+    duration : int
+        Ticks to run at most.
+    idle_stop : int or None
+        End once every event has happened and the chip has been idle that many ticks.
+    """
+
+    #: Seconds between progress lines in a log (with ``bridge.progress``), besides one per 10 %.
+    REPORT_EVERY = 5.0
+
+    def __init__(self, bridge, backend, run, events, duration, idle_stop):
+        self.channels = bridge.analog
+        self.evaluators = bridge.evaluators
+        self.names = bridge.names
+        self.window = bridge.window
+        self.mode = bridge.mode
+        self.progress = Progress(sys.stderr if bridge.progress else None, label="  ... tick ",
+                                 unit="ticks", interval=self.REPORT_EVERY)
+        params = bridge.core_params
+        self.blocks = params["pid_blocks"]
+        self.n_channels = params["channels"]
+        self.be = backend
+        self.run = run
+        self.duration = duration
+        self.idle_stop = idle_stop
+        self.pending = sorted(events, key=lambda e: e.tick)
+        self.now = 0
+        #: per channel, the tick up to which its evaluation window is computed (or None)
+        self.window_end = [None] * self.n_channels
+        self.replica_tables = {}
+        self.tune = None
+        self.last_digital = None
+        self.idle_since = None
+        self.analog_wall = 0.0
+        self.wall0 = time.perf_counter()
+
+    async def run_loop(self):
+        """Wake, work and sleep until the run ends; fill ``run``'s counts and times."""
+        clock = time.perf_counter
+        while True:
+            self.run.wakes += 1
+            t_a = clock()
+            self.catch_up()
+            self.analog_wall += clock() - t_a
+            out = self.read_outputs()
+            t_a = clock()
+            self.configure_channels(out)
+            self.analog_wall += clock() - t_a
+            self.record_candidate()
+            if self.be.get("eval_start"):
+                self.load_window()
+            self.track_tune(out)
+            oob = self.drive_comparators()
+            self.record_digital(out, oob)
+            self.report_progress()
+            if self.finished(out):
+                break
+            await self.sleep(out)
+            self.now = self.be.cycle
+        self.progress.close()
+        self.run.ticks = self.now
+        self.run.wall = clock() - self.wall0
+        self.run.analog_wall = self.analog_wall
+
+    # -- 1. the analog side up to now ----------------------------------------------------------
+
+    def catch_up(self):
+        """Step every channel up to now with the configuration it had; apply due events."""
+        now = self.now
+        for i, ch in enumerate(self.channels):
+            if self.window_end[i] is not None and self.window_end[i] > now:
+                continue
+            self.window_end[i] = None
+            if ch.tick < now:
+                if ch.at_rest:
+                    ch.tick = now          # frozen: nothing moved
+                else:
+                    ch.advance(now - ch.tick, self.run.analog[i])
+        while self.pending and self.pending[0].tick <= now:
+            ev = self.pending.pop(0)
+            self.channels[ev.channel].set_scenario(ev.scenario)
+
+    # -- 2. the digital outputs and the switches -----------------------------------------------
+
+    def read_outputs(self):
+        """The core outputs that drive the analog side (:class:`CoreOutputs`)."""
+        be, m, n = self.be, self.blocks, self.n_channels
+        return CoreOutputs(
+            select=[be.get("select", j) for j in range(m)],
+            states=[be.get("state", j) for j in range(m)],
+            codes=[(be.get("kp", j), be.get("ki", j), be.get("kd", j)) for j in range(m)],
+            store=[(be.get("store_kp", i), be.get("store_ki", i), be.get("store_kd", i))
+                   for i in range(n)],
+            busy=be.get("tuner_busy"))
+
+    def configure_channels(self, out):
+        """Put each channel's codes on it: its block's, none when unserved, and in replica mode
+        the stored ones while its block is tuning (the replica gets the candidates)."""
+        for i, ch in enumerate(self.channels):
+            block = out.block_of(i)
+            if block is None:
+                ch.set_codes(None)
+            elif self.mode == "replica" and out.states[block] is BlockState.TUNING:
+                ch.set_codes(out.store[i])
+            else:
+                ch.set_codes(out.codes[block])
+
+    # -- 3. candidates, evaluation windows, tunes ----------------------------------------------
+
+    def _candidate(self):
+        be = self.be
+        return (be.get("cand_kp"), be.get("cand_ki"), be.get("cand_kd"))
+
+    def record_candidate(self):
+        """Record the candidate the tuner presents now, if any."""
+        be = self.be
+        if be.get("cand_strobe"):
+            chan = be.get("eval_channel")
+            cand = self._candidate()
+            self.run.candidates.append((self.now, chan, be.get("iteration"), be.get("particle"),
+                                        cand, bool(be.get("eval_start"))))
+
+    def load_window(self):
+        """At ``eval_start``: the candidate's sensor bits of the whole window into the player.
+
+        Online, the evaluated channel's live loop runs the window now (the channel is then
+        ahead of the clock until the window ends); in replica mode the bits come from the
+        channel's step experiment table under its current scenario.
+        """
+        chan = self.be.get("eval_channel")
+        cand = self._candidate()
+        t_a = time.perf_counter()
+        if self.mode == "online":
+            ch = self.channels[chan]
+            err, ovs = ch.window_bits(self.window, self.run.analog[chan])
+            self.window_end[chan] = ch.tick
+        else:
+            err, ovs = self._replica_bits(chan, cand)
+        words = (err.astype(int) | (ovs.astype(int) << 1)).tolist()
+        self.analog_wall += time.perf_counter() - t_a
+        self.be.load_player(words)
+        self.run.stimulus.append((self.now, None, words))
+
+    def _replica_bits(self, chan, cand):
+        """The replica window bits of ``cand`` on channel ``chan`` (tables cached per scenario)."""
+        scenario = self.channels[chan].scenario
+        key = (chan, repr(scenario))
+        if key not in self.replica_tables:
+            self.replica_tables[key] = Evaluator(self.names[chan], window_ticks=self.window,
+                                                 scenario=scenario).bit_table()
+        eb, ob = self.replica_tables[key]
+        row = self.evaluators[chan].index(cand)
+        return eb[row], ob[row]
+
+    def track_tune(self, out):
+        """Open a tune record when the tuner becomes busy; close it with the results when it
+        becomes idle."""
+        be = self.be
+        if out.busy and self.tune is None:
+            chan = be.get("eval_channel")
+            self.tune = {"channel": chan, "start": self.now, "init_codes": out.store[chan]}
+        elif not out.busy and self.tune is not None:
+            self.tune.update(end=self.now,
+                             result_codes=(be.get("result_kp"), be.get("result_ki"),
+                                           be.get("result_kd")),
+                             improved=bool(be.get("improved")),
+                             evals_actual=be.get("evals_actual"),
+                             evals_nominal=be.get("evals_nominal"),
+                             best_fitness=be.get("best_fitness"),
+                             init_fitness=be.get("init_fitness"))
+            self.run.tunes.append(self.tune)
+            self.tune = None
+
+    # -- 4. comparator bits and the digital record ---------------------------------------------
+
+    def drive_comparators(self):
+        """Give the core every channel's comparator bit; return them as one word."""
+        oob = sum(ch.out_of_band << i for i, ch in enumerate(self.channels))
+        stimulus = self.run.stimulus
+        if not stimulus or stimulus[-1][1] != oob:
+            stimulus.append((self.now, oob, None))
+        self.be.set("out_of_band", oob)
+        return oob
+
+    def record_digital(self, out, oob):
+        """Append the digital outputs to the record if they changed since the last wake."""
+        be = self.be
+        state_names = [s.name for s in out.states]
+        digital = (out.select, state_names, out.codes, out.store, out.busy, be.get("faulted"),
+                   oob)
+        if digital != self.last_digital:
+            self.run.digital.append({"tick": self.now, "select": out.select,
+                                     "state": state_names, "codes": out.codes,
+                                     "store": out.store, "tuner_busy": out.busy,
+                                     "evals_actual": be.get("evals_actual"),
+                                     "out_of_band": oob, "faulted": be.get("faulted")})
+            self.last_digital = digital
+
+    def report_progress(self):
+        """Ticks done so far to the progress reporter (silent unless ``bridge.progress``)."""
+        self.progress.update(self.now, self.duration)
+
+    # -- 5. the end, or sleep -------------------------------------------------------------------
+
+    def finished(self, out):
+        """Whether the run ends now: ``duration`` reached, or idle for ``idle_stop`` ticks."""
+        idle = (not self.pending and not out.busy
+                and all(st is BlockState.IDLE for st in out.states)
+                and all(ch.at_rest for ch in self.channels))
+        if not idle:
+            self.idle_since = None
+        elif self.idle_since is None:
+            self.idle_since = self.now
+        return self.now >= self.duration or (self.idle_stop is not None
+                                             and self.idle_since is not None
+                                             and self.now - self.idle_since >= self.idle_stop)
+
+    async def sleep(self, out):
+        """Until something needs the analog side: the next tick while a moving channel's
+        comparator bit matters, else the next scheduled time (end, idle stop, event, end of a
+        window) or a change of the watched outputs."""
+        watched = any(not ch.at_rest and self.window_end[i] is None
+                      and self._comparator_matters(i, out)
+                      for i, ch in enumerate(self.channels))
+        if watched:
+            await self.be.tick()
+            return
+        wake = self.duration
+        if self.idle_stop is not None and self.idle_since is not None:
+            wake = min(wake, self.idle_since + self.idle_stop)
+        if self.pending:
+            wake = min(wake, self.pending[0].tick)
+        for w in self.window_end:
+            if w is not None:
+                wake = min(wake, w)
+        # mid-cycle wake-ups: inputs set there apply to that cycle's edge
+        await self.be.sleep(max(wake - self.now, 1))
+
+    @staticmethod
+    def _comparator_matters(i, out):
+        """Whether channel ``i``'s comparator bit can change what the core does now."""
+        for j, sel in enumerate(out.select):
+            if (sel >> i) & 1:
+                return out.states[j] is BlockState.ACTIVE
+        return True   # unserved: a change is a request to the allocator
