@@ -15,7 +15,7 @@ from tb.studies.baselines import (BASELINE_GROUPS, BASELINE_METHODS, compute_bas
                           loop_plant, reaction_curve, relay_experiment, simc_integrating_rule,
                           simc_rule, snap_gains, ultimate_gain, zn_step_rule, zn_ultimate_rule)
 from tb.bridge.evaluation import Evaluator
-from tb.studies.tuning import tf_channel
+from tb.studies.plants import tf_channel
 
 K, TAU, THETA = 2.0, 5.0, 1.0
 

@@ -1,4 +1,4 @@
-"""`swarmpid sweep` and tb/sweep.py: studies, executors (serial, process pool, Dask), output.
+"""`swarmpid sweep` and tb/studies/sweep*.py: studies, executors (serial, process pool, Dask), output.
 
 The reproducibility test runs one small sweep on all three executors -- in-process, a local
 ProcessPoolExecutor and a Dask ``LocalCluster`` -- and requires byte-identical CSV output.
@@ -14,8 +14,10 @@ import pytest
 import tb.app.cli
 from hdl.pso_tuner import PsoTunerModel, pso_preset
 from tb.bridge.evaluation import Evaluator
-from tb.studies.sweep import (LazyFitness, SweepConfig, csv_texts, local_optimum_task, run_sweep,
-                      runs_task, write_outputs)
+from tb.studies.sweep import SweepConfig, run_sweep
+from tb.studies.sweep_outputs import csv_texts, write_outputs
+from tb.studies.sweep_tasks import LazyFitness, local_optimum_task, runs_task
+from tb.studies.tuner_runs import tuner_kwargs
 
 SMALL = dict(studies=("particles", "convergence"), plants=("gyro",), seeds=4,
              particles=(4, 8), fixed_iterations=8, chunk=2)
@@ -103,14 +105,13 @@ def test_bits_study_small():
 
 
 def test_bits_study_scales_v_max_with_the_code_range():
-    from tb.studies.sweep import _tuner_kwargs
     base = pso_preset("fast").get("v_max")
-    kw = _tuner_kwargs("fast", 6, 1)
+    kw = tuner_kwargs("fast", 6, 1)
     if base is None:
         assert kw.get("v_max") is None
     else:
         assert kw["v_max"] == pytest.approx(min(base * 63 / 15, 63))
-    assert _tuner_kwargs("fast", 4, 1).get("v_max") == base
+    assert tuner_kwargs("fast", 4, 1).get("v_max") == base
 
 
 def test_bits_study_adds_the_lut_count_of_the_core():
@@ -201,9 +202,9 @@ def test_sweep_command(tmp_path, capsys):
 
 
 def test_plant_lists_keep_the_commas_of_tf_specs():
-    from tb.app.commands.sweep import _plants
-    assert _plants("motor,tf:1;1,3,3,1,gyro") == ("motor", "tf:1;1,3,3,1", "gyro")
-    assert _plants("tf:0.01;0.005,0.06,0.1001;delay=0.1,tf:1;1,1") == (
+    from tb.app.commands.options import plant_list
+    assert plant_list("motor,tf:1;1,3,3,1,gyro") == ("motor", "tf:1;1,3,3,1", "gyro")
+    assert plant_list("tf:0.01;0.005,0.06,0.1001;delay=0.1,tf:1;1,1") == (
         "tf:0.01;0.005,0.06,0.1001;delay=0.1", "tf:1;1,1")
 
 

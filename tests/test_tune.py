@@ -1,4 +1,5 @@
-"""`swarmpid tune` and tb/tuning.py: plants, JSON record, engines, online mode, bad input.
+"""`swarmpid tune` and tb/studies/ (tuning, plants, fitness_modes, tuner_runs): plants, JSON
+record, engines, online mode, bad input.
 
 The command runs in-process through :func:`tb.app.cli.main` with ``tune`` added to
 ``tb.app.cli.COMMANDS`` for the test (it works before and after the lead registers it), which
@@ -15,8 +16,10 @@ from scipy.optimize import brentq
 import tb.app.cli
 from hdl.pso_tuner import PSO_PRESETS, PsoTunerModel
 from tb.bridge.evaluation import Evaluator
-from tb.studies.tuning import (OnlineEvaluator, make_evaluator, parse_plant, parse_tf, run_tuner,
-                       tf_channel, tune)
+from tb.studies.fitness_modes import OnlineEvaluator, make_evaluator
+from tb.studies.plants import parse_plant, parse_tf, tf_channel
+from tb.studies.tuner_runs import run_tuner
+from tb.studies.tuning import tune
 
 SMALL = ["--particles", "6", "--iterations", "4"]
 

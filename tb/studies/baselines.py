@@ -274,6 +274,7 @@ def ultimate_gain(lp):
     The phase is unwrapped on a dense logarithmic grid from 1e-3 / (slowest time scale) to
     1e3 / (fastest); the first crossing of -180 deg is refined with Brent's method.
     """
+    # scipy.optimize takes ~0.5 s to import and only this search needs it
     from scipy.optimize import brentq
     if lp.A.size and np.any(np.linalg.eigvals(lp.A).real > 1e-9):
         return None         # open-loop unstable: the ZN ultimate-gain experiment does not apply
@@ -535,7 +536,7 @@ def compute_baselines(evaluator, methods=BASELINE_METHODS):
             out.append(Baseline(method, note=str(exc).splitlines()[0]))
             continue
         codes, snapped, clipped = snap_gains(evaluator, *gains)
-        fit = int(evaluator.lookup(codes)) if evaluator._table is not None \
+        fit = int(evaluator.lookup(codes)) if evaluator.has_table \
             else int(evaluator.fitness(np.array([codes]))[0])
         out.append(Baseline(method, tuple(float(g) for g in gains), codes, snapped, clipped,
                             fit, evaluator.metrics(codes), ident))

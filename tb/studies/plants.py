@@ -1,0 +1,292 @@
+"""Plant specs of ``swarmpid tune`` and ``swarmpid sweep``: the channel presets and ``tf:`` plants.
+
+Plants
+------
+``motor``, ``thermal``, ``gyro``
+    The channel presets of :mod:`analog_models.channels` (``--kp-max`` etc. replace their
+    gain ranges, ``--window`` their step-experiment length at the same sample period).
+``tf:NUM;DEN[;delay=SECONDS]``
+    A python-control transfer function, coefficients comma-separated in descending powers of
+    ``s`` (e.g. ``tf:0.01;0.005,0.06,0.1001``, the classic DC-motor speed model), with an
+    optional input dead time. :func:`tf_channel` makes a channel of it with these documented
+    default rules:
+
+    * **signals**: the plant's input is the chip's control voltage ``u`` itself (an identity
+      actuator limited to the PID's +-2.5 V rails) and its output is the measured voltage, so
+      the gains are in the plant's own units (``Kp`` = input per output unit);
+    * **step experiment**: from the plant at rest (output 0) to ``0.4 * 2.5 V * |K_dc|``
+      (holding the new set point needs 40 % of the rail, the rest is headroom for the
+      transient); for a plant with one integrator (velocity gain ``K_v``) to
+      ``0.4 * 2.5 V * K_v * T_sum`` (the distance covered in ``T_sum`` at 40 % of the rail),
+      else to 1.0;
+    * **time base**: window ``W = 4 T_sum`` with ``T_sum`` the sum of the plant's time
+      constants ``1/|Re p|`` (poles at the origin skipped) plus the dead time (the presets'
+      windows are 3.1-4 ``T_sum``); 1 s when there is none; ``--window`` overrides it.
+      Sample period ``dt = W / 2000`` (the loop is simulated exactly between samples);
+    * **gain ranges**: without ``--kp-max/--ki-max/--kd-max``, the top codes of Kp and Kd are
+      twice the Ziegler-Nichols gains of the plant (ultimate-gain rule where the linear plant
+      has a finite ultimate gain, else the reaction-curve rule; :mod:`tb.studies.baselines`), so the
+      ZN point sits mid-range with room on both sides; the top Ki is ``Kp_max / T_sum`` (an
+      integral time of the sum of time constants, as in Kuhn's T-sum rule: ZN's ``Ti = 2 L``
+      is far too short for lag-dominant plants and put the optimum at Ki code 0-1 on the
+      plants tried). A plant without dead time and without a finite ultimate gain (first
+      order, or a biproper one) has no ZN estimate: twice Kuhn's "fast" T-sum rule is used,
+      ``Kp_max = 4 / |K_dc|``, ``Ki_max = Kp_max / T_sum``, ``Kd_max = 0.78 T_sum / |K_dc|``.
+      Any ``--k*-max`` given replaces its rule value. An open-loop unstable plant needs all
+      three options.
+"""
+
+from dataclasses import replace
+import math
+
+import numpy as np
+
+from analog_models.channels import Channel, GainRanges
+from analog_models.closed_loop import LinearActuator, V_MID
+from analog_models.lti_plant import LtiPlant
+from tb.bridge.evaluation import CHANNEL_NAMES, channel_preset
+from tb.studies.baselines import (loop_plant, reaction_curve, ultimate_gain, zn_step_rule,
+                                  zn_ultimate_rule)
+
+__all__ = ["parse_plant", "parse_tf", "tf_channel", "TF_STEPS"]
+
+#: Samples per step experiment of a ``tf:`` plant.
+TF_STEPS = 2000
+
+
+def _parse_coeffs(text, what, spec):
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise ValueError(f"malformed plant {spec!r}: {what} must be comma-separated numbers, "
+                         f"not {text!r}") from None
+    if not vals or not all(math.isfinite(v) for v in vals):
+        raise ValueError(f"malformed plant {spec!r}: {what} must be finite numbers, "
+                         f"not {text!r}")
+    return vals
+
+
+def parse_tf(spec):
+    """``'tf:NUM;DEN[;delay=S]'`` -> ``(num, den, delay)`` (lists of float, float).
+
+    Raises
+    ------
+    ValueError
+        With a one-line message naming what is wrong.
+    """
+    body = spec[3:]
+    fields = [f.strip() for f in body.split(";")]
+    if len(fields) < 2 or len(fields) > 3:
+        raise ValueError(f"malformed plant {spec!r}: expected tf:NUM;DEN[;delay=SECONDS]")
+    num = _parse_coeffs(fields[0], "NUM", spec)
+    den = _parse_coeffs(fields[1], "DEN", spec)
+    delay = 0.0
+    if len(fields) == 3:
+        key, sep, val = fields[2].partition("=")
+        if key.strip() != "delay" or not sep:
+            raise ValueError(f"malformed plant {spec!r}: the third field must be "
+                             f"delay=SECONDS, not {fields[2]!r}")
+        try:
+            delay = float(val)
+        except ValueError:
+            raise ValueError(f"malformed plant {spec!r}: delay must be a number of seconds, "
+                             f"not {val.strip()!r}") from None
+        if not (math.isfinite(delay) and delay >= 0):
+            raise ValueError(f"malformed plant {spec!r}: delay must be >= 0 s, not {val!r}")
+    while len(den) > 1 and den[0] == 0:
+        den = den[1:]
+    while len(num) > 1 and num[0] == 0:
+        num = num[1:]
+    if all(d == 0 for d in den):
+        raise ValueError(f"malformed plant {spec!r}: the denominator is zero")
+    if all(n == 0 for n in num):
+        raise ValueError(f"malformed plant {spec!r}: the numerator is zero")
+    if len(num) > len(den):
+        raise ValueError(f"malformed plant {spec!r}: improper transfer function (numerator "
+                         f"degree {len(num) - 1} > denominator degree {len(den) - 1})")
+    if len(den) == 1:
+        raise ValueError(f"malformed plant {spec!r}: a static gain has no dynamics to tune; "
+                         f"give a denominator of degree >= 1")
+    return num, den, delay
+
+
+def _time_sum(poles, delay):
+    tcs = [1.0 / abs(p.real) for p in poles if abs(p.real) > 1e-9 * max(1.0, abs(p))]
+    return sum(tcs) + delay
+
+
+def _step_target(num, den, k_dc, finite, t_sum):
+    """The step experiment's final value and the rule that set it (module docstring)."""
+    if finite:
+        step, step_rule = 0.4 * V_MID * abs(k_dc), "0.4 x 2.5 V x |K_dc|"
+    else:
+        # one integrator: the distance covered in T_sum at 40 % of the rail
+        k_vel = None
+        if den[-1] == 0 and len(den) > 1 and den[-2] != 0:
+            k_vel = num[-1] / den[-2]
+        if k_vel is not None and k_vel > 0 and t_sum > 0:
+            step = 0.4 * V_MID * k_vel * t_sum
+            step_rule = "0.4 x 2.5 V x K_v x T_sum (integrating)"
+        else:
+            step, step_rule = 1.0, "unit step"
+    if not (step > 0 and math.isfinite(step)):
+        step, step_rule = 1.0, "unit step"
+    return step, step_rule
+
+
+def _rule_ranges(ch, label, poles, k_dc, finite, t_i):
+    """Rule values of ``(kp_max, ki_max, kd_max)`` and what rule gave them (module docstring)."""
+    if np.any(poles.real > 1e-9):
+        raise ValueError(f"plant {label} is open-loop unstable: no default gain "
+                         f"ranges; give --kp-max, --ki-max and --kd-max")
+    zn, how = _zn_estimate(ch)
+    if zn is not None:
+        return [2.0 * zn[0], 2.0 * zn[0] / t_i, 2.0 * zn[2]], f"2 x ZN ({how}), Ki = Kp/T_sum"
+    if finite:
+        # no dead time and no ultimate gain (e.g. first order): 2 x Kuhn's fast T-sum rule
+        kp = 2.0 * 2.0 / abs(k_dc)
+        return ([kp, kp / t_i, 2.0 * (2.0 / abs(k_dc)) * 0.194 * t_i],
+                f"2 x Kuhn's fast T-sum rule ({how} for ZN)")
+    raise ValueError(f"plant {label}: no rule for the default gain ranges "
+                     f"({how}); give --kp-max, --ki-max and --kd-max")
+
+
+def tf_channel(num, den, delay=0.0, *, window=None, ranges=None, name=None):
+    """A :class:`~analog_models.channels.Channel` for a transfer-function plant.
+
+    Parameters
+    ----------
+    num, den : sequence of float
+        Coefficients in descending powers of ``s``.
+    delay : float
+        Input dead time (s).
+    window : float, optional
+        Step-experiment length (s); default ``4 T_sum`` (module docstring).
+    ranges : tuple, optional
+        ``(kp_max, ki_max, kd_max)`` with None for the rule value.
+    name : str, optional
+        The channel's name (default ``"tf"``).
+
+    Returns
+    -------
+    Channel
+        Its :attr:`notes` say which rule set what.
+
+    Raises
+    ------
+    ValueError
+        A plant the rules cannot take (negative DC gain, zero at ``s = 0``, open-loop
+        unstable without all three ranges); one-line messages.
+    """
+    # python-control takes ~2 s to import and only tf: plants need it
+    import control
+    label = name or "tf"
+    plant = LtiPlant(control.tf(num, den), dead_time=delay)
+    lm = plant.linear_model()
+    poles = lm.poles()
+    stable = bool(np.all(poles.real < -1e-12))
+    k_dc = lm.dc_gain()
+    if stable and k_dc < 0:
+        raise ValueError(f"plant {label} has a negative DC gain ({k_dc:.4g}): the chip's "
+                         f"gains are >= 0, negate NUM")
+    if math.isfinite(k_dc) and k_dc == 0:
+        raise ValueError(f"plant {label} has a zero at s = 0: it cannot hold a step")
+    finite = math.isfinite(k_dc) and abs(k_dc) < 1e12
+    t_sum = _time_sum(poles, delay)
+    step, step_rule = _step_target(list(num), list(den), k_dc, finite, t_sum)
+    window_rule = "given" if window is not None else ("4 T_sum" if t_sum > 0 else "default")
+    if window is None:
+        window = 4.0 * t_sum if t_sum > 0 else 1.0
+    dt = window / TF_STEPS
+    notes = [f"step 0 -> {step:.4g} ({step_rule})",
+             f"window {window:.4g} s ({window_rule}), "
+             f"dt {dt:.4g} s"]
+    # a placeholder range to build the channel the ZN rule is computed on
+    placeholder = GainRanges(1.0, 1.0, 1.0)
+    ch = Channel(name=label, plant=plant,
+                 actuator=LinearActuator(1.0, 0.0, -V_MID, V_MID), dt=dt, n_steps=TF_STEPS,
+                 v_initial=0.0, v_final=float(step), ranges=placeholder)
+    given = [None, None, None] if ranges is None else list(ranges)
+    if any(g is None for g in given):
+        t_i = t_sum if t_sum > 0 else window / 4.0
+        rule, what = _rule_ranges(ch, label, poles, k_dc, finite, t_i)
+        notes.append(f"gain ranges: {what}: kp {rule[0]:.4g}, ki {rule[1]:.4g}, "
+                     f"kd {rule[2]:.4g}" + (" (some given)" if any(g is not None for g in given)
+                                            else ""))
+        given = [r if g is None else g for g, r in zip(given, rule)]
+    top = 15
+    return replace(ch, ranges=GainRanges(given[0] / top, given[1] / top, given[2] / top),
+                   notes="; ".join(notes))
+
+
+def _zn_estimate(channel):
+    """ZN PID gains of a channel: ultimate-gain rule if available, else reaction curve."""
+    try:
+        res = ultimate_gain(loop_plant(channel))
+    except (ValueError, np.linalg.LinAlgError):
+        res = None
+    if res is not None:
+        return zn_ultimate_rule(*res), "ultimate gain"
+    try:
+        rc = reaction_curve(channel)
+        if rc["L"] > 0 and rc["R"] > 0:
+            return zn_step_rule(rc["R"], rc["L"]), "reaction curve"
+        why = "no apparent dead time"
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        why = str(exc)
+    return None, why
+
+
+def _positive_opt(name, value):
+    if value is None:
+        return None
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ValueError(f"--{name} must be a positive number, not {value!r}")
+    return float(value)
+
+
+def parse_plant(spec, *, kp_max=None, ki_max=None, kd_max=None, window=None):
+    """The :class:`Channel` for a plant spec (see the module docstring).
+
+    Parameters
+    ----------
+    spec : str
+        ``motor``, ``thermal``, ``gyro`` or ``tf:NUM;DEN[;delay=SECONDS]``.
+    kp_max, ki_max, kd_max : float, optional
+        Gain at the top code (V/V, 1/s, s); replace the preset's or the rule's.
+    window : float, optional
+        Step-experiment length (s).
+
+    Raises
+    ------
+    ValueError
+        Unknown plant, malformed ``tf:``, bad option values (one-line messages).
+    """
+    kp_max, ki_max, kd_max = (_positive_opt(n, v) for n, v in
+                              (("kp-max", kp_max), ("ki-max", ki_max), ("kd-max", kd_max)))
+    window = _positive_opt("window", window)
+    if not isinstance(spec, str) or not spec:
+        raise ValueError(f"unknown plant {spec!r}: choose one of {', '.join(CHANNEL_NAMES)} "
+                         f"or tf:NUM;DEN[;delay=SECONDS]")
+    if spec.startswith("tf:"):
+        num, den, delay = parse_tf(spec)
+        return tf_channel(num, den, delay, window=window, ranges=(kp_max, ki_max, kd_max),
+                          name=spec)
+    if spec not in CHANNEL_NAMES:
+        raise ValueError(f"unknown plant {spec!r}: choose one of {', '.join(CHANNEL_NAMES)} "
+                         f"or tf:NUM;DEN[;delay=SECONDS]")
+    ch = channel_preset(spec)
+    if any(v is not None for v in (kp_max, ki_max, kd_max)):
+        top = ch.ranges.max_code
+        r = ch.ranges
+        ch = replace(ch, ranges=GainRanges(
+            r.kp if kp_max is None else kp_max / top, r.ki if ki_max is None else ki_max / top,
+            r.kd if kd_max is None else kd_max / top, bits=r.bits))
+    if window is not None:
+        n = int(round(window / ch.dt))
+        if n < 10:
+            raise ValueError(f"--window must be at least 10 samples ({10 * ch.dt:g} s) for "
+                             f"{spec}, not {window:g}")
+        ch = replace(ch, n_steps=n)
+    return ch

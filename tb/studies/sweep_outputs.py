@@ -1,0 +1,225 @@
+"""The sweep's files: ``sweep_<study>.csv``, ``sweep_<study>_runs.csv`` and ``sweep_<study>.png``."""
+
+import csv
+import io
+import math
+import os
+
+import numpy as np
+
+from tb.io.atomic import atomic_path, atomic_write
+
+__all__ = ["csv_texts", "write_outputs"]
+
+
+def _csv_text(rows):
+    if not rows:
+        return ""
+    fields = list(rows[0])
+    for r in rows[1:]:
+        for k in r:
+            if k not in fields:
+                fields.append(k)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: _fmt_csv(r.get(k)) for k in fields})
+    return buf.getvalue()
+
+
+def _fmt_csv(v):
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(round(v, 10))
+    return v
+
+
+def csv_texts(result):
+    """``{file name: CSV text}`` of a :func:`tb.studies.sweep.run_sweep` result
+    (deterministic)."""
+    out = {}
+    for study in result["summary"]:
+        out[f"sweep_{study}.csv"] = _csv_text(result["summary"][study])
+        out[f"sweep_{study}_runs.csv"] = _csv_text(result["runs"][study])
+    return out
+
+
+def write_outputs(result, out_dir, *, plots=True):
+    """Write the CSV files (and PNG plots) of a :func:`tb.studies.sweep.run_sweep` result into
+    ``out_dir`` atomically; returns the paths."""
+    os.makedirs(out_dir, exist_ok=True)
+    paths = []
+    for name, text in csv_texts(result).items():
+        path = os.path.join(out_dir, name)
+        with atomic_write(path) as f:
+            f.write(text)
+        paths.append(path)
+    if plots:
+        # matplotlib takes ~1 s to import and only the plots need it
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        for study in result["summary"]:
+            fig = _plot(plt, study, result)
+            if fig is None:
+                continue
+            path = os.path.join(out_dir, f"sweep_{study}.png")
+            with atomic_path(path) as tmp:
+                fig.savefig(tmp, format="png", dpi=110)
+            plt.close(fig)
+            paths.append(path)
+    return paths
+
+
+# --------------------------------------------------------------------------- plots
+def _per_plant_lines(plt, rows, plants, x_key, xlabel, panels, extra=0):
+    """One panel per ``(y_key, ylabel)`` of ``panels``, a line per plant over ``x_key``, and
+    ``extra`` empty panels after them; returns ``(fig, axes)``."""
+    n = len(panels) + extra
+    fig, axes = plt.subplots(1, n, figsize=(4.7 * n, 4), squeeze=False)
+    axes = axes[0]
+    for plant in plants:
+        rs = sorted([r for r in rows if r["plant"] == plant], key=lambda r: r[x_key])
+        x = [r[x_key] for r in rs]
+        for ax, (key, _) in zip(axes, panels):
+            ax.plot(x, [r[key] for r in rs], "o-", label=plant)
+    for ax, (_, label) in zip(axes, panels):
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    return fig, axes
+
+
+def _plot_convergence(plt, rows, plants, result):
+    runs = result["runs"]["convergence"]
+    fig, axes = plt.subplots(len(plants), 3, figsize=(12, 3 * len(plants)), squeeze=False)
+    for i, plant in enumerate(plants):
+        rs = [r for r in runs if r["plant"] == plant]
+        for j, k in enumerate(("kp", "ki", "kd")):
+            ax = axes[i][j]
+            ax.scatter([r["iteration"] for r in rs], [r[k] for r in rs], s=6, alpha=0.4,
+                       label="particles")
+            its = sorted({r["iteration"] for r in rs})
+            gb = {r["iteration"]: r[f"gbest_{k}"] for r in rs}
+            ax.plot(its, [gb[t] for t in its], "r-", lw=1.5, label="global best")
+            ax.set_title(f"{plant}: {k} code")
+            ax.set_xlabel("iteration (time equivalents)")
+            if i == 0 and j == 0:
+                ax.legend(fontsize=7)
+    fig.suptitle("Swarm convergence (paper Fig. 4): candidate codes per iteration")
+    return fig
+
+
+def _plot_particles(plt, rows, plants, result):
+    fig, _ = _per_plant_lines(plt, rows, plants, "particles", "particles", [
+        ("convergence_iteration_median", "iterations to final best (median)"),
+        ("evals_to_best_median", "evaluations to final best (median)"),
+        ("hit_rate", "exact-optimum hit rate")])
+    fig.suptitle("Convergence time vs number of particles (paper Fig. 5)")
+    return fig
+
+
+def _plot_iterations(plt, rows, plants, result):
+    fig, _ = _per_plant_lines(plt, rows, plants, "iterations", "iterations", [
+        ("hit_rate", "exact-optimum hit rate"),
+        ("quality_p95", "F/F_opt, 95th percentile"),
+        ("evals_distinct_median", "distinct evaluations (median)")])
+    return fig
+
+
+def _plot_bits(plt, rows, plants, result):
+    has_lut = any(r.get("lut4") for r in rows)
+    fig, axes = plt.subplots(1, 4 if has_lut else 3, figsize=(18 if has_lut else 14, 4))
+    for plant in plants:
+        rs = sorted([r for r in rows if r["plant"] == plant and
+                     r["optimum_fitness"] is not None], key=lambda r: r["bits"])
+        if not rs:
+            continue
+        x = [r["bits"] for r in rs]
+        f4 = next((r["optimum_fitness"] for r in rs if r["bits"] == 4), None) or 1
+        axes[0].plot(x, [r["optimum_fitness"] / f4 for r in rs], "o-", label=f"{plant} optimum")
+        axes[0].plot(x, [r["fitness_median"] / f4 for r in rs], "x--",
+                     label=f"{plant} tuner (median)")
+        iae4 = next((r["ties_iae_min"] for r in rs if r["bits"] == 4), None) or 1
+        axes[1].plot(x, [r["ties_iae_min"] / iae4 for r in rs], "o-", label=plant)
+        axes[2].plot(x, [r["evals_distinct_median"] for r in rs], "o-", label=plant)
+    axes[0].set_ylabel("best fitness / optimum at 4 bits")
+    axes[1].set_ylabel("lowest IAE among the optimal codes / at 4 bits")
+    axes[2].set_ylabel("tuner: distinct evaluations (median)")
+    if has_lut:
+        lut = {}
+        for r in rows:
+            if r.get("lut4"):
+                lut[r["bits"]] = (r["lut4"], r["ff"])
+        bs = sorted(lut)
+        axes[3].plot(bs, [lut[b][0] for b in bs], "o-", label="LUT4")
+        axes[3].plot(bs, [lut[b][1] for b in bs], "s--", label="flip-flops")
+        axes[3].set_ylabel("iCE40 cells of the digital core")
+    for ax in axes:
+        ax.set_xlabel("gain bits B")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle("Best fitness, tuning cost" + (" and LUT count" if has_lut else "")
+                 + " vs gain bits")
+    return fig
+
+
+def _plot_memo(plt, rows, plants, result):
+    panels = [("evals_actual_median", "plant experiments per tune (median)"),
+              ("hit_rate", "exact-optimum hit rate")]
+    ram = {r["memo_bits"]: r["ram40"] for r in rows if r.get("ram40") is not None}
+    fig, axes = _per_plant_lines(plt, rows, plants, "memo_bits",
+                                 "memo index bits (0 = no memo; 2**k entries)", panels,
+                                 extra=1 if ram else 0)
+    for plant in plants:
+        last = max((r for r in rows if r["plant"] == plant), key=lambda r: r["memo_bits"])
+        axes[0].axhline(last["evals_distinct_median"], color="gray", lw=0.8, ls=":")
+    if ram:
+        ks = sorted(ram)
+        axes[2].plot(ks, [ram[k] for k in ks], "o-", label="RAM40 (4 kbit)")
+        axes[2].set_ylabel("iCE40 RAM blocks of the digital core")
+        axes[2].set_xlabel("memo index bits")
+        axes[2].grid(alpha=0.3)
+        axes[2].legend(fontsize=8)
+    fig.suptitle("Tuning cost vs fitness-memo size (dotted: distinct codes)")
+    return fig
+
+
+def _plot_presets(plt, rows, plants, result):
+    presets = list(dict.fromkeys(r["preset"] for r in rows))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    width = 0.8 / len(presets)
+    for k, name in enumerate(presets):
+        rs = {r["plant"]: r for r in rows if r["preset"] == name}
+        x = np.arange(len(plants)) + k * width
+        axes[0].bar(x, [rs[p]["hit_rate"] for p in plants], width, label=name)
+        axes[1].bar(x, [rs[p]["evals_distinct_median"] for p in plants], width, label=name)
+    for ax, lab in zip(axes, ("exact-optimum hit rate", "distinct evaluations (median)")):
+        ax.set_xticks(np.arange(len(plants)) + 0.4 - width / 2)
+        ax.set_xticklabels(plants)
+        ax.set_ylabel(lab)
+        ax.legend(fontsize=8)
+    return fig
+
+
+_PLOTS = {"convergence": _plot_convergence, "particles": _plot_particles,
+          "iterations": _plot_iterations, "bits": _plot_bits, "memo": _plot_memo,
+          "presets": _plot_presets}
+
+
+def _plot(plt, study, result):
+    """The study's figure, or None (no rows, or a study without a plot)."""
+    rows = result["summary"][study]
+    if not rows or study not in _PLOTS:
+        return None
+    plants = list(dict.fromkeys(r["plant"] for r in rows))
+    fig = _PLOTS[study](plt, rows, plants, result)
+    fig.tight_layout()
+    return fig

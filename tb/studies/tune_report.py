@@ -1,0 +1,133 @@
+"""The record of one ``swarmpid tune``: JSON-safe values, step metrics, the text summary."""
+
+import math
+
+import numpy as np
+
+__all__ = ["json_safe", "metrics_record", "result_text"]
+
+
+def json_safe(x):
+    """Replace NaN/inf by None and numpy scalars by Python numbers, recursively."""
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        x = float(x)
+        return x if math.isfinite(x) else None
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+def metrics_record(m):
+    """The record's step-response metrics (keys with units) of :meth:`Evaluator.metrics`.
+
+    Parameters
+    ----------
+    m : dict
+        ``overshoot``, ``rise_time``, ``settling_time``, ``iae``, ``peak_time``,
+        ``final_error``.
+    """
+    return {"overshoot_pct": m["overshoot"], "rise_time_s": m["rise_time"],
+            "settling_time_s": m["settling_time"], "iae": m["iae"],
+            "peak_time_s": m["peak_time"], "final_error": m["final_error"]}
+
+
+def _fmt_s(x):
+    if x is None:
+        return "never"
+    if x == 0:
+        return "0 s"
+    for unit, f in (("s", 1.0), ("ms", 1e-3), ("us", 1e-6)):
+        if abs(x) >= f:
+            return f"{x / f:.3g} {unit}"
+    return f"{x:.3g} s"
+
+
+def _fmt_m(m):
+    if m is None:
+        return "-"
+    ov = m["overshoot_pct"]
+    return (f"overshoot {ov:.2f} %, rise {_fmt_s(m['rise_time_s'])}, "
+            f"settling {_fmt_s(m['settling_time_s'])}, IAE {m['iae']:.4g} V s"
+            if ov is not None else "no step")
+
+
+def _fmt_g(g):
+    return f"Kp {g['kp']:.4g} V/V, Ki {g['ki']:.4g} 1/s, Kd {g['kd']:.4g} s"
+
+
+def _baseline_lines(r):
+    lines = ["baselines (physical gains snapped to the chip's codes, same fitness):",
+             f"  {'method':12} {'codes':>15} {'fitness':>7} {'F/F_opt':>7}  gains "
+             f"of the rule -> step response"]
+    pso_q = (r["replica_fitness"] / r["exhaustive"]["fitness"]
+             if "exhaustive" in r and r["exhaustive"]["fitness"] else None)
+    lines.append(f"  {'pso':12} {str(tuple(r['codes'])):>15} "
+                 f"{r['replica_fitness']!s:>7} "
+                 f"{'' if pso_q is None else f'{pso_q:.3f}':>7}  {_fmt_m(r['metrics'])}")
+    for b in r["baselines"]:
+        if b["gains"] is None:
+            lines.append(f"  {b['method']:12} {'-':>15} {'-':>7} {'-':>7}  n/a: {b['note']}")
+            continue
+        clip = f" (clipped {','.join(b['clipped'])})" if b["clipped"] else ""
+        q = "" if b["quality"] is None else f"{b['quality']:.3f}"
+        lines.append(f"  {b['method']:12} {str(tuple(b['codes'])):>15} {b['fitness']:>7} "
+                     f"{q:>7}  {_fmt_g(b['gains'])}{clip}")
+        lines.append(f"  {'':12} {'':>15} {'':>7} {'':>7}  -> {_fmt_m(b['metrics'])}")
+    return lines
+
+
+def result_text(r):
+    """Human-readable lines of a :func:`tb.studies.tuning.tune` record.
+
+    Parameters
+    ----------
+    r : dict
+        The record.
+
+    Returns
+    -------
+    str
+    """
+    t = r["tuner"]
+    lines = [
+        f"plant {r['plant']}: {r['mode']} mode, preset {r['preset']} "
+        f"(P={t['particles']}, I={t['iterations']}, skip_unmoved={t['skip_unmoved']}, "
+        f"stall={t['stall_iterations']}, memo={t['memo_bits']} bits, "
+        f"budget={t['eval_budget'] or 'none'}), engine {r['engine']}, seed {r['seed']}, "
+        f"{r['gain_bits']}-bit codes",
+        f"  window {_fmt_s(r['window_s'])} ({r['window_ticks']} ticks of "
+        f"{_fmt_s(r['tick_s'])}); ranges Kp <= {r['ranges']['kp_max']:.4g}, "
+        f"Ki <= {r['ranges']['ki_max']:.4g}, Kd <= {r['ranges']['kd_max']:.4g}",
+    ]
+    if r.get("notes"):
+        lines.append(f"  {r['notes']}")
+    e = r["evaluations"]
+    lines += [
+        f"best codes (kp, ki, kd) = {tuple(r['codes'])}: {_fmt_g(r['gains'])}",
+        f"  fitness {r['fitness']}" + (f" (replica {r['replica_fitness']})"
+                                       if r["mode"] == "online" and r["replica_fitness"]
+                                       is not None else "")
+        + f", start {tuple(r['init_codes'])} fitness {r['init_fitness']}, "
+          f"improved {'yes' if r['improved'] else 'no'}",
+        f"  step response: {_fmt_m(r['metrics'])}",
+        f"  evaluations: {e['nominal']} nominal, {e['actual']} plant experiments, "
+        f"{e['memo_hits']} from the memo, {e['distinct']} distinct codes; best found at evaluation {e['to_best']}, "
+        f"iteration {r['convergence_iteration']} of {r['iterations_run']}"
+        + (" (stopped early)" if r["stopped_early"] else ""),
+    ]
+    if "exhaustive" in r:
+        x = r["exhaustive"]
+        lines.append(f"exhaustive optimum {tuple(x['codes'])} fitness {x['fitness']} "
+                     f"({x['n_optimal']} optimal codes of {x['evaluations']}): "
+                     f"{'HIT' if x['hit'] else 'missed'}, F/F_opt {x['quality']:.3f}")
+        lines.append(f"  {_fmt_g(x['gains'])}; {_fmt_m(x['metrics'])}")
+    if "baselines" in r:
+        lines += _baseline_lines(r)
+    lines.append(f"wall time {r['wall_time_s']:.2f} s (tune {r['tune_time_s']:.2f} s)")
+    return "\n".join(lines)
