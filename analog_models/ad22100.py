@@ -7,7 +7,8 @@ Datasheet (Analog Devices AD22100, the paper's reference [11] and Table 1):
 
 import numpy as np
 
-from .closed_loop import LinearModel, Sensor, _nonnegative, _positive
+from .closed_loop import LinearModel, Sensor
+from .validation import nonnegative_number as _nonnegative, positive_number as _positive
 
 __all__ = ["Ad22100"]
 

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from .closed_loop import _finite, _real
+from .validation import finite_number as _finite, real_number as _real
 
 __all__ = ["Afe", "TABLE1", "table1_afe"]
 

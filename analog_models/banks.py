@@ -27,11 +27,10 @@ different seeds (or one shared :class:`numpy.random.Generator`) for a Monte Carl
 
 from __future__ import annotations
 
-import numbers
-
 import numpy as np
 
-from .opamp import _check_int, _check_real, _fmt, _make_rng
+from .validation import (check_codes as _check_codes, check_int as _check_int,
+                         check_real as _check_real, make_rng as _make_rng)
 
 __all__ = ["SwitchedResistorBank", "SwitchedConductanceBank", "SwitchedCapacitorBank",
            "IC_RESISTOR_RANGE", "IC_CAPACITOR_RANGE"]
@@ -44,34 +43,6 @@ IC_CAPACITOR_RANGE = (0.1e-12, 1e-9)
 #: Smallest allowed unit element after a mismatch draw, as a fraction of nominal (keeps every
 #: element positive for any sigma the constructor accepts; reached with probability < 1e-6).
 _MIN_UNIT_FRACTION = 0.01
-
-
-def _check_codes(owner, codes, bits):
-    """Validate an array of gain codes: integers in 0..2**bits-1. Returns an int64 array."""
-    max_code = (1 << bits) - 1
-    what = f"integers in 0..{max_code}"
-    arr = np.asarray(codes)
-    kind = arr.dtype.kind
-    if kind == "O" and arr.size and all(
-            isinstance(c, numbers.Integral) and not isinstance(c, (bool, np.bool_))
-            for c in arr.ravel()):
-        arr = arr.astype(np.int64)
-        kind = "i"
-    if kind not in "iu":
-        flat = arr.ravel()
-        bad = codes
-        if flat.size:
-            bad = flat[0]
-            if kind == "f":
-                nonint = flat[~np.isfinite(flat) | (flat != np.round(flat))]
-                bad = nonint[0] if nonint.size else flat[0]
-        raise TypeError(f"{owner} codes must be {what}, not {_fmt(bad)}")
-    arr = arr.astype(np.int64, copy=False)
-    if arr.size:
-        bad = (arr < 0) | (arr > max_code)
-        if np.any(bad):
-            raise ValueError(f"{owner} codes must be {what}, not {_fmt(arr[bad].ravel()[0])}")
-    return arr
 
 
 class _BinaryBank:

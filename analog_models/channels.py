@@ -63,12 +63,12 @@ import numpy as np
 
 from .ad22100 import Ad22100
 from .afe import table1_afe
-from .closed_loop import (ClosedLoop, LinearActuator, SensedPlant, V_MID, ideal_pid,
-                          _positive, _positive_int)
+from .closed_loop import ClosedLoop, LinearActuator, SensedPlant, V_MID, ideal_pid
 from .dc_motor import DcMotor
 from .gyroscope import GyroAxis, RateGyro
 from .tachometer import TachometerSensor
 from .thermal import ThermalPlant
+from .validation import positive_integer as _positive_int, positive_number as _positive
 
 __all__ = ["GainRanges", "Channel", "motor_channel", "thermal_channel", "gyro_channel",
            "all_channels", "reference_cost", "GRID_OPTIMA", "all_codes"]

@@ -53,83 +53,20 @@ produces an overflow or a NaN: an unstable candidate just saturates at the rails
 """
 
 import math
-import numbers
 from typing import NamedTuple
 
 import numpy as np
 
 from .discretise import split_delay, zoh, zoh_input_delay
+from .opamp import V_MID
+from .validation import (finite_number as _finite, positive_integer as _positive_int,
+                         positive_number as _positive, real_array as _array)
 
 __all__ = [
     "LinearModel", "DiscreteModel", "discretise_model", "Plant", "Sensor", "SensedPlant",
     "OperatingPoint", "LinearActuator", "BatchedController", "ideal_pid", "ClosedLoop",
     "LoopResult", "step_metrics", "V_MID",
 ]
-
-#: Signal ground of the single 0-5 V supply (``docs/architecture.md``).
-V_MID = 2.5
-
-
-# ----------------------------------------------------------------------------- validation
-def _real(cls, name, value):
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{cls} {name} must be a real number, not {value!r}")
-    return float(value)
-
-
-def _finite(cls, name, value):
-    v = _real(cls, name, value)
-    if not math.isfinite(v):
-        raise ValueError(f"{cls} {name} must be a finite number, not {value!r}")
-    return v
-
-
-def _positive(cls, name, value):
-    v = _real(cls, name, value)
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"{cls} {name} must be a positive finite number, not {value!r}")
-    return v
-
-
-def _nonnegative(cls, name, value):
-    v = _real(cls, name, value)
-    if not (math.isfinite(v) and v >= 0):
-        raise ValueError(f"{cls} {name} must be a finite number >= 0, not {value!r}")
-    return v
-
-
-def _positive_int(cls, name, value):
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise TypeError(f"{cls} {name} must be an integer, not {value!r}")
-    if value < 1:
-        raise ValueError(f"{cls} {name} must be an integer >= 1, not {value!r}")
-    return int(value)
-
-
-def _range(cls, name, value, allow_inf=False):
-    """A (lo, hi) pair with lo < hi."""
-    if not isinstance(value, (tuple, list)) or len(value) != 2:
-        raise TypeError(f"{cls} {name} must be a (low, high) pair, not {value!r}")
-    lo = _real(cls, name, value[0])
-    hi = _real(cls, name, value[1])
-    ok = (not math.isnan(lo) and not math.isnan(hi) and lo < hi
-          and (allow_inf or (math.isfinite(lo) and math.isfinite(hi))))
-    if not ok:
-        raise ValueError(f"{cls} {name} must be a (low, high) pair with low < high, "
-                         f"not {tuple(value)!r}")
-    return lo, hi
-
-
-def _array(cls, name, value, shape=None):
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise TypeError(f"{cls} {name} must be an array of real numbers, not {value!r}") from None
-    if shape is not None and arr.shape != shape:
-        raise ValueError(f"{cls} {name} must have shape {shape}, not {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{cls} {name} must be finite, not {value!r}")
-    return arr
 
 
 # ----------------------------------------------------------------------------- linear models

@@ -20,7 +20,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .opamp import _as_float_array, _check_dt, _check_real, _fmt
+from .validation import (check_dt as _check_dt, check_real as _check_real,
+                         float_array as _as_float_array, format_value as _fmt)
 
 __all__ = ["Comparator", "WindowComparator", "ComparatorState", "WindowComparatorState"]
 

@@ -12,7 +12,9 @@ import math
 
 import numpy as np
 
-from .closed_loop import LinearModel, Plant, _finite, _nonnegative, _positive
+from .closed_loop import LinearModel, Plant
+from .validation import (finite_number as _finite, nonnegative_number as _nonnegative,
+                         positive_number as _positive)
 
 __all__ = ["DcMotor", "RPM_PER_RAD_S"]
 

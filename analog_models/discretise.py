@@ -33,9 +33,10 @@ for a dead time that is a multiple of ``dt`` it reduces to a pure delay line of 
 """
 
 import math
-import numbers
 
 import numpy as np
+
+from .validation import nonnegative_number as _nonnegative, positive_number as _positive
 
 __all__ = ["expm", "zoh", "zoh_ss", "zoh_input_delay", "split_delay"]
 
@@ -45,14 +46,6 @@ _PADE13 = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0,
            1187353796428800.0, 129060195264000.0, 10559470521600.0, 670442572800.0,
            33522128640.0, 1323241920.0, 40840800.0, 960960.0, 16380.0, 182.0, 1.0)
 _THETA13 = 5.371920351148152
-
-
-def _check_dt(func, dt, name="dt"):
-    if isinstance(dt, bool) or not isinstance(dt, numbers.Real):
-        raise TypeError(f"{func} {name} must be a real number, not {dt!r}")
-    if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"{func} {name} must be a positive finite number, not {dt!r}")
-    return float(dt)
 
 
 def expm(M):
@@ -145,7 +138,7 @@ def zoh(A, B, dt):
     TypeError, ValueError
         For a non-real or non-positive ``dt`` or inconsistent shapes.
     """
-    dt = _check_dt("zoh", dt)
+    dt = _positive("zoh", "dt", dt)
     A, B, lead, n, m = _as_ab("zoh", A, B)
     aug = np.zeros(lead + (n + m, n + m))
     aug[..., :n, :n] = A * dt
@@ -185,11 +178,8 @@ def split_delay(delay, dt):
     delta : float
         ``0 <= delta < dt``.
     """
-    dt = _check_dt("split_delay", dt)
-    if isinstance(delay, bool) or not isinstance(delay, numbers.Real):
-        raise TypeError(f"split_delay delay must be a real number, not {delay!r}")
-    if not (math.isfinite(delay) and delay >= 0):
-        raise ValueError(f"split_delay delay must be a finite number >= 0, not {delay!r}")
+    dt = _positive("split_delay", "dt", dt)
+    delay = _nonnegative("split_delay", "delay", delay)
     q = delay / dt
     m = math.floor(q)
     frac = q - m
@@ -221,7 +211,7 @@ def zoh_input_delay(A, B, dt, delay):
     m : int
         Whole samples of delay.
     """
-    dt = _check_dt("zoh_input_delay", dt)
+    dt = _positive("zoh_input_delay", "dt", dt)
     m, delta = split_delay(delay, dt)
     A, B, lead, n, mm = _as_ab("zoh_input_delay", A, B)
     if delta == 0.0:

@@ -14,8 +14,10 @@ import math
 
 import numpy as np
 
-from .closed_loop import LinearModel, Plant, Sensor, _finite, _nonnegative, _positive
+from .closed_loop import LinearModel, Plant, Sensor
 from .dc_motor import DcMotor
+from .validation import (finite_number as _finite, nonnegative_number as _nonnegative,
+                         positive_number as _positive)
 
 __all__ = ["GyroAxis", "RateGyro"]
 

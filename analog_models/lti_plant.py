@@ -13,7 +13,8 @@ import math
 
 import numpy as np
 
-from .closed_loop import LinearModel, Plant, _nonnegative, _range
+from .closed_loop import LinearModel, Plant
+from .validation import nonnegative_number as _nonnegative, real_pair as _range
 
 __all__ = ["LtiPlant"]
 

@@ -28,9 +28,11 @@ This module also holds the small argument-validation helpers shared by the circu
 from __future__ import annotations
 
 import math
-import numbers
 
 import numpy as np
+
+from .validation import (check_dt as _check_dt, check_real as _check_real,
+                         float_array as _as_float_array, format_value as _fmt)
 
 __all__ = ["V_DD", "V_SS", "V_MID", "OpAmp"]
 
@@ -40,114 +42,6 @@ V_DD = 5.0
 V_SS = 0.0
 #: Mid-rail signal ground (V), docs/architecture.md.
 V_MID = 2.5
-
-
-# --------------------------------------------------------------------------------------------
-# validation helpers (shared by the circuit-block modules; private to the package)
-# --------------------------------------------------------------------------------------------
-
-def _fmt(value):
-    """Format an offending value for a one-line error message."""
-    if isinstance(value, np.generic) or (isinstance(value, np.ndarray) and value.ndim == 0):
-        value = value.item()
-    if isinstance(value, (bool, np.bool_)):
-        return repr(bool(value))
-    if isinstance(value, numbers.Integral):
-        return str(int(value))
-    if isinstance(value, numbers.Real):
-        return repr(float(value))
-    if isinstance(value, np.ndarray):
-        return np.array2string(value, threshold=8)
-    return repr(value)
-
-
-def _describe(minimum, maximum, min_open, max_open):
-    if minimum is not None and maximum is not None:
-        lb = "(" if min_open else "["
-        rb = ")" if max_open else "]"
-        return f"a number in {lb}{minimum:g}, {maximum:g}{rb}"
-    if minimum is not None:
-        return f"a finite number {'>' if min_open else '>='} {minimum:g}"
-    if maximum is not None:
-        return f"a finite number {'<' if max_open else '<='} {maximum:g}"
-    return "a finite number"
-
-
-def _check_real(owner, name, value, *, minimum=None, maximum=None, min_open=False,
-                max_open=False, what=None):
-    """Validate a real scalar; return it as ``float``.
-
-    Raises ``TypeError`` for a non-real (or bool) and ``ValueError`` for a value outside the
-    range, both with the one-line message ``"<owner> <name> must be <what>, not <value>"``.
-    """
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{owner} {name} must be a real number, not {_fmt(value)}")
-    v = float(value)
-    ok = math.isfinite(v)
-    if ok and minimum is not None:
-        ok = v > minimum if min_open else v >= minimum
-    if ok and maximum is not None:
-        ok = v < maximum if max_open else v <= maximum
-    if not ok:
-        what = what or _describe(minimum, maximum, min_open, max_open)
-        raise ValueError(f"{owner} {name} must be {what}, not {_fmt(value)}")
-    return v
-
-
-def _check_int(owner, name, value, *, minimum=None, maximum=None, what=None):
-    """Validate an integer scalar (``bool`` rejected); return it as ``int``."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
-        raise TypeError(f"{owner} {name} must be an integer, not {_fmt(value)}")
-    v = int(value)
-    if (minimum is not None and v < minimum) or (maximum is not None and v > maximum):
-        if what is None:
-            if minimum is not None and maximum is not None:
-                what = f"an integer in {minimum}..{maximum}"
-            elif minimum is not None:
-                what = f"an integer >= {minimum}"
-            else:
-                what = f"an integer <= {maximum}"
-        raise ValueError(f"{owner} {name} must be {what}, not {_fmt(value)}")
-    return v
-
-
-def _check_choice(owner, name, value, choices):
-    if not isinstance(value, str):
-        raise TypeError(f"{owner} {name} must be a string, not {_fmt(value)}")
-    if value not in choices:
-        opts = " or ".join(repr(c) for c in choices)
-        raise ValueError(f"{owner} {name} must be {opts}, not {_fmt(value)}")
-    return value
-
-
-def _as_float_array(owner, name, value):
-    """Convert array-like input to a finite float64 array (TypeError/ValueError otherwise)."""
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise TypeError(f"{owner} {name} must be an array of real numbers, not "
-                        f"{_fmt(value)}") from None
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{owner} {name} must be finite, not {_fmt(value)}")
-    return arr
-
-
-def _check_dt(owner, dt):
-    return _check_real(owner, "dt", dt, minimum=0.0, min_open=True)
-
-
-def _make_rng(owner, seed, rng):
-    """A numpy Generator from ``seed`` or ``rng`` (exactly one may be given; default seed 0)."""
-    if rng is not None and seed is not None:
-        raise ValueError(f"{owner} rng must be None when seed is given, not {_fmt(rng)}")
-    if rng is not None:
-        if not isinstance(rng, np.random.Generator):
-            raise TypeError(f"{owner} rng must be a numpy.random.Generator, not {_fmt(rng)}")
-        return rng
-    if seed is None:
-        seed = 0
-    seed = _check_int(owner, "seed", seed, minimum=0)
-    return np.random.default_rng(seed)
 
 
 # --------------------------------------------------------------------------------------------

@@ -52,8 +52,12 @@ from typing import NamedTuple
 import numpy as np
 
 from .banks import (IC_CAPACITOR_RANGE, IC_RESISTOR_RANGE, SwitchedCapacitorBank,
-                    SwitchedConductanceBank, SwitchedResistorBank, _check_codes)
-from .opamp import OpAmp, _as_float_array, _check_dt, _check_int, _check_real, _fmt, _make_rng
+                    SwitchedConductanceBank, SwitchedResistorBank)
+from .opamp import OpAmp
+from .validation import (check_codes as _check_codes, check_dt as _check_dt,
+                         check_int as _check_int, check_real as _check_real,
+                         float_array as _as_float_array, format_value as _fmt,
+                         make_rng as _make_rng)
 
 __all__ = ["PidCircuit", "PidGains", "PidState", "PidResponse", "PidSimulator"]
 
@@ -482,7 +486,24 @@ class PidCircuit:
                              f"{np.shape(codes)}")
         return c
 
-    def _params(self, codes):
+    def code_parameters(self, codes):
+        """The circuit's element values and derived parameters for each code triple.
+
+        Parameters
+        ----------
+        codes : array_like of int, shape (3,) or (batch, 3)
+            ``[kp_code, ki_code, kd_code]`` rows.
+
+        Returns
+        -------
+        dict of str to ndarray
+            ``codes`` (the codes as (batch, 3) ints) and, each of shape (batch,): ``r2``
+            (Ohm), ``kp`` (V/V), ``k_int`` (integrator capacitor rate before the divider,
+            1/s), ``ki`` (1/s), ``cd`` (F), ``rs_tot`` (Ohm, D input resistance with the
+            switches), ``has_d`` (bool), ``kd`` (s), ``n_hf`` (the D stage's own
+            high-frequency gain), ``n_u`` (that gain at ``u``), ``tau_d`` (s, the derivative
+            filter) and ``tau_d_sat`` (s, with the D op-amp at a rail).
+        """
         c = self._codes(codes)
         kpc, kic, kdc = c[:, 0], c[:, 1], c[:, 2]
         r2 = self.r2_bank.resistance(kpc)
@@ -520,7 +541,7 @@ class PidCircuit:
         PidGains
             ``kp`` (V/V), ``ki`` (1/s), ``kd`` (s), each of shape (batch,).
         """
-        p = self._params(codes)
+        p = self.code_parameters(codes)
         return PidGains(p["kp"], p["ki"], p["kd"])
 
     def nominal_gains(self, codes):
@@ -530,7 +551,7 @@ class PidCircuit:
 
     def derivative_time_constant(self, codes):
         """``tau_d = Rs' Cd`` (s) of the derivative pole, (batch,); 0 for kd code 0."""
-        return self._params(codes)["tau_d"]
+        return self.code_parameters(codes)["tau_d"]
 
     # ------------------------------------------------------------------ linear model
     def state_space(self, codes, *, opamp_dynamics=False, finite_gain=False):
@@ -583,7 +604,7 @@ class PidCircuit:
             B_r = B[:, slow] + a_sf @ x_f[:, :, 2:]
             cu = C[:, :, fast]
             return A_r, B_r, cu @ x_f[:, :, :2], cu @ x_f[:, :, 2:]
-        p = self._params(codes)
+        p = self.code_parameters(codes)
         nb = p["kp"].shape[0]
         has_d = p["has_d"]
         tau = np.where(has_d, p["tau_d"], self._tau_placeholder)
@@ -655,7 +676,7 @@ class PidCircuit:
     # ------------------------------------------------------------------ time stepping
     def initial_state(self, codes, *, v_ci=0.0, v_cd=0.0):
         """Quiescent state for ``e = 0`` with the given capacitor voltages (broadcast)."""
-        p = self._params(codes)
+        p = self.code_parameters(codes)
         return PidSimulator._initial(self, p, v_ci, v_cd)
 
     def simulator(self, codes, dt, *, state=None, clip_input=True):
@@ -749,7 +770,7 @@ class PidSimulator:
         self.circuit = circuit
         self.dt = dt = _check_dt("PidSimulator", dt)
         self.clip_input = bool(clip_input)
-        self._p = p = circuit._params(codes)
+        self._p = p = circuit.code_parameters(codes)
         self.batch = p["kp"].shape[0]
         vos_p, vos_i, vos_d, _ = circuit.offsets
         has_d = p["has_d"]

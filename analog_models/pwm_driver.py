@@ -31,7 +31,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .opamp import _as_float_array, _check_choice, _check_real, _fmt
+from .validation import (check_choice as _check_choice, check_real as _check_real,
+                         float_array as _as_float_array, format_value as _fmt)
 
 __all__ = ["PwmDriver"]
 

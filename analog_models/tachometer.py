@@ -20,7 +20,8 @@ import math
 
 import numpy as np
 
-from .closed_loop import LinearModel, Sensor, _positive, _positive_int
+from .closed_loop import LinearModel, Sensor
+from .validation import positive_integer as _positive_int, positive_number as _positive
 
 __all__ = ["TachometerSensor"]
 

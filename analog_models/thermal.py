@@ -10,7 +10,8 @@ import math
 
 import numpy as np
 
-from .closed_loop import LinearModel, Plant, _finite, _positive
+from .closed_loop import LinearModel, Plant
+from .validation import finite_number as _finite, positive_number as _positive
 
 __all__ = ["ThermalPlant"]
 

@@ -15,6 +15,8 @@ from amaranth.hdl import Cat, Const, Module, Mux, Signal
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
+from .validation import check_int
+
 __all__ = ["MAX_CHANNELS", "Allocator", "AllocatorModel", "waiting_bound"]
 
 
@@ -27,18 +29,8 @@ def _is_int(value):
 
 
 def _check_params(owner, channels, pid_blocks):
-    if not _is_int(channels):
-        raise TypeError(f"{owner} channels must be an integer in 1..{MAX_CHANNELS}, "
-                        f"not {channels!r}")
-    if not 1 <= channels <= MAX_CHANNELS:
-        raise ValueError(f"{owner} channels must be an integer in 1..{MAX_CHANNELS}, "
-                         f"not {channels!r}")
-    if not _is_int(pid_blocks):
-        raise TypeError(f"{owner} pid_blocks must be an integer in 1..{channels}, "
-                        f"not {pid_blocks!r}")
-    if not 1 <= pid_blocks <= channels:
-        raise ValueError(f"{owner} pid_blocks must be an integer in 1..{channels}, "
-                         f"not {pid_blocks!r}")
+    channels = check_int(owner, "channels", channels, 1, MAX_CHANNELS)
+    return channels, check_int(owner, "pid_blocks", pid_blocks, 1, channels)
 
 
 def _channel_shape(channels):
@@ -84,11 +76,8 @@ def waiting_bound(channels, pid_blocks, hold):
     TypeError, ValueError
         On bad parameters, with messages like :class:`Allocator`'s.
     """
-    _check_params("waiting_bound", channels, pid_blocks)
-    if not _is_int(hold):
-        raise TypeError(f"waiting_bound hold must be an integer >= 1, not {hold!r}")
-    if hold < 1:
-        raise ValueError(f"waiting_bound hold must be an integer >= 1, not {hold!r}")
+    channels, pid_blocks = _check_params("waiting_bound", channels, pid_blocks)
+    hold = check_int("waiting_bound", "hold", hold, 1)
     n, m = channels, pid_blocks
     if m == n:
         return 1
@@ -138,7 +127,7 @@ class AllocatorModel:
     """
 
     def __init__(self, channels, pid_blocks):
-        _check_params("AllocatorModel", channels, pid_blocks)
+        channels, pid_blocks = _check_params("AllocatorModel", channels, pid_blocks)
         self.channels = channels
         self.pid_blocks = pid_blocks
         self.reset()
@@ -358,7 +347,7 @@ class Allocator(wiring.Component):
     """
 
     def __init__(self, channels, pid_blocks):
-        _check_params("Allocator", channels, pid_blocks)
+        channels, pid_blocks = _check_params("Allocator", channels, pid_blocks)
         self._channels = channels
         self._pid_blocks = pid_blocks
         super().__init__({

@@ -15,13 +15,12 @@ FSM per PID block, a FIFO of blocks waiting for the tuner, and the control side 
 pure-Python reference model.
 """
 
-import numbers
-
 from amaranth.hdl import Array, Module, Mux, Signal
 from amaranth.lib import data, enum, wiring
 from amaranth.lib.wiring import In, Out
 
 from .signatures import tuner_port_signature
+from .validation import check_int
 
 __all__ = ["BlockState", "ControlBox", "ControlBoxModel", "MAX_CHANNELS"]
 
@@ -48,24 +47,15 @@ class BlockState(enum.Enum, shape=2):
     TUNING = 3
 
 
-def _check_int(owner, name, value, lo, hi, what):
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise TypeError(f"{owner} {name} must be {what}, not {value!r}")
-    value = int(value)
-    if value < lo or (hi is not None and value > hi):
-        raise ValueError(f"{owner} {name} must be {what}, not {value!r}")
-    return value
-
-
 def _validate(owner, channels, pid_blocks, gain_bits, t_o, settle, max_retunes):
-    channels = _check_int(owner, "channels", channels, 1, MAX_CHANNELS,
-                          f"an integer in 1..{MAX_CHANNELS}")
-    pid_blocks = _check_int(owner, "pid_blocks", pid_blocks, 1, channels,
-                            f"an integer in 1..channels (1..{channels})")
-    gain_bits = _check_int(owner, "gain_bits", gain_bits, 2, 8, "an integer in 2..8")
-    t_o = _check_int(owner, "t_o", t_o, 1, None, "a positive integer")
-    settle = _check_int(owner, "settle", settle, 1, t_o, f"an integer in 1..t_o (1..{t_o})")
-    max_retunes = _check_int(owner, "max_retunes", max_retunes, 1, None, "a positive integer")
+    channels = check_int(owner, "channels", channels, 1, MAX_CHANNELS)
+    pid_blocks = check_int(owner, "pid_blocks", pid_blocks, 1, channels,
+                           what=f"an integer in 1..channels (1..{channels})")
+    gain_bits = check_int(owner, "gain_bits", gain_bits, 2, 8)
+    t_o = check_int(owner, "t_o", t_o, 1, what="a positive integer")
+    settle = check_int(owner, "settle", settle, 1, t_o,
+                       what=f"an integer in 1..t_o (1..{t_o})")
+    max_retunes = check_int(owner, "max_retunes", max_retunes, 1, what="a positive integer")
     # upper limits: the counters are registers, and a huge value would only fail later, in
     # elaboration, with an overflow instead of a message
     if t_o > MAX_T_O:

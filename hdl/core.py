@@ -16,32 +16,27 @@ from .fitness_accumulator import FitnessAccumulator
 from .gain_registers import GainRegisters
 from .pso_tuner import PsoTuner, pso_preset
 from .signatures import tuner_port_signature
+from .validation import check_int
 
 __all__ = ["SwarmPidCore", "check_core_params"]
-
-
-def _int(owner, name, value, lo, hi, what):
-    if not isinstance(value, int) or isinstance(value, bool):
-        raise TypeError(f"{owner} {name} must be {what}, not {value!r}")
-    if value < lo or (hi is not None and value > hi):
-        raise ValueError(f"{owner} {name} must be {what}, not {value}")
-    return value
 
 
 def check_core_params(channels, pid_blocks, gain_bits, sample_div, initial_gains,
                       owner="SwarmPidCore"):
     """Validate the core's own parameters; return ``(sample_div, initial_gains)`` normalised
     to one entry per channel."""
-    _int(owner, "channels", channels, 1, 16, "an integer in 1..16")
-    _int(owner, "pid_blocks", pid_blocks, 1, channels, f"an integer in 1..channels (1..{channels})")
-    _int(owner, "gain_bits", gain_bits, 2, 8, "an integer in 2..8")
+    check_int(owner, "channels", channels, 1, 16)
+    check_int(owner, "pid_blocks", pid_blocks, 1, channels,
+              what=f"an integer in 1..channels (1..{channels})")
+    check_int(owner, "gain_bits", gain_bits, 2, 8)
     if isinstance(sample_div, int) and not isinstance(sample_div, bool):
         sample_div = (sample_div,) * channels
     if not isinstance(sample_div, (tuple, list)) or len(sample_div) != channels:
         raise ValueError(f"{owner} sample_div must be an integer or one integer per channel "
                          f"({channels}), not {sample_div!r}")
     for d in sample_div:
-        _int(owner, "sample_div", d, 1, 1 << 24, "an integer in 1..16777216 (clocks per tick)")
+        check_int(owner, "sample_div", d, 1, 1 << 24,
+                  what="an integer in 1..16777216 (clocks per tick)")
     top = (1 << gain_bits) - 1
     if initial_gains is None:
         # Mid-scale codes: a neutral start that the tuner improves on, and which lies inside
@@ -56,7 +51,7 @@ def check_core_params(channels, pid_blocks, gain_bits, sample_div, initial_gains
                          f"per channel ({channels}), not {initial_gains!r}")
     for g in initial_gains:
         for c in g:
-            _int(owner, "initial_gains", c, 0, top, f"codes in 0..{top}")
+            check_int(owner, "initial_gains", c, 0, top, what=f"codes in 0..{top}")
     return tuple(sample_div), tuple(tuple(g) for g in initial_gains)
 
 
@@ -180,8 +175,8 @@ class SwarmPidCore(wiring.Component):
                  fitness_bits=16, fault_retry=0):
         sample_div, initial_gains = check_core_params(channels, pid_blocks, gain_bits,
                                                       sample_div, initial_gains)
-        self.fault_retry = _int("SwarmPidCore", "fault_retry", fault_retry, 0, 1 << 24,
-                                "an integer in 0..16777216 (ticks; 0 = never)")
+        self.fault_retry = check_int("SwarmPidCore", "fault_retry", fault_retry, 0, 1 << 24,
+                                     what="an integer in 0..16777216 (ticks; 0 = never)")
         if tuner not in ("pso", "external"):
             raise ValueError(f"SwarmPidCore tuner must be 'pso' or 'external', not {tuner!r}")
         if fitness not in ("accumulator", "external"):
@@ -428,8 +423,8 @@ class SwarmPidCoreModel:
         self.sample_div, self.initial_gains = check_core_params(
             channels, pid_blocks, gain_bits, sample_div, initial_gains,
             owner="SwarmPidCoreModel")
-        self.fault_retry = _int("SwarmPidCoreModel", "fault_retry", fault_retry, 0, 1 << 24,
-                                "an integer in 0..16777216 (ticks; 0 = never)")
+        self.fault_retry = check_int("SwarmPidCoreModel", "fault_retry", fault_retry, 0, 1 << 24,
+                                     what="an integer in 0..16777216 (ticks; 0 = never)")
         self.channels, self.pid_blocks, self.gain_bits = channels, pid_blocks, gain_bits
         self.alloc = AllocatorModel(channels, pid_blocks)
         self.ctrl = ControlBoxModel(channels, pid_blocks, gain_bits, t_o=t_o, settle=settle,

@@ -10,19 +10,12 @@ block, and it imports nothing from :mod:`analog_models` or :mod:`tb`.
 """
 
 from dataclasses import dataclass
-import numbers
 
 import numpy as np
 
+from .validation import check_int
+
 __all__ = ["ExhaustiveResult", "all_codes", "exhaustive_search"]
-
-
-def _check_gain_bits(owner, gain_bits):
-    if not isinstance(gain_bits, numbers.Integral) or isinstance(gain_bits, bool):
-        raise TypeError(f"{owner} gain_bits must be an integer in 1..8, not {gain_bits!r}")
-    if not 1 <= gain_bits <= 8:
-        raise ValueError(f"{owner} gain_bits must be an integer in 1..8, not {gain_bits!r}")
-    return int(gain_bits)
 
 
 def all_codes(gain_bits):
@@ -41,7 +34,7 @@ def all_codes(gain_bits):
     TypeError, ValueError
         If ``gain_bits`` is not an integer in 1..8.
     """
-    b = _check_gain_bits("all_codes", gain_bits)
+    b = check_int("all_codes", "gain_bits", gain_bits, 1, 8)
     n = 1 << b
     idx = np.arange(n ** 3, dtype=np.int64)
     return np.stack([idx >> (2 * b), (idx >> b) & (n - 1), idx & (n - 1)], axis=1)
@@ -115,7 +108,7 @@ def exhaustive_search(fitness, gain_bits, *, vectorized=None):
         If ``gain_bits`` is invalid, ``vectorized`` is not a bool or None, a vectorised call with
         ``vectorized=True`` does not return ``N`` values, or a fitness value is NaN.
     """
-    b = _check_gain_bits("exhaustive_search", gain_bits)
+    b = check_int("exhaustive_search", "gain_bits", gain_bits, 1, 8)
     if vectorized is not None and not isinstance(vectorized, bool):
         raise TypeError(f"exhaustive_search vectorized must be a bool or None, not {vectorized!r}")
     codes = all_codes(b)

@@ -10,6 +10,8 @@ from amaranth.hdl import Module
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
+from .validation import check_int
+
 __all__ = ["GAIN_BITS_RANGE", "GainRegisters", "GainRegistersModel"]
 
 
@@ -22,24 +24,13 @@ _NAMES = ("kp", "ki", "kd")
 
 
 def _check(owner, gain_bits, reset):
-    lo, hi = GAIN_BITS_RANGE
-    if not isinstance(gain_bits, int) or isinstance(gain_bits, bool):
-        raise TypeError(f"{owner} gain_bits must be an integer in {lo}..{hi}, not {gain_bits!r}")
-    if not lo <= gain_bits <= hi:
-        raise ValueError(f"{owner} gain_bits must be an integer in {lo}..{hi}, "
-                         f"not {gain_bits!r}")
+    gain_bits = check_int(owner, "gain_bits", gain_bits, *GAIN_BITS_RANGE)
     if not isinstance(reset, (tuple, list)) or len(reset) != 3:
         raise TypeError(f"{owner} reset must be a tuple (kp, ki, kd) of 3 integers, "
                         f"not {reset!r}")
     top = (1 << gain_bits) - 1
-    for name, code in zip(_NAMES, reset):
-        if not isinstance(code, int) or isinstance(code, bool):
-            raise TypeError(f"{owner} reset {name} must be an integer in 0..{top}, "
-                            f"not {code!r}")
-        if not 0 <= code <= top:
-            raise ValueError(f"{owner} reset {name} must be an integer in 0..{top}, "
-                             f"not {code!r}")
-    return tuple(reset)
+    return tuple(check_int(owner, f"reset {name}", code, 0, top)
+                 for name, code in zip(_NAMES, reset))
 
 
 class GainRegisters(wiring.Component):

@@ -14,28 +14,11 @@ fitness in ``0..2**fitness_bits - 1`` (lower is better), the same contract the t
 Pure numpy; no dependency on :mod:`analog_models` or :mod:`tb`.
 """
 
-import numbers
-
 import numpy as np
 
-from .validation import check_int as _check_int
+from .validation import check_code_triple as _check_codes, check_int as _check_int
 
 __all__ = ["Bowl", "Deceptive", "Landscape", "RandomTable", "standard_landscapes"]
-
-
-def _check_codes(owner, name, value, gain_bits):
-    top = (1 << gain_bits) - 1
-    msg = f"{owner} {name} must be 3 integers in 0..{top}, not {value!r}"
-    try:
-        items = tuple(value)
-    except TypeError:
-        raise TypeError(msg) from None
-    if len(items) != 3 or not all(isinstance(c, numbers.Integral) and not isinstance(c, bool)
-                                  for c in items):
-        raise TypeError(msg)
-    if not all(0 <= c <= top for c in items):
-        raise ValueError(msg)
-    return tuple(int(c) for c in items)
 
 
 class Landscape:

@@ -9,6 +9,8 @@ from amaranth.hdl import Const, Module, Mux, Signal
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
+from .validation import check_int
+
 __all__ = ["LFSR_TAPS", "Lfsr", "LfsrModel", "lfsr_mask"]
 
 
@@ -51,19 +53,17 @@ LFSR_TAPS = {
 
 
 def _check_width(owner, width):
-    if not isinstance(width, int) or isinstance(width, bool):
-        raise TypeError(f"{owner} width must be an integer, not {width!r}")
-    if width not in LFSR_TAPS:
-        raise ValueError(f"{owner} width must be in {min(LFSR_TAPS)}..{max(LFSR_TAPS)}, "
-                         f"not {width}")
+    # the tap table covers every width from its smallest to its largest
+    lo, hi = min(LFSR_TAPS), max(LFSR_TAPS)
+    return check_int(owner, "width", width, lo, hi, what=f"in {lo}..{hi}",
+                     type_what="an integer")
 
 
 def _check_seed(owner, width, seed):
-    if not isinstance(seed, int) or isinstance(seed, bool):
-        raise TypeError(f"{owner} seed must be an integer, not {seed!r}")
-    if not 1 <= seed < (1 << width):
-        raise ValueError(f"{owner} seed must be in 1..{(1 << width) - 1} for width {width} "
-                         f"(zero is the lock-up state), not {seed}")
+    top = (1 << width) - 1
+    return check_int(owner, "seed", seed, 1, top,
+                     what=f"in 1..{top} for width {width} (zero is the lock-up state)",
+                     type_what="an integer")
 
 
 def lfsr_mask(width):
@@ -75,7 +75,7 @@ def lfsr_mask(width):
     >>> hex(lfsr_mask(16))
     '0xd008'
     """
-    _check_width("lfsr_mask", width)
+    width = _check_width("lfsr_mask", width)
     mask = 0
     for tap in LFSR_TAPS[width]:
         mask |= 1 << (tap - 1)
@@ -110,8 +110,8 @@ class LfsrModel:
     """
 
     def __init__(self, width=16, seed=1):
-        _check_width("LfsrModel", width)
-        _check_seed("LfsrModel", width, seed)
+        width = _check_width("LfsrModel", width)
+        seed = _check_seed("LfsrModel", width, seed)
         self.width = width
         self.seed = seed
         self.mask = lfsr_mask(width)
@@ -182,8 +182,8 @@ class Lfsr(wiring.Component):
     """
 
     def __init__(self, width=16, seed=1):
-        _check_width("Lfsr", width)
-        _check_seed("Lfsr", width, seed)
+        width = _check_width("Lfsr", width)
+        seed = _check_seed("Lfsr", width, seed)
         self._width = width
         self._seed = seed
         self._mask = lfsr_mask(width)

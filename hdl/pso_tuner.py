@@ -107,7 +107,6 @@ channels): paper 1273 LUT4 / 634 FF / 7 RAM40; ``fast`` 1184 LUT4 / 637 FF / 10 
 """
 
 from dataclasses import dataclass, field
-import numbers
 
 from amaranth.hdl import Const, MemoryData, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, wiring
@@ -117,8 +116,8 @@ from amaranth.lib.wiring import In, Out
 from .fitness_memo import FitnessMemo, FitnessMemoModel, memo_max_bits
 from .lfsr import Lfsr, LfsrModel
 from .signatures import tuner_port_signature
-from .validation import check_bool as _check_bool, check_int as _check_int
-from .validation import check_real as _check_real
+from .validation import check_bool as _check_bool, check_code_triple as _check_code_triple
+from .validation import check_int as _check_int, check_real as _check_real
 
 __all__ = ["PSO_PRESETS", "PsoConfig", "PsoResult", "PsoTuner", "PsoTunerModel", "pso_preset",
            "preset_for_bits"]
@@ -404,6 +403,202 @@ class PsoResult:
     trace: list = field(default=None, repr=False)
 
 
+class _TuneRun:
+    """One :meth:`PsoTunerModel.tune` in progress: the swarm in fixed point, the LFSR position,
+    the counters and the per-iteration records the :class:`PsoResult` reports.
+
+    Its phases are generators like :meth:`PsoTunerModel.tune` (they yield the codes of each
+    evaluation request and are sent its fitness), so a tune is one phase after the other.
+    """
+
+    def __init__(self, cfg, init, pos, check_fitness, trace):
+        self.cfg = cfg
+        self.init = init
+        self.pos = pos
+        self.check_fitness = check_fitness
+        full = cfg.particles * cfg.iterations
+        self.budget = cfg.eval_budget if 0 < cfg.eval_budget < full else 0
+        self.out_of_budget = False
+        self.memo = None
+        if cfg.memo_bits:
+            self.memo = FitnessMemoModel(gain_bits=cfg.gain_bits, index_bits=cfg.memo_bits,
+                                         fitness_bits=cfg.fitness_bits)
+            self.memo.clear()
+        self.states = [] if trace else None
+        self.history, self.evaluated, self.requests = [], [], []
+        self.best_hist, self.best_codes_hist = [], []
+        self.nominal = self.actual = self.hits = self.cycles = 0
+        self.xs, self.vs, self.pbs, self.pbfs = [], [], [], []
+        self.gb = init
+        self.gbf = self.init_f = 0
+        self.iterations_run = 0
+        self.stopped_early = False
+
+    def fitness_of(self, cand):
+        """Generator: the fitness of ``cand`` from the memo, else from one plant experiment
+        (the request is yielded); returns ``(fitness, measured)``."""
+        f = None if self.memo is None else self.memo.lookup(cand)
+        if f is not None:
+            self.hits += 1
+            return f, False
+        # One plant experiment: the eval_start, the answer, the memo's copy of it.
+        self.actual += 1
+        self.requests.append(cand)
+        f = self.check_fitness((yield cand))
+        if self.memo is not None:
+            self.memo.store(cand, f)
+        return f, True
+
+    def budget_spent(self):
+        """True (and remembered) once the plant experiments reached the budget."""
+        if self.budget and self.actual == self.budget:
+            self.out_of_budget = True
+        return self.out_of_budget
+
+    def end_iteration(self, cands, evald):
+        """Record an iteration's candidates, which of them ran, and the global best after it."""
+        self.history.append(cands)
+        self.evaluated.append(evald)
+        self.best_hist.append(self.gbf)
+        self.best_codes_hist.append(self.gb)
+        if self.states is not None:
+            # len(xs) < P only when the budget ran out in iteration 0.
+            self.states.append([(tuple(self.xs[p]), tuple(self.vs[p]), self.pbs[p],
+                                 self.pbfs[p]) for p in range(len(self.xs))])
+
+    def init_swarm(self):
+        """Generator, iteration 0: particle 0 at the init codes (the baseline), the others at
+        random codes, every particle with a random velocity."""
+        cfg, init = self.cfg, self.init
+        seq, _ = _lfsr_cycle()
+        F = cfg.frac_bits
+        code_mask = (1 << cfg.gain_bits) - 1
+        half = 1 << (F - 1)
+        vmax = cfg.v_max_q
+        pos = self.pos
+        cands, evald = [], []
+        for p in range(cfg.particles):
+            x = [0, 0, 0]
+            v = [0, 0, 0]
+            for d in range(3):
+                s = seq[pos]
+                x[d] = (init[d] if p == 0 else s & code_mask) << F
+                v[d] = (vmax * (2 * ((s >> 8) & 255) - 256) + 128) >> 8
+                pos += _STEPS_INIT_DIM
+            cand = ((x[0] + half) >> F, (x[1] + half) >> F, (x[2] + half) >> F)
+            self.nominal += 1
+            f, measured = yield from self.fitness_of(cand)
+            if p == 0:
+                self.gb, self.gbf, self.init_f = cand, f, f
+            elif f < self.gbf:
+                self.gb, self.gbf = cand, f
+            self.xs.append(x)
+            self.vs.append(v)
+            self.pbs.append(cand)
+            self.pbfs.append(f)
+            cands.append(cand)
+            evald.append(measured)
+            self.cycles += CYCLES_INIT_PARTICLE
+            if self.budget_spent():
+                break
+        if pos >= _LFSR_PERIOD:
+            pos -= _LFSR_PERIOD
+        self.pos = pos
+        self.end_iteration(cands, evald)
+        self.iterations_run = 1
+        self.stopped_early = self.out_of_budget
+
+    def update_swarm(self):
+        """Generator, one iteration after the first: each particle's velocity and position
+        update (the RTL's fixed-point datapath), then its evaluation unless it did not move
+        (``skip_unmoved``); returns whether the global best improved."""
+        cfg = self.cfg
+        seq, _ = _lfsr_cycle()
+        F = cfg.frac_bits
+        half = 1 << (F - 1)
+        xmax, vmax = cfg.x_max_q, cfg.v_max_q
+        wq, c1q, c2q = cfg.w_q, cfg.c1_q, cfg.c2_q
+        skip = cfg.skip_unmoved
+        pos, gb, gbf = self.pos, self.gb, self.gbf
+        improved = False
+        cands, evald = [], []
+        for p in range(cfg.particles):
+            x, v, pb = self.xs[p], self.vs[p], self.pbs[p]
+            old = ((x[0] + half) >> F, (x[1] + half) >> F, (x[2] + half) >> F)
+            for d in range(3):
+                r1 = seq[pos] & 255
+                r2 = (seq[pos + 2] >> 8) & 255
+                pos += _STEPS_UPDATE_DIM
+                xd = x[d]
+                cr1 = (r1 * c1q + 128) >> 8
+                t1 = (cr1 * ((pb[d] << F) - xd) + 128) >> 8
+                cr2 = (r2 * c2q + 128) >> 8
+                t2 = (cr2 * ((gb[d] << F) - xd) + 128) >> 8
+                t0 = (v[d] * wq + 128) >> 8
+                vn = t0 + t1 + t2
+                if vn > vmax:
+                    vn = vmax
+                elif vn < -vmax:
+                    vn = -vmax
+                xn = xd + vn
+                if xn < 0:
+                    xn = 0
+                elif xn > xmax:
+                    xn = xmax
+                v[d] = vn
+                x[d] = xn
+            if pos >= _LFSR_PERIOD:
+                pos -= _LFSR_PERIOD
+            cand = ((x[0] + half) >> F, (x[1] + half) >> F, (x[2] + half) >> F)
+            self.nominal += 1
+            cands.append(cand)
+            if skip and cand == old:
+                # A repeatable fitness would give the same value, which can change neither
+                # best (both are already <= it): reusing it means doing nothing.
+                evald.append(False)
+                self.cycles += CYCLES_SKIPPED_PARTICLE
+                continue
+            f, measured = yield from self.fitness_of(cand)
+            evald.append(measured)
+            if f < self.pbfs[p]:
+                self.pbs[p], self.pbfs[p] = cand, f
+            if f < gbf:
+                gb, gbf = cand, f
+                improved = True
+            self.cycles += CYCLES_UPDATE_PARTICLE
+            if self.budget_spent():
+                break
+        self.pos, self.gb, self.gbf = pos, gb, gbf
+        self.end_iteration(cands, evald)
+        self.iterations_run += 1
+        return improved
+
+    def iterate(self):
+        """Generator, iterations 1..I-1: until the last, the budget or the stall rule."""
+        n_iter, stall_limit = self.cfg.iterations, self.cfg.stall_iterations
+        stall = 0
+        for _ in range(1, 1 if self.out_of_budget else n_iter):
+            improved = yield from self.update_swarm()
+            if self.out_of_budget:
+                self.stopped_early = True
+                break
+            stall = 0 if improved else stall + 1
+            if stall_limit and stall == stall_limit and self.iterations_run < n_iter:
+                self.stopped_early = True
+                break
+
+    def result(self):
+        """The :class:`PsoResult` of the finished tune (``done`` costs one more cycle)."""
+        return PsoResult(
+            codes=self.gb, fitness=self.gbf, init_codes=self.init, init_fitness=self.init_f,
+            improved=self.gbf < self.init_f, evals_nominal=self.nominal,
+            evals_actual=self.actual, iterations_run=self.iterations_run,
+            stopped_early=self.stopped_early, history=self.history, evaluated=self.evaluated,
+            best_history=self.best_hist, best_codes_history=self.best_codes_hist,
+            requests=self.requests, cycles=self.cycles + CYCLES_DONE, memo_hits=self.hits,
+            trace=self.states)
+
+
 class PsoTunerModel:
     """Pure-Python model of :class:`PsoTuner`, bit-exact: same parameters, same LFSR position and
     same fitness answers give the same candidates, counters and result.
@@ -453,28 +648,12 @@ class PsoTunerModel:
         return _lfsr_cycle()[0][self._pos]
 
     def _check_init(self, init_codes):
-        top = (1 << self.config.gain_bits) - 1
-        msg = f"PsoTunerModel init_codes must be 3 integers in 0..{top}, not {init_codes!r}"
-        try:
-            codes = tuple(init_codes)
-        except TypeError:
-            raise TypeError(msg) from None
-        if len(codes) != 3 or not all(isinstance(c, numbers.Integral) and not isinstance(c, bool)
-                                      for c in codes):
-            raise TypeError(msg)
-        if not all(0 <= c <= top for c in codes):
-            raise ValueError(msg)
-        return tuple(int(c) for c in codes)
+        return _check_code_triple("PsoTunerModel", "init_codes", init_codes,
+                                  self.config.gain_bits)
 
     def _check_fitness(self, value):
-        top = (1 << self.config.fitness_bits) - 1
-        if not isinstance(value, numbers.Integral) or isinstance(value, bool):
-            raise TypeError(f"PsoTunerModel fitness must be an integer in 0..{top}, "
-                            f"not {value!r}")
-        if not 0 <= value <= top:
-            raise ValueError(f"PsoTunerModel fitness must be an integer in 0..{top}, "
-                             f"not {value!r}")
-        return int(value)
+        return _check_int("PsoTunerModel", "fitness", value, 0,
+                          (1 << self.config.fitness_bits) - 1)
 
     def tune(self, init_codes, *, trace=False):
         """Step-wise API: a generator that yields each evaluation request and is sent its fitness.
@@ -508,169 +687,12 @@ class PsoTunerModel:
         PsoResult
             As the generator's ``StopIteration.value``.
         """
-        cfg = self.config
-        init = self._check_init(init_codes)
-        seq, _ = _lfsr_cycle()
-        P, I, B, F = cfg.particles, cfg.iterations, cfg.gain_bits, cfg.frac_bits
-        code_mask = (1 << B) - 1
-        half = 1 << (F - 1)
-        xmax, vmax = cfg.x_max_q, cfg.v_max_q
-        wq, c1q, c2q = cfg.w_q, cfg.c1_q, cfg.c2_q
-        skip, stall_limit = cfg.skip_unmoved, cfg.stall_iterations
-        budget = cfg.eval_budget if 0 < cfg.eval_budget < P * I else 0
-        out_of_budget = False
-        check = self._check_fitness
-        pos = self._pos
-
-        history, evaluated, best_hist, best_codes_hist, requests = [], [], [], [], []
-        nominal = actual = hits = 0
-        cycles = 0
-        memo = None
-        if cfg.memo_bits:
-            memo = FitnessMemoModel(gain_bits=B, index_bits=cfg.memo_bits,
-                                    fitness_bits=cfg.fitness_bits)
-            memo.clear()
-        states = [] if trace else None
-
-        def measure(cand):
-            # One plant experiment: the eval_start, the answer, the memo's copy of it.
-            nonlocal actual
-            actual += 1
-            requests.append(cand)
-            f = check((yield cand))
-            if memo is not None:
-                memo.store(cand, f)
-            return f
-
-        def end_iteration(cands, evald):
-            history.append(cands)
-            evaluated.append(evald)
-            best_hist.append(gbf)
-            best_codes_hist.append(gb)
-            if trace:
-                snapshot()
-
-        def snapshot():
-            # len(xs) < P only when the budget ran out in iteration 0.
-            states.append([(tuple(xs[p]), tuple(vs[p]), pbs[p], pbfs[p])
-                           for p in range(len(xs))])
-
-        # ---- iteration 0: particle 0 at the init codes (the baseline), others random.
-        xs, vs, pbs, pbfs = [], [], [], []
-        gb = init
-        gbf = init_f = 0
-        it_cands = []
-        it_eval = []
-        for p in range(P):
-            x = [0, 0, 0]
-            v = [0, 0, 0]
-            for d in range(3):
-                s = seq[pos]
-                x[d] = (init[d] if p == 0 else s & code_mask) << F
-                v[d] = (vmax * (2 * ((s >> 8) & 255) - 256) + 128) >> 8
-                pos += _STEPS_INIT_DIM
-            cand = ((x[0] + half) >> F, (x[1] + half) >> F, (x[2] + half) >> F)
-            nominal += 1
-            f = None if memo is None else memo.lookup(cand)
-            memo_missed = f is None
-            if memo_missed:
-                f = yield from measure(cand)
-            else:
-                hits += 1
-            if p == 0:
-                gb, gbf, init_f = cand, f, f
-            elif f < gbf:
-                gb, gbf = cand, f
-            xs.append(x)
-            vs.append(v)
-            pbs.append(cand)
-            pbfs.append(f)
-            it_cands.append(cand)
-            it_eval.append(memo_missed)
-            cycles += CYCLES_INIT_PARTICLE
-            if budget and actual == budget:
-                out_of_budget = True
-                break
-        if pos >= _LFSR_PERIOD:
-            pos -= _LFSR_PERIOD
-        end_iteration(it_cands, it_eval)
-
-        # ---- iterations 1..I-1
-        stall = 0
-        iterations_run = 1
-        stopped_early = out_of_budget
-        for _ in range(1, 1 if out_of_budget else I):
-            improved_iter = False
-            it_cands = []
-            it_eval = []
-            for p in range(P):
-                x, v, pb = xs[p], vs[p], pbs[p]
-                old = ((x[0] + half) >> F, (x[1] + half) >> F, (x[2] + half) >> F)
-                for d in range(3):
-                    r1 = seq[pos] & 255
-                    r2 = (seq[pos + 2] >> 8) & 255
-                    pos += _STEPS_UPDATE_DIM
-                    xd = x[d]
-                    cr1 = (r1 * c1q + 128) >> 8
-                    t1 = (cr1 * ((pb[d] << F) - xd) + 128) >> 8
-                    cr2 = (r2 * c2q + 128) >> 8
-                    t2 = (cr2 * ((gb[d] << F) - xd) + 128) >> 8
-                    t0 = (v[d] * wq + 128) >> 8
-                    vn = t0 + t1 + t2
-                    if vn > vmax:
-                        vn = vmax
-                    elif vn < -vmax:
-                        vn = -vmax
-                    xn = xd + vn
-                    if xn < 0:
-                        xn = 0
-                    elif xn > xmax:
-                        xn = xmax
-                    v[d] = vn
-                    x[d] = xn
-                if pos >= _LFSR_PERIOD:
-                    pos -= _LFSR_PERIOD
-                cand = ((x[0] + half) >> F, (x[1] + half) >> F, (x[2] + half) >> F)
-                nominal += 1
-                it_cands.append(cand)
-                if skip and cand == old:
-                    # A repeatable fitness would give the same value, which can change neither
-                    # best (both are already <= it): reusing it means doing nothing.
-                    it_eval.append(False)
-                    cycles += CYCLES_SKIPPED_PARTICLE
-                    continue
-                f = None if memo is None else memo.lookup(cand)
-                it_eval.append(f is None)
-                if f is None:
-                    f = yield from measure(cand)
-                else:
-                    hits += 1
-                if f < pbfs[p]:
-                    pbs[p], pbfs[p] = cand, f
-                if f < gbf:
-                    gb, gbf = cand, f
-                    improved_iter = True
-                cycles += CYCLES_UPDATE_PARTICLE
-                if budget and actual == budget:
-                    out_of_budget = True
-                    break
-            end_iteration(it_cands, it_eval)
-            iterations_run += 1
-            if out_of_budget:
-                stopped_early = True
-                break
-            stall = 0 if improved_iter else stall + 1
-            if stall_limit and stall == stall_limit and iterations_run < I:
-                stopped_early = True
-                break
-        cycles += CYCLES_DONE
-        self._pos = pos
-        return PsoResult(
-            codes=gb, fitness=gbf, init_codes=init, init_fitness=init_f,
-            improved=gbf < init_f, evals_nominal=nominal, evals_actual=actual,
-            iterations_run=iterations_run, stopped_early=stopped_early, history=history,
-            evaluated=evaluated, best_history=best_hist, best_codes_history=best_codes_hist,
-            requests=requests, cycles=cycles, memo_hits=hits, trace=states)
+        run = _TuneRun(self.config, self._check_init(init_codes), self._pos,
+                       self._check_fitness, trace)
+        yield from run.init_swarm()
+        yield from run.iterate()
+        self._pos = run.pos
+        return run.result()
 
     def run(self, fitness, init_codes, *, trace=False):
         """Run one tune to the end with ``fitness`` answering every request.
