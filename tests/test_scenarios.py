@@ -89,8 +89,8 @@ def test_contention_serves_every_channel_in_round_robin_order():
 
 
 def test_demo_vcd_holds_digital_and_real_valued_analog_nets(tmp_path):
-    from tb.app.demo import _run_scenario
-    res = _run_scenario(scenarios.momentary, str(tmp_path), **SMALL)
+    from tb.app.demo import run_and_write_scenario
+    res = run_and_write_scenario(scenarios.momentary, str(tmp_path), **SMALL)
     path = res.notes["vcd"]
     vcd = vcdvcd.VCDVCD(path)
     names = vcd.get_signals()

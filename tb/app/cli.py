@@ -11,9 +11,12 @@ import importlib
 import os
 import sys
 
-__all__ = ["main", "UsageError"]
+from tb.app.errors import UsageError
 
-#: sub-command name -> (module under tb.app.commands, one-line help)
+__all__ = ["COMMANDS", "UsageError", "build_parser", "main"]
+
+#: sub-command name -> (module under tb.app.commands, one-line help). The modules are imported
+#: by name when the parser is built, so that a test (or a plug-in) can register one here.
 COMMANDS = {
     "verilog": ("verilog", "write Verilog of the digital core (top module swarmpid_core)"),
     "demo": ("demo", "run the paper's experiment end to end"),
@@ -24,10 +27,6 @@ COMMANDS = {
 }
 
 
-class UsageError(Exception):
-    """A mistake in what the user asked for: reported as one line, exit status 2."""
-
-
 class _Parser(argparse.ArgumentParser):
     # argparse prints the whole usage block before the message; one line is what scripts and
     # people reading logs want, with a pointer to --help for the rest.
@@ -36,6 +35,13 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser():
+    """The ``swarmpid`` argument parser, one sub-parser per entry of :data:`COMMANDS`.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        Its parsed namespace carries ``_run`` (the command's ``run``) and ``_prog``.
+    """
     parser = _Parser(
         prog="swarmpid",
         description="Register-transfer model of a self-tuning N-input N-output analog PID chip "
@@ -52,6 +58,19 @@ def build_parser():
 
 
 def main(argv=None):
+    """Run the ``swarmpid`` command line (the console script's entry point).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments after the program name (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        The exit status: the command's (0 on success), 2 for a usage error, 130 when
+        interrupted.
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -73,4 +92,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(importlib.import_module("tb.app.cli").main())  # one UsageError class under -m
+    sys.exit(main())

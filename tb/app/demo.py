@@ -21,14 +21,13 @@ import numpy as np
 
 from analog_models.opamp import OpAmp
 from tb.app import scenarios
-from tb.io.atomic import atomic_path, atomic_write
 from tb.bridge.evaluation import Evaluator
+from tb.io.atomic import atomic_path, atomic_write
+from tb.io.progress import Progress
+from tb.io.vcd_read import read_vcd_header
+from tb.io.vcd_write import AnalogVcdWriter, merge_vcd, write_gtkw
 
-__all__ = ["run_demo"]
-
-
-def _say(text):
-    print(text, file=sys.stderr, flush=True)
+__all__ = ["run_and_write_scenario", "run_demo"]
 
 
 # -- waves ---------------------------------------------------------------------------------
@@ -63,7 +62,6 @@ def _analog_nets(result):
 
 
 def _write_waves(result, out_dir, digital_vcd):
-    from tb.io.vcd import AnalogVcdWriter, merge_vcd, read_vcd_header, write_gtkw
     name = result.name
     end = result.run.ticks * result.bridge.clock_period
     writer = AnalogVcdWriter(timescale="1 ns")
@@ -85,7 +83,28 @@ def _write_waves(result, out_dir, digital_vcd):
     return vcd_path, len(header.vars)
 
 
-def _run_scenario(func, out_dir, **kwargs):
+def run_and_write_scenario(func, out_dir, **kwargs):
+    """Run one bridge scenario and write its waves (``<name>.vcd``, ``<name>.gtkw``).
+
+    Parameters
+    ----------
+    func : callable
+        ``func(progress=..., vcd=path, **kwargs)`` runs the scenario, dumping the digital
+        signals to the VCD ``path``, and returns a :class:`tb.app.scenarios.ScenarioResult`
+        (the functions of :mod:`tb.app.scenarios`, or a closure over
+        :func:`tb.app.scenario_file.run_scenario`).
+    out_dir : str
+        Existing folder for the merged VCD (digital signals and analog nets) and the GTKWave
+        save file.
+    **kwargs
+        Passed on to ``func`` (bridge parameter overrides).
+
+    Returns
+    -------
+    tb.app.scenarios.ScenarioResult
+        The result, its ``notes`` extended by ``wall`` (seconds of simulation), ``vcd`` (the
+        merged VCD's path) and ``vcd_vars`` (its variable count).
+    """
     with tempfile.TemporaryDirectory() as tmp:
         digital = os.path.join(tmp, "digital.vcd")
         t = time.perf_counter()
@@ -130,7 +149,7 @@ def _digital(result, key, pick):
 
 
 def _figures(results, out_dir):
-    import matplotlib
+    import matplotlib    # heavy (~0.5 s) and only for the figures
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     written = []
@@ -285,18 +304,20 @@ def run_demo(out_dir, mode="online", overrides=None):
     os.makedirs(out_dir, exist_ok=True)
     overrides = overrides or {}
     start = time.perf_counter()
+    progress = Progress(sys.stderr)
     results = {}
     plan = [("momentary", scenarios.momentary, {}),
             ("sustained", scenarios.sustained, {"mode": mode}),
             ("contention", scenarios.contention, {"mode": "replica"})]
     for k, (name, func, kwargs) in enumerate(plan, 1):
-        _say(f"[{k}/{len(plan)}] {name} ...")
-        res = _run_scenario(func, out_dir, **kwargs, **overrides)
+        progress.note(f"[{k}/{len(plan)}] {name} ...")
+        res = run_and_write_scenario(func, out_dir, **kwargs, **overrides)
         results[name] = res
-        _say(f"      {res.run.ticks} ticks in {res.notes['wall']:.1f} s "
-             f"({res.run.ticks / res.notes['wall']:.0f} ticks/s, {res.run.wakes} analog "
-             f"wake-ups); {len(res.run.tunes)} tune(s); wrote {res.notes['vcd']}")
-    _say("figures ...")
+        progress.note(f"      {res.run.ticks} ticks in {res.notes['wall']:.1f} s "
+                      f"({res.run.ticks / res.notes['wall']:.0f} ticks/s, {res.run.wakes} "
+                      f"analog wake-ups); {len(res.run.tunes)} tune(s); wrote "
+                      f"{res.notes['vcd']}")
+    progress.note("figures ...")
     figures = _figures(results, out_dir)
     rows = _summary(results)
     wall = time.perf_counter() - start

@@ -1,7 +1,8 @@
 """Mixed-signal scenarios described in a file: parse, validate, run (``swarmpid scenario``).
 
 A scenario file is JSON (``.json``) or TOML (``.toml``) with these keys; all but ``events`` and
-``duration`` are optional (defaults: the demo's bridge parameters, :data:`tb.app.scenarios.DEFAULTS`):
+``duration`` are optional (defaults: the demo's bridge parameters,
+:data:`tb.app.scenarios.DEFAULTS`):
 
 ==================  ========================================================================
 key                 meaning
@@ -37,7 +38,10 @@ import re
 import tomllib
 from dataclasses import dataclass, field
 
+from hdl.pso_tuner import PSO_PRESETS, PsoConfig, pso_preset
 from tb.app import scenarios
+from tb.bridge.evaluation import Evaluator
+from tb.bridge.mixed_signal import Event, MixedSignalBridge
 
 __all__ = ["ScenarioFileError", "ScenarioSpec", "load_scenario", "run_scenario"]
 
@@ -114,15 +118,31 @@ def _read(path):
 def load_scenario(path):
     """Read and validate a scenario file; return a :class:`ScenarioSpec`.
 
+    The keys are checked in a fixed order (the top level, ``name``, ``channels``, the bridge
+    and tuner parameters, ``initial_gains``, ``duration``, ``events``, then the combination
+    as the bridge builds it), and the first mistake is the one reported.
+
     Raises
     ------
     ScenarioFileError
         For anything that would stop the run (message: ``"<path>: <key>: <what>"``).
     """
-    from hdl.pso_tuner import PSO_PRESETS, PsoConfig, pso_preset
-    from tb.bridge.evaluation import Evaluator
-
     data = _read(path)
+    _check_keys(path, data)
+    name = _name(path, data)
+    channels = _channels(path, data)
+    bridge = {"channels": tuple(channels)}
+    bridge.update(_bridge_params(path, data, len(channels)))
+    bridge["initial_gains"] = _initial_gains(path, data, len(channels))
+    duration = _number(path, "duration", data["duration"], 0, MAX_DURATION)
+    if duration <= 0:
+        _fail(path, "duration", f"must be > 0 t.e., not {duration!r}")
+    events = _events(path, data["events"], channels, duration)
+    return ScenarioSpec(name=name, bridge=bridge, events=events, duration=float(duration),
+                        built=_build(path, bridge))
+
+
+def _check_keys(path, data):
     if not isinstance(data, dict):
         _fail(path, "top level", f"must be a table of keys, not {type(data).__name__}")
     unknown = sorted(set(data) - _KEYS)
@@ -132,11 +152,16 @@ def load_scenario(path):
         if key not in data:
             _fail(path, key, "missing")
 
+
+def _name(path, data):
     stem = os.path.splitext(os.path.basename(path))[0]
     name = data.get("name", stem)
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_-]{1,64}", name):
         _fail(path, "name", f"must be 1..64 letters, digits, '_' or '-', not {name!r}")
+    return name
 
+
+def _channels(path, data):
     channels = data.get("channels", list(_CHANNELS))
     if (not isinstance(channels, list) or not channels
             or not all(isinstance(c, str) for c in channels)):
@@ -144,27 +169,44 @@ def load_scenario(path):
     for i, c in enumerate(channels):
         if c not in _CHANNELS:
             _fail(path, f"channels[{i}]", f"unknown channel {c!r} (one of {', '.join(_CHANNELS)})")
-    n = len(channels)
     dup = next((c for c in channels if channels.count(c) > 1), None)
     if dup is not None:
         # the waves name a channel's analog nets by its preset: two would collide
         _fail(path, "channels", f"{dup!r} appears twice; each channel at most once")
-    if n > 16:
-        _fail(path, "channels", f"at most 16 channels, not {n}")
+    if len(channels) > 16:
+        _fail(path, "channels", f"at most 16 channels, not {len(channels)}")
+    return channels
 
-    bridge = {"channels": tuple(channels)}
+
+def _bridge_params(path, data, n):
+    """The bridge's scalar parameters and tuner settings (defaults: the demo's)."""
     d = scenarios.DEFAULTS
-    bridge["pid_blocks"] = _number(path, "pid_blocks", data.get("pid_blocks", 1), 1, n,
-                                   integer=True)
+    bridge = {"pid_blocks": _number(path, "pid_blocks", data.get("pid_blocks", 1), 1, n,
+                                    integer=True)}
     mode = data.get("mode", "online")
     if mode not in ("online", "replica"):
         _fail(path, "mode", f"must be 'online' or 'replica', not {mode!r}")
     bridge["mode"] = mode
+    bridge["preset"], bridge["pso"] = _tuner(path, data)
+    bridge["window"] = _number(path, "window", data.get("window", d["window"]), 1, 1 << 20,
+                               integer=True)
+    bridge["t_o"] = _number(path, "t_o", data.get("t_o", d["t_o"]), 0, 1000)
+    bridge["fault_retry"] = _number(path, "fault_retry", data.get("fault_retry", 0), 0, 1000)
+    bridge["settle"] = _number(path, "settle", data.get("settle", d["settle"]), 1, None,
+                               integer=True)
+    bridge["max_retunes"] = _number(path, "max_retunes",
+                                    data.get("max_retunes", d["max_retunes"]), 0, 255,
+                                    integer=True)
+    return bridge
+
+
+def _tuner(path, data):
+    """``(preset, pso overrides)``, checked by building the tuner's configuration."""
+    d = scenarios.DEFAULTS
     preset = data.get("preset", d["preset"])
     if not isinstance(preset, str) or preset not in PSO_PRESETS:
         _fail(path, "preset", f"unknown preset {preset!r} (one of "
                               f"{', '.join(sorted(PSO_PRESETS))})")
-    bridge["preset"] = preset
     pso = data.get("pso", d["pso"])
     if not isinstance(pso, dict):
         _fail(path, "pso", f"must be a table of tuner parameters, not {pso!r}")
@@ -179,17 +221,11 @@ def load_scenario(path):
         PsoConfig("PsoTuner", **pso_preset(preset, **pso))
     except (TypeError, ValueError) as exc:
         _fail(path, "pso", str(exc))
-    bridge["pso"] = dict(pso)
-    bridge["window"] = _number(path, "window", data.get("window", d["window"]), 1, 1 << 20,
-                               integer=True)
-    bridge["t_o"] = _number(path, "t_o", data.get("t_o", d["t_o"]), 0, 1000)
-    bridge["fault_retry"] = _number(path, "fault_retry", data.get("fault_retry", 0), 0, 1000)
-    bridge["settle"] = _number(path, "settle", data.get("settle", d["settle"]), 1, None,
-                               integer=True)
-    bridge["max_retunes"] = _number(path, "max_retunes",
-                                    data.get("max_retunes", d["max_retunes"]), 0, 255,
-                                    integer=True)
+    return preset, dict(pso)
 
+
+def _initial_gains(path, data, n):
+    """One ``(kp, ki, kd)`` per channel, from one triple for all or one per channel."""
     gains = data.get("initial_gains", list(scenarios.SLUGGISH))
     flat = (isinstance(gains, list) and len(gains) == 3
             and all(isinstance(c, int) and not isinstance(c, bool) for c in gains))
@@ -201,16 +237,15 @@ def load_scenario(path):
     for i, g in enumerate(triples):
         for j, c in enumerate(g):
             _number(path, f"initial_gains[{i}][{j}]", c, 0, 15, integer=True)
-    bridge["initial_gains"] = [tuple(g) for g in triples]
+    return [tuple(g) for g in triples]
 
-    duration = _number(path, "duration", data["duration"], 0, MAX_DURATION)
-    if duration <= 0:
-        _fail(path, "duration", f"must be > 0 t.e., not {duration!r}")
-    events = data["events"]
+
+def _events(path, events, channels, duration):
+    """``[(at_te, channel_index, disturbance), ...]`` sorted by time."""
     if not isinstance(events, list):
         _fail(path, "events", f"must be a list, not {events!r}")
     parsed = []
-    evaluators = {}
+    evaluators = {}         # one per channel preset: building its loop models takes a while
     for k, ev in enumerate(events):
         where = f"events[{k}]"
         if not isinstance(ev, dict):
@@ -222,54 +257,61 @@ def load_scenario(path):
             if key not in ev:
                 _fail(path, f"{where}.{key}", "missing")
         at = _number(path, f"{where}.at", ev["at"], 0, duration)
-        ch = ev["channel"]
-        if isinstance(ch, str):
-            if ch not in channels:
-                _fail(path, f"{where}.channel", f"{ch!r} is not one of the scenario's "
-                                                f"channels ({', '.join(channels)})")
-            idx = channels.index(ch)
-        else:
-            idx = _number(path, f"{where}.channel", ch, 0, n - 1, integer=True)
+        idx = _event_channel(path, where, ev["channel"], channels)
         dist = ev.get("disturbance")
         cname = channels[idx]
         if cname not in evaluators:
             evaluators[cname] = Evaluator(cname)
-        chan = evaluators[cname].channel
-        if isinstance(dist, str):
-            if dist not in chan.scenarios:
-                _fail(path, f"{where}.disturbance", f"{cname} has no scenario {dist!r} (one "
-                                                    f"of {', '.join(sorted(chan.scenarios))})")
-        elif isinstance(dist, dict):
-            try:
-                changed = chan.disturbed(dist).closed_loop().model.n_states
-            except (TypeError, ValueError, AttributeError) as exc:
-                _fail(path, f"{where}.disturbance", str(exc).splitlines()[0])
-            nominal = chan.closed_loop().model.n_states
-            if changed != nominal:
-                # the live loop carries its state across the event: the plant's order must stay
-                _fail(path, f"{where}.disturbance", f"changes the plant's order ({nominal} -> "
-                                                    f"{changed} states); change values only")
-        elif dist is not None:
-            _fail(path, f"{where}.disturbance", f"must be a scenario name, a table of plant "
-                                                f"parameters or null, not {dist!r}")
+        _check_disturbance(path, f"{where}.disturbance", dist, cname,
+                           evaluators[cname].channel)
         parsed.append((float(at), idx, dist))
     parsed.sort(key=lambda e: e[0])
+    return parsed
+
+
+def _event_channel(path, where, ch, channels):
+    """The index of an event's channel, given by preset name or by index."""
+    if isinstance(ch, str):
+        if ch not in channels:
+            _fail(path, f"{where}.channel", f"{ch!r} is not one of the scenario's "
+                                            f"channels ({', '.join(channels)})")
+        return channels.index(ch)
+    return _number(path, f"{where}.channel", ch, 0, len(channels) - 1, integer=True)
+
+
+def _check_disturbance(path, where, dist, cname, chan):
+    if isinstance(dist, str):
+        if dist not in chan.scenarios:
+            _fail(path, where, f"{cname} has no scenario {dist!r} (one "
+                               f"of {', '.join(sorted(chan.scenarios))})")
+    elif isinstance(dist, dict):
+        try:
+            changed = chan.disturbed(dist).closed_loop().model.n_states
+        except (TypeError, ValueError, AttributeError) as exc:
+            _fail(path, where, str(exc).splitlines()[0])
+        nominal = chan.closed_loop().model.n_states
+        if changed != nominal:
+            # the live loop carries its state across the event: the plant's order must stay
+            _fail(path, where, f"changes the plant's order ({nominal} -> "
+                               f"{changed} states); change values only")
+    elif dist is not None:
+        _fail(path, where, f"must be a scenario name, a table of plant "
+                           f"parameters or null, not {dist!r}")
+
+
+def _build(path, bridge):
     # The bridge checks the combinations (settle vs t_o, ...) when it builds the core: build it
     # now, so that they too fail before the run.
-    from tb.bridge.mixed_signal import MixedSignalBridge
     try:
-        built = MixedSignalBridge(**bridge)
+        return MixedSignalBridge(**bridge)
     except (TypeError, ValueError) as exc:
         _fail(path, "parameters", str(exc).splitlines()[0])
-    return ScenarioSpec(name=name, bridge=bridge, events=parsed, duration=float(duration),
-                        built=built)
 
 
 def run_scenario(spec, *, backend="amaranth", vcd=None, progress=False):
     """Run a :class:`ScenarioSpec` on the bridge; return a :class:`tb.app.scenarios.ScenarioResult`
     whose ``notes`` hold per-channel outcomes (``final_error``, ``in_band``, ``tunes``,
     ``faulted``)."""
-    from tb.bridge.mixed_signal import Event, MixedSignalBridge
     b = spec.built if spec.built is not None else MixedSignalBridge(**spec.bridge)
     spec.built = None                   # a bridge runs once from its fresh core
     b.progress = progress

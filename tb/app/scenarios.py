@@ -1,9 +1,10 @@
 """The paper's experiments as bridge scenarios (Figs. 4, 8, 9, 10, and the contention case).
 
 Times are in the paper's *time equivalents* (t.e.): one PSO iteration, ``particles x window``
-ticks of the bridge (:attr:`tb.bridge.mixed_signal.MixedSignalBridge.time_equivalent`). Every channel starts
-at rest on its set point (``v_final`` of its preset) with sluggish P-only codes ``(2, 0, 0)``:
-enough to ride out a short disturbance, not enough to remove the steady error of a lasting one.
+ticks of the bridge (:attr:`tb.bridge.mixed_signal.MixedSignalBridge.time_equivalent`). Every
+channel starts at rest on its set point (``v_final`` of its preset) with sluggish P-only codes
+``(2, 0, 0)``: enough to ride out a short disturbance, not enough to remove the steady error of
+a lasting one.
 
 1. :func:`momentary` (Fig. 8): a load-torque pulse on the motor from t = 6 to t = 8, ``t_o`` = 3:
    the PID holds on until the pulse is gone, the error returns inside the band, the block is

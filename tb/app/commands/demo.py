@@ -11,10 +11,15 @@ simulator model, cached in ``sim_build/xsim``). The VCD is then the simulator's 
 the Verilog (signal names as in the Verilog), merged with the analog nets as usual.
 """
 
-from tb.bridge.backends import BACKENDS
+from hdl.pso_tuner import PsoConfig, pso_preset
+from tb.app import demo as paper_demo
+from tb.app.commands.options import add_backend_argument, add_preset_argument, require_backend
+
+__all__ = ["add_arguments", "run"]
 
 
 def add_arguments(parser):
+    """The ``demo`` command's options."""
     parser.add_argument("--out", metavar="DIR", default="waves",
                         help="folder for the VCD files, GTKWave save files and figures")
     parser.add_argument("--mode", choices=("online", "replica"), default="online",
@@ -24,34 +29,21 @@ def add_arguments(parser):
     parser.add_argument("--iterations", type=int, default=10, metavar="I",
                         help="PSO iterations (the paper uses 50)")
     parser.add_argument("--seed", type=int, default=1, metavar="S", help="PSO LFSR seed")
-    parser.add_argument("--preset", choices=_preset_names(), default="paper-skip",
+    add_preset_argument(parser, default="paper-skip",
                         help="tuner preset (its swarm size and iterations are replaced by "
                              "--particles and --iterations)")
-    parser.add_argument("--backend", choices=BACKENDS, default="amaranth",
-                        help="where the digital side runs: Amaranth's simulator, or the "
-                             "generated Verilog under cocotb on Icarus or Verilator")
-
-
-def _preset_names():
-    from hdl.pso_tuner import PSO_PRESETS
-    return sorted(PSO_PRESETS)
+    add_backend_argument(parser)
 
 
 def run(args):
-    from hdl.pso_tuner import PsoConfig
-    from tb.bridge.backends import backend_missing
-    from tb.app.cli import UsageError
-    from tb.app.demo import run_demo
+    """Run the demo into ``args.out``; return the exit status."""
     # check the tuner parameters and the simulator before minutes of simulation
-    from hdl.pso_tuner import pso_preset
     PsoConfig("PsoTuner", **pso_preset(args.preset, particles=args.particles,
                                        iterations=args.iterations, seed=args.seed))
-    missing = backend_missing(args.backend)
-    if missing:
-        raise UsageError(f"--backend {args.backend}: {missing}")
+    require_backend(args.backend)
     overrides = {"preset": args.preset,
                  "pso": dict(particles=args.particles, iterations=args.iterations,
                              seed=args.seed)}
     if args.backend != "amaranth":
         overrides["backend"] = args.backend
-    return run_demo(args.out, mode=args.mode, overrides=overrides)
+    return paper_demo.run_demo(args.out, mode=args.mode, overrides=overrides)

@@ -1,7 +1,7 @@
 """Run a mixed-signal scenario described in a JSON or TOML file.
 
 The file names the channels, the bridge and tuner parameters and the disturbance events (times
-in time equivalents); see ``tb/scenario_file.py`` for every key. Example::
+in time equivalents); see ``tb/app/scenario_file.py`` for every key. Example::
 
     {"name": "overload", "mode": "replica", "pso": {"particles": 10, "iterations": 10},
      "events": [{"at": 2, "channel": "motor", "disturbance": "load"},
@@ -18,26 +18,27 @@ import json
 import os
 import sys
 
-from tb.bridge.backends import BACKENDS
+from tb.app.commands.options import add_backend_argument, require_backend
+from tb.app.demo import run_and_write_scenario
+from tb.app.errors import UsageError
+from tb.app.scenario_file import ScenarioFileError, load_scenario, run_scenario
+from tb.io.atomic import atomic_write
+
+__all__ = ["add_arguments", "run"]
 
 
 def add_arguments(parser):
+    """The ``scenario`` command's options."""
     parser.add_argument("file", metavar="FILE", help="scenario file (.json or .toml)")
     parser.add_argument("--out", metavar="DIR", default="waves",
                         help="folder for the VCD, GTKWave save file and JSON summary")
-    parser.add_argument("--backend", choices=BACKENDS, default="amaranth",
-                        help="where the digital side runs: Amaranth's simulator, or the "
-                             "generated Verilog under cocotb on Icarus or Verilator")
+    add_backend_argument(parser)
     parser.add_argument("--check", action="store_true",
                         help="only validate the file")
 
 
 def run(args):
-    from tb.io.atomic import atomic_write
-    from tb.bridge.backends import backend_missing
-    from tb.app.cli import UsageError
-    from tb.app.demo import _run_scenario
-    from tb.app.scenario_file import ScenarioFileError, load_scenario, run_scenario
+    """Check (and without ``--check`` run) the scenario file; return the exit status."""
     try:
         spec = load_scenario(args.file)
     except ScenarioFileError as exc:
@@ -47,9 +48,7 @@ def run(args):
               f"{len(spec.events)} events, {spec.duration:g} t.e.")
         spec.discard()
         return 0
-    missing = backend_missing(args.backend)
-    if missing:
-        raise UsageError(f"--backend {args.backend}: {missing}")
+    require_backend(args.backend)
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise UsageError(f"--out {args.out}: exists and is not a folder")
     os.makedirs(args.out, exist_ok=True)
@@ -57,7 +56,7 @@ def run(args):
     def func(progress, vcd):
         return run_scenario(spec, backend=args.backend, vcd=vcd, progress=progress)
 
-    result = _run_scenario(func, args.out)
+    result = run_and_write_scenario(func, args.out)
     notes = result.notes
     summary = {k: notes[k] for k in ("time_equivalent_ticks", "ticks", "wall", "channels",
                                      "tunes")}
@@ -75,6 +74,7 @@ def run(args):
 
 
 def _plain(v):
+    # json.dump's fallback for the numpy arrays and tuples in the notes
     if hasattr(v, "tolist"):
         return v.tolist()
     if isinstance(v, tuple):

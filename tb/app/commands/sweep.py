@@ -16,49 +16,24 @@ Runs on the local cores (a process pool, progress on stderr) or, with ``--schedu
 Dask distributed cluster; the results are identical either way.
 """
 
-import argparse
 import os
 import sys
 import tempfile
 
-from tb.app.cli import UsageError
+from tb.app.commands.options import (add_preset_argument, int_list, plant_list,
+                                     require_at_least_one)
+from tb.app.errors import UsageError
+from tb.io.progress import Progress
+from tb.studies.sweep import (DEFAULT_BITS, DEFAULT_ITERATIONS, DEFAULT_MEMO_BITS,
+                              DEFAULT_PARTICLES, STUDIES, SweepConfig, run_sweep, summary_text,
+                              write_outputs)
+from tb.studies.tuning import parse_plant
 
-
-def _int_list(text):
-    out = []
-    try:
-        for part in text.split(","):
-            part = part.strip()
-            if ".." in part:
-                lo, hi = part.split("..")
-                out.extend(range(int(lo), int(hi) + 1))
-            else:
-                out.append(int(part))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be integers like 2,4,8 or 2..8, "
-                                         f"not {text!r}") from None
-    if not out:
-        raise argparse.ArgumentTypeError(f"must list at least one integer, not {text!r}")
-    return tuple(out)
+__all__ = ["add_arguments", "run"]
 
 
 def _names(text):
     return tuple(p.strip() for p in text.split(",") if p.strip())
-
-
-def _plants(text):
-    """Comma-separated plant specs; the commas inside a ``tf:`` spec's coefficient lists stay
-    with it (a new plant starts at a preset name or at ``tf:``)."""
-    from tb.bridge.evaluation import CHANNEL_NAMES
-    out = []
-    for part in text.split(","):
-        tok = part.strip()
-        if out and out[-1].startswith("tf:") and not (tok in CHANNEL_NAMES or
-                                                      tok.startswith("tf:")):
-            out[-1] += "," + tok
-        elif tok:
-            out.append(tok)
-    return tuple(out)
 
 
 def _check_out_dir(out):
@@ -82,7 +57,7 @@ def _check_out_dir(out):
 def _connect(address):
     """A Dask ``Client`` for ``address`` (before any work, so a wrong address is one line)."""
     try:
-        from distributed import Client
+        from distributed import Client   # optional, and slow to import: only for --scheduler
     except ImportError:
         raise UsageError("--scheduler needs dask[distributed]: pip install "
                          "'dask[distributed]'") from None
@@ -95,30 +70,29 @@ def _connect(address):
 
 
 def add_arguments(parser):
-    from hdl.pso_tuner import PSO_PRESETS
-    from tb.studies.sweep import DEFAULT_BITS, DEFAULT_ITERATIONS, DEFAULT_MEMO_BITS, DEFAULT_PARTICLES
+    """The ``sweep`` command's options."""
     parser.add_argument("--study", type=_names, default=("particles",), metavar="NAMES",
                         help="comma-separated: particles, iterations, bits, presets, "
                              "convergence, memo, or all")
-    parser.add_argument("--plants", type=_plants, default=("motor", "thermal", "gyro"),
+    parser.add_argument("--plants", type=plant_list, default=("motor", "thermal", "gyro"),
                         metavar="PLANTS",
                         help="comma-separated plant specs, e.g. motor,tf:1;1,3,3,1,gyro")
     parser.add_argument("--seeds", type=int, default=20, metavar="N",
                         help="seeds per configuration")
     parser.add_argument("--seed-start", type=int, default=1, metavar="S",
                         help="first LFSR seed")
-    parser.add_argument("--preset", choices=sorted(PSO_PRESETS), default="fast",
+    add_preset_argument(parser, default="fast",
                         help="base tuner preset of the particles, iterations, bits and memo "
                              "studies")
-    parser.add_argument("--particles", type=_int_list, default=DEFAULT_PARTICLES,
+    parser.add_argument("--particles", type=int_list, default=DEFAULT_PARTICLES,
                         metavar="LIST", help="swarm sizes of the particles study")
-    parser.add_argument("--iterations", type=_int_list, default=DEFAULT_ITERATIONS,
+    parser.add_argument("--iterations", type=int_list, default=DEFAULT_ITERATIONS,
                         metavar="LIST", help="iteration budgets of the iterations study")
     parser.add_argument("--fixed-iterations", type=int, default=50, metavar="I",
                         help="iterations of the particles study")
-    parser.add_argument("--bits", type=_int_list, default=DEFAULT_BITS, metavar="LIST",
+    parser.add_argument("--bits", type=int_list, default=DEFAULT_BITS, metavar="LIST",
                         help="gain bits of the bits study (2..8)")
-    parser.add_argument("--memo-bits", type=_int_list, default=DEFAULT_MEMO_BITS,
+    parser.add_argument("--memo-bits", type=int_list, default=DEFAULT_MEMO_BITS,
                         metavar="LIST", help="memo index bits of the memo study (0..12)")
     parser.add_argument("--table-max-bits", type=int, default=6, metavar="B",
                         help="largest bit count with a full fitness table (above: local "
@@ -142,17 +116,13 @@ def add_arguments(parser):
 
 
 def run(args):
-    from tb.studies.sweep import STUDIES, SweepConfig, run_sweep, summary_text, write_outputs
-    from tb.studies.tuning import Progress, parse_plant
+    """Run the studies of ``args.study`` and write their files; return the exit status."""
     studies = STUDIES if args.study == ("all",) else args.study
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs must be >= 1, not {args.jobs}")
     if args.jobs is not None and args.scheduler:
         raise UsageError("give either --jobs or --scheduler, not both")
-    for name in ("particles", "iterations"):
-        for v in getattr(args, name):
-            if v < 1:
-                raise UsageError(f"--{name} must be >= 1, not {v}")
+    require_at_least_one(args, ("particles", "iterations"))
     for p in args.plants:
         parse_plant(p)          # one-line error for an unknown or malformed plant
     _check_out_dir(args.out)

@@ -6,7 +6,7 @@ PLANT is ``motor``, ``thermal``, ``gyro`` (the channel presets) or a transfer fu
 input directly, the step goes from 0 to 0.4 x 2.5 V x |DC gain| (1.0 for an integrating plant),
 the window is 4x the sum of the plant's time constants and dead time (sample period = window /
 2000), and each gain's top code is twice its Ziegler-Nichols value unless ``--kp-max``,
-``--ki-max``, ``--kd-max`` are given (details: ``tb/tuning.py``).
+``--ki-max``, ``--kd-max`` are given (details: ``tb/studies/tuning.py``).
 
 Above 6 gain bits the replica fitness is simulated on demand (blocks of 8x8x8 codes) rather
 than tabulated, unless --exhaustive asks for the full table (2^(3B) step experiments: minutes
@@ -49,19 +49,14 @@ import argparse
 import json
 import sys
 
-from tb.app.cli import UsageError
-from tb.app.commands.verilog import add_memo_budget_arguments
+from tb.app.commands.options import (add_memo_budget_arguments, add_preset_argument,
+                                     code_triple, require_at_least_one)
+from tb.app.errors import UsageError
+from tb.io.progress import Progress
+from tb.studies.baselines import BASELINE_GROUPS
+from tb.studies.tuning import result_text, tune
 
-
-def _codes(text):
-    try:
-        vals = tuple(int(v) for v in text.split(","))
-    except ValueError:
-        vals = ()
-    if len(vals) != 3:
-        raise argparse.ArgumentTypeError(f"must be three comma-separated integers KP,KI,KD, "
-                                         f"not {text!r}")
-    return vals
+__all__ = ["add_arguments", "run"]
 
 
 class _HelpFormatter(argparse.RawDescriptionHelpFormatter,
@@ -70,7 +65,7 @@ class _HelpFormatter(argparse.RawDescriptionHelpFormatter,
 
 
 def add_arguments(parser):
-    from hdl.pso_tuner import PSO_PRESETS
+    """The ``tune`` command's options (the JSON keys in the epilog of its ``--help``)."""
     parser.formatter_class = _HelpFormatter
     doc = __doc__.strip()
     parser.epilog = doc[doc.index("Progress goes to stderr"):]
@@ -79,7 +74,7 @@ def add_arguments(parser):
     parser.add_argument("--mode", choices=("replica", "online"), default="replica",
                         help="replica: every candidate from the same state (repeatable); "
                              "online: candidates one after another on the live loop")
-    parser.add_argument("--preset", choices=sorted(PSO_PRESETS), default="fast",
+    add_preset_argument(parser, default="fast",
                         help="tuner parameter set (hdl/pso_tuner.py PSO_PRESETS)")
     parser.add_argument("--engine", choices=("model", "rtl"), default="model",
                         help="model: bit-exact reference model; rtl: the Amaranth tuner in "
@@ -92,7 +87,7 @@ def add_arguments(parser):
     parser.add_argument("--kd-max", type=float, metavar="X", help="Kd at the top code (s)")
     parser.add_argument("--window", type=float, metavar="S",
                         help="step-experiment (evaluation window) length in seconds")
-    parser.add_argument("--init", type=_codes, default=(0, 0, 0), metavar="KP,KI,KD",
+    parser.add_argument("--init", type=code_triple, default=(0, 0, 0), metavar="KP,KI,KD",
                         help="the channel's codes before the tune (evaluated first)")
     parser.add_argument("--scenario", metavar="NAME",
                         help="a named disturbance of a preset (motor: load, flywheel; "
@@ -112,16 +107,12 @@ def add_arguments(parser):
 
 
 def run(args):
-    from tb.studies.baselines import BASELINE_GROUPS
-    from tb.studies.tuning import Progress, result_text, tune
+    """Tune ``args.plant`` and print the result; return the exit status."""
     if not 1 <= args.seed <= 65535:
         raise UsageError(f"--seed must be in 1..65535, not {args.seed}")
     if not 2 <= args.gain_bits <= 8:
         raise UsageError(f"--gain-bits must be in 2..8, not {args.gain_bits}")
-    for name in ("particles", "iterations"):
-        v = getattr(args, name)
-        if v is not None and v < 1:
-            raise UsageError(f"--{name} must be >= 1, not {v}")
+    require_at_least_one(args, ("particles", "iterations"))
     progress = Progress(None if args.quiet else sys.stderr, label="tune: ")
     record = tune(args.plant, mode=args.mode, preset=args.preset, engine=args.engine,
                   seed=args.seed, gain_bits=args.gain_bits, kp_max=args.kp_max,

@@ -5,20 +5,18 @@ The file is reproducible: no absolute paths or build-machine details are in it, 
 parameters give the same text on every machine.
 """
 
-import argparse
 import sys
 
+from hdl.core import SwarmPidCore
+from hdl.pso_tuner import pso_preset
+from hdl.verilog import to_verilog
+from tb.app.commands.options import (add_memo_budget_arguments, add_preset_argument,
+                                     int_or_int_list)
+from tb.app.errors import UsageError
 from tb.io.atomic import atomic_write
-from tb.app.cli import UsageError
+from tb.studies.synthesis import core_ports, ice40_fmax, synth_ice40_report
 
-
-def _int_list(text):
-    try:
-        values = [int(v) for v in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer or a comma-separated list of "
-                                         f"integers, not {text!r}") from None
-    return values[0] if len(values) == 1 else tuple(values)
+__all__ = ["add_arguments", "add_core_arguments", "core_from_args", "pso_from_args", "run"]
 
 
 def add_core_arguments(parser):
@@ -40,15 +38,14 @@ def add_core_arguments(parser):
     g.add_argument("--fault-retry", type=int, default=0, metavar="TICKS",
                    help="ticks after which a faulted channel may request again although its "
                         "comparator never went quiet (0 = never)")
-    g.add_argument("--sample-div", type=_int_list, default=1, metavar="D[,D...]",
+    g.add_argument("--sample-div", type=int_or_int_list, default=1, metavar="D[,D...]",
                    help="clock cycles per sample tick, one for all channels or one per channel")
-
 
     t = parser.add_argument_group("tuner parameters")
     t.add_argument("--tuner", choices=("pso", "external"), default="pso",
                    help="the on-chip PSO tuner, or the tuner port brought out to pins")
-    t.add_argument("--preset", choices=_preset_names(), default="paper",
-                   help="PSO parameter preset (the options below override it)")
+    add_preset_argument(t, default="paper",
+                        help="PSO parameter preset (the options below override it)")
     t.add_argument("--particles", type=int, metavar="P", help="swarm size P, 1..64")
     t.add_argument("--iterations", type=int, metavar="I", help="PSO iterations I, 1..255")
     t.add_argument("--seed", type=int, metavar="S", help="LFSR seed of the tuner, 1..65535")
@@ -63,34 +60,19 @@ def add_core_arguments(parser):
                    help="ticks per evaluation window of the fitness accumulator")
 
 
-def _preset_names():
-    from hdl.pso_tuner import PSO_PRESETS
-    return sorted(PSO_PRESETS)
-
-
-def add_memo_budget_arguments(parser):
-    """``--memo-bits`` and ``--eval-budget`` (``verilog`` and ``tune``); unset = the preset's."""
-    from hdl.pso_tuner import AUTO_MEMO_BITS
-    parser.add_argument("--memo-bits", type=memo_bits_arg, metavar="K",
-                        help="fitness memo of 2**K entries, so that no code is measured twice "
-                             f"in a tune (0 = none, 'auto' = min(3 B, {AUTO_MEMO_BITS}))")
-    parser.add_argument("--eval-budget", type=int, metavar="X",
-                        help="stop a tune after X plant experiments (0 = no budget)")
-
-
-def memo_bits_arg(text):
-    """argparse type of ``--memo-bits``: an integer or ``auto``."""
-    if text == "auto":
-        return text
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer or 'auto', not {text!r}") from None
-
-
 def pso_from_args(args):
-    """PsoTuner keyword arguments from the preset and the overriding options."""
-    from hdl.pso_tuner import pso_preset
+    """PsoTuner keyword arguments from ``args.preset`` and the overriding options.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed by a parser with :func:`add_core_arguments`.
+
+    Returns
+    -------
+    dict
+        Keyword arguments of :class:`hdl.pso_tuner.PsoTuner`.
+    """
     overrides = {}
     for key in ("particles", "iterations", "seed", "stall_iterations", "memo_bits",
                 "eval_budget"):
@@ -102,7 +84,13 @@ def pso_from_args(args):
 
 
 def core_from_args(args):
-    from hdl.core import SwarmPidCore
+    """The :class:`hdl.core.SwarmPidCore` that the options of :func:`add_core_arguments` describe.
+
+    Raises
+    ------
+    TypeError, ValueError
+        With the block's one-line message on a bad parameter.
+    """
     return SwarmPidCore(channels=args.channels, pid_blocks=args.pid_blocks,
                         gain_bits=args.gain_bits, t_o=args.t_o, settle=args.settle,
                         max_retunes=args.max_retunes, sample_div=args.sample_div,
@@ -112,6 +100,7 @@ def core_from_args(args):
 
 
 def add_arguments(parser):
+    """The ``verilog`` command's options."""
     parser.add_argument("-o", "--output", metavar="FILE", default="-",
                         help="where to write the Verilog ('-' for standard output)")
     parser.add_argument("--report", action="store_true",
@@ -126,7 +115,7 @@ def add_arguments(parser):
 
 
 def run(args):
-    from hdl.verilog import to_verilog
+    """Write the Verilog (and with ``--report`` the iCE40 resources); return the exit status."""
     core = core_from_args(args)  # raises with a one-line message on a bad parameter
     text = to_verilog(core, name="swarmpid_core")
     if args.output == "-":
@@ -140,7 +129,6 @@ def run(args):
     if args.fmax and not args.report:
         raise UsageError("--fmax needs --report")
     if args.report:
-        from tb.studies.synthesis import synth_ice40_report
         print("synthesizing with Yosys synth_ice40 (the first run on a machine takes ~30 s "
               "longer) ...", file=sys.stderr)
         try:
@@ -155,7 +143,6 @@ def run(args):
         print(f"  fits iCE40 UP5K (5280 LUT4, 30 RAM40, 8 MAC16): "
               f"{'yes' if r['lut4'] <= 5280 and r['ram40'] <= 30 and r['mac16'] <= 8 else 'no'}")
         if args.fmax:
-            from tb.studies.synthesis import core_ports, ice40_fmax
             print("placing and routing with nextpnr-ice40 (a few minutes) ...", file=sys.stderr)
             try:
                 fmax = ice40_fmax(text, core_ports(core))

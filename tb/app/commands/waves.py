@@ -20,8 +20,9 @@ import os
 import sys
 from fractions import Fraction
 
-from tb.app.cli import UsageError
-from tb.io.vcd import TIME_UNITS, format_time, format_value, parse_time, read_vcd, to_vcd_units
+from tb.app.errors import UsageError
+from tb.io.vcd_read import format_value, read_vcd
+from tb.io.vcd_time import TIME_UNITS, format_time, parse_time, to_vcd_units
 
 #: at most this many rows from --step (a typo such as --step 1fs would print for ever)
 MAX_STEP_ROWS = 100_000
