@@ -868,281 +868,321 @@ class PsoTuner(wiring.Component):
         """A fresh :class:`PsoTunerModel` with this tuner's parameters (LFSR at its seed)."""
         return PsoTunerModel(**self.config.kwargs())
 
-    def elaborate(self, platform):
-        cfg = self.config
-        P, I, B, F = cfg.particles, cfg.iterations, cfg.gain_bits, cfg.frac_bits
-        S = cfg.stall_iterations
-        fb = cfg.fitness_bits
-        xw = B + F                  # position width
-        vw = B + F + 1              # velocity width (signed); |v| <= v_max_q <= x_max_q
-        aw = max(vw, 9) + 1         # multiplier operand A: v, pbest - x, R (0..255), v_max_q
-        bw = 12                     # operand B: Q3.8 coefficient (<= 1024), c*R (<= 1020), 2R-256
-        half = 1 << (F - 1)
+    class _Nets:
+        """Signals and submodules shared by the parts of one elaborated tuner (a namespace)."""
 
+    def elaborate(self, platform):
+        """The tuner: registers and particle memory, datapath, outputs, memo, FSM sequencer."""
         m = Module()
-        m.submodules.lfsr = lfsr = Lfsr(LFSR_WIDTH, seed=cfg.seed)
+        s = self._Nets()
+        self._elab_state(m, s)
+        self._elab_datapath(m, s)
+        self._elab_outputs(m, s)
+        self._elab_memo(m, s)
+        with m.FSM(init="IDLE"):
+            self._elab_fsm_request(m, s)
+            self._elab_fsm_evaluation(m, s)
+            self._elab_fsm_sequencing(m, s)
+            self._elab_fsm_update(m, s)
+            self._elab_fsm_result(m, s)
+        return m
+
+    def _elab_state(self, m, s):
+        """The LFSR, the particle memory and its ports, and the tuner's registers."""
+        cfg = self.config
+        P, I, B = cfg.particles, cfg.iterations, cfg.gain_bits
+        fb = cfg.fitness_bits
+        m.submodules.lfsr = s.lfsr = Lfsr(LFSR_WIDTH, seed=cfg.seed)
 
         codes3 = data.ArrayLayout(unsigned(B), 3)
         word = self.word_layout
         # Per-particle state lives in RAM (one word per particle, read-modify-write per visit);
         # the global best and the working copy of the visited particle live in registers.
         m.submodules.mem = mem = Memory(data=self.state_memory)
-        rd = mem.read_port()
-        wr = mem.write_port()
+        s.rd = mem.read_port()
+        s.wr = mem.write_port()
 
         # Latched request.
-        init_r = Signal(codes3)
-        ch_r = Signal(range(max(cfg.channels, 2)))
-        blk_r = Signal(range(max(cfg.channels, 2)))
+        s.init_r = Signal(codes3)
+        s.ch_r = Signal(range(max(cfg.channels, 2)))
+        s.blk_r = Signal(range(max(cfg.channels, 2)))
         # Working copy of the particle being visited.
-        cur = Signal(word)
-        old_code = Signal(codes3)
-        cand = Signal(codes3)
-        fit_r = Signal(fb)
+        s.cur = Signal(word)
+        s.old_code = Signal(codes3)
+        s.cand = Signal(codes3)
+        s.fit_r = Signal(fb)
         # Global best.
-        gb = Signal(codes3)
-        gbf = Signal(fb)
-        initf = Signal(fb)
+        s.gb = Signal(codes3)
+        s.gbf = Signal(fb)
+        s.initf = Signal(fb)
         # Sequencing.
-        particle = Signal(range(P))
-        iteration = Signal(8)
-        stall = Signal(8)
-        improved_iter = Signal()
-        dim = Signal(range(3))
-        step = Signal(range(6))
-        nominal = Signal(range(P * I + 1))
-        actual = Signal(range(P * I + 1))
-        hits = Signal(range(P * I + 1))
-        cand_strobe = Signal()
+        s.particle = Signal(range(P))
+        s.iteration = Signal(8)
+        s.stall = Signal(8)
+        s.improved_iter = Signal()
+        s.dim = Signal(range(3))
+        s.step = Signal(range(6))
+        s.nominal = Signal(range(P * I + 1))
+        s.actual = Signal(range(P * I + 1))
+        s.hits = Signal(range(P * I + 1))
+        s.cand_strobe = Signal()
+
+    def _round_code(self, x):
+        """Candidate code of position ``x``: round half up (``x <= x_max_q``, so it fits B bits)."""
+        F = self.config.frac_bits
+        return (x + (1 << (F - 1)))[F:F + self.config.gain_bits]
+
+    def _elab_datapath(self, m, s):
+        """The shared multiplier, the rounded codes and the velocity/position update."""
+        cfg = self.config
+        B, F = cfg.gain_bits, cfg.frac_bits
+        xw = B + F                  # position width
+        vw = B + F + 1              # velocity width (signed); |v| <= v_max_q <= x_max_q
+        aw = max(vw, 9) + 1         # multiplier operand A: v, pbest - x, R (0..255), v_max_q
+        bw = 12                     # operand B: Q3.8 coefficient (<= 1024), c*R (<= 1020), 2R-256
         # Shared multiplier with a registered, rescaled output.
-        mul_a = Signal(signed(aw))
-        mul_b = Signal(signed(bw))
-        mr = Signal(signed(aw + 5))
-        acc = Signal(signed(aw + 7))
-        m.d.sync += mr.eq((mul_a * mul_b + 128) >> 8)
+        s.mul_a = Signal(signed(aw))
+        s.mul_b = Signal(signed(bw))
+        s.mr = Signal(signed(aw + 5))
+        s.acc = Signal(signed(aw + 7))
+        m.d.sync += s.mr.eq((s.mul_a * s.mul_b + 128) >> 8)
 
-        rand = lfsr.value
-        x_d = cur.x[dim]
-        v_d = cur.v[dim]
-        pb_d = cur.pb[dim]
-        gb_d = gb[dim]
-
-        def round_code(x):
-            # Round half up; x <= x_max_q guarantees the result fits B bits (no saturation).
-            return (x + half)[F:F + B]
-
-        new_code = Signal(codes3)
+        s.new_code = Signal(data.ArrayLayout(unsigned(B), 3))
         for d in range(3):
-            m.d.comb += new_code[d].eq(round_code(cur.x[d]))
+            m.d.comb += s.new_code[d].eq(self._round_code(s.cur.x[d]))
 
         # Velocity/position update for the current dimension (used in update step 5).
-        total = Signal(signed(aw + 8))
-        v_new = Signal(signed(vw))
-        x_sum = Signal(signed(vw + 1))
-        x_new = Signal(unsigned(xw))
+        x_d = s.cur.x[s.dim]
+        s.total = Signal(signed(aw + 8))
+        s.v_new = Signal(signed(vw))
+        s.x_sum = Signal(signed(vw + 1))
+        s.x_new = Signal(unsigned(xw))
         m.d.comb += [
-            total.eq(acc + mr),
-            v_new.eq(Mux(total > cfg.v_max_q, cfg.v_max_q,
-                         Mux(total < -cfg.v_max_q, -cfg.v_max_q, total))),
-            x_sum.eq(x_d + v_new),
-            x_new.eq(Mux(x_sum < 0, 0, Mux(x_sum > cfg.x_max_q, cfg.x_max_q, x_sum))),
+            s.total.eq(s.acc + s.mr),
+            s.v_new.eq(Mux(s.total > cfg.v_max_q, cfg.v_max_q,
+                           Mux(s.total < -cfg.v_max_q, -cfg.v_max_q, s.total))),
+            s.x_sum.eq(x_d + s.v_new),
+            s.x_new.eq(Mux(s.x_sum < 0, 0, Mux(s.x_sum > cfg.x_max_q, cfg.x_max_q, s.x_sum))),
         ]
 
+    def _elab_outputs(self, m, s):
+        """The component's outputs and the particle memory's address and write data."""
         m.d.comb += [
-            self.cand_kp.eq(cand[0]), self.cand_ki.eq(cand[1]), self.cand_kd.eq(cand[2]),
-            self.port.kp.eq(gb[0]), self.port.ki.eq(gb[1]), self.port.kd.eq(gb[2]),
-            self.port.improved.eq(gbf < initf),
-            self.eval_channel.eq(ch_r), self.eval_block.eq(blk_r),
-            self.iteration.eq(iteration), self.particle.eq(particle),
-            self.evals_nominal.eq(nominal), self.evals_actual.eq(actual),
-            self.memo_hits.eq(hits),
-            self.best_fitness.eq(gbf), self.init_fitness.eq(initf),
-            self.cand_strobe.eq(cand_strobe),
-            rd.addr.eq(particle),
-            wr.addr.eq(particle),
-            wr.data.eq(cur),
+            self.cand_kp.eq(s.cand[0]), self.cand_ki.eq(s.cand[1]), self.cand_kd.eq(s.cand[2]),
+            self.port.kp.eq(s.gb[0]), self.port.ki.eq(s.gb[1]), self.port.kd.eq(s.gb[2]),
+            self.port.improved.eq(s.gbf < s.initf),
+            self.eval_channel.eq(s.ch_r), self.eval_block.eq(s.blk_r),
+            self.iteration.eq(s.iteration), self.particle.eq(s.particle),
+            self.evals_nominal.eq(s.nominal), self.evals_actual.eq(s.actual),
+            self.memo_hits.eq(s.hits),
+            self.best_fitness.eq(s.gbf), self.init_fitness.eq(s.initf),
+            self.cand_strobe.eq(s.cand_strobe),
+            s.rd.addr.eq(s.particle),
+            s.wr.addr.eq(s.particle),
+            s.wr.data.eq(s.cur),
         ]
-        m.d.sync += cand_strobe.eq(0)
+        m.d.sync += s.cand_strobe.eq(0)
 
-        last_particle = particle == P - 1
-
-        memo = None
+    def _elab_memo(self, m, s):
+        """The optional fitness memo (``s.memo``, None without one) and its default wiring."""
+        cfg = self.config
+        s.memo = None
         if cfg.memo_bits:
-            m.submodules.memo = memo = FitnessMemo(gain_bits=B, index_bits=cfg.memo_bits,
-                                                   fitness_bits=fb)
+            m.submodules.memo = s.memo = FitnessMemo(gain_bits=cfg.gain_bits,
+                                                     index_bits=cfg.memo_bits,
+                                                     fitness_bits=cfg.fitness_bits)
             # The memo is addressed by the candidate, except in CAND, where it is looked up with
             # the code being formed so that the answer is there in EVAL (no extra cycle).
-            m.d.comb += [memo.kp.eq(cand[0]), memo.ki.eq(cand[1]), memo.kd.eq(cand[2]),
-                         memo.write_fitness.eq(fit_r)]
+            m.d.comb += [s.memo.kp.eq(s.cand[0]), s.memo.ki.eq(s.cand[1]),
+                         s.memo.kd.eq(s.cand[2]), s.memo.write_fitness.eq(s.fit_r)]
 
-        with m.FSM(init="IDLE"):
-            with m.State("IDLE"):
-                with m.If(self.port.start):
-                    m.d.sync += [
-                        init_r[0].eq(self.port.init_kp),
-                        init_r[1].eq(self.port.init_ki),
-                        init_r[2].eq(self.port.init_kd),
-                        ch_r.eq(self.port.channel),
-                        blk_r.eq(self.port.block),
-                        particle.eq(0), iteration.eq(0), stall.eq(0), improved_iter.eq(0),
-                        dim.eq(0), step.eq(0), nominal.eq(0), actual.eq(0), hits.eq(0),
-                    ]
-                    if memo is not None:
-                        # The sweep runs while the baseline is generated and measured.
-                        m.d.comb += memo.clear.eq(1)
-                    m.next = "GEN"
-
-            # Iteration 0: random code and velocity per dimension (2 cycles per dimension).
-            with m.State("GEN"):
-                m.d.comb += [
-                    self.port.busy.eq(1),
-                    lfsr.enable.eq(1),
-                    mul_a.eq(cfg.v_max_q),
-                    mul_b.eq(_signed_unit(rand[8:16])),
+    def _elab_fsm_request(self, m, s):
+        """FSM states IDLE (latch a request) and GEN (iteration 0: random code and velocity)."""
+        cfg = self.config
+        B, F = cfg.gain_bits, cfg.frac_bits
+        rand = s.lfsr.value
+        with m.State("IDLE"):
+            with m.If(self.port.start):
+                m.d.sync += [
+                    s.init_r[0].eq(self.port.init_kp),
+                    s.init_r[1].eq(self.port.init_ki),
+                    s.init_r[2].eq(self.port.init_kd),
+                    s.ch_r.eq(self.port.channel),
+                    s.blk_r.eq(self.port.block),
+                    s.particle.eq(0), s.iteration.eq(0), s.stall.eq(0), s.improved_iter.eq(0),
+                    s.dim.eq(0), s.step.eq(0), s.nominal.eq(0), s.actual.eq(0), s.hits.eq(0),
                 ]
-                with m.If(step == 0):
-                    code = Mux(particle == 0, init_r[dim], rand[:B])
-                    m.d.sync += [cur.x[dim].eq(code << F), step.eq(1)]
+                if s.memo is not None:
+                    # The sweep runs while the baseline is generated and measured.
+                    m.d.comb += s.memo.clear.eq(1)
+                m.next = "GEN"
+
+        # Iteration 0: random code and velocity per dimension (2 cycles per dimension).
+        with m.State("GEN"):
+            m.d.comb += [
+                self.port.busy.eq(1),
+                s.lfsr.enable.eq(1),
+                s.mul_a.eq(cfg.v_max_q),
+                s.mul_b.eq(_signed_unit(rand[8:16])),
+            ]
+            with m.If(s.step == 0):
+                code = Mux(s.particle == 0, s.init_r[s.dim], rand[:B])
+                m.d.sync += [s.cur.x[s.dim].eq(code << F), s.step.eq(1)]
+            with m.Else():
+                m.d.sync += [s.cur.v[s.dim].eq(s.mr), s.step.eq(0)]
+                with m.If(s.dim == 2):
+                    m.d.sync += s.dim.eq(0)
+                    m.next = "CAND"
                 with m.Else():
-                    m.d.sync += [cur.v[dim].eq(mr), step.eq(0)]
-                    with m.If(dim == 2):
-                        m.d.sync += dim.eq(0)
-                        m.next = "CAND"
-                    with m.Else():
-                        m.d.sync += dim.eq(dim + 1)
+                    m.d.sync += s.dim.eq(s.dim + 1)
 
-            with m.State("CAND"):
-                m.d.comb += self.port.busy.eq(1)
-                if memo is not None:
-                    m.d.comb += [memo.kp.eq(new_code[0]), memo.ki.eq(new_code[1]),
-                                 memo.kd.eq(new_code[2])]
-                m.d.sync += [cand.eq(new_code), cand_strobe.eq(1), nominal.eq(nominal + 1)]
-                moved = new_code.as_value() != old_code.as_value()
-                if cfg.skip_unmoved:
-                    with m.If((iteration != 0) & ~moved):
-                        m.next = "WR"
-                    with m.Else():
-                        m.next = "EVAL"
-                else:
-                    m.next = "EVAL"
-
-            with m.State("EVAL"):
-                m.d.comb += self.port.busy.eq(1)
-                if memo is not None:
-                    with m.If(memo.hit):
-                        m.d.sync += [fit_r.eq(memo.hit_fitness), hits.eq(hits + 1)]
-                        m.next = "CMP"
-                    with m.Else():
-                        m.d.comb += self.eval_start.eq(1)
-                        m.d.sync += actual.eq(actual + 1)
-                        m.next = "WAIT"
-                else:
-                    m.d.comb += self.eval_start.eq(1)
-                    m.d.sync += actual.eq(actual + 1)
-                    m.next = "WAIT"
-
-            with m.State("WAIT"):
-                m.d.comb += self.port.busy.eq(1)
-                with m.If(self.fitness_valid):
-                    m.d.sync += fit_r.eq(self.fitness)
-                    m.next = "CMP"
-
-            with m.State("CMP"):
-                m.d.comb += self.port.busy.eq(1)
-                compare = Const(1)
-                if memo is not None:
-                    # Only the baseline can get here before the sweep ends; it waits, so that
-                    # its fitness is stored and every later lookup sees a clean memo.
-                    compare = ~memo.clearing
-                    m.d.comb += [self.memo_wait.eq(memo.clearing), memo.write.eq(compare)]
-                with m.If(compare):
-                    # Strict comparisons: a tie keeps the older best.
-                    with m.If((iteration == 0) | (fit_r < cur.pbf)):
-                        m.d.sync += [cur.pb.eq(cand), cur.pbf.eq(fit_r)]
-                    with m.If((iteration == 0) & (particle == 0)):
-                        m.d.sync += [gb.eq(cand), gbf.eq(fit_r), initf.eq(fit_r)]
-                    with m.Elif(fit_r < gbf):
-                        m.d.sync += [gb.eq(cand), gbf.eq(fit_r), improved_iter.eq(1)]
+    def _elab_fsm_evaluation(self, m, s):
+        """FSM states CAND, EVAL, WAIT, CMP: show the candidate, get its fitness, update bests."""
+        cfg = self.config
+        memo = s.memo
+        with m.State("CAND"):
+            m.d.comb += self.port.busy.eq(1)
+            if memo is not None:
+                m.d.comb += [memo.kp.eq(s.new_code[0]), memo.ki.eq(s.new_code[1]),
+                             memo.kd.eq(s.new_code[2])]
+            m.d.sync += [s.cand.eq(s.new_code), s.cand_strobe.eq(1), s.nominal.eq(s.nominal + 1)]
+            moved = s.new_code.as_value() != s.old_code.as_value()
+            if cfg.skip_unmoved:
+                with m.If((s.iteration != 0) & ~moved):
                     m.next = "WR"
-
-            with m.State("WR"):
-                m.d.comb += [self.port.busy.eq(1), wr.en.eq(1)]
-                spent = Const(0)
-                if 0 < cfg.eval_budget < P * I:
-                    spent = actual == cfg.eval_budget
-                with m.If(spent):
-                    m.next = "DONE"
-                with m.Elif(last_particle):
-                    m.d.sync += particle.eq(0)
-                    with m.If(iteration == 0):
-                        if I == 1:
-                            m.next = "DONE"
-                        else:
-                            m.d.sync += [iteration.eq(1), improved_iter.eq(0), stall.eq(0)]
-                            m.next = "RD"
-                    with m.Else():
-                        new_stall = Mux(improved_iter, 0, stall + 1)
-                        stop = iteration == I - 1
-                        if S:
-                            stop = stop | (new_stall == S)
-                        with m.If(stop):
-                            m.next = "DONE"
-                        with m.Else():
-                            m.d.sync += [iteration.eq(iteration + 1), stall.eq(new_stall),
-                                         improved_iter.eq(0)]
-                            m.next = "RD"
                 with m.Else():
-                    m.d.sync += particle.eq(particle + 1)
-                    with m.If(iteration == 0):
-                        m.next = "GEN"
-                    with m.Else():
+                    m.next = "EVAL"
+            else:
+                m.next = "EVAL"
+
+        with m.State("EVAL"):
+            m.d.comb += self.port.busy.eq(1)
+            if memo is not None:
+                with m.If(memo.hit):
+                    m.d.sync += [s.fit_r.eq(memo.hit_fitness), s.hits.eq(s.hits + 1)]
+                    m.next = "CMP"
+                with m.Else():
+                    m.d.comb += self.eval_start.eq(1)
+                    m.d.sync += s.actual.eq(s.actual + 1)
+                    m.next = "WAIT"
+            else:
+                m.d.comb += self.eval_start.eq(1)
+                m.d.sync += s.actual.eq(s.actual + 1)
+                m.next = "WAIT"
+
+        with m.State("WAIT"):
+            m.d.comb += self.port.busy.eq(1)
+            with m.If(self.fitness_valid):
+                m.d.sync += s.fit_r.eq(self.fitness)
+                m.next = "CMP"
+
+        with m.State("CMP"):
+            m.d.comb += self.port.busy.eq(1)
+            compare = Const(1)
+            if memo is not None:
+                # Only the baseline can get here before the sweep ends; it waits, so that
+                # its fitness is stored and every later lookup sees a clean memo.
+                compare = ~memo.clearing
+                m.d.comb += [self.memo_wait.eq(memo.clearing), memo.write.eq(compare)]
+            with m.If(compare):
+                # Strict comparisons: a tie keeps the older best.
+                with m.If((s.iteration == 0) | (s.fit_r < s.cur.pbf)):
+                    m.d.sync += [s.cur.pb.eq(s.cand), s.cur.pbf.eq(s.fit_r)]
+                with m.If((s.iteration == 0) & (s.particle == 0)):
+                    m.d.sync += [s.gb.eq(s.cand), s.gbf.eq(s.fit_r), s.initf.eq(s.fit_r)]
+                with m.Elif(s.fit_r < s.gbf):
+                    m.d.sync += [s.gb.eq(s.cand), s.gbf.eq(s.fit_r), s.improved_iter.eq(1)]
+                m.next = "WR"
+
+    def _elab_fsm_sequencing(self, m, s):
+        """FSM state WR: write the particle back, then next particle, next iteration or stop."""
+        cfg = self.config
+        P, I, S = cfg.particles, cfg.iterations, cfg.stall_iterations
+        with m.State("WR"):
+            m.d.comb += [self.port.busy.eq(1), s.wr.en.eq(1)]
+            spent = Const(0)
+            if 0 < cfg.eval_budget < P * I:
+                spent = s.actual == cfg.eval_budget
+            with m.If(spent):
+                m.next = "DONE"
+            with m.Elif(s.particle == P - 1):
+                m.d.sync += s.particle.eq(0)
+                with m.If(s.iteration == 0):
+                    if I == 1:
+                        m.next = "DONE"
+                    else:
+                        m.d.sync += [s.iteration.eq(1), s.improved_iter.eq(0), s.stall.eq(0)]
                         m.next = "RD"
-
-            with m.State("RD"):
-                # The read port's address is `particle`; its data appears in the next cycle.
-                m.d.comb += self.port.busy.eq(1)
-                m.next = "LD"
-
-            with m.State("LD"):
-                m.d.comb += self.port.busy.eq(1)
-                m.d.sync += [cur.eq(rd.data), dim.eq(0), step.eq(0)]
-                for d in range(3):
-                    m.d.sync += old_code[d].eq(round_code(rd.data.x[d]))
-                m.next = "UPD"
-
-            # Iterations >= 1: six cycles per dimension through the shared multiplier.
-            with m.State("UPD"):
-                m.d.comb += [self.port.busy.eq(1), lfsr.enable.eq(1)]
-                with m.Switch(step):
-                    with m.Case(0):     # c1 * R1
-                        m.d.comb += [mul_a.eq(rand[:8]), mul_b.eq(cfg.c1_q)]
-                    with m.Case(1):     # (c1 R1) * (pbest - x)
-                        m.d.comb += [mul_a.eq((pb_d << F) - x_d), mul_b.eq(mr)]
-                    with m.Case(2):     # c2 * R2
-                        m.d.comb += [mul_a.eq(rand[8:16]), mul_b.eq(cfg.c2_q)]
-                        m.d.sync += acc.eq(mr)
-                    with m.Case(3):     # (c2 R2) * (gbest - x)
-                        m.d.comb += [mul_a.eq((gb_d << F) - x_d), mul_b.eq(mr)]
-                    with m.Case(4):     # w * v
-                        m.d.comb += [mul_a.eq(v_d), mul_b.eq(cfg.w_q)]
-                        m.d.sync += acc.eq(acc + mr)
-                    with m.Case(5):     # saturate v, then x
-                        m.d.sync += [cur.v[dim].eq(v_new), cur.x[dim].eq(x_new)]
-                with m.If(step == 5):
-                    m.d.sync += step.eq(0)
-                    with m.If(dim == 2):
-                        m.d.sync += dim.eq(0)
-                        m.next = "CAND"
-                    with m.Else():
-                        m.d.sync += dim.eq(dim + 1)
                 with m.Else():
-                    m.d.sync += step.eq(step + 1)
+                    new_stall = Mux(s.improved_iter, 0, s.stall + 1)
+                    stop = s.iteration == I - 1
+                    if S:
+                        stop = stop | (new_stall == S)
+                    with m.If(stop):
+                        m.next = "DONE"
+                    with m.Else():
+                        m.d.sync += [s.iteration.eq(s.iteration + 1), s.stall.eq(new_stall),
+                                     s.improved_iter.eq(0)]
+                        m.next = "RD"
+            with m.Else():
+                m.d.sync += s.particle.eq(s.particle + 1)
+                with m.If(s.iteration == 0):
+                    m.next = "GEN"
+                with m.Else():
+                    m.next = "RD"
 
-            with m.State("DONE"):
-                m.d.comb += [self.port.busy.eq(1), self.port.done.eq(1)]
-                m.next = "IDLE"
+    def _elab_fsm_update(self, m, s):
+        """FSM states RD, LD, UPD: read a particle, then its swarm update through the multiplier."""
+        cfg = self.config
+        F = cfg.frac_bits
+        rand = s.lfsr.value
+        x_d, v_d = s.cur.x[s.dim], s.cur.v[s.dim]
+        pb_d, gb_d = s.cur.pb[s.dim], s.gb[s.dim]
+        with m.State("RD"):
+            # The read port's address is `particle`; its data appears in the next cycle.
+            m.d.comb += self.port.busy.eq(1)
+            m.next = "LD"
 
-        return m
+        with m.State("LD"):
+            m.d.comb += self.port.busy.eq(1)
+            m.d.sync += [s.cur.eq(s.rd.data), s.dim.eq(0), s.step.eq(0)]
+            for d in range(3):
+                m.d.sync += s.old_code[d].eq(self._round_code(s.rd.data.x[d]))
+            m.next = "UPD"
+
+        # Iterations >= 1: six cycles per dimension through the shared multiplier.
+        with m.State("UPD"):
+            m.d.comb += [self.port.busy.eq(1), s.lfsr.enable.eq(1)]
+            with m.Switch(s.step):
+                with m.Case(0):     # c1 * R1
+                    m.d.comb += [s.mul_a.eq(rand[:8]), s.mul_b.eq(cfg.c1_q)]
+                with m.Case(1):     # (c1 R1) * (pbest - x)
+                    m.d.comb += [s.mul_a.eq((pb_d << F) - x_d), s.mul_b.eq(s.mr)]
+                with m.Case(2):     # c2 * R2
+                    m.d.comb += [s.mul_a.eq(rand[8:16]), s.mul_b.eq(cfg.c2_q)]
+                    m.d.sync += s.acc.eq(s.mr)
+                with m.Case(3):     # (c2 R2) * (gbest - x)
+                    m.d.comb += [s.mul_a.eq((gb_d << F) - x_d), s.mul_b.eq(s.mr)]
+                with m.Case(4):     # w * v
+                    m.d.comb += [s.mul_a.eq(v_d), s.mul_b.eq(cfg.w_q)]
+                    m.d.sync += s.acc.eq(s.acc + s.mr)
+                with m.Case(5):     # saturate v, then x
+                    m.d.sync += [s.cur.v[s.dim].eq(s.v_new), s.cur.x[s.dim].eq(s.x_new)]
+            with m.If(s.step == 5):
+                m.d.sync += s.step.eq(0)
+                with m.If(s.dim == 2):
+                    m.d.sync += s.dim.eq(0)
+                    m.next = "CAND"
+                with m.Else():
+                    m.d.sync += s.dim.eq(s.dim + 1)
+            with m.Else():
+                m.d.sync += s.step.eq(s.step + 1)
+
+    def _elab_fsm_result(self, m, s):
+        """FSM state DONE: one cycle of ``done`` with the result on the port, then IDLE."""
+        with m.State("DONE"):
+            m.d.comb += [self.port.busy.eq(1), self.port.done.eq(1)]
+            m.next = "IDLE"
 
 
 def _signed_unit(byte):

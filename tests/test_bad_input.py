@@ -463,7 +463,7 @@ def test_demo_that_succeeds_replaces_every_file_whole(tmp_path, monkeypatch, cap
 
 
 def test_atomic_write_of_csv_text_is_all_or_nothing(tmp_path, monkeypatch):
-    # No registered command writes CSV yet (tb/sweep.py will); the helper they must use:
+    # No registered command writes CSV yet (tb/studies/sweep.py does); the helper they must use:
     path = tmp_path / "sweep.csv"
     path.write_text("a,b\n1,2\n")
     _fail_nth_atomic_write(monkeypatch, 1, budget=10)

@@ -1,4 +1,4 @@
-"""Classical baselines (tb/baselines.py): rules, identification experiments vs closed forms.
+"""Classical baselines (tb/studies/baselines.py): rules, identification experiments vs closed forms.
 
 The identification experiments run on a first-order-plus-dead-time plant
 ``K exp(-theta s) / (tau s + 1)`` (a ``tf:`` channel), whose reaction curve, ultimate gain and

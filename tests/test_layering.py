@@ -8,7 +8,8 @@
 - no module imports another module's ``_private`` name, neither ``from m import _x`` nor
   ``m._x`` on an imported module (tests and benchmarks included);
 - sizes: no ``tb`` file over ``MAX_FILE_LINES`` lines and no function anywhere over
-  ``MAX_FUNCTION_LINES``, unless its docstring says why (``Long because``).
+  ``MAX_FUNCTION_LINES`` lines of code (its docstring not counted), unless its docstring says
+  why (``Long because``).
 
 The checker is a small function over a folder so that the tests at the bottom can show it fails
 on each kind of violation.
@@ -202,6 +203,15 @@ def cycles(graph):
     return out
 
 
+def _docstring_lines(node):
+    """Lines of a function's docstring: the limit is on code, not on documentation."""
+    body = node.body
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) \
+            and isinstance(body[0].value.value, str):
+        return body[0].end_lineno - body[0].lineno + 1
+    return 0
+
+
 def size_problems(root):
     problems = []
     for path in sorted((root / "tb").rglob("*.py")):
@@ -216,7 +226,7 @@ def size_problems(root):
         for path in sorted((root / pkg).rglob("*.py")):
             for node in ast.walk(ast.parse(path.read_text())):
                 if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
-                    n = node.end_lineno - node.lineno + 1
+                    n = node.end_lineno - node.lineno + 1 - _docstring_lines(node)
                     if n > MAX_FUNCTION_LINES and \
                             "Long because" not in (ast.get_docstring(node) or ""):
                         problems.append(f"{path.relative_to(root)}:{node.lineno}: "
