@@ -230,7 +230,10 @@ def _zn_estimate(channel):
         return zn_ultimate_rule(*res), "ultimate gain"
     try:
         rc = reaction_curve(channel)
-        if rc["L"] > 0 and rc["R"] > 0:
+        # An apparent dead time under half a sample is not resolved by the sampled step
+        # experiment: for a first-order lag the tangent construction gives ~1e-19 s of
+        # rounding, and ZN's 1.2 / (R L) would then make kp_max ~1e19.
+        if rc["L"] > 0.5 * channel.dt and rc["R"] > 0:
             return zn_step_rule(rc["R"], rc["L"]), "reaction curve"
         why = "no apparent dead time"
     except (ValueError, np.linalg.LinAlgError) as exc:
