@@ -14,11 +14,36 @@ from .allocator import Allocator
 from .control_box import BlockState, ControlBox
 from .fitness_accumulator import FitnessAccumulator
 from .gain_registers import GainRegisters
+from .live_experiment import LiveExperiment, Phase
 from .pso_tuner import PsoTuner, pso_preset
 from .signatures import tuner_port_signature
 from .validation import check_int
 
-__all__ = ["SwarmPidCore", "check_core_params"]
+__all__ = ["SwarmPidCore", "check_core_params", "LIVE_EXPERIMENT_KEYS"]
+
+#: The :class:`~hdl.live_experiment.LiveExperiment` parameters ``live_experiment`` may set.
+LIVE_EXPERIMENT_KEYS = ("guard_ticks", "guard_timeout", "trip_ticks")
+
+
+def _check_live_experiment(live, tuner, fitness):
+    """Validate ``SwarmPidCore(live_experiment=...)``; return a new dict or None."""
+    if live is None:
+        return None
+    if not isinstance(live, dict):
+        raise TypeError(f"SwarmPidCore live_experiment must be None or a dict of "
+                        f"LiveExperiment parameters ({', '.join(LIVE_EXPERIMENT_KEYS)}), "
+                        f"not {live!r}")
+    if tuner != "pso" or fitness != "accumulator":
+        raise ValueError(f"SwarmPidCore live_experiment needs tuner='pso' and "
+                         f"fitness='accumulator', not tuner={tuner!r}, fitness={fitness!r}")
+    for key in live:
+        if key == "fitness_bits":
+            raise ValueError("SwarmPidCore live_experiment must not set 'fitness_bits': it "
+                             "follows the core's own parameter")
+        if key not in LIVE_EXPERIMENT_KEYS:
+            raise ValueError(f"SwarmPidCore live_experiment has no parameter {key!r} (it "
+                             f"takes {', '.join(LIVE_EXPERIMENT_KEYS)})")
+    return dict(live)
 
 
 def check_core_params(channels, pid_blocks, gain_bits, sample_div, initial_gains,
@@ -73,6 +98,13 @@ class SwarmPidCore(wiring.Component):
     * while block ``m`` is being tuned, its switch outputs show the tuner's candidate codes
       (``online`` evaluation: candidates go into the live loop, paper Fig. 10); a result that
       beats the old codes is written to the block's registers and to the channel's store;
+    * with ``live_experiment``, each of those plant experiments is a self-applied test step
+      (:class:`~hdl.live_experiment.LiveExperiment`): ``test_offset`` asks the analog side to
+      lower the evaluated channel's reference by its test step while the block shows its own
+      (incumbent) codes, until the comparator has tripped and been quiet again (the guard);
+      then the reference returns, the candidate codes go onto the switches and the
+      accumulator's window opens (``measure_start``). Every candidate, and the start codes
+      measured first for do-no-harm, answers the same step from near rest;
     * a channel given up by the control box (``fault``) is flagged in ``faulted[n]`` and not
       served again until its comparator is quiet on one of its ticks, or, with
       ``fault_retry`` > 0, until ``fault_retry`` of its ticks have passed: then it may request
@@ -116,6 +148,13 @@ class SwarmPidCore(wiring.Component):
         Fitness weights as shifts (0, 0: the paper's equal weights).
     fitness_bits : int
         Width of the fitness word.
+    live_experiment : dict, optional
+        None (default): the candidate codes go onto the switches for the whole tune and the
+        window opens at ``eval_start`` (the live loop as the last candidate left it). A dict of
+        :class:`~hdl.live_experiment.LiveExperiment` parameters (``guard_ticks``,
+        ``guard_timeout``, ``trip_ticks``, in ticks of the tuned channel; ``{}`` = its
+        defaults): every plant experiment is a test step with a settle guard (class
+        docstring). Only with ``tuner="pso"`` and ``fitness="accumulator"``.
 
     Attributes
     ----------
@@ -162,17 +201,35 @@ class SwarmPidCore(wiring.Component):
         Fitness of the global best and of the channel's codes before the tune.
     result_kp, result_ki, result_kd, improved : Out(B), Out(1)
         The last tune's result and whether it beat the channel's codes (held after it ends).
+    test_offset : Out(N)
+        ``live_experiment`` only: bit ``n`` is 1 while channel ``n``'s reference is to be
+        lowered by its test step (the guard phase of an experiment on ``n``).
+    experiment_phase : Out(Phase)
+        ``live_experiment`` only: the :class:`~hdl.live_experiment.Phase` (IDLE, GUARD,
+        MEASURE) of the current experiment.
+    guard_timed_out : Out(1)
+        ``live_experiment`` only: the last guard ended on ``guard_timeout``, not settled
+        (held until the next experiment starts).
+    comparator_stuck : Out(N)
+        ``live_experiment`` only: sticky per channel. Bit ``n`` is set when an experiment on
+        channel ``n`` finds its comparator stuck (no trip within ``trip_ticks`` ticks of the
+        test step) and cleared when a later experiment on ``n`` trips it (or by reset).
+    measure_start : Out(1)
+        ``live_experiment`` only: strobe in the first cycle of the measured window (the
+        accumulator's ``start``; its first counted sample is the next tick).
 
     Raises
     ------
     TypeError, ValueError
-        For a parameter of the wrong type or out of range (messages name the parameter).
+        For a parameter of the wrong type or out of range (messages name the parameter),
+        e.g. ``"SwarmPidCore live_experiment needs tuner='pso' and fitness='accumulator',
+        not tuner='external', fitness='accumulator'"``.
     """
 
     def __init__(self, channels=3, pid_blocks=1, gain_bits=4, t_o=64, settle=8, max_retunes=3,
                  sample_div=1, initial_gains=None, tuner="pso", pso=None,
                  fitness="accumulator", window=256, beta_shift=0, alpha_shift=0,
-                 fitness_bits=16, fault_retry=0):
+                 fitness_bits=16, fault_retry=0, live_experiment=None):
         sample_div, initial_gains = check_core_params(channels, pid_blocks, gain_bits,
                                                       sample_div, initial_gains)
         self.fault_retry = check_int("SwarmPidCore", "fault_retry", fault_retry, 0, 1 << 24,
@@ -183,7 +240,8 @@ class SwarmPidCore(wiring.Component):
             raise ValueError(f"SwarmPidCore fitness must be 'accumulator' or 'external', "
                              f"not {fitness!r}")
         self.fitness_kind = fitness
-        self._pso = self._acc = None
+        live = _check_live_experiment(live_experiment, tuner, fitness)
+        self._pso = self._acc = self._live = None
         if tuner == "pso":
             params = dict(pso_preset("paper")) if pso is None else dict(pso)
             for key in ("gain_bits", "channels", "fitness_bits"):
@@ -202,6 +260,10 @@ class SwarmPidCore(wiring.Component):
         self._allocator = Allocator(channels, pid_blocks)
         self._control = ControlBox(channels, pid_blocks, gain_bits, t_o=t_o, settle=settle,
                                    max_retunes=max_retunes)
+        if live is not None:
+            # after the control box: a bad settle (the bridge's default guard_ticks) is
+            # reported as the control box's parameter
+            self._live = LiveExperiment(fitness_bits=fitness_bits, **live)
         self.t_o, self.settle, self.max_retunes = t_o, settle, max_retunes
         n, m, b = channels, pid_blocks, gain_bits
         members = {
@@ -244,7 +306,23 @@ class SwarmPidCore(wiring.Component):
                 "result_kp": Out(b), "result_ki": Out(b), "result_kd": Out(b),
                 "improved": Out(1),
             })
+            if self._live is not None:
+                members.update({
+                    "test_offset": Out(n),
+                    "experiment_phase": Out(Phase),
+                    "guard_timed_out": Out(1),
+                    "comparator_stuck": Out(n),
+                    "measure_start": Out(1),
+                })
         super().__init__(members)
+
+    @property
+    def live_experiment(self):
+        """The live experiment's parameters with every default filled in (``guard_ticks``,
+        ``guard_timeout``, ``trip_ticks``), or None when it is off."""
+        if self._live is None:
+            return None
+        return {key: getattr(self._live, key) for key in LIVE_EXPERIMENT_KEYS}
 
     @property
     def pso_config(self):
@@ -253,16 +331,28 @@ class SwarmPidCore(wiring.Component):
 
     def elaborate(self, platform):
         mod = Module()
-        n, m, b = self.channels, self.pid_blocks, self.gain_bits
-        mod.submodules.allocator = alloc = self._allocator
-        mod.submodules.control = ctrl = self._control
+        mod.submodules.allocator = self._allocator
+        mod.submodules.control = self._control
         regs = []
-        for j in range(m):
-            r = GainRegisters(b)
+        for j in range(self.pid_blocks):
+            r = GainRegisters(self.gain_bits)
             mod.submodules[f"gains{j}"] = r
             regs.append(r)
+        self._prescalers(mod)
+        store = self._gain_store(mod)
+        faulted = self._allocation(mod, regs, store)
+        self._faults(mod, faulted)
+        if self.tuner_kind == "external":
+            self._external_tuner(mod, regs)
+            return mod
+        pso = self._tuner_wiring(mod)
+        live = self._live_wiring(mod, pso) if self._live is not None else None
+        self._fitness_wiring(mod, pso, live)
+        self._switch_mux(mod, regs, pso, live)
+        return mod
 
-        # Per-channel sample prescalers.
+    def _prescalers(self, mod):
+        """Per-channel sample prescalers: ``tick[n]`` every ``sample_div[n]`` clocks."""
         for i, div in enumerate(self.sample_div):
             if div == 1:
                 mod.d.comb += self.tick[i].eq(1)
@@ -274,29 +364,35 @@ class SwarmPidCore(wiring.Component):
                 mod.d.sync += count.eq(count + 1)
             mod.d.comb += self.tick[i].eq(count == div - 1)
 
-        # Gain store, one code triple per channel.
+    def _gain_store(self, mod):
+        """The gain store, one code triple per channel; returns its registers
+        ``store[channel][0..2]`` (kp, ki, kd)."""
+        n, b = self.channels, self.gain_bits
         store = [[Signal(b, name=f"store_{k}{i}", init=self.initial_gains[i][idx])
                   for idx, k in enumerate(("kp", "ki", "kd"))] for i in range(n)]
         for i in range(n):
             mod.d.comb += [self.store_kp[i].eq(store[i][0]), self.store_ki[i].eq(store[i][1]),
                            self.store_kd[i].eq(store[i][2])]
+        return store
 
-        # Allocation.
+    def _allocation(self, mod, regs, store):
+        """Allocator and control box wiring, and the loading of the blocks' gain registers
+        (from the store on assign, from a tuning result on ``load``). Returns the ``faulted``
+        mask (driven by :meth:`_faults`), which gates the allocator's requests."""
+        n, m = self.channels, self.pid_blocks
+        alloc, ctrl = self._allocator, self._control
         served = Signal(n)
         served_expr = 0
         for j in range(m):
             served_expr = served_expr | alloc.select[j]
         mod.d.comb += served.eq(served_expr)
         faulted = Signal(n)
-        fault_set = Signal(n)
-        fault_expr = 0
         mod.d.comb += [
             alloc.request.eq(self.out_of_band & ~served & ~faulted),
             alloc.release.eq(ctrl.release),
             self.busy.eq(alloc.busy),
             self.faulted.eq(faulted),
         ]
-
         for j in range(m):
             chan = alloc.channel[j]
             mod.d.comb += [
@@ -327,10 +423,17 @@ class SwarmPidCore(wiring.Component):
                         mod.d.comb += [regs[j].load_kp.eq(store[i][0]),
                                        regs[j].load_ki.eq(store[i][1]),
                                        regs[j].load_kd.eq(store[i][2])]
+        return faulted
 
-            # Fault: mask the channel until its comparator is quiet on one of its ticks.
-            fault_expr = fault_expr | Mux(ctrl.fault[j], Const(1, n) << chan, 0)
-
+    def _faults(self, mod, faulted):
+        """The fault mask: a channel given up by its block (``fault``) is masked until its
+        comparator is quiet on one of its ticks, or until ``fault_retry`` of its ticks."""
+        n = self.channels
+        alloc, ctrl = self._allocator, self._control
+        fault_set = Signal(n)
+        fault_expr = 0
+        for j in range(self.pid_blocks):
+            fault_expr = fault_expr | Mux(ctrl.fault[j], Const(1, n) << alloc.channel[j], 0)
         mod.d.comb += fault_set.eq(fault_expr)
         fault_clear = Signal(n)
         retry_due = Const(0, n)
@@ -348,17 +451,18 @@ class SwarmPidCore(wiring.Component):
         mod.d.comb += fault_clear.eq(self.tick & (~self.out_of_band | retry_due))
         mod.d.sync += faulted.eq((faulted & ~fault_clear) | fault_set)
 
-        if self.tuner_kind == "external":
-            # With an external tuner the candidate codes never reach the core, so the block
-            # under tuning keeps showing its registers.
-            connect(mod, wiring.flipped(self.tuner), ctrl.tuner)
-            for j in range(m):
-                mod.d.comb += [self.kp[j].eq(regs[j].kp), self.ki[j].eq(regs[j].ki),
-                               self.kd[j].eq(regs[j].kd)]
-            return mod
+    def _external_tuner(self, mod, regs):
+        """``tuner="external"``: the tuner port to the pins. The candidate codes never reach
+        the core, so the block under tuning keeps showing its registers."""
+        connect(mod, wiring.flipped(self.tuner), self._control.tuner)
+        for j in range(self.pid_blocks):
+            mod.d.comb += [self.kp[j].eq(regs[j].kp), self.ki[j].eq(regs[j].ki),
+                           self.kd[j].eq(regs[j].kd)]
 
+    def _tuner_wiring(self, mod):
+        """The on-chip PSO tuner on the control box's port, and its status outputs."""
         mod.submodules.tuner = pso = self._pso
-        connect(mod, ctrl.tuner, pso.port)
+        connect(mod, self._control.tuner, pso.port)
         mod.d.comb += [
             self.eval_start.eq(pso.eval_start),
             self.cand_kp.eq(pso.cand_kp), self.cand_ki.eq(pso.cand_ki),
@@ -375,31 +479,95 @@ class SwarmPidCore(wiring.Component):
             self.result_kp.eq(pso.port.kp), self.result_ki.eq(pso.port.ki),
             self.result_kd.eq(pso.port.kd), self.improved.eq(pso.port.improved),
         ]
-        if self._acc is not None:
-            mod.submodules.fitness = acc = self._acc
-            block = pso.eval_block
-            mod.d.comb += [
-                acc.start.eq(pso.eval_start),
-                acc.sample.eq(self.tick.bit_select(pso.eval_channel, 1)),
-                acc.err_bit.eq(self.err_bit.bit_select(block, 1)),
-                acc.ovs_bit.eq(self.ovs_bit.bit_select(block, 1)),
-                pso.fitness_valid.eq(acc.valid),
-                pso.fitness.eq(acc.fitness),
-            ]
-        else:
+        return pso
+
+    def _live_wiring(self, mod, pso):
+        """The :class:`~hdl.live_experiment.LiveExperiment` between the tuner's experiment
+        handshake and the accumulator (``live_experiment``), and its outputs.
+
+        The test step makes the evaluated channel's comparator go out of band on purpose
+        (``test_offset`` lowers its reference by a whole step, 10 x the band). Nothing else
+        in the core may take that for a disturbance, and nothing does:
+
+        * the channel is served by the block being tuned, and the control box ignores
+          ``out_of_band`` and ``tick`` of a block in TUNING (its t_o timer and settle count
+          run only in ACTIVE; TUNING ends on the tuner's ``done`` alone);
+        * the allocator's request is ``out_of_band & ~served & ~faulted``: a served channel
+          never requests, so the dip cannot grab a second block;
+        * the fault mask only ever holds channels that no block serves (``fault`` releases
+          the block in the same cycle), so the served channel's bit is 0 and the dip can
+          neither set nor clear it; the other channels' comparators are untouched;
+        * ``offset`` is high only between an ``eval_start`` and the following ``acc_start``,
+          i.e. inside a tune and before its last answer, so it is 0 again when ``done``
+          returns the block to ACTIVE (timer and quiet count cleared): tier 1 then judges the
+          loop at its real set point.
+        """
+        n = self.channels
+        mod.submodules.live = live = self._live
+        chan = pso.eval_channel
+        sample = self.tick.bit_select(chan, 1)
+        oob = self.out_of_band.bit_select(chan, 1)
+        one = Const(1, n) << chan
+        mod.d.comb += [
+            live.start.eq(pso.eval_start),
+            live.sample.eq(sample),
+            live.out_of_band.eq(oob),
+            self.test_offset.eq(Mux(live.offset, one, 0)),
+            self.experiment_phase.eq(live.phase),
+            self.guard_timed_out.eq(live.timed_out),
+            self.measure_start.eq(live.acc_start),
+        ]
+        # comparator_stuck[n]: set by a stuck verdict (the rise of `stuck`) in an experiment
+        # on channel n; cleared by a later experiment on n whose test step trips the
+        # comparator (proof that it works again); else held until reset. A late trip in the
+        # very experiment that was judged stuck clears it too.
+        stuck_q = Signal(name="live_stuck_q")
+        mod.d.sync += stuck_q.eq(live.stuck)
+        set_ = Mux(live.stuck & ~stuck_q, one, 0)
+        clear = Mux(live.offset & sample & oob, one, 0)
+        mod.d.sync += self.comparator_stuck.eq((self.comparator_stuck | set_) & ~clear)
+        return live
+
+    def _fitness_wiring(self, mod, pso, live):
+        """The fitness path: the accumulator counts the tuned block's sensor bits on its
+        channel's ticks (started by ``eval_start``, or by the live experiment's ``acc_start``)
+        and answers the tuner (through the live experiment); or the fitness from the pins."""
+        if self._acc is None:
             mod.d.comb += [pso.fitness_valid.eq(self.fitness_valid),
                            pso.fitness.eq(self.fitness)]
+            return
+        mod.submodules.fitness = acc = self._acc
+        block = pso.eval_block
+        start = pso.eval_start if live is None else live.acc_start
+        mod.d.comb += [
+            acc.start.eq(start),
+            acc.sample.eq(self.tick.bit_select(pso.eval_channel, 1)),
+            acc.err_bit.eq(self.err_bit.bit_select(block, 1)),
+            acc.ovs_bit.eq(self.ovs_bit.bit_select(block, 1)),
+        ]
+        if live is None:
+            mod.d.comb += [pso.fitness_valid.eq(acc.valid), pso.fitness.eq(acc.fitness)]
+        else:
+            mod.d.comb += [live.acc_valid.eq(acc.valid), live.acc_fitness.eq(acc.fitness),
+                           pso.fitness_valid.eq(live.valid), pso.fitness.eq(live.fitness)]
 
-        # Online evaluation: the block under tuning shows the candidate codes on its switches,
-        # so every candidate is tried in the live loop (paper Fig. 10).
-        for j in range(m):
-            with mod.If(ctrl.tuning[j]):
+    def _switch_mux(self, mod, regs, pso, live):
+        """What each block's switches show: its registers, or the candidate codes.
+
+        Online evaluation: the block under tuning shows the candidate codes on its switches,
+        so every candidate is tried in the live loop (paper Fig. 10). With the live
+        experiment only in its MEASURE phase (``show_candidate``): during the guard and
+        between experiments the block shows its registers, the incumbent codes.
+        """
+        ctrl = self._control
+        for j in range(self.pid_blocks):
+            show = ctrl.tuning[j] if live is None else ctrl.tuning[j] & live.show_candidate
+            with mod.If(show):
                 mod.d.comb += [self.kp[j].eq(pso.cand_kp), self.ki[j].eq(pso.cand_ki),
                                self.kd[j].eq(pso.cand_kd)]
             with mod.Else():
                 mod.d.comb += [self.kp[j].eq(regs[j].kp), self.ki[j].eq(regs[j].ki),
                                self.kd[j].eq(regs[j].kd)]
-        return mod
 
 
 class SwarmPidCoreModel:

@@ -10,7 +10,10 @@ input the bridge gave the core with its cycle, the analog samples, the cycle cou
 number of analog wake-ups. A mismatch names the first differing record.
 
 The scenarios use the small parameters of ``tests/test_scenarios.py``; one Verilog build per
-simulator serves them all (cached in ``sim_build/xsim``). A simulator is skipped only when it
+simulator and core serves them (cached in ``sim_build/xsim``): the online scenarios run the core
+with the live experiment (the bridge's online default: test offsets, guards woken tick by tick,
+windows from ``measure_start``), ``sustained_online_plain`` the older online mode without it
+(the same core as the replica runs). A simulator is skipped only when it
 is absent (the ``need_simulator`` fixture of ``conftest.py``).
 """
 
@@ -40,6 +43,7 @@ pytestmark = pytest.mark.filterwarnings("ignore::amaranth.hdl.UnusedElaboratable
 SCENARIOS = {
     "momentary": (scenarios.momentary, {}),
     "sustained_online": (scenarios.sustained, {"mode": "online"}),
+    "sustained_online_plain": (scenarios.sustained, {"mode": "online", "live_experiment": None}),
     "sustained_replica": (scenarios.sustained, {"mode": "replica"}),
     # The fast preset's RTL options in Verilog: a 512-entry memo (its sweep outlasts the
     # 50-tick baseline, so memo_wait runs), hits (24 experiments in 33 slots) and the budget.
@@ -77,6 +81,14 @@ def test_scenario_records_equal_amaranth(simulator, name, need_simulator):
     assert len(got.run.digital) > 3 and got.run.ticks > 2000
     if name != "momentary":
         assert got.run.tunes and got.run.tunes[0]["improved"] and got.run.candidates
+    if name == "sustained_online":
+        # the live experiment ran: every experiment a dip of the reference and a guard
+        tune = got.run.tunes[0]
+        assert len(got.run.references) == 2 * tune["evals_actual"]
+        assert tune["guard_ticks"] >= tune["evals_actual"] * got.bridge.live_experiment[
+            "guard_ticks"]
+    else:
+        assert got.run.references == []
     if name == "sustained_replica_memo":
         tune = got.run.tunes[0]
         assert tune["evals_actual"] == 24 < tune["evals_nominal"]
@@ -112,6 +124,13 @@ def test_bridge_build_simulates_the_cores_own_verilog():
     assert len(re.findall(rf"^\s*{CORE_MODULE} core\b", text, re.M)) == 1
     ports = bundle.spec()["d0"]["ports"]
     assert ports["player"] == [2 * b.window, True]
+    # the live experiment's outputs are ports too, and the digest watches two of them
+    assert ports["test_offset"] == [3, False] and ports["measure_start"] == [1, False]
+    plain = MixedSignalBridge(live_experiment=None, **SMALL)
+    _, plain_bundle = bridge_source(plain.core, plain.window, "verilator")
+    plain_ports = plain_bundle.spec()["d0"]["ports"]
+    assert "test_offset" not in plain_ports
+    assert ports["digest"][0] == plain_ports["digest"][0] + 3 + 1
     assert ports["digest"][1] is False and ports["cycle"] == [48, False]
     assert "err_bit" not in ports and "ovs_bit" not in ports
 

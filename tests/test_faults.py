@@ -98,12 +98,13 @@ def test_fault_injection_is_transparent_without_a_fault():
 
 
 def test_comparator_stuck_high_is_tuned_twice_then_flagged_and_the_others_are_served():
-    # What the chip does: the motor looks disturbed for ever. It is served, its t_o expires,
-    # it is tuned max_retunes = 2 times (the loop is fine, so every candidate measures 0 and
-    # nothing beats the old codes: no change), then released with the fault flag, and masked
-    # for as long as the comparator stays high. Meanwhile the thermal channel waits, within D.
-    # The price of the mask: a real load on the motor later goes unhandled.
-    b = _bridge()
+    # What the chip does without its live experiment: the motor looks disturbed for ever. It
+    # is served, its t_o expires, it is tuned max_retunes = 2 times (the loop is fine, so every
+    # candidate measures 0 and nothing beats the old codes: no change), then released with the
+    # fault flag, and masked for as long as the comparator stays high. Meanwhile the thermal
+    # channel waits, within D. The price of the mask: a real load on the motor later goes
+    # unhandled.
+    b = _bridge(live_experiment=None)
     te = b.time_equivalent
     latency, hold, wait = _bounds(b)
     events = [Event(2 * te, 0, Fault("comparator_high")), Event(3 * te, 1, "draught"),
@@ -128,6 +129,31 @@ def test_comparator_stuck_high_is_tuned_twice_then_flagged_and_the_others_are_se
     # the masked motor's later load is not handled: its error stays outside the band
     m = b.analog[0]
     assert abs(m.v_meas - m.v_ref) > m.band
+
+
+def test_comparator_stuck_high_under_the_live_experiment_times_out_every_guard():
+    # With the live experiment a comparator stuck high never lets a guard see a quiet loop:
+    # every guard of the motor's tunes ends on its timeout (guard_timed_out), which is how a
+    # stuck-high comparator shows itself. The experiments still measure a real step response
+    # (the sensors are not the comparator), so a tune may install better codes; the channel is
+    # still given up after max_retunes tunes and masked, and each tune is bounded by the
+    # plain tuner latency plus one full guard per experiment.
+    b = _bridge()
+    te = b.time_equivalent
+    latency, _, _ = _bounds(b)
+    timeout = b.live_experiment["guard_timeout"]
+    events = [Event(2 * te, 0, Fault("comparator_high"))]
+    run = run_with_channels(b, FaultyChannel, events=events, duration=40 * te)
+    _analog_ok(run, b)
+    motor = [t for t in run.tunes if t["channel"] == 0]
+    assert len(motor) == 2
+    for t in motor:
+        assert t["guard_timeouts"] == t["evals_actual"] > 0
+        assert t["guard_ticks"] >= t["evals_actual"] * timeout
+        assert t["end"] - t["start"] <= latency + t["evals_actual"] * (timeout + 2)
+    fault = _faulted_at(run, 0)
+    assert fault is not None and fault > motor[-1]["end"] - 2
+    assert all(d["faulted"] & 1 for d in run.digital if d["tick"] >= fault)
 
 
 def test_comparator_stuck_low_hides_a_disturbance_and_nobody_notices():
@@ -175,8 +201,10 @@ def test_comparator_failing_low_while_served_releases_the_block_early():
 @pytest.mark.parametrize("volts", [0.0, 5.0])
 def test_open_sensor_is_tuned_without_harm_flagged_and_left_at_the_rail(volts):
     # v_meas sticks at 0 V (or 5 V): the error is the whole reference, the PID output goes to
-    # the rail, every candidate measures the same (the |e| stream saturates: W counts), so the
-    # tuner keeps the codes; after max_retunes tunings the channel is flagged and released.
+    # the rail, every candidate measures the same (the |e| stream saturates: W counts; at 5 V
+    # the output also sits above the reference for the whole upward test step, so the
+    # overshoot stream saturates too: 2 W), so the tuner keeps the codes; after max_retunes
+    # tunings the channel is flagged and released.
     # The PWM driver then holds the last control voltage - at the rail: the motor runs at full
     # drive (0 V) or is switched off (5 V) while the chip reports the fault.
     b = _bridge()
@@ -186,7 +214,8 @@ def test_open_sensor_is_tuned_without_harm_flagged_and_left_at_the_rail(volts):
     _analog_ok(run, b)
     motor = [t for t in run.tunes if t["channel"] == 0]
     assert len(motor) == 2 and not any(t["improved"] for t in motor)
-    assert all(t["init_fitness"] == t["best_fitness"] == WINDOW for t in motor)
+    saturated = WINDOW if volts == 0.0 else 2 * WINDOW
+    assert all(t["init_fitness"] == t["best_fitness"] == saturated for t in motor)
     assert _faulted_at(run, 0) is not None and run.digital[-1]["select"] == [0]
     assert run.digital[-1]["store"] == [scenarios.SLUGGISH] * 3
     m = b.analog[0]
@@ -298,13 +327,23 @@ def test_replica_tune_of_the_unstable_plant_improves_the_replica_fitness():
     assert _growth_rates(evd.channel, evd, np.array([t["result_codes"]]))[0] <= STABLE
 
 
-@pytest.mark.xfail(strict=True, reason="online evaluation: do-no-harm holds only for the live "
-                   "measurement. The baseline is measured first, while the error is large; later "
-                   "candidates run on a settled loop and measure ~0, so any of them 'beats' it. "
-                   "Motor, load, seed 3: replica fitness 10 -> 48 (IAE 0.021 -> 0.038 V s).")
-def test_online_tune_never_worsens_the_replica_fitness():
-    res = scenarios.sustained(mode="online", pso=dict(PSO, seed=3), window=WINDOW)
+@pytest.mark.parametrize("live", [
+    "default",
+    pytest.param(None, marks=pytest.mark.xfail(
+        strict=True, reason="online evaluation without the live experiment: do-no-harm holds "
+        "only for the live measurement. The baseline is measured first, while the error is "
+        "large; later candidates run on a settled loop and measure ~0, so any of them 'beats' "
+        "it. Motor, load, seed 3: replica fitness 10 -> 48 (IAE 0.021 -> 0.038 V s).")),
+], ids=["live_experiment", "no_live_experiment"])
+def test_online_tune_never_worsens_the_replica_fitness(live):
+    # With the live experiment (the bridge's online default) every candidate, the start codes
+    # first, answers the same test step from near rest (the guard under the start codes), so
+    # the comparison that decides "improved" is like with like: seed 3 ends on (12, 3, 4),
+    # replica fitness 10 -> 10 (measured live 22 -> 7).
+    res = scenarios.sustained(mode="online", pso=dict(PSO, seed=3), window=WINDOW,
+                              live_experiment=live)
     ev = Evaluator("motor", window_ticks=WINDOW, scenario="load")
+    assert res.run.tunes
     for t in res.run.tunes:
         assert t["best_fitness"] < t["init_fitness"]          # what the chip measured: true
         assert ev.lookup(np.array(t["result_codes"])) <= ev.lookup(np.array(t["init_codes"]))

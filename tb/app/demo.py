@@ -54,7 +54,11 @@ def _analog_nets(result):
         v_act = np.asarray(act.apply(u), float)
         duty = (v_act - act.v_min) / (act.v_max - act.v_min)
         nets[f"analog.{name}.v_meas"] = (t, vm)
-        nets[f"analog.{name}.v_ref"] = (t0, np.array([ch.v_ref]))
+        # the reference: the set point, with the live experiment's test-step dips
+        refs = [(tick, v) for tick, c, v in getattr(run, "references", []) if c == i]
+        nets[f"analog.{name}.v_ref"] = (
+            np.concatenate([t0, [tick * b.clock_period for tick, _ in refs]]),
+            np.array([ch.set_point] + [v for _, v in refs]))
         nets[f"analog.{name}.error"] = (t, e)
         nets[f"analog.{name}.pid_out"] = (t, u)
         nets[f"analog.{name}.pwm_duty"] = (t, duty)
@@ -77,7 +81,8 @@ def _write_waves(result, out_dir, digital_vcd):
         groups[ch.name] = [f"analog.{ch.name}.*"]
     groups["control"] = ["*core.select*", "*core.state*", "*core.kp*", "*core.ki*",
                          "*core.kd*", "*core.out_of_band*", "*core.tuner_busy*",
-                         "*core.evals_actual*"]
+                         "*core.evals_actual*", "*core.test_offset*", "*core.experiment_phase*",
+                         "*core.measure_start*"]
     write_gtkw(vcd_path, os.path.join(out_dir, f"{name}.gtkw"), groups, strict=False)
     header = read_vcd_header(vcd_path)
     return vcd_path, len(header.vars)
@@ -191,19 +196,27 @@ def _figures(results, out_dir):
     ax.axhline(0, color="k", lw=0.8)
     ax.set_xlabel("time equivalents (PSO iterations)")
     ax.set_ylabel("motor error e (V)")
-    ax.set_title("Fig. 9: sustained load, tuned by the PSO (online evaluation)")
+    live = sus.bridge.live_experiment is not None
+    ax.set_title("Fig. 9: sustained load, tuned by the PSO (online evaluation"
+                 + (", live experiment: test-step dips" if live else "") + ")")
     ax.legend(fontsize=7)
     save(fig, "fig9_sustained.png")
 
-    fig, ax = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    fig, ax = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
     for k, label in enumerate(("Kp code", "Ki code", "Kd code")):
         ax[0].step(*_digital(sus, "codes", lambda c, k=k: c[0][k]), where="post", label=label)
     ax[0].set_ylabel("code on the switches")
     ax[0].legend(fontsize=7)
-    ax[0].set_title("Fig. 10: Kp, Ki, Kd and the error during the tune")
+    ax[0].set_title("Fig. 10: Kp, Ki, Kd, the error and the measured fitness during the tune")
     ax[1].plot(_te_axis(sus, ticks), np.abs(e), drawstyle="steps-post", lw=1)
     ax[1].set_ylabel("|e| (V)")
-    ax[1].set_xlabel("time equivalents (PSO iterations)")
+    # what the chip measured of each plant experiment, at the start of its window
+    starts = [tick for tick, _, words in sus.run.stimulus if words is not None]
+    fits = [f for per_tune in sus.notes.get("fitness", []) for f in per_tune]
+    if fits and len(starts) == len(fits):
+        ax[2].plot(_te_axis(sus, starts), fits, "o-", ms=3, lw=0.6)
+    ax[2].set_ylabel("measured fitness")
+    ax[2].set_xlabel("time equivalents (PSO iterations)")
     save(fig, "fig10_gains.png")
 
     cands = [c for c in sus.run.candidates if c[1] == 0]
@@ -273,6 +286,13 @@ def _summary(results):
                 "tuning_te": (sum(t["end"] - t["start"] for t in tunes) / res.te) if tunes
                 else 0.0,
                 "evaluations": sum(t["evals_actual"] for t in tunes),
+                # the live experiment: share of the tune spent in its guards, and the largest
+                # deviation of the plant from its set point during the tune
+                "guard_share": (sum(t.get("guard_ticks", 0) for t in tunes)
+                                / max(1, sum(t["end"] - t["start"] for t in tunes))) if tunes
+                else 0.0,
+                "max_deviation_V": max((t.get("max_deviation", 0.0) for t in tunes),
+                                       default=0.0),
                 "afe_power_adaptive_uW": None if p_adapt is None else p_adapt * 1e6,
                 "afe_power_fixed_uW": None if p_fixed is None else p_fixed * 1e6,
                 "waiting_ticks": res.notes.get("waiting_ticks", {}).get(ch.name),
@@ -281,9 +301,9 @@ def _summary(results):
 
 
 def _print_table(rows):
-    head = (f"{'scenario':<11}{'channel':<9}{'event':<9}{'tier':<14}{'codes':<23}"
+    head = (f"{'scenario':<11}{'channel':<9}{'event':<9}{'tier':<14}{'codes':<25}"
             f"{'Kp, Ki, Kd after':<26}{'IAE before->after':<22}{'OS% b->a':<14}"
-            f"{'tune t.e.':>9}{'evals':>7}{'AFE uW adapt/fixed':>20}")
+            f"{'tune t.e.':>9}{'evals':>7}{'guard%':>7}{'AFE uW adapt/fixed':>20}")
     print(head)
     print("-" * len(head))
     for r in rows:
@@ -294,9 +314,9 @@ def _print_table(rows):
         os_ = f"{r['overshoot_before']:.1f}->{r['overshoot_after']:.1f}"
         pw = ("-" if r["afe_power_adaptive_uW"] is None else
               f"{r['afe_power_adaptive_uW']:.1f}/{r['afe_power_fixed_uW']:.1f}")
-        print(f"{r['scenario']:<11}{r['channel']:<9}{r['event']:<9}{r['tier']:<14}{codes:<23}"
+        print(f"{r['scenario']:<11}{r['channel']:<9}{r['event']:<9}{r['tier']:<14}{codes:<25}"
               f"{gains:<26}{iae:<22}{os_:<14}{r['tuning_te']:>9.1f}{r['evaluations']:>7}"
-              f"{pw:>20}")
+              f"{100 * r['guard_share']:>7.0f}{pw:>20}")
 
 
 def run_demo(out_dir, mode="online", overrides=None):
@@ -326,6 +346,9 @@ def run_demo(out_dir, mode="online", overrides=None):
                "t_o_ticks": results["sustained"].bridge.t_o_ticks,
                "pso": results["sustained"].bridge.pso_params,
                "momentary_tuner_called": results["momentary"].notes["tuner_called"],
+               "sustained_live_experiment": results["sustained"].bridge.live_experiment,
+               "sustained_fitness": results["sustained"].notes["fitness"],
+               "sustained_guard_share": results["sustained"].notes["guard_share"],
                "contention_order": results["contention"].notes["order"],
                "contention_waiting_ticks": results["contention"].notes["waiting_ticks"],
                "files": [p for r in results.values()
@@ -338,6 +361,17 @@ def run_demo(out_dir, mode="online", overrides=None):
     _print_table(rows)
     print()
     print(f"momentary pulse: tuner called: {summary['momentary_tuner_called']}")
+    sus = results["sustained"]
+    for k, (tune, fits) in enumerate(zip(sus.run.tunes, sus.notes["fitness"])):
+        live = sus.bridge.live_experiment
+        how = ("live experiments (test step, guard "
+               f"{live['guard_ticks']}..{live['guard_timeout']} ticks): "
+               f"{100 * sus.notes['guard_share'][k]:.0f} % of the tune in guards, "
+               f"{tune['guard_timeouts']} timed out; " if live else "")
+        print(f"sustained tune {k + 1}: {tune['end'] - tune['start']} ticks, {how}measured "
+              f"fitness {min(fits, default=0)}..{max(fits, default=0)} over {len(fits)} "
+              f"experiments; largest deviation from the set point "
+              f"{tune['max_deviation']:.3f} V")
     print(f"contention: served in order {', '.join(summary['contention_order'])}; waiting "
           + ", ".join(f"{k} {v / results['contention'].te:.1f} t.e." for k, v in
                       summary["contention_waiting_ticks"].items() if v is not None))

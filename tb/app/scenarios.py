@@ -11,8 +11,10 @@ a lasting one.
    released, and the tuner is never called.
 2. :func:`sustained` (Figs. 9-10): a lasting load torque on the motor from t = 2: the P-only
    loop keeps a steady error outside the band, ``t_o`` expires, the control box queues the
-   channel, the tuner runs (``online``: candidates in the live loop), installs better codes,
-   and the error converges.
+   channel, the tuner runs (``online``: candidates in the live loop, each as a live
+   experiment: the chip lowers the motor's reference by its test step under the old codes,
+   waits for the guard, then releases it with the candidate's codes and measures the window),
+   installs better codes, and the error converges.
 3. :func:`contention`: all three channels disturbed at once (motor load, thermal draught, gyro
    drag) with one PID block and one tuner: each is served in turn (``replica`` evaluation).
 4. Swarm convergence (Fig. 4): the candidates of the sustained run, per iteration.
@@ -26,8 +28,8 @@ from dataclasses import dataclass
 
 from tb.bridge.mixed_signal import Event, MixedSignalBridge
 
-__all__ = ["ScenarioResult", "momentary", "sustained", "contention", "DEFAULTS",
-           "SLUGGISH"]
+__all__ = ["ScenarioResult", "momentary", "sustained", "contention", "experiment_fitness",
+           "DEFAULTS", "SLUGGISH"]
 
 #: Codes every channel starts with: Kp at code 2, no integral, no derivative.
 SLUGGISH = (2, 0, 0)
@@ -85,16 +87,38 @@ def momentary(progress=False, vcd=None, **overrides):
 
 
 def sustained(mode="online", progress=False, vcd=None, **overrides):
-    """Paper Figs. 9-10: a lasting load torque on the motor from t = 2 t.e."""
+    """Paper Figs. 9-10: a lasting load torque on the motor from t = 2 t.e.
+
+    ``notes``: ``tunes`` (the run's tune records) and, per tune, ``fitness`` (what the chip
+    measured of each plant experiment, in order: the start codes first) and ``guard_share``
+    (the live experiment's guards over the tune's length).
+    """
     b = _bridge(("motor", "thermal", "gyro"), mode, progress=progress, **overrides)
     te = b.time_equivalent
     events = [Event(2 * te, 0, "load")]
-    # long enough for t_o, a whole tune (I iterations) and a settled error afterwards
+    # long enough for t_o, a whole tune (I iterations, each experiment stretched by the live
+    # experiment's guard at most) and a settled error afterwards
     iterations = b.pso_params["iterations"]
-    run = b.run(events, duration=int((2 + b.t_o_ticks / te + iterations * 1.3 + 6) * te),
+    stretch = b.experiment_ticks / (b.window + 1)
+    run = b.run(events, duration=int((2 + b.t_o_ticks / te + iterations * 1.3 * stretch + 6)
+                                     * te),
                 vcd=vcd, idle_stop=2 * te, **_run_options(overrides))
-    notes = {"tunes": run.tunes}
+    notes = {"tunes": run.tunes, "fitness": experiment_fitness(run),
+             "guard_share": [t["guard_ticks"] / max(1, t["end"] - t["start"])
+                             for t in run.tunes]}
     return ScenarioResult("sustained", b, run, events, notes)
+
+
+def experiment_fitness(run):
+    """Per tune of ``run``, the fitness the chip measured in each of its plant experiments
+    (in order), counted from the sensor bits the bridge played (equal weights, the bridge's
+    accumulator; a lower count is better)."""
+    out = []
+    for tune in run.tunes:
+        out.append([sum((w & 1) + (w >> 1 & 1) for w in words)
+                    for tick, _, words in run.stimulus
+                    if words is not None and tune["start"] <= tick <= tune["end"]])
+    return out
 
 
 def contention(mode="replica", progress=False, vcd=None, **overrides):

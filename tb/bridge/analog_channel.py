@@ -11,7 +11,10 @@ the channel's ``dt``, the sample period of its comparators and 1-bit sensors):
   not the charge); a block that connects to a channel starts *bumpless*: its integrator is
   charged to the held control voltage;
 * the window comparator gives the channel's ``out_of_band`` bit, the delta-sigma sensors the
-  ``err_bit``/``ovs_bit`` streams.
+  ``err_bit``/``ovs_bit`` streams;
+* the reference ``v_ref`` (what the PID, the comparator and the sensors see) is the channel's
+  set point, lowered by its test step while the core's ``test_offset`` asks for it
+  (:meth:`AnalogChannel.set_offset`: the live experiment's guard, ``hdl/live_experiment.py``).
 
 A channel whose state moves by less than ``rest_tolerance`` (relative) in a tick, with nothing
 changing, is *at rest*: the bridge stops stepping it until something changes, which is exact up
@@ -64,14 +67,32 @@ class AnalogChannel:
         Step the loop with :class:`~analog_models.affine_stepper.AffineLoopStepper` (affine
         blocks where the loop is affine, checked, exact steps elsewhere; agrees with the exact
         stepper to ~1e-13 V) instead of ``ClosedLoop.simulate`` alone.
+    test_step : float, optional
+        The live experiment's test step (V): while the offset is on, ``v_ref`` is
+        ``set_point - test_step``. Default the channel's replica step ``v_final -
+        v_initial`` (the same step as the replica experiment, 10 bands: a healthy comparator
+        trips on it).
+
+    Attributes
+    ----------
+    set_point : float
+        The channel's reference (its preset's ``v_final``).
+    v_ref : float
+        The reference the loop sees now: ``set_point``, or ``set_point - test_step`` while
+        :attr:`offset`.
+    offset : bool
+        The test offset is applied.
     """
 
-    def __init__(self, evaluator, band=None, rest_tolerance=1e-7, fast=True):
+    def __init__(self, evaluator, band=None, rest_tolerance=1e-7, fast=True, test_step=None):
         self.ev = evaluator
         ch = evaluator.channel
         self.channel = ch
         self.name = ch.name
-        self.v_ref = ch.v_final
+        self.set_point = ch.v_final
+        self.v_ref = self.set_point
+        self.offset = False
+        self.test_step = float(ch.v_final - ch.v_initial if test_step is None else test_step)
         self.step_size = abs(ch.v_final - ch.v_initial)
         self.band = 0.1 * self.step_size if band is None else band
         self.decimation = evaluator.decimation
@@ -134,6 +155,27 @@ class AnalogChannel:
         self._stepper = None
         self.at_rest = False
 
+    def set_offset(self, on):
+        """Lower the reference by the test step (``on``), or restore the set point.
+
+        Returns whether ``v_ref`` changed. The loop's state is kept (the reference is an input
+        of the PID circuit, not a state).
+        """
+        on = bool(on)
+        if on == self.offset:
+            return False
+        self.offset = on
+        self.v_ref = self.set_point - self.test_step if on else self.set_point
+        self._stepper = None
+        self.at_rest = False
+        return True
+
+    @property
+    def test_direction(self):
+        """Direction (+1 or -1) of the step the loop makes when the test offset is released:
+        the overshoot sensor's direction in a live experiment's window."""
+        return 1.0 if self.test_step >= 0 else -1.0
+
     # -- time -----------------------------------------------------------------------------------
 
     def advance(self, ticks, record=None):
@@ -178,11 +220,18 @@ class AnalogChannel:
         self.tick += ticks
         return vm, e, u, oob
 
-    def window_bits(self, ticks, record=None):
-        """Advance a whole evaluation window; return the sensor bit streams (err, ovs)."""
+    def window_bits(self, ticks, record=None, direction=None):
+        """Advance a whole evaluation window; return the sensor bit streams (err, ovs).
+
+        The overshoot sensor's peak hold starts empty at the window's start (reset, as at the
+        accumulator's ``start``). ``direction`` (+1/-1) is the step's direction for the
+        overshoot; default: towards the reference from the window's first sample (for a live
+        experiment's window give :attr:`test_direction`).
+        """
         vm, e, u, _ = self.advance(ticks, record)
         eb = self.ev.err_sensor.run(e[None, :])[0]
-        direction = 1.0 if self.v_ref - vm[0] >= 0 else -1.0
+        if direction is None:
+            direction = 1.0 if self.v_ref - vm[0] >= 0 else -1.0
         ob = self.ev.ovs_sensor.run(vm[None, :], np.full((1, ticks), self.v_ref),
                                     np.array([direction]))[0]
         return np.asarray(eb, np.uint8), np.asarray(ob, np.uint8)

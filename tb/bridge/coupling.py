@@ -11,12 +11,15 @@ method each:
    digital outputs that drive the analog side, and the switch codes they put on each channel;
 3. :meth:`~CouplingLoop.record_candidate`, :meth:`~CouplingLoop.load_window`,
    :meth:`~CouplingLoop.track_tune`: the tuner's candidates, the sensor bits of an evaluation
-   window into the harness's bit player, the start and end of a tune;
+   window into the harness's bit player (when the window opens:
+   :func:`tb.bridge.harness.window_start_name`), the start and end of a tune, and with the
+   live experiment its guards;
 4. :meth:`~CouplingLoop.drive_comparators` and :meth:`~CouplingLoop.record_digital`: the
    comparator bits to the core, and the digital record where something changed;
 5. :meth:`~CouplingLoop.finished` or :meth:`~CouplingLoop.sleep`: the end of the run, or
-   sleep until something needs the analog side (the next tick while a comparator bit matters,
-   else the next scheduled time or a change of the watched outputs).
+   sleep until something needs the analog side (the next tick while a comparator bit matters:
+   a served channel in ACTIVE, an unserved one, a channel in a live experiment's guard; else
+   the next scheduled time or a change of the watched outputs).
 
 The order of the backend calls within a wake is part of the behaviour (a ``get`` after a
 ``set`` sees the core's combinational response on Amaranth), so the phases keep it.
@@ -28,6 +31,7 @@ from dataclasses import dataclass
 
 from hdl.control_box import BlockState
 from tb.bridge.evaluation import Evaluator
+from tb.bridge.harness import window_start_name
 from tb.io.progress import Progress
 
 __all__ = ["CouplingLoop", "CoreOutputs"]
@@ -49,6 +53,8 @@ class CoreOutputs:
         Per channel, its codes in the gain store.
     busy : int
         The tuner is busy.
+    test_offset : int
+        Per channel (bit ``n``), the live experiment's test offset (0 without it).
     """
 
     select: list
@@ -56,6 +62,7 @@ class CoreOutputs:
     codes: list
     store: list
     busy: int
+    test_offset: int = 0
 
     def block_of(self, channel):
         """The block serving ``channel``, or ``None``."""
@@ -94,6 +101,10 @@ class CouplingLoop:
         params = bridge.core_params
         self.blocks = params["pid_blocks"]
         self.n_channels = params["channels"]
+        self.live = params.get("live_experiment") is not None
+        #: the core output whose strobe opens an evaluation window (one definition, shared
+        #: with the harnesses' bit player)
+        self.window_start = window_start_name(bridge.core)
         self.be = backend
         self.run = run
         self.duration = duration
@@ -104,6 +115,7 @@ class CouplingLoop:
         self.window_end = [None] * self.n_channels
         self.replica_tables = {}
         self.tune = None
+        self.guard_from = None
         self.last_digital = None
         self.idle_since = None
         self.analog_wall = 0.0
@@ -122,7 +134,7 @@ class CouplingLoop:
             self.configure_channels(out)
             self.analog_wall += clock() - t_a
             self.record_candidate()
-            if self.be.get("eval_start"):
+            if self.be.get(self.window_start):
                 self.load_window()
             self.track_tune(out)
             oob = self.drive_comparators()
@@ -166,12 +178,17 @@ class CouplingLoop:
             codes=[(be.get("kp", j), be.get("ki", j), be.get("kd", j)) for j in range(m)],
             store=[(be.get("store_kp", i), be.get("store_ki", i), be.get("store_kd", i))
                    for i in range(n)],
-            busy=be.get("tuner_busy"))
+            busy=be.get("tuner_busy"),
+            test_offset=be.get("test_offset") if self.live else 0)
 
     def configure_channels(self, out):
         """Put each channel's codes on it: its block's, none when unserved, and in replica mode
-        the stored ones while its block is tuning (the replica gets the candidates)."""
+        the stored ones while its block is tuning (the replica gets the candidates); with the
+        live experiment, lower or restore each channel's reference as ``test_offset`` says
+        (every change in ``run.references``)."""
         for i, ch in enumerate(self.channels):
+            if self.live and ch.set_offset(out.test_offset >> i & 1):
+                self.run.references.append((self.now, i, ch.v_ref))
             block = out.block_of(i)
             if block is None:
                 ch.set_codes(None)
@@ -196,10 +213,12 @@ class CouplingLoop:
                                         cand, bool(be.get("eval_start"))))
 
     def load_window(self):
-        """At ``eval_start``: the candidate's sensor bits of the whole window into the player.
+        """When a window opens (``eval_start``; with the live experiment ``measure_start``,
+        after the guard): the candidate's sensor bits of the whole window into the player.
 
         Online, the evaluated channel's live loop runs the window now (the channel is then
-        ahead of the clock until the window ends); in replica mode the bits come from the
+        ahead of the clock until the window ends; with the live experiment the overshoot's
+        direction is the released test step's); in replica mode the bits come from the
         channel's step experiment table under its current scenario.
         """
         chan = self.be.get("eval_channel")
@@ -207,7 +226,8 @@ class CouplingLoop:
         t_a = time.perf_counter()
         if self.mode == "online":
             ch = self.channels[chan]
-            err, ovs = ch.window_bits(self.window, self.run.analog[chan])
+            err, ovs = ch.window_bits(self.window, self.run.analog[chan],
+                                      direction=ch.test_direction if self.live else None)
             self.window_end[chan] = ch.tick
         else:
             err, ovs = self._replica_bits(chan, cand)
@@ -229,12 +249,23 @@ class CouplingLoop:
 
     def track_tune(self, out):
         """Open a tune record when the tuner becomes busy; close it with the results when it
-        becomes idle."""
+        becomes idle. With the live experiment, add up its guards (from the first cycle of
+        ``test_offset`` to ``measure_start``) and count those that timed out."""
         be = self.be
         if out.busy and self.tune is None:
             chan = be.get("eval_channel")
-            self.tune = {"channel": chan, "start": self.now, "init_codes": out.store[chan]}
-        elif not out.busy and self.tune is not None:
+            self.tune = {"channel": chan, "start": self.now, "init_codes": out.store[chan],
+                         "guard_ticks": 0, "guard_timeouts": 0}
+        if self.tune is not None and self.live:
+            chan = self.tune["channel"]
+            if out.test_offset >> chan & 1 and self.guard_from is None:
+                self.guard_from = self.now
+            if be.get("measure_start") and self.guard_from is not None:
+                self.tune["guard_ticks"] += self.now - self.guard_from
+                self.tune["guard_timeouts"] += be.get("guard_timed_out")
+                self.guard_from = None
+        if not out.busy and self.tune is not None:
+            chan = self.tune["channel"]
             self.tune.update(end=self.now,
                              result_codes=(be.get("result_kp"), be.get("result_ki"),
                                            be.get("result_kd")),
@@ -242,9 +273,25 @@ class CouplingLoop:
                              evals_actual=be.get("evals_actual"),
                              evals_nominal=be.get("evals_nominal"),
                              best_fitness=be.get("best_fitness"),
-                             init_fitness=be.get("init_fitness"))
+                             init_fitness=be.get("init_fitness"),
+                             max_deviation=self._max_deviation(chan, self.tune["start"],
+                                                               self.now))
+            if self.live:
+                self.tune["comparator_stuck"] = bool(be.get("comparator_stuck") >> chan & 1)
             self.run.tunes.append(self.tune)
             self.tune = None
+
+    def _max_deviation(self, chan, start, end):
+        """Largest ``|v_meas - set point|`` (V) of channel ``chan``'s samples in ticks
+        ``start < tick <= end``: what the plant went through during a tune."""
+        set_point = self.channels[chan].set_point
+        worst = 0.0
+        for tick, v_meas, _, _ in reversed(self.run.analog[chan]):
+            if tick <= start:
+                break
+            if tick <= end:
+                worst = max(worst, abs(v_meas - set_point))
+        return worst
 
     # -- 4. comparator bits and the digital record ---------------------------------------------
 
@@ -262,13 +309,15 @@ class CouplingLoop:
         be = self.be
         state_names = [s.name for s in out.states]
         digital = (out.select, state_names, out.codes, out.store, out.busy, be.get("faulted"),
-                   oob)
+                   oob, out.test_offset)
         if digital != self.last_digital:
-            self.run.digital.append({"tick": self.now, "select": out.select,
-                                     "state": state_names, "codes": out.codes,
-                                     "store": out.store, "tuner_busy": out.busy,
-                                     "evals_actual": be.get("evals_actual"),
-                                     "out_of_band": oob, "faulted": be.get("faulted")})
+            record = {"tick": self.now, "select": out.select, "state": state_names,
+                      "codes": out.codes, "store": out.store, "tuner_busy": out.busy,
+                      "evals_actual": be.get("evals_actual"), "out_of_band": oob,
+                      "faulted": be.get("faulted")}
+            if self.live:
+                record["test_offset"] = out.test_offset
+            self.run.digital.append(record)
             self.last_digital = digital
 
     def report_progress(self):
@@ -314,6 +363,8 @@ class CouplingLoop:
     @staticmethod
     def _comparator_matters(i, out):
         """Whether channel ``i``'s comparator bit can change what the core does now."""
+        if out.test_offset >> i & 1:
+            return True   # a live experiment's guard: the comparator ends it
         for j, sel in enumerate(out.select):
             if (sel >> i) & 1:
                 return out.states[j] is BlockState.ACTIVE

@@ -9,7 +9,9 @@ Two things the bridge needs that the chip does not have:
   harness on every sample of the window without a Python wake-up per tick. This is what lets a
   window cost one wake-up instead of ``W``.
 
-The player is indexed by the number of ticks since the last ``eval_start``; its output drives
+The player is indexed by the number of ticks since the window opened: the last ``eval_start``,
+or, with the core's live experiment, the last ``measure_start`` (:func:`window_start`, the one
+definition of when a window opens, for the coupling loop and both harnesses); its output drives
 ``err_bit``/``ovs_bit`` of the block under evaluation. Nothing here is part of the chip: the
 generated Verilog is the core's alone.
 """
@@ -17,23 +19,52 @@ generated Verilog is the core's alone.
 from amaranth.hdl import Cat, Elaboratable, Module, Signal, Value
 from amaranth.lib.memory import Memory
 
-__all__ = ["BridgeHarness", "WATCH", "watched", "play_window"]
+__all__ = ["BridgeHarness", "WATCH", "LIVE_WATCH", "has_live_experiment", "watch_names",
+           "watched", "play_window", "window_start", "window_start_name"]
 
 #: Core outputs whose change the analog side must see (concatenated in the harness's digest).
 WATCH = ("select", "kp", "ki", "kd", "state", "eval_start", "cand_strobe", "tuner_busy")
+#: Added to :data:`WATCH` when the core has the live experiment: the test offset (the
+#: reference the analog side applies) and the start of the measured window.
+LIVE_WATCH = ("test_offset", "measure_start")
+
+
+def has_live_experiment(ports):
+    """Whether ``ports`` (the core, or a harness component with its port names) has the live
+    experiment's outputs."""
+    return hasattr(ports, "measure_start")
+
+
+def watch_names(ports):
+    """The names in the digest of ``ports``: :data:`WATCH`, plus :data:`LIVE_WATCH` with the
+    live experiment."""
+    return WATCH + (LIVE_WATCH if has_live_experiment(ports) else ())
 
 
 def watched(ports):
-    """The digest: the :data:`WATCH` outputs of ``ports`` (the core, or a harness component
-    with the core's port names) concatenated, as one value."""
-    return Cat(*(Value.cast(getattr(ports, name)) for name in WATCH))
+    """The digest: the :func:`watch_names` outputs of ``ports`` (the core, or a harness
+    component with the core's port names) concatenated, as one value."""
+    return Cat(*(Value.cast(getattr(ports, name)) for name in watch_names(ports)))
+
+
+def window_start_name(ports):
+    """The core output whose strobe opens an evaluation window (the accumulator's ``start``):
+    ``"measure_start"`` with the live experiment (after its settle guard), else
+    ``"eval_start"``."""
+    return "measure_start" if has_live_experiment(ports) else "eval_start"
+
+
+def window_start(ports):
+    """The strobe :func:`window_start_name` names, as a value of ``ports``."""
+    return getattr(ports, window_start_name(ports))
 
 
 def play_window(m, ports, word, position, window, err_bit, ovs_bit):
     """The sensor bit player's gating, for both harnesses (Amaranth's and the Verilog one).
 
     Same timing as the :class:`~hdl.fitness_accumulator.FitnessAccumulator`: the window opens
-    the cycle after ``eval_start`` (``position`` back to 0) and each following sample tick of
+    the cycle after its start strobe (:func:`window_start`: ``eval_start``, or the live
+    experiment's ``measure_start``; ``position`` back to 0) and each following sample tick of
     the evaluated channel consumes one word, until ``window`` words are played; the word drives
     ``err_bit``/``ovs_bit`` of every block that is tuning.
 
@@ -41,8 +72,8 @@ def play_window(m, ports, word, position, window, err_bit, ovs_bit):
     ----------
     m : amaranth.hdl.Module
     ports : object
-        The core's ``tick``, ``eval_channel``, ``eval_start`` and ``tuning`` (the core, or a
-        harness component with the core's port names).
+        The core's ``tick``, ``eval_channel``, ``eval_start`` (or ``measure_start``) and
+        ``tuning`` (the core, or a harness component with the core's port names).
     word : Value
         The player's 2-bit word at ``position`` (bit 0 ``err_bit``, bit 1 ``ovs_bit``).
     position : Signal(range(window + 1))
@@ -53,7 +84,7 @@ def play_window(m, ports, word, position, window, err_bit, ovs_bit):
         The core's sensor inputs, one bit per PID block (driven here, in ``comb``).
     """
     sample = ports.tick.bit_select(ports.eval_channel, 1)
-    with m.If(ports.eval_start):
+    with m.If(window_start(ports)):
         m.d.sync += position.eq(0)
     with m.Elif(sample & (position < window)):
         m.d.sync += position.eq(position + 1)
@@ -82,7 +113,8 @@ class BridgeHarness(Elaboratable):
     position : Signal
         Ticks of the current window already played.
     digest : Signal
-        The concatenation of every core output that drives the analog side (:attr:`WATCH`).
+        The concatenation of every core output that drives the analog side
+        (:func:`watch_names`).
         The bridge waits on a change of this one signal: Amaranth 0.5 breaks a wait on several
         ``changed()`` signals that change in different delta cycles of one time step.
     """

@@ -8,13 +8,15 @@ the same logic with one difference in where the player's bits live:
 
 * ``player`` is an **input port** of ``2 * window`` bits, word ``k`` (bits ``2k``, ``2k+1`` =
   ``err_bit``, ``ovs_bit`` at tick ``k`` of the window) in the low bits first. The bridge writes
-  the whole window with one write at ``eval_start``, exactly when the Amaranth backend writes
-  the memory, and the port holds it until the next window, as the memory does. After the
-  window (``position == window``) the word reads what the memory's read port reads there:
+  the whole window with one write when the window opens (``eval_start``, or the live
+  experiment's ``measure_start``: :func:`tb.bridge.harness.window_start`), exactly when the
+  Amaranth backend writes the memory, and the port holds it until the next window, as the
+  memory does. After the window (``position == window``) the word reads what the memory's
+  read port reads there:
   the address is truncated to the memory's address width (word 0 when ``window`` is a power
   of two) and an address beyond the depth reads 0 (Amaranth's simulator; measured).
 * ``cycle`` (48 bits, clock cycles since reset) and ``digest`` (the watched core outputs
-  concatenated, :data:`tb.bridge.harness.WATCH`) are output ports: the cocotb backend
+  concatenated, :func:`tb.bridge.harness.watch_names`) are output ports: the cocotb backend
   waits on a change of ``digest`` and checks its own cycle count against ``cycle``.
 * every port of the core except ``err_bit``/``ovs_bit`` (driven inside from the player) is a
   port of the harness with the same name and layout.

@@ -15,25 +15,36 @@ How the analog side advances
 ----------------------------
 The bridge is a testbench that sleeps while nothing analog needs it. It wakes on a change of any
 core output that drives the analog side (mux selects, the switch codes of every block,
-``eval_start``, the control-box states), at scheduled times (scenario events, the end of an
-evaluation window), and on every tick only while some channel is moving and its comparator bit
-matters (a served channel in ACTIVE, or a disturbed channel waiting). On each wake it brings every
-channel up to the current tick with the configuration it had (exact ZOH steps in one vectorised
-call), applies events, reads the digital outputs and reconfigures the channels. A channel at rest
-costs nothing (:class:`tb.bridge.analog_channel.AnalogChannel`).
+``eval_start``, the control-box states, the live experiment's ``test_offset`` and
+``measure_start``), at scheduled times (scenario events, the end of an evaluation window), and on
+every tick only while some channel is moving and its comparator bit matters (a served channel in
+ACTIVE, a disturbed channel waiting, a channel in a live experiment's guard). On each wake it
+brings every channel up to the current tick with the configuration it had (exact ZOH steps in
+one vectorised call), applies events, reads the digital outputs and reconfigures the channels. A
+channel at rest costs nothing (:class:`tb.bridge.analog_channel.AnalogChannel`).
 
-An evaluation window costs one wake-up: at ``eval_start`` the bridge computes the candidate's
-sensor bit streams for the whole window and writes them into the harness's bit player
+An evaluation window costs one wake-up: when it opens (``eval_start``, or with the live
+experiment ``measure_start``) the bridge computes the candidate's sensor bit streams for the
+whole window and writes them into the harness's bit player
 (:class:`tb.bridge.harness.BridgeHarness`), which the simulation then reads natively.
 
 Evaluation modes
 ----------------
-``online`` (the paper): the candidate codes are on the block's switches in the live loop; each
-window continues from the state the previous candidate left (Fig. 10: the gains move while the
-error falls). ``replica``: every candidate runs the channel's step experiment on a copy of the
-(disturbed) plant from the same state, so the tune is repeatable and comparable with
-:func:`hdl.exhaustive_search.exhaustive_search`; the live loop keeps the channel's old codes
-meanwhile.
+``online`` (the paper): the candidate codes are on the block's switches in the live loop. By
+default every plant experiment is a *live experiment* (the core's ``live_experiment``,
+``hdl/live_experiment.py``): the core raises ``test_offset`` and the bridge lowers the evaluated
+channel's reference by its test step (:meth:`tb.bridge.analog_channel.AnalogChannel.set_offset`)
+while the block shows its own (incumbent) codes; once the comparator has tripped and been quiet
+for the guard (or the guard timed out), the reference returns to the set point, the candidate's
+codes go onto the switches, and the window opens at ``measure_start``: every candidate answers
+the same step from near rest, so the windows stay informative after the loop has quieted and the
+do-no-harm comparison compares like with like. During the guard the bridge wakes on every tick
+(the comparator decides when it ends). ``live_experiment=None`` keeps the older online mode:
+each window opens at ``eval_start`` and continues from the state the previous candidate left
+(Fig. 10: the gains move while the error falls). ``replica``: every candidate runs the channel's
+step experiment on a copy of the (disturbed) plant from the same state, so the tune is
+repeatable and comparable with :func:`hdl.exhaustive_search.exhaustive_search`; the live loop
+keeps the channel's old codes meanwhile.
 
 Backends
 --------
@@ -64,7 +75,24 @@ from tb.bridge.harness import BridgeHarness
 from tb.bridge.records import BridgeRun
 
 # BridgeRun is defined with the other records (tb.bridge.records) and kept importable from here
-__all__ = ["Event", "MixedSignalBridge", "BridgeRun"]
+__all__ = ["Event", "MixedSignalBridge", "BridgeRun", "live_experiment_defaults"]
+
+
+def live_experiment_defaults(window, settle):
+    """The bridge's default live-experiment parameters (ticks of the evaluated channel).
+
+    * ``guard_ticks = settle``: the quiet count after which the control box calls a loop
+      settled (16 by default) also ends the guard;
+    * ``guard_timeout = max(window, settle)``: the window is sized to hold a step response
+      (that is what it is chosen for), so a guard as long as a window brings even an
+      incumbent that never gets inside the band (a P-only loop under load keeps a steady
+      error) to near rest (motor, load, codes (2, 0, 0): within 1 % of its final value after
+      ~0.3 window);
+    * ``trip_ticks = min(8, guard_timeout)``: the test step is ten bands, so a healthy
+      comparator trips within a tick or two of it (one tick for the step to reach the loop).
+    """
+    timeout = max(window, settle)
+    return {"guard_ticks": settle, "guard_timeout": timeout, "trip_ticks": min(8, timeout)}
 
 
 @dataclass(frozen=True)
@@ -105,6 +133,12 @@ class MixedSignalBridge:
         comparator never went quiet (the core's ``fault_retry``, converted to ticks); 0 = never.
     initial_gains : sequence of (kp, ki, kd), optional
         The channels' codes at reset.
+    live_experiment : "default", dict or None
+        ``online`` only: the core's live experiment (module docstring). ``"default"``:
+        :func:`live_experiment_defaults` in online mode, off in replica mode; a dict overrides
+        single parameters of the defaults (``guard_ticks``, ``guard_timeout``,
+        ``trip_ticks``); None: off (the older online mode, windows from ``eval_start`` on the
+        loop as the last candidate left it).
     clock_period : float
         Seconds per clock cycle on the VCD's time axis (on the cocotb backends also the
         simulator's clock period, so it must be a multiple of 4 ps there).
@@ -114,16 +148,21 @@ class MixedSignalBridge:
 
     def __init__(self, channels=("motor", "thermal", "gyro"), pid_blocks=1, preset="paper-skip",
                  pso=None, mode="online", window=250, t_o=3.0, settle=16, max_retunes=2,
-                 initial_gains=None, clock_period=1e-6, progress=False, fault_retry=0.0):
+                 initial_gains=None, clock_period=1e-6, progress=False, fault_retry=0.0,
+                 live_experiment="default"):
         if mode not in ("online", "replica"):
             raise ValueError(f"mode must be 'online' or 'replica', not {mode!r}")
+        live = self._live_parameters(live_experiment, mode, window, settle)
         # what a simulator process needs to build the same bridge (init_args)
         self._init_args = dict(channels=tuple(channels), pid_blocks=pid_blocks, preset=preset,
                                pso=None if pso is None else dict(pso), mode=mode,
                                window=window, t_o=t_o, settle=settle, max_retunes=max_retunes,
                                initial_gains=initial_gains, clock_period=clock_period,
-                               progress=False, fault_retry=fault_retry)
+                               progress=False, fault_retry=fault_retry,
+                               live_experiment=None if live is None else dict(live))
         self.mode = mode
+        #: the core's live-experiment parameters (ticks), or None when it is off
+        self.live_experiment = live
         self.names = tuple(channels)
         self.evaluators = [Evaluator(name, window_ticks=window) for name in self.names]
         self.window = window
@@ -137,13 +176,38 @@ class MixedSignalBridge:
                                  pso=params, fitness="accumulator", window=window,
                                  fault_retry=(max(1, int(round(fault_retry
                                                                * self.time_equivalent)))
-                                              if fault_retry > 0 else 0))
+                                              if fault_retry > 0 else 0),
+                                 live_experiment=live)
         # built now so that a bad parameter fails here; the first run simulates this one
         self.core = SwarmPidCore(**self._core_params)
         self._fresh = True
         self.clock_period = clock_period
         self.progress = progress
         self.analog = None
+
+    @staticmethod
+    def _live_parameters(live, mode, window, settle):
+        """``live_experiment`` normalised: a dict of all three parameters, or None."""
+        if isinstance(live, str) and live == "default":
+            return live_experiment_defaults(window, settle) if mode == "online" else None
+        if live is None:
+            return None
+        if not isinstance(live, dict):
+            raise TypeError(f"MixedSignalBridge live_experiment must be 'default', a dict or "
+                            f"None, not {live!r}")
+        if mode != "online":
+            raise ValueError(f"MixedSignalBridge live_experiment needs mode='online' (replica "
+                             f"candidates never enter the live loop), not mode={mode!r}")
+        params = live_experiment_defaults(window, settle)
+        params.update(live)
+        return params
+
+    @property
+    def experiment_ticks(self):
+        """Most ticks one plant experiment can take: the window, plus the guard's timeout with
+        the live experiment (each plus the cycle of its hand-over)."""
+        guard = 0 if self.live_experiment is None else self.live_experiment["guard_timeout"] + 1
+        return self.window + 1 + guard
 
     # -------------------------------------------------------------------------------------
 

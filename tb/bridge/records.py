@@ -35,7 +35,14 @@ class BridgeRun:
     tunes : list of dict
         Per finished tune: ``channel``, ``start``, ``end`` (ticks), ``init_codes``,
         ``result_codes``, ``improved``, ``evals_actual``, ``evals_nominal``, ``best_fitness``,
-        ``init_fitness``.
+        ``init_fitness``; what the plant saw: ``max_deviation`` (largest ``|v_meas - set
+        point|`` of the channel during the tune, V), ``guard_ticks`` (ticks of all the live
+        experiment's guards, 0 without it) and ``guard_timeouts`` (guards that ended on their
+        timeout); with the live experiment also ``comparator_stuck`` (the core's flag for the
+        channel at the end).
+    references : list of (tick, channel, v_ref)
+        Every change of a channel's reference (the live experiment's test offset applied or
+        released), effective from that tick; a channel not listed stays on its set point.
     events : list of Event
     stimulus : list of (tick, out_of_band, player words or None)
         Every input the bridge gave the core, with its time: replaying it drives the same RTL
@@ -61,6 +68,7 @@ class BridgeRun:
     tunes: list = field(default_factory=list)
     events: list = field(default_factory=list)
     stimulus: list = field(default_factory=list)
+    references: list = field(default_factory=list)
     backend: str = "amaranth"
     analog_wall: float = 0.0
     setup_wall: float = 0.0
@@ -69,9 +77,11 @@ class BridgeRun:
 
 #: The records of a :class:`BridgeRun` that must be equal on every backend: the counts, the
 #: digital record (grants, states, codes on the switches, store, tuner busy, evaluations,
-#: comparator bits, faults), the candidates, the tunes (results and fitness), every input given
-#: to the core, and the analog samples (the same inputs give the same floats).
-RECORDS = ("digital", "candidates", "tunes", "stimulus", "analog", "ticks", "wakes")
+#: comparator bits, faults, test offsets), the candidates, the tunes (results, fitness, guards),
+#: every input given to the core, the references applied, and the analog samples (the same
+#: inputs give the same floats).
+RECORDS = ("digital", "candidates", "tunes", "stimulus", "references", "analog", "ticks",
+           "wakes")
 
 
 def _record_tick(record):

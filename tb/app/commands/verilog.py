@@ -16,7 +16,8 @@ from tb.app.errors import UsageError
 from tb.io.atomic import atomic_write
 from tb.studies.synthesis import core_ports, ice40_fmax, synth_ice40_report
 
-__all__ = ["add_arguments", "add_core_arguments", "core_from_args", "pso_from_args", "run"]
+__all__ = ["add_arguments", "add_core_arguments", "core_from_args", "live_from_args",
+           "pso_from_args", "run"]
 
 
 def add_core_arguments(parser):
@@ -58,6 +59,16 @@ def add_core_arguments(parser):
                    help="count the 1-bit sensor streams on chip, or take the fitness from pins")
     t.add_argument("--window", type=int, default=256, metavar="TICKS",
                    help="ticks per evaluation window of the fitness accumulator")
+    t.add_argument("--live-guard", type=int, metavar="TICKS",
+                   help="run every plant experiment as a self-applied test step whose settle "
+                        "guard ends after TICKS quiet comparator ticks (the live experiment, "
+                        "hdl/live_experiment.py; needs the pso tuner and the accumulator; "
+                        "default: off)")
+    t.add_argument("--live-timeout", type=int, metavar="TICKS",
+                   help="with --live-guard: most ticks a guard lasts (default 4096)")
+    t.add_argument("--live-trip", type=int, metavar="TICKS",
+                   help="with --live-guard: ticks within which the comparator must trip on "
+                        "the test step, 0 = no stuck check (default 64)")
 
 
 def pso_from_args(args):
@@ -83,6 +94,29 @@ def pso_from_args(args):
     return pso_preset(args.preset, **overrides)
 
 
+def live_from_args(args):
+    """``SwarmPidCore(live_experiment=...)`` from ``--live-guard/--live-timeout/--live-trip``:
+    None without ``--live-guard``.
+
+    Raises
+    ------
+    tb.app.errors.UsageError
+        For ``--live-timeout`` or ``--live-trip`` without ``--live-guard``.
+    """
+    guard = getattr(args, "live_guard", None)
+    extra = {key: getattr(args, opt, None) for key, opt in (("guard_timeout", "live_timeout"),
+                                                            ("trip_ticks", "live_trip"))}
+    if guard is None:
+        given = [f"--{opt.replace('_', '-')}" for opt in ("live_timeout", "live_trip")
+                 if getattr(args, opt, None) is not None]
+        if given:
+            raise UsageError(f"{given[0]} needs --live-guard")
+        return None
+    live = {"guard_ticks": guard}
+    live.update({k: v for k, v in extra.items() if v is not None})
+    return live
+
+
 def core_from_args(args):
     """The :class:`hdl.core.SwarmPidCore` that the options of :func:`add_core_arguments` describe.
 
@@ -91,12 +125,13 @@ def core_from_args(args):
     TypeError, ValueError
         With the block's one-line message on a bad parameter.
     """
+    live = live_from_args(args)
     return SwarmPidCore(channels=args.channels, pid_blocks=args.pid_blocks,
                         gain_bits=args.gain_bits, t_o=args.t_o, settle=args.settle,
                         max_retunes=args.max_retunes, sample_div=args.sample_div,
                         fault_retry=args.fault_retry,
                         tuner=args.tuner, pso=pso_from_args(args), fitness=args.fitness,
-                        window=args.window)
+                        window=args.window, live_experiment=live)
 
 
 def add_arguments(parser):
@@ -135,8 +170,11 @@ def run(args):
             r = synth_ice40_report(text, dsp=args.dsp)
         except RuntimeError as exc:
             raise UsageError(str(exc)) from None
+        live = core.live_experiment
+        live_text = "" if live is None else ", live experiment " + ", ".join(
+            f"{k}={v}" for k, v in live.items())
         print(f"iCE40 resources (channels={args.channels}, pid_blocks={args.pid_blocks}, "
-              f"gain_bits={args.gain_bits}, tuner={args.tuner}):")
+              f"gain_bits={args.gain_bits}, tuner={args.tuner}{live_text}):")
         for key, label in (("lut4", "LUT4"), ("ff", "flip-flops"), ("carry", "carry cells"),
                            ("ram40", "RAM40 (4 kbit)"), ("mac16", "MAC16 (DSP)")):
             print(f"  {label:<16}{r[key]:>7}")

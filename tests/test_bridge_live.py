@@ -1,0 +1,159 @@
+# amaranth: UnusedElaboratable=no
+"""The mixed-signal bridge's online mode with the core's live experiment (issue 13).
+
+Every online plant experiment is a test step: the core raises ``test_offset``, the bridge
+lowers the channel's reference by its test step while the block shows the incumbent codes,
+and releases it at ``measure_start``, where the window's sensor bits are computed from the live
+loop and loaded into the player. Checked here on the sustained scenario (motor, load) with the
+small swarm of ``tests/test_scenarios.py``: the references applied, the guards, the windows,
+the codes on the switches, what the chip measured (and that it is not a quiet loop), what the
+plant saw, the waves, and the bridge's parameters.
+"""
+
+import numpy as np
+import pytest
+import vcdvcd
+
+from tb.app import scenarios
+from tb.bridge.analog_channel import AnalogChannel
+from tb.bridge.evaluation import Evaluator
+from tb.bridge.mixed_signal import MixedSignalBridge, live_experiment_defaults
+
+SMALL = dict(pso=dict(particles=4, iterations=3, seed=5), window=50)
+
+# the validation tests leave bridges whose cores were never simulated
+pytestmark = pytest.mark.filterwarnings("ignore::amaranth.hdl.UnusedElaboratable")
+
+
+@pytest.fixture(scope="module")
+def live():
+    return scenarios.sustained(mode="online", **SMALL)
+
+
+@pytest.fixture(scope="module")
+def plain():
+    return scenarios.sustained(mode="online", live_experiment=None, **SMALL)
+
+
+def test_every_experiment_dips_the_reference_then_measures_from_its_release(live):
+    run, b = live.run, live.bridge
+    params = b.live_experiment
+    assert params == live_experiment_defaults(SMALL["window"], scenarios.DEFAULTS["settle"])
+    assert params == {"guard_ticks": 16, "guard_timeout": 50, "trip_ticks": 8}
+    tune, = run.tunes
+    motor = b.analog[0]
+    n = tune["evals_actual"]
+    # the motor's reference: down by the test step, back to the set point, once per experiment,
+    # only inside the tune, on no other channel
+    assert motor.test_step == pytest.approx(0.5) and motor.set_point == 2.5
+    assert [(c, v) for _, c, v in run.references] == [(0, 2.0), (0, 2.5)] * n
+    ticks = [t for t, _, _ in run.references]
+    assert all(tune["start"] < t < tune["end"] for t in ticks) and ticks == sorted(ticks)
+    dips, releases = ticks[0::2], ticks[1::2]
+    # each guard lasts from the dip to the release, at most guard_timeout ticks
+    guards = [r - d for d, r in zip(dips, releases)]
+    assert tune["guard_ticks"] == sum(guards)
+    assert all(params["guard_ticks"] <= g <= params["guard_timeout"] for g in guards)
+    # the P-only start codes keep a steady error outside the band under the load: every guard
+    # with them runs to its timeout
+    assert tune["guard_timeouts"] == guards.count(params["guard_timeout"]) == n
+    # the windows open at the releases (measure_start), one per experiment
+    assert [t for t, _, words in run.stimulus if words is not None] == releases
+    # the evaluated codes: each on the switches from its release, the stored ones in the guard
+    evaluated = [c[4] for c in run.candidates if c[5]]
+    assert len(evaluated) == n and evaluated[0] == tune["init_codes"]
+    for d in run.digital:
+        if tune["start"] < d["tick"] < tune["end"] and d["test_offset"] & 1:
+            assert d["codes"][0] == tune["init_codes"] and d["state"] == ["TUNING"]
+    for r, codes in zip(releases, evaluated):
+        at = [d for d in run.digital if d["tick"] == r]
+        assert at and at[-1]["codes"][0] == codes and at[-1]["test_offset"] == 0
+
+
+def test_candidates_are_measured_on_an_excited_loop_not_a_quiet_one(live, plain):
+    fits = live.notes["fitness"][0]
+    tune = live.run.tunes[0]
+    assert len(fits) == tune["evals_actual"] and fits[0] == tune["init_fitness"]
+    assert min(fits) == tune["best_fitness"] > 0
+    assert len(set(fits[1:])) >= 6                     # the candidates are told apart
+    assert live.notes["guard_share"][0] == tune["guard_ticks"] / (tune["end"] - tune["start"])
+    # without it (the older online mode) the first candidates quiet the loop and all later
+    # ones measure a settled loop
+    old = plain.notes["fitness"][0]
+    assert old[0] > 20 and set(old[3:]) == {0} and plain.run.references == []
+    assert plain.run.tunes[0]["guard_ticks"] == 0 and "test_offset" not in plain.run.digital[0]
+
+
+def test_do_no_harm_in_replica_terms_and_what_the_plant_saw(live):
+    tune = live.run.tunes[0]
+    ev = Evaluator("motor", window_ticks=SMALL["window"], scenario="load")
+    assert tune["improved"] and tune["best_fitness"] < tune["init_fitness"]
+    assert ev.lookup(np.array(tune["result_codes"])) <= ev.lookup(np.array(tune["init_codes"]))
+    motor = live.bridge.analog[0]
+    # the dip (one test step) plus the steady error the P-only codes keep under the load
+    assert motor.test_step + motor.band < tune["max_deviation"] < 2 * motor.test_step
+    assert tune["comparator_stuck"] is False
+    # and after the tune the motor is back at its set point, the block released
+    assert abs(motor.v_meas - motor.set_point) < motor.band and motor.v_ref == motor.set_point
+    assert live.run.digital[-1]["select"] == [0]
+
+
+def test_waves_show_the_dip_on_v_ref_and_the_digital_test_offset(tmp_path):
+    from tb.app.demo import run_and_write_scenario
+    res = run_and_write_scenario(scenarios.sustained, str(tmp_path), mode="online", **SMALL)
+    vcd = vcdvcd.VCDVCD(res.notes["vcd"])
+    names = vcd.get_signals()
+    v_ref = next(n for n in names if n.endswith("analog.motor.v_ref"))
+    values = [float(v) for _, v in vcd[v_ref].tv]
+    assert values[0] == 2.5 and 2.0 in values
+    assert len(values) == 1 + len(res.run.references)
+    offset = next(n for n in names if n.endswith("test_offset"))
+    assert {int(v, 2) for _, v in vcd[offset].tv} == {0, 1}
+    gtkw = (tmp_path / "sustained.gtkw").read_text()
+    assert "test_offset" in gtkw
+
+
+def test_analog_channel_test_offset():
+    ch = AnalogChannel(Evaluator("gyro", window_ticks=50))
+    ch.set_codes((8, 8, 2))
+    assert (ch.set_point, ch.v_ref, ch.offset) == (3.5, 3.5, False)
+    assert ch.test_step == pytest.approx(0.5) and ch.test_direction == 1.0
+    assert ch.set_offset(True) and ch.v_ref == pytest.approx(3.0) and not ch.at_rest
+    assert not ch.set_offset(True)                     # no change
+    vm, e, u, oob = ch.advance(20)
+    # the comparator trips on the step, the loop follows it down and settles in the band
+    assert oob[0] and not oob[-10:].any() and abs(vm[-1] - 3.0) < ch.band
+    assert ch.set_offset(False) and ch.v_ref == 3.5
+    err, ovs = ch.window_bits(50, direction=ch.test_direction)
+    assert len(err) == len(ovs) == 50 and err[0] == 1 and 0 < err.sum() < 50
+    down = AnalogChannel(Evaluator("gyro", window_ticks=50), test_step=-0.25)
+    down.set_offset(True)
+    assert down.v_ref == 3.75 and down.test_direction == -1.0
+
+
+def test_bridge_live_experiment_parameters():
+    b = MixedSignalBridge(**SMALL)
+    assert b.live_experiment == {"guard_ticks": 16, "guard_timeout": 50, "trip_ticks": 8}
+    assert b.core.live_experiment == b.live_experiment == b.core_params["live_experiment"]
+    assert b.experiment_ticks == 50 + 1 + 51
+    assert MixedSignalBridge(**b.init_args).live_experiment == b.live_experiment
+    b = MixedSignalBridge(live_experiment={"guard_ticks": 4}, **SMALL)
+    assert b.live_experiment == {"guard_ticks": 4, "guard_timeout": 50, "trip_ticks": 8}
+    for kwargs in (dict(live_experiment=None), dict(mode="replica")):
+        b = MixedSignalBridge(**kwargs, **SMALL)
+        assert b.live_experiment is None and b.core.live_experiment is None
+        assert "test_offset" not in b.core.signature.members
+        assert b.experiment_ticks == 51
+    assert live_experiment_defaults(8, 16) == {"guard_ticks": 16, "guard_timeout": 16,
+                                               "trip_ticks": 8}
+    with pytest.raises(ValueError, match=r"^MixedSignalBridge live_experiment needs "
+                                         r"mode='online' \(replica candidates never enter the "
+                                         r"live loop\), not mode='replica'$"):
+        MixedSignalBridge(mode="replica", live_experiment={}, **SMALL)
+    with pytest.raises(TypeError, match=r"^MixedSignalBridge live_experiment must be "
+                                        r"'default', a dict or None, not 'on'$"):
+        MixedSignalBridge(live_experiment="on", **SMALL)
+    with pytest.raises(ValueError, match=r"^LiveExperiment guard_timeout must be an integer "
+                                         r"in guard_ticks\.\.16777216 \(16\.\.16777216\), "
+                                         r"not 10$"):
+        MixedSignalBridge(live_experiment={"guard_timeout": 10}, **SMALL)

@@ -1,0 +1,301 @@
+# amaranth: UnusedElaboratable=no
+"""SwarmPidCore with ``live_experiment``: the test step and settle guard around every online
+plant experiment (hdl/live_experiment.py), wired between the PSO tuner and the accumulator.
+
+A synthetic plant answers the core: when ``test_offset`` rises on the tuned channel its
+comparator goes out of band for a number of ticks (a step response through the band), then
+quiet; at ``measure_start`` the testbench plays a sensor bit stream whose count is the
+candidate's fitness. The tests check what is on the switches in each phase, where and when the
+test offset is, the guard lengths against the documented rule, that the tuner's result is
+``PsoTunerModel``'s on the same fitness (the live experiment only adds latency), the sticky
+``comparator_stuck`` flag, and that the dip confuses neither the control box nor the
+allocator.
+"""
+
+import random
+
+import pytest
+from amaranth.hdl import Shape
+from amaranth.sim import Simulator
+
+from hdl.control_box import BlockState
+from hdl.core import SwarmPidCore
+from hdl.landscapes import Bowl
+from hdl.live_experiment import Phase
+from hdl.pso_tuner import PsoTunerModel
+from hdl.verilog import to_verilog
+
+PSO = dict(particles=4, iterations=3, seed=11)
+WINDOW = 6
+LIVE = dict(guard_ticks=3, guard_timeout=40, trip_ticks=5)
+INIT = (2, 3, 4)
+CHANNEL = 1
+
+# the validation tests leave cores whose blocks were never elaborated
+pytestmark = pytest.mark.filterwarnings("ignore::amaranth.hdl.UnusedElaboratable")
+
+
+def _fitness(codes):
+    """A bowl folded into what a window of WINDOW ticks can count."""
+    return min(WINDOW, abs(codes[0] - 9) + abs(codes[1] - 5) // 3 + abs(codes[2] - 12) // 4)
+
+
+def _run(comparator, *, live=LIVE, pid_blocks=1, cycles=6000, fitness=_fitness, seed=0):
+    """Disturb channel CHANNEL until the tune is over; answer the test steps with
+    ``comparator(experiment, tick_of_guard, rng) -> out_of_band`` and each window with a bit
+    stream counting ``fitness(codes)``. Returns a per-cycle trace and the requests."""
+    core = SwarmPidCore(channels=3, pid_blocks=pid_blocks, t_o=5, settle=2, max_retunes=1,
+                        pso=PSO, initial_gains=[(0, 0, 0), INIT, (0, 0, 0)], window=WINDOW,
+                        live_experiment=live)
+    trace, requests = [], []
+    rng = random.Random(seed)
+
+    async def bench(ctx):
+        disturbed = True
+        bits = []
+        experiment, guard_tick, was_busy = -1, 0, False
+        for cycle in range(cycles):
+            if ctx.get(core.eval_start):
+                codes = (ctx.get(core.cand_kp), ctx.get(core.cand_ki), ctx.get(core.cand_kd))
+                requests.append(codes)
+                experiment += 1
+                guard_tick = 0
+            offset = ctx.get(core.test_offset)
+            phase = ctx.get(core.experiment_phase)
+            # the synthetic plant: the tuned channel's comparator answers the test step
+            oob = 0
+            if offset >> CHANNEL & 1:
+                oob = int(comparator(experiment, guard_tick, rng))
+                guard_tick += 1
+            elif disturbed and phase is Phase.IDLE and not ctx.get(core.tuner_busy):
+                oob = 1                                  # the disturbance before the tune
+            ctx.set(core.out_of_band, oob << CHANNEL)
+            if ctx.get(core.measure_start):
+                # the window's first counted sample is the next tick
+                value = fitness(requests[-1])
+                bits = [1] * value + [0] * (WINDOW - value)
+                ctx.set(core.err_bit, 0)
+            else:
+                ctx.set(core.err_bit, bits.pop(0) if bits else 0)
+            row = {name: ctx.get(getattr(core, name)) for name in (
+                "eval_start", "measure_start", "test_offset", "experiment_phase",
+                "guard_timed_out", "comparator_stuck", "tuner_busy", "faulted", "busy")}
+            row.update(cycle=cycle, oob=oob, state=[ctx.get(core.state[j])
+                                                    for j in range(pid_blocks)],
+                       select=[ctx.get(core.select[j]) for j in range(pid_blocks)],
+                       tuning=ctx.get(core.tuning),
+                       switches=[(ctx.get(core.kp[j]), ctx.get(core.ki[j]),
+                                  ctx.get(core.kd[j])) for j in range(pid_blocks)],
+                       cand=(ctx.get(core.cand_kp), ctx.get(core.cand_ki),
+                             ctx.get(core.cand_kd)),
+                       store=(ctx.get(core.store_kp[CHANNEL]), ctx.get(core.store_ki[CHANNEL]),
+                              ctx.get(core.store_kd[CHANNEL])),
+                       result=(ctx.get(core.result_kp), ctx.get(core.result_ki),
+                               ctx.get(core.result_kd)),
+                       best=ctx.get(core.best_fitness), init=ctx.get(core.init_fitness))
+            trace.append(row)
+            busy = row["tuner_busy"]
+            if was_busy and not busy:
+                disturbed = False
+            was_busy = busy
+            await ctx.tick()
+
+    sim = Simulator(core)
+    sim.add_clock(1e-6)
+    sim.add_testbench(bench)
+    sim.run()
+    return trace, requests
+
+
+def _healthy(trip_for):
+    """A comparator that is out of band for ``trip_for(experiment)`` ticks of the step."""
+    return lambda exp, k, rng: k < trip_for(exp)
+
+
+def _guards(trace):
+    """``[(first GUARD cycle, ticks, timed_out)]`` per experiment (one tick per cycle)."""
+    out, start = [], None
+    for r in trace:
+        if r["experiment_phase"] is Phase.GUARD and start is None:
+            start = r["cycle"]
+        elif r["experiment_phase"] is not Phase.GUARD and start is not None:
+            out.append((start, r["cycle"] - start, r["guard_timed_out"]))
+            start = None
+    return out
+
+
+def test_guard_shows_the_incumbent_and_measure_the_candidate_with_the_offset_in_guard():
+    trip_for = [1, 4, 2, 7, 3]
+    trace, requests = _run(_healthy(lambda e: trip_for[e % 5]))
+    tuning = [r for r in trace if r["tuning"]]
+    assert tuning and requests
+    for r in trace:
+        phase = r["experiment_phase"]
+        # the offset: exactly in GUARD, on the tuned channel only
+        assert r["test_offset"] == (1 << CHANNEL if phase is Phase.GUARD else 0)
+        if r["tuning"] and phase is Phase.MEASURE:
+            assert r["switches"][0] == r["cand"]
+        elif r["tuning"]:
+            assert r["switches"][0] == INIT          # GUARD, and between experiments
+        # the window opens in the first MEASURE cycle
+        assert r["measure_start"] == (phase is Phase.MEASURE
+                                      and trace[r["cycle"] - 1]["experiment_phase"]
+                                      is Phase.GUARD)
+    starts = [r["cycle"] for r in trace if r["eval_start"]]
+    measures = [r["cycle"] for r in trace if r["measure_start"]]
+    guards = _guards(trace)
+    assert len(starts) == len(measures) == len(guards) == len(requests)
+    for k, (s, (g0, ticks, timed_out)) in enumerate(zip(starts, guards)):
+        assert g0 == s + 1 and measures[k] == g0 + ticks
+        # tripped for trip_for ticks, then guard_ticks quiet ones: settled, not timed out
+        assert ticks == trip_for[k % 5] + LIVE["guard_ticks"] and not timed_out
+        # the candidate's codes are on the switches in the cycle the window opens
+        assert trace[measures[k]]["switches"][0] == requests[k]
+
+
+def test_tune_result_equals_the_tuner_model_on_the_same_fitness():
+    rng_trip = random.Random(3)
+    trips = [rng_trip.randint(1, 12) for _ in range(200)]
+    trace, requests = _run(_healthy(lambda e: trips[e]))
+    want = PsoTunerModel(gain_bits=4, channels=3, **PSO).run(_fitness, INIT)
+    assert requests == list(want.requests)
+    end = next(r for r in trace[1:] if not r["tuner_busy"] and trace[r["cycle"] - 1]["tuner_busy"])
+    assert end["result"] == want.codes and end["best"] == want.fitness
+    assert end["init"] == want.init_fitness
+    assert trace[-1]["store"] == (want.codes if want.improved else INIT)
+
+
+def test_live_experiment_only_adds_latency_on_a_second_landscape():
+    bowl = Bowl(4, center=(9, 5, 12))
+
+    def fitness(codes):
+        return min(WINDOW, int(bowl(codes)) // 2000)
+
+    trace, requests = _run(_healthy(lambda e: 2), fitness=fitness)
+    want = PsoTunerModel(gain_bits=4, channels=3, **PSO).run(fitness, INIT)
+    assert requests == list(want.requests)
+    assert trace[-1]["store"] == (want.codes if want.improved else INIT)
+
+
+def test_stuck_comparator_is_flagged_per_channel_until_a_later_step_trips_it():
+    # experiments 0..2: the comparator never trips (stuck low) -> stuck verdict, guard of
+    # max(guard_ticks, trip_ticks) ticks; from experiment 3 on it trips again -> cleared
+    trace, requests = _run(lambda e, k, rng: e >= 3 and k < 2)
+    guards = _guards(trace)
+    trip, g = LIVE["trip_ticks"], LIVE["guard_ticks"]
+    assert [t for _, t, _ in guards[:3]] == [max(g, trip)] * 3
+    assert all(t == 2 + g for _, t, _ in guards[3:])
+    first_guard = guards[0][0]
+    flags = [(r["cycle"], r["comparator_stuck"]) for r in trace]
+    assert all(f == 0 for c, f in flags if c < first_guard + trip)
+    set_at = next(c for c, f in flags if f)
+    assert set_at == first_guard + trip + 1      # the verdict at the trip_ticks-th tick
+    assert {f for c, f in flags if set_at <= c < guards[3][0]} == {1 << CHANNEL}
+    # cleared by the first trip of experiment 3 (its first guard tick), then stays clear
+    cleared = next(c for c, f in flags if c > set_at and f == 0)
+    assert cleared == guards[3][0] + 1
+    assert all(f == 0 for c, f in flags if c >= cleared)
+
+
+def test_comparator_stuck_high_times_the_guard_out():
+    trace, requests = _run(lambda e, k, rng: e != 1, cycles=5000)
+    guards = _guards(trace)
+    assert guards[0][1:] == (LIVE["guard_timeout"], 1)
+    # quiet: no trip, judged stuck at trip_ticks, which also ends the guard
+    assert guards[1][1:] == (max(LIVE["guard_ticks"], LIVE["trip_ticks"]), 0)
+    assert all(g[1:] == (LIVE["guard_timeout"], 1) for g in guards[2:])
+    assert requests == list(PsoTunerModel(gain_bits=4, channels=3, **PSO)
+                            .run(_fitness, INIT).requests)
+
+
+def test_the_dip_confuses_neither_the_control_box_nor_the_allocator():
+    # two blocks: the tuned channel's comparator is high during every guard, yet no second
+    # block is assigned to it, the tuning block stays TUNING, nothing is faulted, and after
+    # the tune the block is ACTIVE (t_o from 0) with the offset off
+    trace, _ = _run(lambda e, k, rng: k < 10 or rng.random() < 0.1, pid_blocks=2, seed=4)
+    tuning = [r for r in trace if r["tuning"]]
+    assert any(r["oob"] for r in tuning)
+    first, last = tuning[0]["cycle"], tuning[-1]["cycle"]
+    for r in trace[first:last + 1]:
+        assert r["state"][0] is BlockState.TUNING and r["state"][1] is BlockState.IDLE
+        assert r["select"] == [1 << CHANNEL, 0] and r["faulted"] == 0
+    after = trace[last + 1]
+    assert after["state"][0] is BlockState.ACTIVE and after["test_offset"] == 0
+    assert all(r["select"][1] == 0 for r in trace)
+
+
+@pytest.mark.parametrize("kwargs, exc, message", [
+    (dict(tuner="external", live_experiment={}), ValueError,
+     "SwarmPidCore live_experiment needs tuner='pso' and fitness='accumulator', not "
+     "tuner='external', fitness='accumulator'"),
+    (dict(fitness="external", live_experiment={}), ValueError,
+     "SwarmPidCore live_experiment needs tuner='pso' and fitness='accumulator', not "
+     "tuner='pso', fitness='external'"),
+    (dict(live_experiment=16), TypeError,
+     "SwarmPidCore live_experiment must be None or a dict of LiveExperiment parameters "
+     "(guard_ticks, guard_timeout, trip_ticks), not 16"),
+    (dict(live_experiment=dict(fitness_bits=8)), ValueError,
+     "SwarmPidCore live_experiment must not set 'fitness_bits': it follows the core's own "
+     "parameter"),
+    (dict(live_experiment=dict(window=8)), ValueError,
+     "SwarmPidCore live_experiment has no parameter 'window' (it takes guard_ticks, "
+     "guard_timeout, trip_ticks)"),
+    (dict(live_experiment=dict(guard_ticks=0)), ValueError,
+     "LiveExperiment guard_ticks must be an integer in 1..65535, not 0"),
+    (dict(live_experiment=dict(guard_ticks=8, guard_timeout=4)), ValueError,
+     "LiveExperiment guard_timeout must be an integer in guard_ticks..16777216 "
+     "(8..16777216), not 4"),
+])
+def test_live_experiment_parameter_validation(kwargs, exc, message):
+    with pytest.raises(exc) as info:
+        SwarmPidCore(**kwargs)
+    assert str(info.value) == message
+
+
+def test_ports_and_parameters():
+    off = SwarmPidCore()
+    assert off.live_experiment is None
+    for name in ("test_offset", "experiment_phase", "guard_timed_out", "comparator_stuck",
+                 "measure_start"):
+        assert name not in off.signature.members
+    on = SwarmPidCore(channels=4, live_experiment=dict(guard_ticks=5))
+    assert on.live_experiment == dict(guard_ticks=5, guard_timeout=4096, trip_ticks=64)
+    members = on.signature.members
+    width = {name: Shape.cast(members[name].shape).width for name in members}
+    assert width["test_offset"] == width["comparator_stuck"] == 4
+    assert members["experiment_phase"].shape is Phase
+    assert width["measure_start"] == width["guard_timed_out"] == 1
+
+
+@pytest.mark.parametrize("params", [dict(channels=1, pid_blocks=1, gain_bits=2),
+                                    dict(channels=3, pid_blocks=1),
+                                    dict(channels=4, pid_blocks=2, gain_bits=8)],
+                         ids=["n1m1b2", "n3m1b4", "n4m2b8"])
+def test_verilog_with_the_live_experiment_compiles_with_icarus(params, iverilog_compile):
+    text = to_verilog(SwarmPidCore(live_experiment=dict(guard_ticks=4, guard_timeout=100,
+                                                        trip_ticks=8), **params))
+    assert "test_offset" in text and "measure_start" in text
+    iverilog_compile(text, top="swarmpid_core")
+
+
+def test_verilog_command_live_options(tmp_path, capsys):
+    from tb.app.cli import main
+    on, off = tmp_path / "on.v", tmp_path / "off.v"
+    assert main(["verilog", "-o", str(off)]) == 0
+    assert main(["verilog", "-o", str(on), "--live-guard", "16", "--live-timeout", "256",
+                 "--live-trip", "8"]) == 0
+    assert "test_offset" in on.read_text() and "test_offset" not in off.read_text()
+    assert on.read_text() == to_verilog(SwarmPidCore(
+        live_experiment=dict(guard_ticks=16, guard_timeout=256, trip_ticks=8)),
+        name="swarmpid_core")
+    capsys.readouterr()
+    for argv, message in [
+            (["--live-timeout", "256"], "--live-timeout needs --live-guard"),
+            (["--live-trip", "0"], "--live-trip needs --live-guard"),
+            (["--live-guard", "0"],
+             "LiveExperiment guard_ticks must be an integer in 1..65535, not 0"),
+            (["--live-guard", "8", "--tuner", "external"],
+             "SwarmPidCore live_experiment needs tuner='pso' and fitness='accumulator', not "
+             "tuner='external', fitness='accumulator'")]:
+        assert main(["verilog", "-o", str(tmp_path / "x.v"), *argv]) == 2
+        assert capsys.readouterr().err == f"swarmpid verilog: error: {message}\n"
