@@ -821,6 +821,104 @@ class LoopResult(NamedTuple):
         return step_metrics(self.t, self.v_meas, yf, y_initial, e=self.e, **kw)
 
 
+def _has_shift_delay_line(md):
+    """Whether the augmented states ``n..N-1`` of ``md`` are the plain delay line of
+    :class:`DiscreteModel` (``xi[n] <- p_k``, ``xi[n+i] <- xi[n+i-1]``, nothing else), which
+    :class:`_RingDelayState` can keep outside the state matrix."""
+    n, N = md.n_plant, md.n_states
+    if N == n:
+        return False
+    shift = np.zeros((N - n, N))
+    shift[np.arange(1, N - n), n + np.arange(N - n - 1)] = 1.0
+    line_b = np.zeros(N - n)
+    line_b[0] = 1.0
+    return bool(np.array_equal(md.Ad[n:], shift) and np.array_equal(md.Bd[n:], line_b)
+                and not np.any(md.gd[n:]) and not np.any(md.Ed[n:]))
+
+
+class _DenseState:
+    """The augmented plant state ``X`` (N, b) of a batch, advanced with the full ``Ad``
+    (step rules 1 and 5 of the module docstring)."""
+
+    def __init__(self, md, X, guard):
+        self.Ad, self.Bd, self.Cd, self.g = md.Ad, md.Bd[:, None], md.Cd, guard
+        self.X = X
+
+    def output(self, k):
+        """``Cd xi_k`` (b,) before the output map."""
+        return self.Cd @ self.X
+
+    def advance(self, k, p, c_state):
+        """``xi_(k+1) = Ad xi_k + Bd p_k + c_state``, clipped to the state guard."""
+        Xp = self.Ad @ self.X
+        Xp += self.Bd * p
+        Xp += c_state[:, None]
+        np.maximum(Xp, -self.g, out=Xp)
+        np.minimum(Xp, self.g, out=Xp)
+        self.X = Xp
+
+    def final(self, k):
+        """The augmented state (N, b) after step ``k - 1``."""
+        return self.X
+
+
+class _RingDelayState(_DenseState):
+    """The same state with the dead-time line kept as a ring buffer of past inputs.
+
+    :class:`DiscreteModel` holds the inputs ``p_(k-1) .. p_(k-L)`` as states of a shift
+    register inside ``Ad``, so a dense step costs ``O(N^2 b)`` with ``N = n + L``: for a dead
+    time of hundreds of samples that is 10^4-10^5 times the plant's own ``O(n^2 b)``. Here
+    ``p_i`` sits in row ``i mod L`` of an (L, b) ring; a step advances the ``n`` continuous
+    states with ``Ad[:n, :n]``, the (at most two) line taps that feed them and ``Bd[:n]``, and
+    the new input overwrites the oldest entry. Same arithmetic up to the order of the
+    floating-point sums in the plant rows (``Ad @ X`` sums the zero entries too): results agree
+    with the dense step to rounding (``tests/analog/test_lti_plant.py``).
+    """
+
+    def __init__(self, md, X, guard):
+        n, N = md.n_plant, md.n_states
+        self.n, self.L, self.g = n, N - n, guard
+        self.A0 = md.Ad[:n, :n].copy()
+        self.B0 = md.Bd[:n, None].copy()
+        self.C0 = md.Cd[:n].copy()
+        self.taps = [(j, md.Ad[:n, n + j][:, None].copy()) for j in range(self.L)
+                     if np.any(md.Ad[:n, n + j])]
+        self.out_taps = [(j, float(md.Cd[n + j])) for j in range(self.L) if md.Cd[n + j] != 0]
+        self.Xs = np.ascontiguousarray(X[:n])
+        self.ring = np.empty((self.L, X.shape[1]))
+        for j in range(self.L):                # xi[n + j] = p_(-1-j)
+            self.ring[(-1 - j) % self.L] = X[n + j]
+
+    def _past(self, k, j):
+        """``p_(k-1-j)`` (b,)."""
+        return self.ring[(k - 1 - j) % self.L]
+
+    def output(self, k):
+        y = self.C0 @ self.Xs
+        for j, c in self.out_taps:
+            y += c * self._past(k, j)
+        return y
+
+    def advance(self, k, p, c_state):
+        Xp = self.A0 @ self.Xs
+        Xp += self.B0 * p
+        for j, col in self.taps:
+            Xp += col * self._past(k, j)
+        Xp += c_state[:self.n, None]
+        np.maximum(Xp, -self.g, out=Xp)
+        np.minimum(Xp, self.g, out=Xp)
+        self.Xs = Xp
+        # p_(k-L) (row k mod L) was the oldest tap read above
+        np.clip(p, -self.g, self.g, out=self.ring[k % self.L])
+
+    def final(self, k):
+        X = np.empty((self.n + self.L, self.Xs.shape[1]))
+        X[:self.n] = self.Xs
+        for j in range(self.L):
+            X[self.n + j] = self._past(k, j)
+        return X
+
+
 class ClosedLoop:
     """Batched sampled-data simulation of one channel's loop.
 
@@ -837,6 +935,14 @@ class ClosedLoop:
         Sample period (s).
     state_guard : float
         Numerical guard on every state (default 1e12).
+
+    Notes
+    -----
+    A dead time of ``m`` samples is ``m`` (or ``m + 1``) delay-line states of the
+    :class:`DiscreteModel`; :meth:`simulate` keeps that line as a ring buffer of past inputs
+    instead of multiplying it through ``Ad``, so a step costs about the same with or without
+    a dead time (a 333-sample line: ~330x faster than the dense step; results equal to
+    rounding, ~1e-13 V on the plant family's delay plants, fitness tables identical).
 
     Raises
     ------
@@ -959,7 +1065,7 @@ class ClosedLoop:
         umin, umax = controller.u_min, controller.u_max
         xmin = np.ascontiguousarray(np.clip(controller.x_min, -g, g).T)
         xmax = np.ascontiguousarray(np.clip(controller.x_max, -g, g).T)
-        Ad, Bd, Cd = md.Ad, md.Bd[:, None], md.Cd
+        plant = (_RingDelayState if _has_shift_delay_line(md) else _DenseState)(md, X, g)
         act, in_map, out_map = self._act, self.plant.input_map, self.plant.output_map
 
         rec = {name: np.empty((n_steps, b)) for name in store}
@@ -969,7 +1075,7 @@ class ClosedLoop:
         for k in range(n_steps):
             if w_seq is not None:
                 c_state, c_out = c_state_seq[k], c_out_seq[k]
-            y = Cd @ X
+            y = plant.output(k)
             y += c_out
             v = out_map(y)
             e = r[k] - v
@@ -991,13 +1097,7 @@ class ClosedLoop:
                 np.minimum(Xn, xmax, out=Xn)
                 Xc = Xn
             a = act(u)
-            p = in_map(a)
-            Xp = Ad @ X
-            Xp += Bd * p
-            Xp += c_state[:, None]
-            np.maximum(Xp, -g, out=Xp)
-            np.minimum(Xp, g, out=Xp)
-            X = Xp
+            plant.advance(k, in_map(a), c_state)
             if rv is not None:
                 rv[k] = v
             if re is not None:
@@ -1008,7 +1108,7 @@ class ClosedLoop:
                 ra[k] = a
         t = np.arange(n_steps) * self.dt
         return LoopResult(t, np.array(r), *(None if x is None else x.T for x in (rv, re, ru, ra)),
-                          X.T.copy(), Xc.T.copy())
+                          plant.final(n_steps).T.copy(), Xc.T.copy())
 
     def step(self, controller, v_final, n_steps, *, v_initial=None, disturbance=None,
              store=("v_meas", "e", "u")):

@@ -12,9 +12,11 @@ import numpy as np
 import pytest
 
 import tb.app.cli
+from analog_models.plant_family import plant_family
 from hdl.pso_tuner import PsoTunerModel, pso_preset
 from tb.bridge.evaluation import Evaluator
-from tb.studies.sweep import SweepConfig, run_sweep
+from tb.studies.fitness_modes import make_evaluator
+from tb.studies.sweep import SweepConfig, run_sweep, summary_text
 from tb.studies.sweep_outputs import csv_texts, write_outputs
 from tb.studies.sweep_tasks import LazyFitness, local_optimum_task, runs_task
 from tb.studies.tuner_runs import tuner_kwargs
@@ -208,6 +210,88 @@ def test_plant_lists_keep_the_commas_of_tf_specs():
         "tf:0.01;0.005,0.06,0.1001;delay=0.1", "tf:1;1,1")
 
 
+# -- the family study (issue 13) ----------------------------------------------------------
+
+def _read_csv(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def family_run(tmp_path_factory):
+    """``swarmpid sweep --study family`` on the test half of a 16-plant family, 1 seed, both
+    default presets (fast: 14 x 25 with a 150-experiment budget; paper-skip)."""
+    out = tmp_path_factory.mktemp("family")
+    status = tb.app.cli.main(["sweep", "--study", "family", "--family-size", "16", "--half",
+                              "test", "--seeds", "1", "--out", str(out), "--jobs", "1",
+                              "--quiet"])
+    assert status == 0
+    return out
+
+
+def test_family_study_writes_one_row_per_plant_and_preset(family_run):
+    names = sorted(os.listdir(family_run))
+    assert names == ["sweep_family.csv", "sweep_family.png", "sweep_family_kinds.csv",
+                     "sweep_family_runs.csv"]
+    rows = _read_csv(family_run / "sweep_family.csv")
+    family = {p.name: p for p in plant_family(seed=2026, size=16)}
+    test_half = [p for p in family.values() if p.half == "test"]
+    assert len(test_half) == 8
+    assert sorted((r["plant"], r["preset"]) for r in rows) == sorted(
+        (p.name, preset) for p in test_half for preset in ("fast", "paper-skip"))
+    for r in rows:
+        p = family[r["plant"]]
+        assert (r["half"], r["kind"], r["spec"]) == ("test", p.kind, p.spec)
+        assert r["status"] == "ok" and r["seeds"] == "1" and r["init"] == "0/0/0"
+    # the optimum is the exhaustive one of the plant's table
+    r = next(r for r in rows if r["kind"] == "delay")
+    assert int(r["optimum_fitness"]) == make_evaluator(r["spec"]).table().min()
+
+
+def test_family_summary_counts_the_hits_of_the_runs(family_run):
+    rows = _read_csv(family_run / "sweep_family.csv")
+    runs = _read_csv(family_run / "sweep_family_runs.csv")
+    kinds = _read_csv(family_run / "sweep_family_kinds.csv")
+    assert len(runs) == len(rows)                  # one seed
+    for r in runs:
+        assert r["half"] == "test"
+        assert r["hit"] == str(int(int(r["fitness"]) <= int(r["optimum"])))
+    for row in rows:
+        mine = [r for r in runs if (r["plant"], r["preset"]) == (row["plant"], row["preset"])]
+        assert int(row["hits"]) == sum(int(r["hit"]) for r in mine)
+    assert {k["half"] for k in kinds} == {"test"}
+    for k in kinds:
+        mine = [r for r in runs if r["preset"] == k["preset"] and
+                k["kind"] in ("ALL", r["kind"])]
+        hits = sum(int(r["hit"]) for r in mine)
+        assert (int(k["runs"]), int(k["hits"]), int(k["unrealisable"])) == (len(mine), hits, 0)
+        assert float(k["hit_rate"]) == pytest.approx(hits / len(mine))
+    assert sorted(k["kind"] for k in kinds if k["preset"] == "fast") == sorted(
+        ["lag1", "lag2", "lag34", "delay", "complex", "light", "rhpz", "integ", "ALL"])
+
+
+def test_family_reports_an_unrealisable_plant_and_both_halves():
+    cfg = SweepConfig(studies=("family",), seeds=2, presets=("fast",), half="both")
+    # rhpz-01 (test half) needs a 170 s Kd, beyond on-chip R and C; lag1-05 is a fit plant
+    cfg.family = tuple(p for p in cfg.family if p.name in ("rhpz-01", "lag1-05"))
+    assert sorted(p.half for p in cfg.family) == ["fit", "test"]
+    res = run_sweep(cfg, jobs=1)
+    rows = {r["plant"]: r for r in res["summary"]["family"]}
+    bad = rows["rhpz-01"]
+    assert bad["status"].startswith("not realisable: PidCircuit kd_max must be realisable")
+    assert bad["seeds"] == 0 and bad["hits"] == 0
+    assert {r["plant"] for r in res["runs"]["family"]} == {"lag1-05"}
+    kinds = {(k["half"], k["kind"]): k for k in res["family_kinds"]}
+    assert sorted(kinds) == [("all", "ALL"), ("all", "lag1"), ("all", "rhpz"), ("fit", "ALL"),
+                             ("fit", "lag1"), ("test", "ALL"), ("test", "rhpz")]
+    assert kinds[("test", "rhpz")]["unrealisable"] == 1 and kinds[("test", "rhpz")]["runs"] == 0
+    top = kinds[("all", "ALL")]
+    assert (top["plants"], top["unrealisable"], top["runs"]) == (2, 1, 2)
+    assert top["hit_rate_all_plants"] == pytest.approx(top["hits"] / 4)
+    text = summary_text(res)
+    assert "rhpz-01" in text and "not realisable" in text and "overall fast" in text
+
+
 BAD = [
     (["--study", "colours"], "unknown study 'colours'"),
     (["--bits", "2,9"], "sweep bits must be integers in 2..8, not 9"),
@@ -220,6 +304,14 @@ BAD = [
     (["--jobs", "0"], "--jobs must be >= 1"),
     (["--jobs", "2", "--scheduler", "tcp://127.0.0.1:1"], "either --jobs or --scheduler"),
     (["--out", "/proc/swarmpid-nope/x"], "cannot write in /proc"),
+    (["--study", "family", "--half", "bogus"], "argument --half: invalid choice: 'bogus'"),
+    (["--study", "family", "--family-size", "3"],
+     "sweep family size must be integers in 16..100000, not 3"),
+    (["--study", "family", "--family-seed", "-1"], "sweep family seed must be integers"),
+    (["--study", "family", "--presets", "fast,slow"], "unknown preset 'slow'"),
+    (["--study", "family", "--init", "16,0,0"],
+     "sweep init must be 3 integers in 0..15, not (16, 0, 0)"),
+    (["--init", "1,2"], "must be three comma-separated integers KP,KI,KD"),
 ]
 
 

@@ -47,6 +47,14 @@ Studies
     added (as in the bits study).
 ``convergence`` (paper Fig. 4)
     The swarm of one tune per plant: every particle's candidate codes per iteration.
+``family`` (issue 13: honest figures)
+    Each preset of ``presets`` on every plant of a half of the seeded plant family
+    (:func:`analog_models.plant_family.plant_family`: ``family_seed``, ``family_size``,
+    ``half`` = fit, test or both; ``--plants`` is not used), replica mode at 4 bits from
+    ``init_codes``: hit of the exhaustive optimum, F/F_opt, plant experiments per
+    (plant, preset), and the hit rate per kind and half and overall
+    (``sweep_family_kinds.csv``). A plant whose PID circuit cannot be built is a row with
+    ``status = "not realisable: ..."`` and no runs, and counts in ``unrealisable``.
 
 The particles and iterations studies drop the preset's ``eval_budget``: a budget would cut the
 swarm size or iteration count being studied.
@@ -64,12 +72,14 @@ import functools
 
 import numpy as np
 
+from analog_models.plant_family import HALVES, KINDS, plant_family
 from hdl.pso_tuner import PSO_PRESETS
+from hdl.validation import check_code_triple
 from tb.io.progress import Progress
 from tb.studies.executors import execute
 # csv_texts, write_outputs and summary_text are part of the sweep's API (swarmpid sweep)
 from tb.studies.sweep_outputs import csv_texts, write_outputs
-from tb.studies.sweep_summary import summarise, summary_text
+from tb.studies.sweep_summary import family_kinds, label_family_runs, summarise, summary_text
 from tb.studies.sweep_tasks import (LOCAL_RADIUS, flat_index_codes, local_optimum_task,
                                     realisable, runs_task, synth_task, table_task,
                                     tie_metrics_task)
@@ -78,13 +88,17 @@ from tb.studies.tuner_runs import DEFAULT_INIT, check_preset
 
 __all__ = ["STUDIES", "SweepConfig", "plan", "run_sweep", "summary_text", "csv_texts",
            "write_outputs", "DEFAULT_PARTICLES", "DEFAULT_ITERATIONS", "DEFAULT_BITS",
-           "DEFAULT_MEMO_BITS"]
+           "DEFAULT_MEMO_BITS", "DEFAULT_FAMILY_PRESETS", "FAMILY_HALVES"]
 
-STUDIES = ("particles", "iterations", "bits", "presets", "convergence", "memo")
+STUDIES = ("particles", "iterations", "bits", "presets", "convergence", "memo", "family")
 DEFAULT_PARTICLES = (5, 10, 15, 20, 30, 40, 50)
 DEFAULT_ITERATIONS = (5, 10, 15, 20, 30, 40, 50)
 DEFAULT_BITS = (2, 3, 4, 5, 6, 7, 8)
 DEFAULT_MEMO_BITS = (0, 4, 6, 8, 9, 10, 11, 12)
+#: Presets of the family study: today's default and the paper's schedule with its skips.
+DEFAULT_FAMILY_PRESETS = ("fast", "paper-skip")
+#: ``half`` of the family study: one half of the family, or both.
+FAMILY_HALVES = HALVES + ("both",)
 
 
 class SweepConfig:
@@ -113,7 +127,14 @@ class SweepConfig:
     chunk : int
         Seeds per run task.
     init_codes : tuple of int
-        The codes every tune starts from.
+        The codes every tune starts from (within the smallest bit count run).
+    family_seed, family_size : int
+        The family study's plants (:func:`analog_models.plant_family.plant_family`; size
+        >= 16).
+    half : {"fit", "test", "both"}
+        The family's half the family study runs (report ``test``; fit on ``fit``).
+    presets : sequence of str
+        The family study's tuner presets.
     controller : {"circuit", "ideal"}
         The op-amp PID circuit model (default) or the ideal PID (no realisability limits).
     synth : bool
@@ -122,6 +143,11 @@ class SweepConfig:
         size) for iCE40 with Yosys (:mod:`tb.studies.synthesis`, the figures of ``swarmpid verilog
         --report``) and add LUT4 / flip-flop / RAM counts; skipped with a note when no Yosys
         is found.
+
+    Attributes
+    ----------
+    family : tuple of FamilyPlant
+        The family study's plants (of ``half``), in family order.
     """
 
     def __init__(self, studies=("particles",), plants=("motor", "thermal", "gyro"), seeds=20,
@@ -129,7 +155,8 @@ class SweepConfig:
                  iterations=DEFAULT_ITERATIONS, bits=DEFAULT_BITS,
                  memo_bits=DEFAULT_MEMO_BITS, fixed_iterations=50,
                  table_max_bits=6, lazy_seeds=10, chunk=25, init_codes=DEFAULT_INIT,
-                 controller="circuit", synth=True):
+                 controller="circuit", synth=True, family_seed=2026, family_size=48,
+                 half="test", presets=DEFAULT_FAMILY_PRESETS):
         def ints(name, values, lo, hi):
             values = tuple(values)
             if not values:
@@ -165,17 +192,37 @@ class SweepConfig:
         self.table_max_bits = ints("table max bits", (table_max_bits,), 2, 8)[0]
         self.lazy_seeds = ints("lazy seeds", (lazy_seeds,), 1, 65535)[0]
         self.chunk = ints("chunk", (chunk,), 1, 100000)[0]
-        self.init_codes = tuple(init_codes)
+        least_bits = min(self.bits) if "bits" in studies else 4
+        self.init_codes = check_code_triple("sweep", "init", init_codes, least_bits)
         if controller not in ("circuit", "ideal"):
             raise ValueError(f"sweep controller must be 'circuit' or 'ideal', not "
                              f"{controller!r}")
         self.controller = controller
         self.synth = bool(synth)
+        self.family_seed = ints("family seed", (family_seed,), 0, 2**63 - 1)[0]
+        self.family_size = ints("family size", (family_size,), 2 * len(KINDS), 100000)[0]
+        if half not in FAMILY_HALVES:
+            raise ValueError(f"sweep half must be fit, test or both, not {half!r}")
+        self.half = half
+        self.presets = tuple(presets)
+        if not self.presets:
+            raise ValueError("sweep presets must not be empty")
+        for name in self.presets:
+            check_preset(name)
+        self.family = tuple(p for p in plant_family(self.family_seed, self.family_size)
+                            if half == "both" or p.half == half)
 
     def seed_list(self, n=None):
         """The configuration's seeds, the first ``n`` of them if given."""
         n = self.seeds if n is None else min(n, self.seeds)
         return tuple(range(self.seed_start, self.seed_start + n))
+
+    def plant_order(self):
+        """Every plant spec the studies run: ``plants``, then (family study) the family's."""
+        specs = list(self.plants)
+        if "family" in self.studies:
+            specs += [p.spec for p in self.family if p.spec not in specs]
+        return specs
 
 
 # --------------------------------------------------------------------------- planning
@@ -201,9 +248,14 @@ def plan(cfg):
     Returns ``{study: [(plant, bits, preset, particles, iterations, seeds, overrides),
     ...]}``; ``overrides`` are ``(name, value)`` pairs of tuner parameters the study sets
     (the particles and iterations studies drop the budget, the memo study sets the memo size).
+    The family study's ``plant`` is a family member's spec (:attr:`SweepConfig.family`).
     """
     out = {}
     for study in cfg.studies:
+        if study == "family":           # its own plants, every preset of cfg.presets
+            out[study] = [(p.spec, 4, name, None, None, cfg.seed_list(), ())
+                          for p in cfg.family for name in cfg.presets]
+            continue
         jobs = []
         for plant in cfg.plants:
             over = _study_overrides(study)
@@ -242,8 +294,9 @@ def _needed_pairs(cfg, planned):
     """The (plant, bits) pairs with a full table and those searched locally (above
     ``table_max_bits``), and the optima of the pairs whose circuit cannot be built."""
     ctl = cfg.controller
+    order = {p: i for i, p in enumerate(cfg.plant_order())}
     pairs = sorted({(j[0], j[1]) for js in planned.values() for j in js},
-                   key=lambda pb: (cfg.plants.index(pb[0]), pb[1]))
+                   key=lambda pb: (order[pb[0]], pb[1]))
     table_pairs = [pb for pb in pairs if pb[1] <= cfg.table_max_bits]
     # local optima above table_max_bits need the optimum of the next lower bit count
     lazy_pairs = [pb for pb in pairs if pb[1] > cfg.table_max_bits]
@@ -252,7 +305,7 @@ def _needed_pairs(cfg, planned):
             pb = (plant, lower)
             if lower <= cfg.table_max_bits and pb not in table_pairs:
                 table_pairs.append(pb)
-    table_pairs.sort(key=lambda pb: (cfg.plants.index(pb[0]), pb[1]))
+    table_pairs.sort(key=lambda pb: (order[pb[0]], pb[1]))
     optima = {}
     for pb in sorted(set(table_pairs) | set(lazy_pairs)):
         why = realisable(pb[0], pb[1], ctl)
@@ -389,7 +442,10 @@ def run_sweep(cfg, *, jobs=None, scheduler=None, progress=None):
     dict
         ``{"optima": {(plant, bits): {...}}, "runs": {study: [row, ...]},
         "summary": {study: [row, ...]}, "synth": {bits: {...}}, "synth_memo":
-        {memo_bits: {...}}}``.
+        {memo_bits: {...}}, "family_kinds": [row, ...], "family_config": {...}}`` (the last
+        two only with the family study: hit rate per kind and half,
+        :func:`tb.studies.sweep_summary.family_kinds`, and the family's seed, size, half,
+        presets, seeds and start codes).
     """
     prog = progress or Progress(None)
     ctl = cfg.controller
@@ -406,9 +462,18 @@ def run_sweep(cfg, *, jobs=None, scheduler=None, progress=None):
     runs, summary = {}, {}
     for study, js in planned.items():
         runs[study] = _study_runs(cfg, study, js, optima, tables, run, prog)
+        if study == "family":
+            runs[study] = label_family_runs(runs[study], cfg)
         summary[study] = summarise(study, runs[study], optima, cfg, js)
         by_key = {"bits": (synth, "bits"), "memo": (synth_memo, "memo_bits")}.get(study)
         if by_key is not None and by_key[0]:
             _add_synth_columns(summary[study], *by_key)
-    return {"optima": optima, "runs": runs, "summary": summary, "synth": synth,
-            "synth_memo": synth_memo}
+    out = {"optima": optima, "runs": runs, "summary": summary, "synth": synth,
+           "synth_memo": synth_memo}
+    if "family" in summary:
+        out["family_kinds"] = family_kinds(summary["family"], runs["family"], cfg)
+        out["family_config"] = {"seed": cfg.family_seed, "size": cfg.family_size,
+                                "half": cfg.half, "plants": len(cfg.family),
+                                "presets": cfg.presets, "seeds": cfg.seeds,
+                                "init": cfg.init_codes}
+    return out

@@ -1,4 +1,5 @@
-"""The sweep's files: ``sweep_<study>.csv``, ``sweep_<study>_runs.csv`` and ``sweep_<study>.png``."""
+"""The sweep's files: ``sweep_<study>.csv``, ``sweep_<study>_runs.csv`` and ``sweep_<study>.png``
+(and, for the family study, ``sweep_family_kinds.csv``)."""
 
 import csv
 import io
@@ -47,6 +48,8 @@ def csv_texts(result):
     for study in result["summary"]:
         out[f"sweep_{study}.csv"] = _csv_text(result["summary"][study])
         out[f"sweep_{study}_runs.csv"] = _csv_text(result["runs"][study])
+    if "family_kinds" in result:
+        out["sweep_family_kinds.csv"] = _csv_text(result["family_kinds"])
     return out
 
 
@@ -209,7 +212,68 @@ def _plot_presets(plt, rows, plants, result):
     return fig
 
 
-_PLOTS = {"convergence": _plot_convergence, "particles": _plot_particles,
+def _plot_family(plt, rows, plants, result):
+    """Hit rate per plant, bars grouped by kind (a bar per preset; n/r = not realisable),
+    and the spread of F/F_opt over the seeds (min..max line, median dot)."""
+    presets = list(dict.fromkeys(r["preset"] for r in rows))
+    names = list(dict.fromkeys(r["plant"] for r in rows))
+    kind_of = {r["plant"]: r["kind"] for r in rows}
+    half_of = {r["plant"]: r["half"] for r in rows}
+    x, pos, kinds = {}, 0.0, []
+    for name in names:                       # a gap between kinds
+        if kinds and kinds[-1][0] != kind_of[name]:
+            pos += 0.8
+        if not kinds or kinds[-1][0] != kind_of[name]:
+            kinds.append([kind_of[name], pos, pos])
+        x[name] = pos
+        kinds[-1][2] = pos
+        pos += 1.0
+    runs = result["runs"]["family"]
+    fig, axes = plt.subplots(2, 1, figsize=(max(8.0, 0.38 * pos + 2), 7.5), sharex=True)
+    width = 0.8 / len(presets)
+    both = len(set(half_of.values())) > 1
+    for k, name in enumerate(presets):
+        rs = {r["plant"]: r for r in rows if r["preset"] == name}
+        xs = [x[p] - 0.4 + (k + 0.5) * width for p in names]
+        color = f"C{k}"
+        axes[0].bar(xs, [0.0 if rs[p]["status"] != "ok" else rs[p]["hit_rate"] for p in names],
+                    width, color=color, label=name)
+        if both:
+            for xi, p in zip(xs, names):
+                if half_of[p] == "fit" and rs[p]["status"] == "ok":
+                    axes[0].bar(xi, rs[p]["hit_rate"], width, color="none", hatch="//",
+                                edgecolor="white", lw=0)
+        for xi, p in zip(xs, names):
+            if rs[p]["status"] != "ok":
+                axes[0].text(xi, 0.02, "n/r", rotation=90, ha="center", va="bottom",
+                             fontsize=7)
+                continue
+            q = [r["quality"] for r in runs if r["plant"] == p and r["preset"] == name]
+            axes[1].plot([xi, xi], [min(q), max(q)], "-", color=color, lw=1.2)
+            axes[1].plot(xi, np.median(q), "o", color=color, ms=3.5)
+    axes[0].set_ylabel("exact-optimum hit rate")
+    axes[0].set_ylim(0, 1.05)
+    axes[1].set_ylabel("F / F_opt (seeds: min..max, median)")
+    axes[1].axhline(1.0, color="gray", lw=0.8, ls=":")
+    for ax in axes:
+        ax.grid(alpha=0.3, axis="y")
+        for _, lo, hi in kinds[1:]:
+            ax.axvline(lo - 0.9, color="gray", lw=0.6)
+    axes[0].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.005, 1.0))
+    axes[1].set_xticks([x[p] for p in names])
+    axes[1].set_xticklabels([p + (" (fit)" if both and half_of[p] == "fit" else "")
+                             for p in names], rotation=90, fontsize=7)
+    for kind, lo, hi in kinds:
+        axes[0].text((lo + hi) / 2, 1.06, kind, ha="center", va="bottom", fontsize=8,
+                     transform=axes[0].get_xaxis_transform())
+    fc = result.get("family_config", {})
+    halves = "both halves, hatched = fit" if both else f"{fc.get('half')} half"
+    fig.suptitle(f"Plant family (seed {fc.get('seed')}, size {fc.get('size')}, {halves}): "
+                 f"tuner vs the exhaustive optimum", y=0.995)
+    return fig
+
+
+_PLOTS = {"family": _plot_family, "convergence": _plot_convergence, "particles": _plot_particles,
           "iterations": _plot_iterations, "bits": _plot_bits, "memo": _plot_memo,
           "presets": _plot_presets}
 

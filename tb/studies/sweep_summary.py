@@ -2,12 +2,13 @@
 
 import numpy as np
 
+from analog_models.plant_family import HALVES, KINDS
 from hdl.pso_tuner import PsoTunerModel
 from tb.studies.fitness_modes import physical_gains
 from tb.studies.sweep_tasks import cached_evaluator
 from tb.studies.tuner_runs import tuner_kwargs
 
-__all__ = ["summarise", "summary_text"]
+__all__ = ["summarise", "summary_text", "label_family_runs", "family_kinds"]
 
 
 def _pct(values, q):
@@ -121,6 +122,8 @@ def summarise(study, rows, optima, cfg, planned=()):
     """
     if study == "convergence":
         return _convergence_summary(study, rows, cfg)
+    if study == "family":
+        return _family_summary(rows, optima, cfg)
     groups = {}
     for r in rows:
         key = (r["plant"], r["bits"], r["preset"], r["particles"], r["iterations"],
@@ -135,11 +138,134 @@ def summarise(study, rows, optima, cfg, planned=()):
     return out
 
 
+# --------------------------------------------------------------------------- family study
+def label_family_runs(rows, cfg):
+    """The family study's run rows with the member's name as ``plant`` and its ``kind``,
+    ``half``, ``spec`` and the start codes ``init`` beside it (the tasks know only the spec)."""
+    by_spec = {p.spec: p for p in cfg.family}
+    out = []
+    for r in rows:
+        p = by_spec[r["plant"]]
+        rest = {k: v for k, v in r.items() if k not in ("study", "plant")}
+        out.append({"study": r["study"], "plant": p.name, "kind": p.kind, "half": p.half,
+                    "spec": p.spec, "init": _codes_text(cfg.init_codes), **rest})
+    return out
+
+
+def _family_summary(rows, optima, cfg):
+    """One row per (family plant, preset): hits over the seeds, F/F_opt, experiments; a
+    plant whose circuit cannot be built gets ``status`` "not realisable: ..." and NaNs."""
+    nan = float("nan")
+    out = []
+    for p in cfg.family:
+        opt = optima[(p.spec, 4)]
+        for preset in cfg.presets:
+            rs = [r for r in rows if r["plant"] == p.name and r["preset"] == preset]
+            q = [r["quality"] for r in rs]
+            row = {"study": "family", "plant": p.name, "kind": p.kind, "half": p.half,
+                   "spec": p.spec, "preset": preset, "init": _codes_text(cfg.init_codes),
+                   "seeds": len(rs), "hits": int(sum(r["hit"] for r in rs)),
+                   "hit_rate": float(np.mean([r["hit"] for r in rs])) if rs else nan,
+                   "quality_median": _pct(q, 50), "quality_p95": _pct(q, 95),
+                   "quality_max": float(max(q)) if q else nan,
+                   "fitness_median": _pct([r["fitness"] for r in rs], 50),
+                   "evals_actual_median": _pct([r["evals_actual"] for r in rs], 50),
+                   "evals_actual_max": int(max(r["evals_actual"] for r in rs)) if rs else nan,
+                   "evals_distinct_median": _pct([r["evals_distinct"] for r in rs], 50),
+                   "optimum_fitness": opt["fitness"],
+                   "optimum_codes": "" if opt["codes"] is None else _codes_text(opt["codes"]),
+                   "n_optimal": opt["n_optimal"],
+                   "status": "ok" if opt["codes"] is not None else opt["method"]}
+            out.append(row)
+    return out
+
+
+def _kind_row(preset, half, kind, plants, runs, seeds):
+    ok = [p for p in plants if p["status"] == "ok"]
+    hits = sum(r["hit"] for r in runs)
+    q = [r["quality"] for r in runs]
+    unreal = len(plants) - len(ok)
+    nan = float("nan")
+    return {"preset": preset, "half": half, "kind": kind, "plants": len(plants),
+            "unrealisable": unreal, "runs": len(runs), "hits": int(hits),
+            "hit_rate": hits / len(runs) if runs else nan,
+            # an unrealisable plant counted as `seeds` misses
+            "hit_rate_all_plants": hits / (len(runs) + unreal * seeds)
+            if runs or unreal else nan,
+            "quality_mean": float(np.mean(q)) if q else nan,
+            "quality_median": _pct(q, 50), "quality_p95": _pct(q, 95),
+            "evals_actual_median": _pct([r["evals_actual"] for r in runs], 50)}
+
+
+def family_kinds(summary_rows, run_rows, cfg):
+    """The family study per preset, half and kind (and ``ALL`` kinds; half ``all`` when both
+    halves ran): plants, unrealisable plants, runs, hits, hit rate over the (plant, seed)
+    runs of the realisable plants (and with each unrealisable plant as ``seeds`` misses),
+    F/F_opt mean / median / 95th percentile, median plant experiments."""
+    halves = [h for h in HALVES if any(p.half == h for p in cfg.family)]
+    groups = [(h, (h,)) for h in halves] + ([("all", tuple(halves))] if len(halves) > 1
+                                            else [])
+    out = []
+    for preset in cfg.presets:
+        for label, hs in groups:
+            kinds = [k for k in KINDS if any(p.kind == k and p.half in hs for p in cfg.family)]
+            for kind in kinds + ["ALL"]:
+                def chosen(r):
+                    return (r["preset"] == preset and r["half"] in hs and
+                            (kind == "ALL" or r["kind"] == kind))
+                out.append(_kind_row(preset, label, kind,
+                                     [r for r in summary_rows if chosen(r)],
+                                     [r for r in run_rows if chosen(r)], cfg.seeds))
+    return out
+
+
+def _family_text(result):
+    """The family study's terminal table: per (plant, preset), per kind, overall."""
+    rows, kinds = result["summary"]["family"], result.get("family_kinds", [])
+    fc = result.get("family_config")
+    lines = [] if fc is None else [
+        f"  family seed {fc['seed']} size {fc['size']}, "
+        f"{'both halves' if fc['half'] == 'both' else fc['half'] + ' half'}: {fc['plants']} "
+        f"plants; presets {', '.join(fc['presets'])}; {fc['seeds']} seed(s) from init "
+        f"{_codes_text(fc['init'])}; replica fitness, 4 bits, hit = the exhaustive optimum"]
+    lines += [f"  {'plant':11} {'kind':7} {'half':4} {'preset':>10} {'hits':>5} "
+             f"{'F/Fopt50':>8} {'F/Fopt95':>8} {'F/Fmax':>7} {'exps50':>6} {'F_opt':>5}"]
+    for r in rows:
+        head = f"  {r['plant']:11} {r['kind']:7} {r['half']:4} {r['preset']:>10} "
+        if r["status"] != "ok":
+            lines.append(head + r["status"])
+            continue
+        lines.append(head + f"{r['hits']:>2}/{r['seeds']:<2} {r['quality_median']:>8.3f} "
+                            f"{r['quality_p95']:>8.3f} {r['quality_max']:>7.3f} "
+                            f"{r['evals_actual_median']:>6.0f} {r['optimum_fitness']:>5}")
+    lines.append(f"  -- per kind (hit rate over (plant, seed) runs; n/r = circuit not "
+                 f"realisable)")
+    lines.append(f"  {'preset':>10} {'half':4} {'kind':7} {'plants':>6} {'n/r':>3} "
+                 f"{'hits':>9} {'hit %':>6} {'F/Fopt mean':>11} {'F/Fopt95':>8} {'exps50':>6}")
+    for k in kinds:
+        lines.append(f"  {k['preset']:>10} {k['half']:4} {k['kind']:7} {k['plants']:>6} "
+                     f"{k['unrealisable']:>3} {k['hits']:>4}/{k['runs']:<4} "
+                     f"{100 * k['hit_rate']:>6.1f} {k['quality_mean']:>11.3f} "
+                     f"{k['quality_p95']:>8.3f} {k['evals_actual_median']:>6.0f}")
+    top = "all" if any(k["half"] == "all" for k in kinds) else None
+    for k in kinds:
+        if k["kind"] == "ALL" and (top is None or k["half"] == top):
+            extra = (f" ({100 * k['hit_rate_all_plants']:.1f} % with the {k['unrealisable']} "
+                     f"unrealisable plant(s) as misses)" if k["unrealisable"] else "")
+            lines.append(f"  overall {k['preset']}: {k['hits']}/{k['runs']} hits "
+                         f"{100 * k['hit_rate']:.1f} %{extra}, mean F/F_opt "
+                         f"{k['quality_mean']:.3f}")
+    return lines
+
+
 def summary_text(result):
     """Short per-study tables for the terminal."""
     lines = []
     for study, rows in result["summary"].items():
         lines.append(f"== {study}")
+        if study == "family":
+            lines += _family_text(result)
+            continue
         if study == "convergence":
             for plant in dict.fromkeys(r["plant"] for r in rows):
                 rs = [r for r in rows if r["plant"] == plant]

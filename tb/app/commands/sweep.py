@@ -9,8 +9,11 @@ Studies: ``particles`` (convergence time vs swarm size, paper Fig. 5), ``iterati
 ``bits`` (best fitness vs gain bits 2..8, exhaustive up to ``--table-max-bits``, a local
 search above; tuning cost; the core's iCE40 LUT4 / flip-flop counts from Yosys when available),
 ``presets`` (each preset per plant), ``convergence`` (the swarm's codes per iteration, Fig. 4),
-``memo`` (plant experiments vs the size of the tuner's fitness memo). The particles and
-iterations studies run the preset without its experiment budget.
+``memo`` (plant experiments vs the size of the tuner's fitness memo), ``family`` (each of
+``--presets`` on a half of the seeded plant family, ``--family-seed``/``--family-size``/
+``--half``: hit rate per plant, kind and half; ``sweep_family_kinds.csv`` beside the usual
+files). The particles and iterations studies run the preset without its experiment budget.
+Every tune starts from ``--init``.
 
 Runs on the local cores (a process pool, progress on stderr) or, with ``--scheduler``, on a
 Dask distributed cluster; the results are identical either way.
@@ -20,13 +23,14 @@ import os
 import sys
 import tempfile
 
-from tb.app.commands.options import (add_preset_argument, int_list, plant_list,
+from tb.app.commands.options import (add_preset_argument, code_triple, int_list, plant_list,
                                      require_at_least_one)
 from tb.app.errors import UsageError
 from tb.io.progress import Progress
-from tb.studies.sweep import (DEFAULT_BITS, DEFAULT_ITERATIONS, DEFAULT_MEMO_BITS,
-                              DEFAULT_PARTICLES, STUDIES, SweepConfig, run_sweep, summary_text,
-                              write_outputs)
+from tb.studies.sweep import (DEFAULT_BITS, DEFAULT_FAMILY_PRESETS, DEFAULT_ITERATIONS,
+                              DEFAULT_MEMO_BITS, DEFAULT_PARTICLES, FAMILY_HALVES, STUDIES,
+                              SweepConfig, run_sweep, summary_text, write_outputs)
+from tb.studies.tuner_runs import DEFAULT_INIT
 from tb.studies.tuning import parse_plant
 
 __all__ = ["add_arguments", "run"]
@@ -73,7 +77,7 @@ def add_arguments(parser):
     """The ``sweep`` command's options."""
     parser.add_argument("--study", type=_names, default=("particles",), metavar="NAMES",
                         help="comma-separated: particles, iterations, bits, presets, "
-                             "convergence, memo, or all")
+                             "convergence, memo, family, or all")
     parser.add_argument("--plants", type=plant_list, default=("motor", "thermal", "gyro"),
                         metavar="PLANTS",
                         help="comma-separated plant specs, e.g. motor,tf:1;1,3,3,1,gyro")
@@ -94,6 +98,18 @@ def add_arguments(parser):
                         help="gain bits of the bits study (2..8)")
     parser.add_argument("--memo-bits", type=int_list, default=DEFAULT_MEMO_BITS,
                         metavar="LIST", help="memo index bits of the memo study (0..12)")
+    parser.add_argument("--init", type=code_triple, default=DEFAULT_INIT, metavar="KP,KI,KD",
+                        help="the codes every tune starts from (evaluated first)")
+    family = parser.add_argument_group("family study (analog_models/plant_family.py)")
+    family.add_argument("--family-seed", type=int, default=2026, metavar="S",
+                        help="seed of the plant family")
+    family.add_argument("--family-size", type=int, default=48, metavar="N",
+                        help="plants in the family (>= 16, shared between 8 kinds)")
+    family.add_argument("--half", choices=FAMILY_HALVES, default="test",
+                        help="the family's half to run: report test, fit on fit")
+    family.add_argument("--presets", type=_names, default=DEFAULT_FAMILY_PRESETS,
+                        metavar="NAMES", help="comma-separated tuner presets of the family "
+                                              "study")
     parser.add_argument("--table-max-bits", type=int, default=6, metavar="B",
                         help="largest bit count with a full fitness table (above: local "
                              "optimum search and lazily simulated fitness)")
@@ -132,7 +148,9 @@ def run(args):
                       memo_bits=args.memo_bits,
                       fixed_iterations=args.fixed_iterations,
                       table_max_bits=args.table_max_bits, lazy_seeds=args.lazy_seeds,
-                      controller=args.controller, synth=not args.no_synth)
+                      controller=args.controller, synth=not args.no_synth,
+                      init_codes=args.init, family_seed=args.family_seed,
+                      family_size=args.family_size, half=args.half, presets=args.presets)
     client = _connect(args.scheduler) if args.scheduler else None
     try:
         progress = Progress(None if args.quiet else sys.stderr, label="sweep: ")
