@@ -14,10 +14,12 @@ model (:class:`hdl.pso_tuner.PsoTunerModel`) from the registers' reset codes (0,
 
 Goal of issue 7 for ``fast``: hit >= 0.95 with <= 150 distinct evaluations on each of motor,
 thermal and gyro (``goal`` column: hit >= 0.95 and ``max`` <= 150 plant experiments, the
-stricter reading).
+stricter reading). These are the plants and the start codes ``fast`` was fitted on; for other
+start codes (``--init``) and for plants nobody fitted a preset to (issue 13, the ``field``
+preset) see ``benchmarks/bench_generalise.py``.
 
 Run: ``python benchmarks/bench_presets.py [--seeds N] [--plants motor,thermal,gyro]
-[--init KP,KI,KD] [--scenario NAME]``.
+[--init KP,KI,KD] [--scenario NAME] [--presets fast,field]``.
 """
 
 import argparse
@@ -33,8 +35,11 @@ import numpy as np  # noqa: E402
 from hdl.pso_tuner import PSO_PRESETS, PsoTunerModel  # noqa: E402
 from tb.bridge.evaluation import Evaluator  # noqa: E402
 
-def presets():
-    return dict(PSO_PRESETS)
+def presets(names=None):
+    """The presets to measure: all of :data:`PSO_PRESETS`, or those named (in that order)."""
+    if not names:
+        return dict(PSO_PRESETS)
+    return {n: PSO_PRESETS[n] for n in names}
 
 
 def bench(plant, kwargs, seeds, init=(0, 0, 0), scenario=None, table=None):
@@ -63,7 +68,13 @@ def main(argv=None):
     ap.add_argument("--plants", default="motor,thermal,gyro")
     ap.add_argument("--init", default="0,0,0", help="the codes the tune starts from")
     ap.add_argument("--scenario", default=None, help="a named disturbance of every plant")
+    ap.add_argument("--presets", default=None,
+                    help=f"comma-separated presets (default all: {','.join(PSO_PRESETS)})")
     args = ap.parse_args(argv)
+    names = [n for n in (args.presets or "").split(",") if n]
+    for n in names:
+        if n not in PSO_PRESETS:
+            ap.error(f"unknown preset {n!r}: choose from {', '.join(PSO_PRESETS)}")
     init = tuple(int(c) for c in args.init.split(","))
     seeds = range(1, args.seeds + 1)
     print(f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}; "
@@ -74,14 +85,14 @@ def main(argv=None):
     print("-" * len(header))
     for plant in args.plants.split(","):
         table = Evaluator(plant, scenario=args.scenario).table()
-        for name, kw in presets().items():
+        for name, kw in presets(names).items():
             t0 = time.perf_counter()
             r = bench(plant, kw, seeds, init, table=table)
             goal = "yes" if r["hit"] >= 0.95 and r["max"] <= 150 else "no"
             print(f"{plant:8} {name:14} {r['hit']:5.2f} {r['q50']:8.3f} {r['q95']:8.3f} "
                   f"{r['distinct']:8.1f} {r['actual']:7.1f} {r['max']:5d} {r['nominal']:7.1f} {goal:>5} "
                   f"{time.perf_counter() - t0:5.1f}")
-    for name, kw in presets().items():
+    for name, kw in presets(names).items():
         print(f"{name}: {kw}")
 
 

@@ -26,7 +26,8 @@ lower than the global best replaces the global best. **Ties keep the older best.
 
 The result is the global best. ``improved`` is 1 only when its fitness is strictly lower than the
 baseline's; otherwise the global best *is* the init codes (it only ever moves on a strict
-improvement), so the tuner never recommends worse gains than the channel had.
+improvement; only the local phase's ``local_ties`` moves it onto equal fitness), so the tuner
+never recommends worse gains than the channel had.
 
 Options that cut plant experiments (every evaluation is one in hardware):
 
@@ -38,6 +39,44 @@ Options that cut plant experiments (every evaluation is one in hardware):
   by a sweep that overlaps the baseline experiment;
 - ``stall_iterations``: stop after that many iterations without a global-best improvement;
 - ``eval_budget``: stop after that many experiments (a hard bound on the tuning time).
+
+Local phase (global, then local)
+--------------------------------
+With ``local_dirs`` > 0 the swarm phase hands over to a pattern search around the global best
+when it ends: after its last iteration, at a stall stop, or once ``swarm_budget`` experiments
+are spent (a share of ``eval_budget``, which the local phase requires). The search keeps one
+point ``g`` (the global best) and tries its neighbours ``g + s * D[k]``, ``D`` the first
+``local_dirs`` of :data:`LOCAL_DIRECTIONS` (6: the axis directions, 18: and the face diagonals,
+26: and the corners), in that order, starting at step size ``s = 1`` and direction ``k = 0``:
+
+- a neighbour outside the code range is skipped (no evaluation, counts as a failure);
+- a neighbour with a strictly lower fitness becomes ``g`` (and the global best); the same
+  direction is tried again from there; at a step size above 1 the search returns to ``s = 1``,
+  ``k = 0``. With ``local_ties``, a neighbour of *equal* fitness that took a plant experiment
+  (not a memo answer) is moved onto as well, which walks the plateaus of a quantised fitness;
+  a code answered from the memo was measured before, so the walk does not go back;
+- otherwise (a failure) the next direction; after ``local_dirs`` failures in a row (a full scan
+  of ``g``'s neighbours found nothing) the next step size, up to ``local_steps``; after that the
+  tune ends, ``g`` a local optimum of the neighbourhood (no neighbour at steps
+  ``1..local_steps`` better; with ``local_ties`` none equal and unmeasured either), unless the
+  budget ended it first.
+
+Every move costs one plant experiment (a memo answer can never be below the global best, which is
+the least fitness measured), revisits are free with the memo, and the result is still never worse
+than the baseline. With ``local_ties`` an unimproved tune may return other codes of the
+baseline's fitness (``improved`` is 0 and the control box keeps the old codes). The local phase is
+one more row of the records (:attr:`PsoResult.history`; the ``iteration`` output counts it) and
+its slots count in ``evals_nominal``.
+
+What it buys (``benchmarks/bench_generalise.py``, channels and the plant family's FIT half, 3
+start codes, seeds 1..20): the ``field`` swarm alone hits the exact optimum in 0.77-0.78 of the
+FIT-half tunes, with the local phase 0.93; 6 directions give 0.64-0.67, 18 give 0.89-0.91, strict
+moves only 0.69-0.73, one step size 0.85: the quantised fitness has many +-1-code local optima
+and plateaus, and diagonal valleys (Kp against Ki). Measured on a prototype and not built: a
+stall restart (re-scatter the particles, keep the global best) lowered the FIT-half hit rate
+(0.82-0.87 -> 0.56-0.75; re-scattering within 2 codes of the best 0.79-0.85); starting particle
+0 at random codes too, with the baseline measured apart, made ``fast`` independent of the start
+codes (motor 0.75 from each) but added nothing once the local phase ran (0.885 -> 0.89).
 
 Fixed-point formats
 -------------------
@@ -90,7 +129,8 @@ Timing (clock cycles, excluding the fitness windows)
 ----------------------------------------------------
 Iteration 0: 10 cycles per particle. Later iterations: 24 cycles per evaluated particle (2 read +
 18 update + 1 candidate + 1 eval_start + 1 compare + 1 write back), 22 per skipped particle;
-plus 1 cycle of ``done``. A fitness answered ``L`` cycles after ``eval_start`` adds ``L`` cycles.
+the local phase 1 cycle to begin, 3 per neighbour tried (candidate, eval_start or memo answer,
+compare) and 1 per neighbour outside the code range; plus 1 cycle of ``done``. A fitness answered ``L`` cycles after ``eval_start`` adds ``L`` cycles.
 A memo hit costs what an evaluation does without the ``L`` (the lookup is made in the candidate
 cycle, answered in the eval_start cycle). With a memo, the baseline's compare waits
 (``memo_wait``) until the ``2**memo_bits``-cycle sweep begun at ``start`` is over: exactly
@@ -103,7 +143,9 @@ paper preset): 1090 LUT4, 509 FF, 7 RAM40 (the 103-bit particle word spans 7 16-
 no DSP; with ``-dsp``: 646 LUT4 and 1 MAC16. Whole core (``swarmpid verilog --report``, 3
 channels): paper 1273 LUT4 / 634 FF / 7 RAM40; ``fast`` 1184 LUT4 / 637 FF / 10 RAM40 (its
 1024 x 19-bit memo is 5 of them; without a memo 1087 LUT4 / 5 RAM40; 512 entries 8 RAM40,
-2048 entries 14, all 4096 codes 23).
+2048 entries 14, all 4096 codes 23). ``field`` 1364 LUT4 / 662 FF / 10 RAM40 against ``fast``'s
+1182 / 638 / 10 in the same tree: the local phase is ~175 LUT4 of it (the same swarm without it
+1189 LUT4; 6 directions 1333, 18 directions 1340).
 """
 
 from dataclasses import dataclass, field
@@ -131,6 +173,22 @@ CYCLES_INIT_PARTICLE = 10
 CYCLES_UPDATE_PARTICLE = 24
 CYCLES_SKIPPED_PARTICLE = 22
 CYCLES_DONE = 1
+# The local phase: 1 cycle to begin, 3 per evaluated neighbour (candidate, eval_start or memo
+# answer, compare), 1 per neighbour outside the code range.
+CYCLES_LOCAL_START = 1
+CYCLES_LOCAL_SLOT = 3
+CYCLES_LOCAL_SKIP = 1
+#: The local phase's search directions, in the order it tries them: the 6 axis directions,
+#: then the 12 face diagonals, then the 8 corners; ``local_dirs`` = 6, 18 or 26 uses the first
+#: that many. Each is ``(dkp, dki, dkd)`` in {-1, 0, 1}.
+LOCAL_DIRECTIONS = (
+    ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
+    + tuple(v for pair in ((0, 1), (0, 2), (1, 2)) for v in (
+        tuple(sa if d == pair[0] else sb if d == pair[1] else 0 for d in range(3))
+        for sa, sb in ((1, 1), (1, -1), (-1, 1), (-1, -1))))
+    + tuple((a, b, c) for a in (1, -1) for b in (1, -1) for c in (1, -1)))
+#: Allowed ``local_dirs``: off, axis, axis + face diagonals, all 26 neighbours.
+LOCAL_NEIGHBOURHOODS = (0, 6, 18, 26)
 # Index bits of memo_bits="auto": a 1024-word cache (5 RAM40 at B = 4). The full 4096-word memo
 # (18 RAM40) saves ~4 experiments per tune on the channels and finds the optimum as often
 # (``swarmpid sweep --study memo``).
@@ -152,11 +210,22 @@ _STEPS_UPDATE_DIM = 6
 #: >= 97 of 100 seeds within the budget, at ~1/18 of the paper's experiments; less robust from
 #: other start codes and on structureless or deceptive landscapes (see the benchmark and
 #: tests/test_pso_model.py).
+#: ``field``: issue 13's preset for plants nobody fitted it to, from whatever codes the channel
+#: holds: a 16-particle swarm (v_max 2 codes) for 70 experiments, then the local phase (all 26
+#: neighbours, step sizes 1..3, moves onto measured ties) up to the budget of 150. Chosen by
+#: ``benchmarks/bench_generalise.py`` on the FIT half of the plant family and the channels, 3
+#: start codes, seeds 1..20; held out (TEST half, seeds 1..60, 3 starts): the exact optimum in
+#: 0.89 of the tunes (``fast``: 0.65), mean F/F_opt 1.03; thermal and gyro 1.00; the motor
+#: 0.38-0.50 (``fast``: 1.00 from the reset codes, 0.60-0.68 from others): its optimum is a
+#: two-code pit that the local phase does not reach from the neighbouring 14/15 plateau.
 PSO_PRESETS = {
     "paper": dict(particles=50, iterations=50, skip_unmoved=False, stall_iterations=0),
     "paper-skip": dict(particles=50, iterations=50, skip_unmoved=True, stall_iterations=10),
     "fast": dict(particles=14, iterations=25, w=1.0, c1=3.0, c2=2.0, v_max=1.0, frac_bits=4,
                  skip_unmoved=True, stall_iterations=0, memo_bits="auto", eval_budget=150),
+    "field": dict(particles=16, iterations=60, w=0.9, c1=2.5, c2=1.0, v_max=2.0, frac_bits=4,
+                  skip_unmoved=True, stall_iterations=0, memo_bits="auto", eval_budget=150,
+                  swarm_budget=70, local_dirs=26, local_steps=3, local_ties=True),
 }
 
 
@@ -166,7 +235,8 @@ def pso_preset(name, **overrides):
     Parameters
     ----------
     name : str
-        A key of :data:`PSO_PRESETS` (``"paper"``, ``"paper-skip"`` or ``"fast"``).
+        A key of :data:`PSO_PRESETS` (``"paper"``, ``"paper-skip"``, ``"fast"`` or
+        ``"field"``).
     **overrides
         Any :class:`PsoTuner` constructor argument.
 
@@ -253,6 +323,17 @@ class PsoConfig:
         Stop the tune after this many plant experiments (``eval_start`` pulses), 0..65535;
         0 = no budget. The stop comes after the particle that ran the last experiment, so a tune
         never runs more than ``eval_budget`` experiments; it returns the best found so far.
+    local_dirs : int
+        The local phase's neighbourhood (module docstring): 0 = no local phase, 6 (axis
+        directions), 18 (and face diagonals) or 26 (all neighbours). Needs an ``eval_budget``.
+    local_steps : int
+        Largest step size of the local phase, 1..``2**B - 1`` (the neighbourhood is scanned at
+        steps 1, 2, ... before the phase gives up).
+    local_ties : bool
+        Move onto an equal fitness that took a plant experiment (walks plateaus). Needs a memo.
+    swarm_budget : int
+        Experiments after which the swarm phase hands over to the local phase, 0..65535;
+        0 = only at the end of the iterations or at a stall stop.
 
     Attributes
     ----------
@@ -262,6 +343,8 @@ class PsoConfig:
         Velocity clamp in position LSBs.
     x_max_q : int
         ``(2**B - 1) << F``, the largest position.
+    swarm_limit, max_slots : int
+        See the properties.
 
     Raises
     ------
@@ -273,7 +356,8 @@ class PsoConfig:
 
     def __init__(self, owner, *, particles=50, iterations=50, gain_bits=4, w=0.7, c1=1.5,
                  c2=1.5, v_max=None, seed=1, skip_unmoved=False, stall_iterations=0, channels=3,
-                 fitness_bits=16, frac_bits=8, memo_bits=0, eval_budget=0):
+                 fitness_bits=16, frac_bits=8, memo_bits=0, eval_budget=0, local_dirs=0,
+                 local_steps=1, local_ties=False, swarm_budget=0):
         self.owner = owner
         self.particles = _check_int(owner, "particles", particles, 1, 64)
         self.iterations = _check_int(owner, "iterations", iterations, 1, 255)
@@ -296,11 +380,39 @@ class PsoConfig:
         self.memo_bits = _check_int(owner, "memo_bits", memo_bits, 0,
                                     memo_max_bits(self.gain_bits))
         self.eval_budget = _check_int(owner, "eval_budget", eval_budget, 0, 65535)
+        self._check_local(owner, local_dirs, local_steps, local_ties, swarm_budget)
         self.w_q = int(round(self.w * 256))
         self.c1_q = int(round(self.c1 * 256))
         self.c2_q = int(round(self.c2 * 256))
         self.x_max_q = top << self.frac_bits
         self.v_max_q = min(max(1, int(round(self.v_max * (1 << self.frac_bits)))), self.x_max_q)
+
+    def _check_local(self, owner, local_dirs, local_steps, local_ties, swarm_budget):
+        """Validate the local phase's parameters (they need each other, a budget, a memo)."""
+        if isinstance(local_dirs, bool) or not isinstance(local_dirs, int):
+            raise TypeError(f"{owner} local_dirs must be one of 0, 6, 18, 26, not {local_dirs!r}")
+        if local_dirs not in LOCAL_NEIGHBOURHOODS:
+            raise ValueError(f"{owner} local_dirs must be one of 0, 6, 18, 26, "
+                             f"not {local_dirs!r}")
+        self.local_dirs = local_dirs
+        self.local_steps = _check_int(owner, "local_steps", local_steps, 1,
+                                      (1 << self.gain_bits) - 1)
+        self.local_ties = _check_bool(owner, "local_ties", local_ties)
+        self.swarm_budget = _check_int(owner, "swarm_budget", swarm_budget, 0, 65535)
+        if not local_dirs:
+            for name, value, off in (("local_steps", self.local_steps, 1),
+                                     ("local_ties", self.local_ties, False),
+                                     ("swarm_budget", self.swarm_budget, 0)):
+                if value != off:
+                    raise ValueError(f"{owner} {name} needs the local phase (local_dirs > 0)")
+            return
+        if not self.eval_budget:
+            raise ValueError(f"{owner} local_dirs needs an eval_budget (the local phase stops "
+                             f"at a local optimum or when the budget is spent)")
+        if self.local_ties and not self.memo_bits:
+            raise ValueError(f"{owner} local_ties needs a fitness memo (memo_bits > 0): a move "
+                             f"onto an equal fitness is allowed only onto a code not measured "
+                             f"before")
 
     def kwargs(self):
         """The constructor arguments (as given, after validation), without ``owner``."""
@@ -309,7 +421,28 @@ class PsoConfig:
                     v_max=self.v_max, seed=self.seed, skip_unmoved=self.skip_unmoved,
                     stall_iterations=self.stall_iterations, channels=self.channels,
                     fitness_bits=self.fitness_bits, frac_bits=self.frac_bits,
-                    memo_bits=self.memo_bits, eval_budget=self.eval_budget)
+                    memo_bits=self.memo_bits, eval_budget=self.eval_budget,
+                    local_dirs=self.local_dirs, local_steps=self.local_steps,
+                    local_ties=self.local_ties, swarm_budget=self.swarm_budget)
+
+    @property
+    def swarm_limit(self):
+        """Experiments after which the swarm phase ends, 0 = none: the smaller of
+        ``eval_budget`` and (with the local phase) ``swarm_budget``, when the swarm's ``P * I``
+        slots can reach it."""
+        limits = [b for b in (self.eval_budget, self.swarm_budget) if b]
+        limit = min(limits) if limits else 0
+        return limit if limit < self.particles * self.iterations else 0
+
+    @property
+    def max_slots(self):
+        """Most evaluation slots of one tune: ``P * I``, plus those of the local phase (each
+        of its moves costs one experiment, and between two moves at most ``local_dirs`` slots
+        fail per step size)."""
+        slots = self.particles * self.iterations
+        if self.local_dirs:
+            slots += (self.eval_budget + 1) * (self.local_dirs * self.local_steps + 1)
+        return slots
 
     def __repr__(self):
         args = ", ".join(f"{k}={v!r}" for k, v in self.kwargs().items())
@@ -360,11 +493,13 @@ class PsoResult:
         skipped slots).
     iterations_run : int
         Iterations begun (I unless the stall option or the budget stopped early; an iteration
-        cut short by the budget counts).
+        cut short by the budget counts), plus 1 when the local phase ran.
     stopped_early : bool
-        True when ``stall_iterations`` or ``eval_budget`` ended the tune before I iterations.
+        True when ``stall_iterations``, ``swarm_budget`` or ``eval_budget`` ended the swarm
+        phase before I iterations.
     history : list of list of tuple
-        Per iteration, the candidate codes of particles 0..P-1 (skipped ones included).
+        Per iteration, the candidate codes of particles 0..P-1 (skipped ones included); the
+        local phase's row (when it ran) holds every neighbour it tried, in order.
     evaluated : list of list of bool
         Per iteration and particle, False when no plant experiment ran (the slot was skipped,
         or the fitness memo answered it).
@@ -416,8 +551,7 @@ class _TuneRun:
         self.init = init
         self.pos = pos
         self.check_fitness = check_fitness
-        full = cfg.particles * cfg.iterations
-        self.budget = cfg.eval_budget if 0 < cfg.eval_budget < full else 0
+        self.budget = cfg.swarm_limit
         self.out_of_budget = False
         self.memo = None
         if cfg.memo_bits:
@@ -587,6 +721,54 @@ class _TuneRun:
                 self.stopped_early = True
                 break
 
+    def local_search(self):
+        """Generator, the local phase (``local_dirs`` > 0) once the swarm phase ended with
+        budget left: a pattern search from the global best over the first ``local_dirs`` of
+        :data:`LOCAL_DIRECTIONS` at step sizes ``1..local_steps`` (see the module docstring)."""
+        cfg = self.cfg
+        n_dirs, max_step = cfg.local_dirs, cfg.local_steps
+        self.budget, self.out_of_budget = cfg.eval_budget, False
+        if not n_dirs or self.budget_spent():
+            return
+        top = (1 << cfg.gain_bits) - 1
+        gb, gbf = self.gb, self.gbf
+        k = fails = 0
+        step = 1
+        cands, evald = [], []
+        self.cycles += CYCLES_LOCAL_START
+        while True:
+            vec = LOCAL_DIRECTIONS[k]
+            cand = tuple(c + step * v for c, v in zip(gb, vec))
+            moved = False
+            if all(0 <= c <= top for c in cand):
+                self.nominal += 1
+                cands.append(cand)
+                f, measured = yield from self.fitness_of(cand)
+                evald.append(measured)
+                self.cycles += CYCLES_LOCAL_SLOT
+                # A memo hit is never below gbf (gbf is the least fitness measured), so every
+                # move costs one experiment.
+                moved = f < gbf or (cfg.local_ties and measured and f == gbf)
+                if moved:
+                    gb, gbf = cand, f
+            else:
+                self.cycles += CYCLES_LOCAL_SKIP
+            if moved:
+                fails = 0
+                if step != 1:
+                    step, k = 1, 0
+            elif fails + 1 < n_dirs:
+                fails, k = fails + 1, (k + 1) % n_dirs
+            elif step < max_step:
+                fails, k, step = 0, 0, step + 1
+            else:
+                break
+            if self.budget_spent():
+                break
+        self.gb, self.gbf = gb, gbf
+        self.end_iteration(cands, evald)
+        self.iterations_run += 1
+
     def result(self):
         """The :class:`PsoResult` of the finished tune (``done`` costs one more cycle)."""
         return PsoResult(
@@ -606,7 +788,8 @@ class PsoTunerModel:
     Parameters
     ----------
     particles, iterations, gain_bits, w, c1, c2, v_max, seed, skip_unmoved, stall_iterations,
-    channels, fitness_bits, frac_bits, memo_bits, eval_budget
+    channels, fitness_bits, frac_bits, memo_bits, eval_budget, local_dirs, local_steps,
+    local_ties, swarm_budget
         As :class:`PsoTuner` (see :class:`PsoConfig`).
 
     Attributes
@@ -691,6 +874,7 @@ class PsoTunerModel:
                        self._check_fitness, trace)
         yield from run.init_swarm()
         yield from run.iterate()
+        yield from run.local_search()
         self._pos = run.pos
         return run.result()
 
@@ -774,6 +958,10 @@ class PsoTuner(wiring.Component):
         Index bits of the fitness memo, 0..``min(3 B, 16)``; 0 = none (see :class:`PsoConfig`).
     eval_budget : int
         Most plant experiments per tune, 0..65535; 0 = no budget.
+    local_dirs, local_steps, local_ties, swarm_budget
+        The local phase after the swarm (module docstring; :class:`PsoConfig`): 0, 6, 18 or 26
+        directions (0 = none), the largest step size, moves onto measured ties, the swarm's
+        share of the budget.
 
     Attributes
     ----------
@@ -797,14 +985,15 @@ class PsoTuner(wiring.Component):
     eval_channel, eval_block : Out(range(max(channels, 2)))
         The ``channel`` and ``block`` latched at ``start``: where the candidates must be applied.
     iteration : Out(8)
-        Current iteration, 0..I-1.
+        Current iteration, 0..I-1; during the local phase one more than the swarm's last.
     particle : Out(6)
         Current particle, 0..P-1.
-    evals_nominal : Out(range(P * I + 1))
-        Particle evaluation slots passed this tune (skipped ones included).
-    evals_actual : Out(range(P * I + 1))
+    evals_nominal : Out(range(config.max_slots + 1))
+        Evaluation slots passed this tune (skipped particles and local-phase neighbours
+        included); ``max_slots`` is ``P * I`` without the local phase.
+    evals_actual : Out(range(config.max_slots + 1))
         ``eval_start`` pulses this tune.
-    memo_hits : Out(range(P * I + 1))
+    memo_hits : Out(range(config.max_slots + 1))
         Evaluations answered by the fitness memo this tune (0 without a memo).
     memo_wait : Out(1)
         High while the tuner waits for the memo's invalidation sweep (after the baseline's
@@ -827,7 +1016,7 @@ class PsoTuner(wiring.Component):
 
     def __init__(self, *, src_loc_at=0, **kwargs):
         self.config = cfg = PsoConfig("PsoTuner", **kwargs)
-        n_evals = cfg.particles * cfg.iterations
+        n_evals = cfg.max_slots
         ch_shape = range(max(cfg.channels, 2))
         super().__init__({
             "port": In(tuner_port_signature(cfg.channels, cfg.gain_bits)),
@@ -879,11 +1068,15 @@ class PsoTuner(wiring.Component):
         self._elab_datapath(m, s)
         self._elab_outputs(m, s)
         self._elab_memo(m, s)
+        if self.config.local_dirs:
+            self._elab_local_datapath(m, s)
         with m.FSM(init="IDLE"):
             self._elab_fsm_request(m, s)
             self._elab_fsm_evaluation(m, s)
             self._elab_fsm_sequencing(m, s)
             self._elab_fsm_update(m, s)
+            if self.config.local_dirs:
+                self._elab_fsm_local(m, s)
             self._elab_fsm_result(m, s)
         return m
 
@@ -922,10 +1115,18 @@ class PsoTuner(wiring.Component):
         s.improved_iter = Signal()
         s.dim = Signal(range(3))
         s.step = Signal(range(6))
-        s.nominal = Signal(range(P * I + 1))
-        s.actual = Signal(range(P * I + 1))
-        s.hits = Signal(range(P * I + 1))
+        s.nominal = Signal(range(cfg.max_slots + 1))
+        s.actual = Signal(range(cfg.max_slots + 1))
+        s.hits = Signal(range(cfg.max_slots + 1))
         s.cand_strobe = Signal()
+        if cfg.local_dirs:
+            # Local phase: direction index, failed directions in a row, step size, phase flag;
+            # whether the last evaluation was a plant experiment (not a memo answer).
+            s.lk = Signal(range(cfg.local_dirs))
+            s.lfails = Signal(range(cfg.local_dirs + 1))
+            s.lstep = Signal(range(cfg.local_steps + 1), init=1)
+            s.local = Signal()
+            s.measured = Signal()
 
     def _round_code(self, x):
         """Candidate code of position ``x``: round half up (``x <= x_max_q``, so it fits B bits)."""
@@ -1012,6 +1213,8 @@ class PsoTuner(wiring.Component):
                     s.particle.eq(0), s.iteration.eq(0), s.stall.eq(0), s.improved_iter.eq(0),
                     s.dim.eq(0), s.step.eq(0), s.nominal.eq(0), s.actual.eq(0), s.hits.eq(0),
                 ]
+                if cfg.local_dirs:
+                    m.d.sync += s.local.eq(0)
                 if s.memo is not None:
                     # The sweep runs while the baseline is generated and measured.
                     m.d.comb += s.memo.clear.eq(1)
@@ -1065,6 +1268,9 @@ class PsoTuner(wiring.Component):
                     m.d.comb += self.eval_start.eq(1)
                     m.d.sync += s.actual.eq(s.actual + 1)
                     m.next = "WAIT"
+                if cfg.local_ties:
+                    # A move onto an equal fitness needs a new experiment (not a memo answer).
+                    m.d.sync += s.measured.eq(~memo.hit)
             else:
                 m.d.comb += self.eval_start.eq(1)
                 m.d.sync += s.actual.eq(s.actual + 1)
@@ -1084,6 +1290,9 @@ class PsoTuner(wiring.Component):
                 # its fitness is stored and every later lookup sees a clean memo.
                 compare = ~memo.clearing
                 m.d.comb += [self.memo_wait.eq(memo.clearing), memo.write.eq(compare)]
+            if cfg.local_dirs:
+                self._elab_compare_with_local(m, s, compare)
+                return
             with m.If(compare):
                 # Strict comparisons: a tie keeps the older best.
                 with m.If((s.iteration == 0) | (s.fit_r < s.cur.pbf)):
@@ -1098,18 +1307,24 @@ class PsoTuner(wiring.Component):
         """FSM state WR: write the particle back, then next particle, next iteration or stop."""
         cfg = self.config
         P, I, S = cfg.particles, cfg.iterations, cfg.stall_iterations
+        # Where the swarm phase ends: the local phase, or the result.
+        after_swarm = "LINIT" if cfg.local_dirs else "DONE"
         with m.State("WR"):
             m.d.comb += [self.port.busy.eq(1), s.wr.en.eq(1)]
             spent = Const(0)
-            if 0 < cfg.eval_budget < P * I:
+            if 0 < cfg.eval_budget < P * I or (cfg.local_dirs and cfg.eval_budget):
                 spent = s.actual == cfg.eval_budget
             with m.If(spent):
                 m.next = "DONE"
+            if cfg.local_dirs and 0 < cfg.swarm_limit < cfg.eval_budget:
+                # The swarm's share of the budget is spent: on to the local phase.
+                with m.Elif(s.actual == cfg.swarm_limit):
+                    m.next = after_swarm
             with m.Elif(s.particle == P - 1):
                 m.d.sync += s.particle.eq(0)
                 with m.If(s.iteration == 0):
                     if I == 1:
-                        m.next = "DONE"
+                        m.next = after_swarm
                     else:
                         m.d.sync += [s.iteration.eq(1), s.improved_iter.eq(0), s.stall.eq(0)]
                         m.next = "RD"
@@ -1119,7 +1334,7 @@ class PsoTuner(wiring.Component):
                     if S:
                         stop = stop | (new_stall == S)
                     with m.If(stop):
-                        m.next = "DONE"
+                        m.next = after_swarm
                     with m.Else():
                         m.d.sync += [s.iteration.eq(s.iteration + 1), s.stall.eq(new_stall),
                                      s.improved_iter.eq(0)]
@@ -1177,6 +1392,96 @@ class PsoTuner(wiring.Component):
                     m.d.sync += s.dim.eq(s.dim + 1)
             with m.Else():
                 m.d.sync += s.step.eq(s.step + 1)
+
+    def _elab_local_datapath(self, m, s):
+        """The local phase's candidate: the global best moved ``lstep`` codes along direction
+        ``lk`` of :data:`LOCAL_DIRECTIONS` (``s.lcand``), and whether it is inside the code range
+        (``s.lvalid``)."""
+        cfg = self.config
+        B = cfg.gain_bits
+        top = (1 << B) - 1
+        s.lcand = Signal(data.ArrayLayout(unsigned(B), 3))
+        s.lvalid = Signal()
+        up = [Signal(name=f"lup{d}") for d in range(3)]
+        down = [Signal(name=f"ldown{d}") for d in range(3)]
+        with m.Switch(s.lk):
+            for k, vec in enumerate(LOCAL_DIRECTIONS[:cfg.local_dirs]):
+                with m.Case(k):
+                    m.d.comb += [up[d].eq(vec[d] > 0) for d in range(3)]
+                    m.d.comb += [down[d].eq(vec[d] < 0) for d in range(3)]
+        ok = []
+        for d in range(3):
+            g = s.gb[d]
+            m.d.comb += s.lcand[d].eq(Mux(up[d], g + s.lstep, Mux(down[d], g - s.lstep, g)))
+            ok.append(~(up[d] & (g > top - s.lstep)) & ~(down[d] & (g < s.lstep)))
+        m.d.comb += s.lvalid.eq(ok[0] & ok[1] & ok[2])
+
+    def _elab_local_advance(self, m, s):
+        """A failed (or skipped) direction: the next one; after ``local_dirs`` failures in a
+        row the next step size from direction 0; after the largest step size, the result."""
+        cfg = self.config
+        n_dirs = cfg.local_dirs
+        with m.If(s.lfails + 1 < n_dirs):
+            m.d.sync += [s.lfails.eq(s.lfails + 1),
+                         s.lk.eq(Mux(s.lk == n_dirs - 1, 0, s.lk + 1))]
+        with m.Elif(s.lstep < cfg.local_steps):
+            m.d.sync += [s.lfails.eq(0), s.lk.eq(0), s.lstep.eq(s.lstep + 1)]
+        with m.Else():
+            m.next = "DONE"
+
+    def _elab_compare_with_local(self, m, s, compare):
+        """CMP of a tuner with the local phase: the swarm's compare as without it, or the local
+        phase's (move onto a strictly better neighbour, or with ``local_ties`` onto an equal one
+        that took a plant experiment; else the next direction; stop at the budget). One write
+        port for the global best serves both (it halves the best's multiplexers)."""
+        cfg = self.config
+        better = s.fit_r < s.gbf
+        baseline = (s.iteration == 0) & (s.particle == 0)
+        move = better
+        if cfg.local_ties:
+            move = better | (s.measured & (s.fit_r == s.gbf))
+        with m.If(compare & Mux(s.local, move, baseline | better)):
+            m.d.sync += [s.gb.eq(s.cand), s.gbf.eq(s.fit_r)]
+        with m.If(compare & ~s.local):
+            # Strict comparisons: a tie keeps the older best.
+            with m.If((s.iteration == 0) | (s.fit_r < s.cur.pbf)):
+                m.d.sync += [s.cur.pb.eq(s.cand), s.cur.pbf.eq(s.fit_r)]
+            with m.If(baseline):
+                m.d.sync += s.initf.eq(s.fit_r)
+            with m.Elif(better):
+                m.d.sync += s.improved_iter.eq(1)
+            m.next = "WR"
+        with m.If(s.local):
+            m.next = "LCAND"
+            with m.If(move):
+                m.d.sync += s.lfails.eq(0)
+                with m.If(s.lstep != 1):
+                    m.d.sync += [s.lstep.eq(1), s.lk.eq(0)]
+            with m.Else():
+                self._elab_local_advance(m, s)
+            with m.If(s.actual == cfg.eval_budget):
+                m.next = "DONE"
+
+    def _elab_fsm_local(self, m, s):
+        """FSM states LINIT (enter the local phase: one more row of the history) and LCAND
+        (show the neighbour, or skip it when it leaves the code range)."""
+        with m.State("LINIT"):
+            m.d.comb += self.port.busy.eq(1)
+            m.d.sync += [s.iteration.eq(s.iteration + 1), s.particle.eq(0), s.lk.eq(0),
+                         s.lfails.eq(0), s.lstep.eq(1), s.local.eq(1)]
+            m.next = "LCAND"
+
+        with m.State("LCAND"):
+            m.d.comb += self.port.busy.eq(1)
+            with m.If(s.lvalid):
+                if s.memo is not None:
+                    m.d.comb += [s.memo.kp.eq(s.lcand[0]), s.memo.ki.eq(s.lcand[1]),
+                                 s.memo.kd.eq(s.lcand[2])]
+                m.d.sync += [s.cand.eq(s.lcand), s.cand_strobe.eq(1),
+                             s.nominal.eq(s.nominal + 1)]
+                m.next = "EVAL"
+            with m.Else():
+                self._elab_local_advance(m, s)
 
     def _elab_fsm_result(self, m, s):
         """FSM state DONE: one cycle of ``done`` with the result on the port, then IDLE."""

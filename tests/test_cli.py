@@ -62,7 +62,7 @@ def test_every_command_has_help_describing_its_options(command, capsys):
      "swarmpid verilog: error: PsoTuner iterations must be an integer in 1..255, not 256"),
     (["verilog", "--preset", "slow"],
      "swarmpid verilog: error: argument --preset: invalid choice: 'slow' (choose from "
-     "'fast', 'paper', 'paper-skip') (see 'swarmpid verilog --help')"),
+     "'fast', 'field', 'paper', 'paper-skip') (see 'swarmpid verilog --help')"),
 ])
 def test_bad_parameters_give_one_line_and_status_2(argv, message, capsys):
     try:

@@ -12,10 +12,10 @@ from hdl.pso_tuner import PsoTunerModel
 PSO = dict(particles=4, iterations=3, seed=11)
 
 
-def _tune_once(fitness_fn, *, fitness_mode, window=6, latency=3, init=(2, 3, 4)):
+def _tune_once(fitness_fn, *, fitness_mode, window=6, latency=3, init=(2, 3, 4), pso=PSO):
     """Disturb channel 1 until the tuner has finished; answer every evaluation with
     ``fitness_fn(codes)``. Return (candidates requested, final store of channel 1, trace)."""
-    core = SwarmPidCore(channels=3, pid_blocks=1, t_o=5, settle=2, max_retunes=1, pso=PSO,
+    core = SwarmPidCore(channels=3, pid_blocks=1, t_o=5, settle=2, max_retunes=1, pso=pso,
                         initial_gains=[(0, 0, 0), init, (0, 0, 0)], fitness=fitness_mode,
                         window=window)
     seen = {"requests": [], "on_switches": [], "done_cycle": None, "states": []}
@@ -110,3 +110,18 @@ def test_do_no_harm_keeps_codes_that_are_already_best():
     seen = _tune_once(bowl, fitness_mode="external")
     assert seen["requests"][0] == (2, 3, 4)  # the baseline is measured first
     assert seen["store"] == (2, 3, 4)
+
+
+def test_core_tunes_with_the_local_phase_like_the_tuner_model():
+    # The tuner with its local phase (issue 13) inside the core: the same requests as the
+    # model, the local phase ran (one more iteration row), and its improvement was installed.
+    pso = dict(particles=3, iterations=2, seed=5, memo_bits=7, eval_budget=40, local_dirs=18,
+               local_steps=2, local_ties=True, swarm_budget=5)
+    bowl = Bowl(4, center=(9, 5, 12))
+    seen = _tune_once(bowl, fitness_mode="external", pso=pso)
+    want = PsoTunerModel(gain_bits=4, channels=3, **pso).run(bowl, (2, 3, 4))
+    assert seen["done_cycle"] is not None, "the tuner never finished"
+    assert len(want.history) == want.iterations_run == 3 and len(want.history[-1]) > 0
+    assert seen["requests"] == list(want.requests)
+    assert seen["evals_actual"] == want.evals_actual
+    assert want.improved and seen["store"] == want.codes == (9, 5, 12)

@@ -5,6 +5,8 @@ The RTL equals this model (tests/test_pso_tuner.py); this file checks that the m
 the documentation says and measures how good the search is against the exhaustive optimum.
 """
 
+import itertools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -12,8 +14,10 @@ from hypothesis import given, settings, strategies as st
 from hdl.exhaustive_search import exhaustive_search
 from hdl.landscapes import Bowl, RandomTable, standard_landscapes
 from hdl.lfsr import LfsrModel
-from hdl.pso_tuner import (CYCLES_DONE, CYCLES_INIT_PARTICLE, CYCLES_SKIPPED_PARTICLE,
-                           CYCLES_UPDATE_PARTICLE, PsoConfig, PsoTunerModel, pso_preset)
+from hdl.pso_tuner import (CYCLES_DONE, CYCLES_INIT_PARTICLE, CYCLES_LOCAL_SKIP,
+                           CYCLES_LOCAL_SLOT, CYCLES_LOCAL_START, CYCLES_SKIPPED_PARTICLE,
+                           CYCLES_UPDATE_PARTICLE, LOCAL_DIRECTIONS, PsoConfig, PsoTunerModel,
+                           pso_preset)
 
 
 def _mulr(a, b):
@@ -262,6 +266,165 @@ def test_saturation_in_the_trace():
 
 
 # ---------------------------------------------------------------------------------------------
+# Local phase (issue 13): a pattern search from the swarm's best
+
+
+def _neighbourhood(n_dirs):
+    """The directions of ``local_dirs = n_dirs``, built here independently of the module: the
+    26 neighbour offsets in {-1, 0, 1}^3, the axis ones (6), those that change at most two
+    codes (18), or all (26)."""
+    offsets = [v for v in itertools.product((-1, 0, 1), repeat=3) if any(v)]
+    most = {6: 1, 18: 2, 26: 3}[n_dirs]
+    return [v for v in offsets if sum(map(abs, v)) <= most]
+
+
+def _better_neighbours(table, codes, n_dirs, steps):
+    """Codes at ``step * v`` (step 1..steps, v a direction) from ``codes`` with a strictly lower
+    fitness: none when ``codes`` is a local optimum of that neighbourhood."""
+    top = table.shape[0] - 1
+    f = table[codes]
+    out = []
+    for step in range(1, steps + 1):
+        for v in _neighbourhood(n_dirs):
+            n = tuple(c + step * d for c, d in zip(codes, v))
+            if all(0 <= c <= top for c in n) and table[n] < f:
+                out.append(n)
+    return out
+
+
+@settings(max_examples=80, deadline=None)
+@given(P=st.integers(1, 8), I=st.integers(1, 8), B=st.integers(2, 4),
+       seed=st.integers(1, 65535), land_seed=st.integers(0, 1000), skip=st.booleans(),
+       stall=st.integers(0, 3), memo=st.sampled_from([0, 4, "auto", 12]),
+       budget=st.integers(1, 160), dirs=st.sampled_from([6, 18, 26]), steps=st.integers(1, 3),
+       ties=st.booleans(), swarm_share=st.floats(0, 1.1),
+       init=st.tuples(*[st.integers(0, 15)] * 3), flat=st.booleans())
+def test_local_phase_properties(P, I, B, seed, land_seed, skip, stall, memo, budget, dirs,
+                                steps, ties, swarm_share, init, flat):
+    top = (1 << B) - 1
+    init = tuple(c & top for c in init)
+    memo = min(memo, 3 * B) if memo != "auto" else memo
+    ties = ties and memo != 0
+    steps = min(steps, top)
+    table = RandomTable(B, seed=land_seed, fitness_bits=4 if flat else 16).table
+    swarm_budget = int(swarm_share * budget)
+    kw = dict(particles=P, iterations=I, gain_bits=B, seed=seed, skip_unmoved=skip,
+              stall_iterations=stall, memo_bits=memo)
+    res = PsoTunerModel(**kw, eval_budget=budget, local_dirs=dirs, local_steps=steps,
+                        local_ties=ties, swarm_budget=swarm_budget).run(table, init)
+    f = lambda c: int(table[c])                   # noqa: E731
+    values = [f(c) for c in res.requests]
+    # Never worse than the start codes; the result is the best code measured.
+    assert res.requests[0] == init and res.init_fitness == f(init)
+    assert res.fitness == f(res.codes) == min(values) <= res.init_fitness
+    assert res.improved == (res.fitness < res.init_fitness)
+    if not ties:
+        # Strict moves only: the first code reaching the best, the init codes if none beat them.
+        assert res.codes == res.requests[values.index(min(values))]
+        if not res.improved:
+            assert res.codes == init
+    # Within the budget; a local optimum of the neighbourhood unless the budget ran out.
+    assert res.evals_actual <= budget
+    if res.evals_actual < budget:
+        assert _better_neighbours(table, res.codes, dirs, steps) == []
+    # The swarm phase is the swarm without the local phase, cut at the swarm's limit.
+    limit = min(budget, swarm_budget or budget)
+    swarm = PsoTunerModel(**kw, eval_budget=limit).run(table, init)
+    n = len(swarm.history)
+    assert res.history[:n] == swarm.history and res.requests[:swarm.evals_actual] == \
+        swarm.requests
+    # The local phase is one more row of the records, when there was budget left for it.
+    has_local = swarm.evals_actual < budget
+    assert res.iterations_run == len(res.history) == n + has_local
+    assert res.evals_nominal == sum(map(len, res.history))
+    assert res.evals_actual == len(res.requests) == sum(map(sum, res.evaluated))
+    assert res.best_history == sorted(res.best_history, reverse=True)
+    assert res.best_history[-1] == res.fitness and res.best_codes_history[-1] == res.codes
+    if has_local:
+        assert all(0 <= c <= top for codes in res.history[-1] for c in codes)
+
+
+@pytest.mark.parametrize("ties", [False, True])
+def test_local_phase_scans_the_neighbours_in_order(ties):
+    # On a flat table nothing is ever better: the swarm keeps the init codes and the local phase
+    # tries their neighbours direction by direction, step size by step size. Without ties that
+    # is one scan and the end; with ties it walks onto every equal code it had to measure, so
+    # only the budget stops it.
+    table = np.full((16, 16, 16), 7)
+    init = (0, 5, 15)
+    kw = dict(particles=2, iterations=2, seed=3, memo_bits=12, eval_budget=120, local_dirs=26,
+              local_steps=2, local_ties=ties)
+    res = PsoTunerModel(**kw).run(table, init)
+    assert res.fitness == res.init_fitness == 7 and not res.improved
+    local = res.history[-1]
+    if not ties:
+        want = [tuple(c + s * v for c, v in zip(init, vec)) for s in (1, 2)
+                for vec in LOCAL_DIRECTIONS]
+        want = [c for c in want if all(0 <= x <= 15 for x in c)]
+        assert local == want and res.codes == init
+        assert res.evals_actual < 120
+        # Cycles: the swarm's, then 1 to begin, 3 per neighbour tried, 1 per one out of range.
+        swarm = PsoTunerModel(**dict(kw, local_dirs=0, local_steps=1, local_ties=False)).run(
+            table, init)
+        assert res.cycles == (swarm.cycles + CYCLES_LOCAL_START + CYCLES_LOCAL_SLOT * len(local)
+                              + CYCLES_LOCAL_SKIP * (2 * 26 - len(local)))
+    else:
+        assert res.evals_actual == 120 and len(set(res.requests)) == 120
+        # Every move is onto a code measured just then: the walk never revisits.
+        assert res.codes != init
+
+
+def test_local_phase_descends_a_bowl_to_its_minimum():
+    # One particle, one iteration, far from the centre: the swarm does nothing, the local
+    # phase walks downhill along the axes to the minimum (a convex bowl has no other).
+    bowl = Bowl(4, center=(11, 2, 9))
+    res = PsoTunerModel(particles=1, iterations=1, eval_budget=100, local_dirs=6).run(
+        bowl, (0, 15, 0))
+    assert res.codes == (11, 2, 9) and res.improved and res.evals_actual < 100
+    # Without a memo a revisit is an experiment; with one it is free.
+    memo = PsoTunerModel(particles=1, iterations=1, eval_budget=100, local_dirs=6,
+                         memo_bits=12).run(bowl, (0, 15, 0))
+    assert memo.codes == res.codes and memo.history == res.history
+    assert memo.evals_actual < res.evals_actual and memo.memo_hits > 0
+
+
+def test_local_phase_parameters():
+    cfg = PsoConfig("X", eval_budget=100, local_dirs=26, local_steps=3, swarm_budget=60,
+                    memo_bits=10, local_ties=True)
+    assert (cfg.local_dirs, cfg.local_steps, cfg.local_ties, cfg.swarm_budget) == \
+        (26, 3, True, 60)
+    assert cfg.swarm_limit == 60 and PsoConfig("X", eval_budget=100).swarm_limit == 100
+    assert PsoConfig("X", particles=2, iterations=2, eval_budget=100).swarm_limit == 0
+    assert PsoConfig("X").max_slots == 2500
+    assert PsoConfig("X", particles=2, iterations=3, eval_budget=10, local_dirs=6,
+                     local_steps=2).max_slots == 6 + 11 * 13
+    for kwargs, exc, msg in [
+        (dict(local_dirs=8, eval_budget=9), ValueError,
+         "X local_dirs must be one of 0, 6, 18, 26, not 8"),
+        (dict(local_dirs=True), TypeError, "X local_dirs must be one of 0, 6, 18, 26, not True"),
+        (dict(local_dirs=6), ValueError,
+         "X local_dirs needs an eval_budget (the local phase stops at a local optimum or when "
+         "the budget is spent)"),
+        (dict(local_dirs=6, eval_budget=9, local_ties=True), ValueError,
+         "X local_ties needs a fitness memo (memo_bits > 0): a move onto an equal fitness is "
+         "allowed only onto a code not measured before"),
+        (dict(local_steps=2), ValueError, "X local_steps needs the local phase (local_dirs > 0)"),
+        (dict(swarm_budget=5), ValueError,
+         "X swarm_budget needs the local phase (local_dirs > 0)"),
+        (dict(local_ties=True), ValueError, "X local_ties needs the local phase (local_dirs > 0)"),
+        (dict(local_dirs=6, eval_budget=9, local_steps=16), ValueError,
+         "X local_steps must be an integer in 1..15, not 16"),
+        (dict(local_dirs=6, eval_budget=9, local_ties=1), TypeError,
+         "X local_ties must be a bool, not 1"),
+        (dict(local_dirs=6, eval_budget=9, swarm_budget=-1), ValueError,
+         "X swarm_budget must be an integer in 0..65535, not -1"),
+    ]:
+        with pytest.raises(exc) as info:
+            PsoConfig("X", **kwargs)
+        assert str(info.value) == msg
+
+
+# ---------------------------------------------------------------------------------------------
 # Do no harm, ties, API
 
 
@@ -357,6 +520,8 @@ MEASURED = {
     # Tuned for the three channels, not for these landscapes: the 150-experiment budget and the
     # small swarm cost hits on the structureless and the deceptive landscape.
     "fast": {"bowl": (96, 136.2), "random": (3, 150), "deceptive": (47, 140.7)},
+    # Issue 13's preset with the local phase (chosen on a plant family, not on these).
+    "field": {"bowl": (100, 126.1), "random": (2, 138.6), "deceptive": (57, 137.8)},
 }
 
 
@@ -372,7 +537,7 @@ def _hit_rates(preset, n=100):
     return hits, {k: v / n for k, v in evals.items()}
 
 
-@pytest.mark.parametrize("preset", ["paper", "paper-skip", "fast"])
+@pytest.mark.parametrize("preset", ["paper", "paper-skip", "fast", "field"])
 def test_hit_rate_over_100_seeds(preset):
     hits, evals = _hit_rates(preset)
     for name in ("bowl", "random", "deceptive"):
@@ -381,4 +546,5 @@ def test_hit_rate_over_100_seeds(preset):
     for name, (floor, mean_evals) in MEASURED[preset].items():
         assert hits[name] >= floor, name
         assert evals[name] <= mean_evals + 0.5, name
-    assert PsoConfig("X", **pso_preset(preset)).particles == (14 if preset == "fast" else 50)
+    assert PsoConfig("X", **pso_preset(preset)).particles == \
+        {"fast": 14, "field": 16}.get(preset, 50)

@@ -7,6 +7,7 @@ of 1..6 cycles, records what the tuner shows (requests, candidates per iteration
 scoreboard requires all of it to equal the model's prediction.
 """
 
+import itertools
 import random
 
 import pytest
@@ -170,6 +171,10 @@ def _land(kind, gain_bits, seed):
         return Bowl(gain_bits, seed=seed, weights=(1.0, 2.0, 0.5))
     if kind == "random":
         return RandomTable(gain_bits, seed=seed)
+    if kind == "plateau":
+        # A bowl in coarse steps: wide terraces of equal fitness (the local phase's ties).
+        table = Bowl(gain_bits, seed=seed, weights=(1.0, 2.0, 0.5)).table // 800
+        return lambda c: int(table[c])
     return Deceptive(gain_bits)
 
 
@@ -209,6 +214,28 @@ SCOREBOARD_CASES = [
     ("random", dict(particles=8, iterations=6, seed=19, eval_budget=5)),
     ("deceptive", dict(particles=9, iterations=20, gain_bits=3, seed=20, memo_bits="auto",
                        skip_unmoved=True, eval_budget=41)),
+    # Local phase (issue 13): axis directions without a memo (revisits are experiments) and
+    # strict moves; face diagonals and two step sizes on a small cache with moves onto ties;
+    # all 26 neighbours at three step sizes after a swarm budget share, a stall stop or the
+    # last iteration; the budget running out inside the local phase; one swarm iteration only.
+    ("bowl", dict(particles=4, iterations=3, seed=21, eval_budget=60, local_dirs=6)),
+    ("random", dict(particles=5, iterations=4, seed=22, memo_bits=7, eval_budget=70,
+                    local_dirs=18, local_steps=2, local_ties=True)),
+    ("deceptive", dict(particles=6, iterations=20, seed=23, memo_bits=12, eval_budget=90,
+                       local_dirs=26, local_steps=3, local_ties=True, swarm_budget=30)),
+    ("random", dict(particles=4, iterations=30, gain_bits=3, seed=24, memo_bits="auto",
+                    skip_unmoved=True, stall_iterations=2, eval_budget=200, local_dirs=26,
+                    local_ties=True)),
+    ("random", dict(particles=6, iterations=3, seed=25, memo_bits=10, eval_budget=25,
+                    local_dirs=26, local_steps=2, local_ties=True)),
+    ("bowl", dict(particles=3, iterations=1, gain_bits=2, seed=26, eval_budget=40,
+                  local_dirs=26, local_steps=3)),
+    ("bowl", dict(particles=5, iterations=4, gain_bits=5, seed=27, memo_bits=8,
+                  eval_budget=120, local_dirs=18, local_steps=4, swarm_budget=11)),
+    ("plateau", dict(particles=4, iterations=2, seed=28, memo_bits=12, eval_budget=150,
+                     local_dirs=26, local_steps=2, local_ties=True)),
+    ("plateau", dict(particles=4, iterations=2, seed=29, memo_bits=5, eval_budget=100,
+                     local_dirs=6, local_ties=True)),
 ]
 
 
@@ -221,6 +248,59 @@ def test_scoreboard_rtl_vs_model(kind, kwargs):
     top = (1 << b) - 1
     inits = [(0, top, top // 2), (top // 3, 1, top)]
     scoreboard(kwargs, land, inits, latency_seed=kwargs["seed"])
+
+
+def _random_local_config(rng):
+    """A random small tuner with the local phase, for the random-table scoreboard."""
+    B = rng.choice([2, 3, 4])
+    memo = rng.choice([0, 3, "auto", 3 * B])
+    dirs = rng.choice([6, 18, 26])
+    budget = rng.randint(10, 80)
+    return dict(particles=rng.randint(1, 6), iterations=rng.randint(1, 5), gain_bits=B,
+                seed=rng.randint(1, 65535), skip_unmoved=rng.random() < 0.5,
+                stall_iterations=rng.choice([0, 0, 1, 2]), memo_bits=memo, eval_budget=budget,
+                local_dirs=dirs, local_steps=rng.randint(1, min(3, (1 << B) - 1)),
+                local_ties=memo != 0 and rng.random() < 0.6,
+                swarm_budget=rng.choice([0, rng.randint(1, budget)]),
+                w=rng.choice([0.7, 1.0]), c1=rng.choice([1.5, 3.0]), c2=rng.choice([1.5, 2.0]),
+                v_max=rng.choice([None, 1.0]), frac_bits=rng.choice([4, 8]))
+
+
+def _strictly_better_neighbours(table, codes, n_dirs, steps):
+    """Independent check: codes ``step * v`` away (v in {-1, 0, 1}^3 changing at most 1, 2 or
+    3 codes for 6, 18, 26 directions) with a strictly lower fitness."""
+    top = table.shape[0] - 1
+    most = {6: 1, 18: 2, 26: 3}[n_dirs]
+    out = []
+    for v in itertools.product((-1, 0, 1), repeat=3):
+        if not any(v) or sum(map(abs, v)) > most:
+            continue
+        for step in range(1, steps + 1):
+            n = tuple(c + step * d for c, d in zip(codes, v))
+            if all(0 <= c <= top for c in n) and table[n] < table[codes]:
+                out.append(n)
+    return out
+
+
+@pytest.mark.parametrize("case", range(8))
+def test_scoreboard_random_tables_with_the_local_phase(case):
+    # Random fitness tables (coarse ones, so that ties occur) and random tuners with the local
+    # phase: every request, candidate, counter, cycle count and the result equal the model's;
+    # the result is never worse than the start codes, and it is a local optimum of the table
+    # in the tuner's neighbourhood unless the budget ran out.
+    rng = random.Random(1000 + case)
+    kw = _random_local_config(rng)
+    B = kw["gain_bits"]
+    table = RandomTable(B, seed=case, fitness_bits=rng.choice([5, 16])).table
+    top = (1 << B) - 1
+    inits = [tuple(rng.randint(0, top) for _ in range(3)) for _ in range(2)]
+    for init, res in zip(inits, scoreboard(kw, lambda c: int(table[c]), inits,
+                                           latency_seed=case)):
+        assert res.fitness == table[res.codes] <= table[init] == res.init_fitness
+        assert res.evals_actual <= kw["eval_budget"]
+        if res.evals_actual < kw["eval_budget"]:
+            assert _strictly_better_neighbours(table, res.codes, kw["local_dirs"],
+                                               kw["local_steps"]) == []
 
 
 def test_options_change_only_the_evaluation_count():
@@ -380,6 +460,18 @@ def test_port_protocol_cycle_by_cycle():
     (dict(fitness_bits=33), ValueError,
      "PsoTuner fitness_bits must be an integer in 1..32, not 33"),
     (dict(frac_bits=0), ValueError, "PsoTuner frac_bits must be an integer in 1..8, not 0"),
+    (dict(local_dirs=4, eval_budget=10), ValueError,
+     "PsoTuner local_dirs must be one of 0, 6, 18, 26, not 4"),
+    (dict(local_dirs=6), ValueError,
+     "PsoTuner local_dirs needs an eval_budget (the local phase stops at a local optimum or "
+     "when the budget is spent)"),
+    (dict(local_dirs=6, eval_budget=10, local_ties=True), ValueError,
+     "PsoTuner local_ties needs a fitness memo (memo_bits > 0): a move onto an equal fitness "
+     "is allowed only onto a code not measured before"),
+    (dict(swarm_budget=10), ValueError,
+     "PsoTuner swarm_budget needs the local phase (local_dirs > 0)"),
+    (dict(local_dirs=6, eval_budget=10, local_steps=0), ValueError,
+     "PsoTuner local_steps must be an integer in 1..15, not 0"),
 ])
 def test_parameter_validation(kwargs, exc, msg):
     with pytest.raises(exc) as info:
@@ -393,12 +485,18 @@ def test_presets():
     assert (cfg.particles, cfg.iterations, cfg.skip_unmoved, cfg.stall_iterations) == \
         (50, 50, False, 0)
     assert (cfg.w_q, cfg.c1_q, cfg.c2_q) == (179, 384, 384)
-    assert set(PSO_PRESETS) == {"paper", "paper-skip", "fast"}
+    assert set(PSO_PRESETS) == {"paper", "paper-skip", "fast", "field"}
     fast = PsoTuner.from_preset("fast").config
     assert (fast.memo_bits, fast.eval_budget, fast.skip_unmoved) == (10, 150, True)
+    assert fast.local_dirs == 0 and fast.max_slots == 14 * 25
+    field = PsoTuner.from_preset("field").config
+    assert (field.particles, field.memo_bits, field.eval_budget, field.swarm_budget) == \
+        (16, 10, 150, 70)
+    assert (field.local_dirs, field.local_steps, field.local_ties) == (26, 3, True)
     assert PsoTuner.from_preset("fast", gain_bits=2).config.memo_bits == 6
     assert PsoTuner.from_preset("paper", particles=8).config.particles == 8
-    with pytest.raises(ValueError, match="pso_preset name must be one of fast, paper, paper-skip, not 'x'"):
+    with pytest.raises(ValueError, match="pso_preset name must be one of fast, field, paper, "
+                                         "paper-skip, not 'x'"):
         PsoTuner.from_preset("x")
     assert isinstance(paper.model(), PsoTunerModel)
 
@@ -414,6 +512,9 @@ def test_signature_members():
     assert members["fitness"].flow.name == "In" and width("fitness") == 12
     assert members["cand_kp"].flow.name == "Out" and width("cand_kp") == 5
     assert width("evals_actual") == 8        # range(10 * 20 + 1)
+    # With the local phase the counters also hold its slots: 200 + (budget + 1) x (18 x 2 + 1).
+    local = PsoTuner(particles=10, iterations=20, eval_budget=100, local_dirs=18, local_steps=2)
+    assert Shape.cast(local.signature.members["evals_nominal"].shape).width == 12  # 3937
     port = members["port"]
     assert port.flow.name == "In"
     # Seen from the tuner (flipped): the control box's outputs are the tuner's inputs.
@@ -441,7 +542,7 @@ def test_scoreboard_paper_size():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["bowl", "random", "deceptive"])
-@pytest.mark.parametrize("preset", ["paper", "fast"])
+@pytest.mark.parametrize("preset", ["paper", "fast", "field"])
 def test_scoreboard_paper_size_sweep(kind, preset):
     for seed in (101, 202):
         land = _land(kind, 4, seed)
@@ -495,3 +596,18 @@ def test_scoreboard_fast_preset_on_a_channel(plant):
             assert r.evals_actual <= 150 and r.memo_hits > 0 and r.fitness == table.min()
             if memo == 12:
                 assert r.evals_actual == len(set(r.requests))
+
+
+@pytest.mark.parametrize("plant", ["motor", "gyro"])
+def test_scoreboard_field_preset_on_a_channel(plant):
+    # Issue 13's preset as built (swarm for 70 experiments, then the local phase to 150) on a
+    # channel's replica table, from the top codes and from mid-range codes, back to back.
+    from tb.bridge.evaluation import Evaluator
+    table = Evaluator(plant).table().reshape(16, 16, 16)
+    res = scoreboard(dict(PSO_PRESETS["field"], seed=5), lambda c: int(table[c]),
+                     [(15, 15, 15), (7, 3, 11)], latency_seed=5)
+    for r, init in zip(res, [(15, 15, 15), (7, 3, 11)]):
+        assert r.evals_actual <= 150 and r.fitness <= table[init]
+        assert len(r.history) == r.iterations_run and len(r.history[-1]) > 0   # local phase
+        if r.evals_actual < 150:
+            assert _strictly_better_neighbours(table, r.codes, 26, 3) == []
