@@ -145,18 +145,51 @@ def test_online_mode_runs_candidates_on_one_live_loop():
     assert [again(c) for c in (codes, (0, 0, 0), codes)] == [f1, f2, f3]
 
 
-def test_online_mode_through_tune():
-    rec = tune("gyro", mode="online", preset="paper", seed=2, exhaustive=True,
+def test_online_square_mode_through_tune():
+    rec = tune("gyro", mode="online-square", preset="paper", seed=2, exhaustive=True,
                overrides={"particles": 3, "iterations": 2})
-    assert rec["mode"] == "online"
+    assert rec["mode"] == "online-square"
     assert rec["online_windows"] == rec["evaluations"]["actual"] == 6
     assert rec["replica_fitness"] is not None
     assert rec["exhaustive"]["hit"] == (rec["replica_fitness"] == rec["exhaustive"]["fitness"])
     # the RTL asks for the same candidates in the same order: the same live-loop history
-    rtl = tune("gyro", mode="online", preset="paper", seed=2, engine="rtl",
+    rtl = tune("gyro", mode="online-square", preset="paper", seed=2, engine="rtl",
                overrides={"particles": 3, "iterations": 2})
     for key in ("codes", "fitness", "replica_fitness", "evaluations", "init_fitness"):
         assert rtl[key] == rec[key], key
+
+
+def test_online_mode_is_the_live_experiment_on_both_engines():
+    kw = dict(mode="online", seed=3, init_codes=(15, 15, 15), exhaustive=True,
+              overrides={"particles": 4, "iterations": 3})
+    rec = tune("gyro", **kw)
+    lv = rec["live"]
+    assert "online_windows" not in rec
+    assert lv["tune_experiments"] == rec["evaluations"]["actual"]
+    assert lv["parameters"]["guard_codes"] == "best"
+    assert set(lv) >= {"plant_time_s", "max_deviation_v", "max_deviation_rel", "guard_ticks",
+                       "timeouts", "stuck", "invalid", "confirmation", "improved_replica"}
+    rtl = tune("gyro", engine="rtl", **kw)
+    for key in ("codes", "fitness", "replica_fitness", "evaluations", "init_fitness",
+                "improved", "live"):
+        assert rtl[key] == rec[key], key
+    # without the confirmation the tuner's own do-no-harm decides
+    raw = tune("gyro", confirm=False, **kw)
+    assert raw["improved"] == raw["live"]["tuner_improved"]
+    assert raw["live"]["confirmation"] is None
+
+
+def test_online_options_through_the_command(capsys):
+    status, out, _ = _run(capsys, "--plant", "gyro", "--mode", "online", "--quiet", "--json",
+                          *SMALL, "--guard-ticks", "8", "--guard-timeout", "300",
+                          "--trip-ticks", "4", "--step-fraction", "0.5",
+                          "--guard-codes", "incumbent", "--init", "5,7,5")
+    assert status == 0
+    p = json.loads(out)["live"]["parameters"]
+    assert (p["guard_ticks"], p["guard_timeout"], p["trip_ticks"], p["step_fraction"],
+            p["guard_codes"]) == (8, 300, 4, 0.5, "incumbent")
+    status, out, _ = _run(capsys, "--plant", "gyro", "--mode", "online", "--quiet", *SMALL)
+    assert status == 0 and "live loop: plant time" in out and "largest deviation" in out
 
 
 # ----------------------------------------------------------------------------- plants
@@ -231,6 +264,30 @@ BAD = [
     (["--plant", "motor", "--scenario", "storm"], "unknown scenario 'storm'"),
     (["--plant", "motor", "--preset", "slow"], "invalid choice: 'slow'"),
     (["--plant", "motor", "--mode", "offline"], "invalid choice: 'offline'"),
+    (["--plant", "motor", "--guard-ticks", "8"], "--guard-ticks needs --mode online"),
+    (["--plant", "motor", "--mode", "online-square", "--step-fraction", "0.5"],
+     "--step-fraction needs --mode online"),
+    (["--plant", "motor", "--mode", "online", "--guard-ticks", "0"],
+     "--guard-ticks must be in 1..65535, not 0"),
+    (["--plant", "motor", "--mode", "online", "--guard-ticks", "x"],
+     "argument --guard-ticks: invalid int value: 'x'"),
+    (["--plant", "motor", "--mode", "online", "--guard-ticks", "2000", "--guard-timeout",
+      "1000"], "--guard-timeout must be in --guard-ticks..16777216 (2000..16777216), not 1000"),
+    (["--plant", "motor", "--mode", "online", "--guard-timeout", "99999999"],
+     "--guard-timeout must be in --guard-ticks..16777216"),
+    (["--plant", "motor", "--mode", "online", "--trip-ticks", "-1"],
+     "--trip-ticks must be in 0..--guard-timeout"),
+    (["--plant", "motor", "--mode", "online", "--step-fraction", "0"],
+     "--step-fraction must be in (0, 1], not 0"),
+    (["--plant", "motor", "--mode", "online", "--step-fraction", "nan"],
+     "--step-fraction must be in (0, 1], not nan"),
+    (["--plant", "motor", "--mode", "online", "--step-fraction", "1.5"],
+     "--step-fraction must be in (0, 1], not 1.5"),
+    (["--plant", "motor", "--mode", "online", "--guard-band", "1"],
+     "--guard-band must be in (0, 1), not 1"),
+    (["--plant", "motor", "--guard-band", "0.05"], "--guard-band needs --mode online"),
+    (["--plant", "motor", "--mode", "online", "--guard-codes", "newest"],
+     "invalid choice: 'newest'"),
 ]
 
 

@@ -1,13 +1,17 @@
 """Where a tune's fitness comes from: the replica experiment (a table or blocks on demand) or
-the live loop (online mode).
+the live loop (online modes).
 
 ``replica``
     :class:`tb.bridge.evaluation.Evaluator` (:func:`make_evaluator`): every candidate runs the
     same step experiment from the same state, either read from the full ``2**(3B)`` table or
     simulated on demand in aligned 8x8x8 blocks (:class:`BlockFitness`).
 ``online``
+    :class:`tb.studies.live_loop.LiveLoopExperiment`: the chip's live experiment (a guard
+    brings the loop near rest below the set point, then the candidate answers the test step).
+``online-square``
     :class:`OnlineEvaluator`: the candidates are applied to one live loop one after another,
-    each starting from the state the previous one left.
+    each starting from the state the previous one left, under a square-wave reference (the
+    online mode before issue 13, kept for comparison).
 """
 
 import numpy as np
@@ -81,7 +85,13 @@ def physical_gains(evaluator, codes):
 
 
 class OnlineEvaluator:
-    """Online fitness: candidates applied to one live loop one after another.
+    """Square-wave online fitness (``--mode online-square``): candidates applied to one live
+    loop one after another.
+
+    Issue 13: measurements depend on the state the previous candidate left, and the
+    do-no-harm comparison compares windows taken from different states (from the thermal
+    optimum it installs worse codes). :class:`tb.studies.live_loop.LiveLoopExperiment` is the
+    ``online`` mode now.
 
     One evaluation is one period of a square-wave reference on the live loop: the reference
     steps to ``v_final`` for ``n_steps`` samples (the channel's window), then back to

@@ -82,6 +82,19 @@ def _baseline_lines(r):
     return lines
 
 
+def _live_line(lv):
+    """One line: plant time and largest deviation of an online tune (and what it cost)."""
+    c = lv["confirmation"]
+    conf = "no confirmation" if c is None else (
+        f"confirmation {c['proposed_fitness']} vs start {c['start_fitness']}"
+        f"{'' if c['valid'] else ' (invalid)'}: {'installed' if c['install'] else 'kept start'}")
+    return (f"live loop: plant time {_fmt_s(lv['plant_time_s'])}, largest deviation "
+            f"{lv['max_deviation_v'] * 1e3:.4g} mV from the set point "
+            f"({100 * lv['max_deviation_rel']:.0f} % of the step); {lv['experiments']} "
+            f"experiments, guard median {lv['guard_ticks']['median']:g} ticks, "
+            f"{lv['timeouts']} timed out, {lv['stuck']} stuck; {conf}")
+
+
 def result_text(r):
     """Human-readable lines of a :func:`tb.studies.tuning.tune` record.
 
@@ -111,7 +124,7 @@ def result_text(r):
     lines += [
         f"best codes (kp, ki, kd) = {tuple(r['codes'])}: {_fmt_g(r['gains'])}",
         f"  fitness {r['fitness']}" + (f" (replica {r['replica_fitness']})"
-                                       if r["mode"] == "online" and r["replica_fitness"]
+                                       if r["mode"] != "replica" and r["replica_fitness"]
                                        is not None else "")
         + f", start {tuple(r['init_codes'])} fitness {r['init_fitness']}, "
           f"improved {'yes' if r['improved'] else 'no'}",
@@ -121,6 +134,8 @@ def result_text(r):
         f"iteration {r['convergence_iteration']} of {r['iterations_run']}"
         + (" (stopped early)" if r["stopped_early"] else ""),
     ]
+    if "live" in r:
+        lines.append(_live_line(r["live"]))
     if "exhaustive" in r:
         x = r["exhaustive"]
         lines.append(f"exhaustive optimum {tuple(x['codes'])} fitness {x['fitness']} "

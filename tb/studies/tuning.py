@@ -15,16 +15,23 @@ Fitness modes
     on demand in aligned 8x8x8 blocks (:class:`~tb.studies.fitness_modes.BlockFitness`) unless
     ``--exhaustive`` asks for the full table.
 ``online``
-    :class:`~tb.studies.fitness_modes.OnlineEvaluator`: the candidates are applied to one live
-    loop one after another, each starting from the state (plant, PID capacitor voltages,
-    delta-sigma integrators) the previous one left. Each evaluation is one period of a square-wave reference (a step up to
-    ``v_final`` for one window, then back to ``v_initial`` for another): a live loop held at a
-    constant set point shows no error once settled, and every candidate would look the same.
-    The fitness then depends on the order of the candidates (it is not the replica fitness, and
-    about twice as large: two steps); ``--exhaustive`` reports the replica optimum and the
-    replica fitness of the online result. Each evaluation is two windows of the loop simulated
-    sample by sample for one candidate (~0.05-0.1 s): a tune with the proposed fast preset
-    (~340 evaluations) takes ~15 s (gyro) to ~35 s (motor, thermal).
+    :class:`~tb.studies.live_loop.LiveLoopExperiment`: the chip's live experiment
+    (:mod:`hdl.live_experiment`) on one live loop. Each candidate answers a test step from
+    near rest: a guard lowers the reference by the test step and holds the loop with the guard
+    codes (the tuner's best so far, or the start codes) until the window comparator has been
+    quiet for ``guard_ticks`` ticks (or ``guard_timeout`` passed), then the reference steps
+    back up and the candidate's window is counted. With the full step the measurement
+    approximates the replica fitness up to how close to rest the guard ended, and the baseline
+    (the start codes) is measured the same way. With ``confirm`` (default) the tuner's result
+    is re-measured back to back with the start codes before it is installed
+    (:func:`~tb.studies.live_loop.confirm`): ``improved`` means *confirmed and installed*.
+    The record's ``live`` object holds the plant time, the largest deviation from the set
+    point and the guard statistics.
+``online-square``
+    :class:`~tb.studies.fitness_modes.OnlineEvaluator` (the earlier online mode, issue 13's
+    "before"): the candidates run one after another on one live loop driven by a square-wave
+    reference, each from the state the previous one left. Its fitness depends on the order of
+    the candidates (it is not the replica fitness, and about twice as large: two steps).
 
 Engines
 -------
@@ -43,6 +50,7 @@ from hdl.pso_tuner import PsoTunerModel
 from tb.io.progress import Progress
 from tb.studies.baselines import compute_baselines
 from tb.studies.fitness_modes import BlockFitness, OnlineEvaluator, make_evaluator, physical_gains
+from tb.studies.live_loop import DEFAULT_GUARD, LiveLoopExperiment, confirm as confirm_result
 # parse_plant, parse_tf, tf_channel and result_text are imported from here by the app's
 # commands, tb.studies.faults and tests/analog: part of this module's API.
 from tb.studies.plants import parse_plant, parse_tf, tf_channel
@@ -53,7 +61,7 @@ from tb.studies.tuner_runs import (DEFAULT_INIT, ENGINES, convergence_iteration,
 __all__ = ["tune", "MODES", "TABLE_MAX_BITS", "parse_plant", "parse_tf",
            "tf_channel", "result_text"]
 
-MODES = ("replica", "online")
+MODES = ("replica", "online", "online-square")
 #: Largest bit count whose full fitness table ``tune`` computes without --exhaustive.
 TABLE_MAX_BITS = 6
 
@@ -81,9 +89,11 @@ def _fitness_table(ev, gain_bits, prog):
     return table
 
 
-def _fitness_source(ev, mode, table):
-    """What answers the tuner: the live loop (online), the table, or blocks on demand."""
+def _fitness_source(ev, mode, table, live):
+    """What answers the tuner: the live loop (online modes), the table, or blocks on demand."""
     if mode == "online":
+        return LiveLoopExperiment(ev, **live)
+    if mode == "online-square":
         return OnlineEvaluator(ev)
     if table is not None:
         return table
@@ -131,9 +141,9 @@ def _baseline_rows(ev, methods, table):
 
 
 def _tune_record(ev, res, replica_fit, *, plant, mode, preset, engine, seed, gain_bits,
-                 model_cfg, init, tune_time):
+                 model_cfg, init, tune_time, codes, improved):
     """The record's keys every tune has (documented in :mod:`tb.app.commands.tune`)."""
-    kp, ki, kd = physical_gains(ev, res.codes)
+    kp, ki, kd = physical_gains(ev, codes)
     return {
         "plant": plant,
         "channel": ev.channel.name,
@@ -149,12 +159,12 @@ def _tune_record(ev, res, replica_fit, *, plant, mode, preset, engine, seed, gai
         "ranges": dict(zip(("kp_max", "ki_max", "kd_max"), ev.ranges.maxima)),
         "init_codes": list(init),
         "init_fitness": res.init_fitness,
-        "codes": list(res.codes),
+        "codes": list(codes),
         "gains": {"kp": kp, "ki": ki, "kd": kd},
         "fitness": res.fitness,
         "replica_fitness": replica_fit,
-        "improved": res.improved,
-        "metrics": metrics_record(ev.metrics(res.codes)),
+        "improved": improved,
+        "metrics": metrics_record(ev.metrics(codes)),
         "evaluations": {"nominal": res.evals_nominal, "actual": res.evals_actual,
                         "memo_hits": res.memo_hits, "distinct": distinct(res),
                         "to_best": evals_to_best(res)},
@@ -167,16 +177,67 @@ def _tune_record(ev, res, replica_fit, *, plant, mode, preset, engine, seed, gai
     }
 
 
+def live_outcome(live, res, init, *, confirm=True):
+    """What the chip installs after a tune in ``online`` mode.
+
+    Parameters
+    ----------
+    live : LiveLoopExperiment
+        The live loop the tuner ran on (the confirmation continues on it).
+    res : PsoResult
+        The tuner's result (its own do-no-harm: ``res.codes`` is ``init`` unless its best beat
+        the baseline experiment).
+    init : tuple of int
+        The start codes.
+    confirm : bool
+        Re-measure the start codes and the tuner's result back to back under the protocol and
+        install only on a strict improvement (:func:`tb.studies.live_loop.confirm`).
+
+    Returns
+    -------
+    dict
+        ``codes`` (installed), ``improved`` (bool: installed codes differ from the start, after
+        the confirmation if asked), ``proposed_codes`` (the tuner's), ``confirmation`` (the
+        check's record without its experiment records, or None).
+    """
+    proposed = tuple(res.codes)
+    conf = None
+    improved = bool(res.improved)
+    if confirm and improved:
+        conf = confirm_result(live, init, proposed)
+        improved = conf["install"]
+        conf = {k: v for k, v in conf.items() if k != "records"}
+    return {"codes": proposed if improved else tuple(init), "improved": improved,
+            "proposed_codes": proposed, "confirmation": conf}
+
+
+def _live_record(live, res, outcome, table, init, tune_records):
+    """The record's ``live`` object (online mode)."""
+    rec = dict(live.summary())
+    rec["tune_experiments"] = tune_records
+    rec["parameters"] = live.parameters()
+    rec["proposed_codes"] = list(outcome["proposed_codes"])
+    rec["tuner_improved"] = bool(res.improved)
+    rec["confirmation"] = outcome["confirmation"]
+    if table is not None:
+        f0, f1 = int(table[tuple(init)]), int(table[tuple(outcome["codes"])])
+        rec["init_replica_fitness"] = f0
+        rec["proposed_replica_fitness"] = int(table[tuple(outcome["proposed_codes"])])
+        rec["improved_replica"] = f1 < f0
+    return rec
+
+
 def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1, gain_bits=4,
          kp_max=None, ki_max=None, kd_max=None, window=None, exhaustive=False, baselines=(),
-         init_codes=DEFAULT_INIT, scenario=None, overrides=None, progress=None):
+         init_codes=DEFAULT_INIT, scenario=None, overrides=None, progress=None, live=None,
+         confirm=True):
     """Tune one plant; returns the result record (the JSON object of ``swarmpid tune``).
 
     Parameters
     ----------
     plant : str
         Plant spec (:func:`tb.studies.plants.parse_plant`).
-    mode : {"replica", "online"}
+    mode : {"replica", "online", "online-square"}
     preset : str
         A key of :data:`hdl.pso_tuner.PSO_PRESETS`.
     engine : {"model", "rtl"}
@@ -197,6 +258,12 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
     overrides : dict, optional
         Tuner parameters replacing the preset's (``particles``, ``iterations``, ...).
     progress : Progress, optional
+    live : dict, optional
+        ``online`` mode: arguments of :class:`~tb.studies.live_loop.LiveLoopExperiment`
+        (``guard_ticks``, ``guard_timeout``, ``trip_ticks``, ``step_fraction``, ``band``,
+        ``guard_codes``...; default :data:`~tb.studies.live_loop.DEFAULT_GUARD`).
+    confirm : bool
+        ``online`` mode: confirm the result before installing it (:func:`live_outcome`).
 
     Returns
     -------
@@ -205,7 +272,7 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
     """
     t0 = time.perf_counter()
     if mode not in MODES:
-        raise ValueError(f"unknown mode {mode!r}: choose replica or online")
+        raise ValueError(f"unknown mode {mode!r}: choose replica, online or online-square")
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r}: choose model or rtl")
     prog = progress or Progress(None)
@@ -219,17 +286,24 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
     need_table = (mode == "replica" and gain_bits <= TABLE_MAX_BITS) or exhaustive or \
         (bool(baselines) and gain_bits <= TABLE_MAX_BITS)
     table = _fitness_table(ev, gain_bits, prog) if need_table else None
+    fitness = _fitness_source(ev, mode, table, dict(DEFAULT_GUARD, **(live or {})))
     t_tune = time.perf_counter()
-    fitness = _fitness_source(ev, mode, table)
     prog.note(f"tuning {ev.channel.name} with preset {preset} ({model_cfg.particles} x "
               f"{model_cfg.iterations}, engine {engine}, mode {mode}, seed {seed})")
     res = run_tuner(kwargs, fitness, init, engine=engine,
-                    progress=prog if (engine == "rtl" or mode == "online") else None)
+                    progress=prog if (engine == "rtl" or mode != "replica") else None)
+    outcome = {"codes": tuple(res.codes), "improved": bool(res.improved)}
+    if mode == "online":
+        n_tune = len(fitness.records)
+        outcome = live_outcome(fitness, res, init, confirm=confirm)
     tune_time = time.perf_counter() - t_tune
-    replica_fit = _replica_fitness(ev, table, fitness, res.codes)
+    replica_fit = _replica_fitness(ev, table, fitness, outcome["codes"])
     out = _tune_record(ev, res, replica_fit, plant=plant, mode=mode, preset=preset,
                        engine=engine, seed=seed, gain_bits=gain_bits, model_cfg=model_cfg,
-                       init=init, tune_time=tune_time)
+                       init=init, tune_time=tune_time, codes=outcome["codes"],
+                       improved=outcome["improved"])
+    if mode == "online":
+        out["live"] = _live_record(fitness, res, outcome, table, init, n_tune)
     if exhaustive:
         out["exhaustive"] = _exhaustive_record(ev, table, gain_bits, replica_fit)
     if baselines:

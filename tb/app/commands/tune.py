@@ -23,9 +23,11 @@ these keys (times in seconds, gains in V/V, 1/s, s; ``null`` for a time that nev
   ranges           {kp_max, ki_max, kd_max}: the gains at the top code
   init_codes, init_fitness         the codes the tune started from and their fitness
   codes            best [kp, ki, kd] codes;  gains {kp, ki, kd}: their physical gains
-  fitness          the tuner's best fitness (online mode: as measured on the live loop)
+  fitness          the tuner's best fitness (online modes: as measured on the live loop)
   replica_fitness  the replica fitness of ``codes`` (= fitness in replica mode)
-  improved         fitness < init_fitness
+  improved         the codes changed: fitness < init_fitness; in online mode only when the
+                   final confirmation (start and result re-measured back to back) agreed,
+                   unless --no-confirm
   metrics          step response of ``codes`` (replica experiment): overshoot_pct,
                    rise_time_s, settling_time_s (2 %), iae (V s), peak_time_s, final_error (V)
   evaluations      {nominal: P x iterations run, actual: plant experiments (eval_start
@@ -41,8 +43,27 @@ these keys (times in seconds, gains in V/V, 1/s, s; ``null`` for a time that nev
   baselines        (--baseline) list of {method, gains (the rule's), codes, snapped_gains,
                    clipped, fitness, quality (F / F_opt; null above 6 bits without
                    --exhaustive), metrics, identification, note}
-  online_windows   (online mode) windows run on the live loop
+  live             (online mode) the live loop: experiments (tune + confirmation),
+                   tune_experiments, plant_time_s (guard + window ticks x tick_s, summed),
+                   max_deviation_v / max_deviation_rel (largest |v_meas - v_final| over every
+                   experiment, V / fraction of the channel's step), guard_ticks {total, median,
+                   max}, timeouts, stuck, invalid (timed-out experiments, answered with the
+                   saturated fitness), parameters {guard_ticks, guard_timeout, trip_ticks,
+                   step_fraction, test_step_v, band_v, guard_band, guard_codes,
+                   invalidate_timeouts},
+                   proposed_codes (the tuner's result), tuner_improved, confirmation
+                   {start_fitness, proposed_fitness, valid, install} (null without one);
+                   with --exhaustive also init_replica_fitness, proposed_replica_fitness and
+                   improved_replica (replica fitness of codes < of init_codes)
+  online_windows   (online-square mode) windows run on the live loop
   wall_time_s      the whole command
+
+Modes: ``replica`` (every candidate from the same state: the yardstick); ``online`` (the
+chip's live experiment, hdl/live_experiment.py: per candidate a guard lowers the reference
+by the test step and holds the loop with the guard codes until the window comparator is quiet,
+then the candidate answers the step back up; tb/studies/live_loop.py); ``online-square``
+(the earlier live loop driven by a square-wave reference, each candidate from the state the
+previous one left).
 """
 
 import argparse
@@ -54,7 +75,8 @@ from tb.app.commands.options import (add_memo_budget_arguments, add_preset_argum
 from tb.app.errors import UsageError
 from tb.io.progress import Progress
 from tb.studies.baselines import BASELINE_GROUPS
-from tb.studies.tuning import result_text, tune
+from tb.studies.live_loop import DEFAULT_GUARD, GUARD_POLICIES
+from tb.studies.tuning import MODES, result_text, tune
 
 __all__ = ["add_arguments", "run"]
 
@@ -71,9 +93,11 @@ def add_arguments(parser):
     parser.epilog = doc[doc.index("Progress goes to stderr"):]
     parser.add_argument("--plant", required=True, metavar="PLANT",
                         help="motor, thermal, gyro or tf:NUM;DEN[;delay=SECONDS]")
-    parser.add_argument("--mode", choices=("replica", "online"), default="replica",
+    parser.add_argument("--mode", choices=MODES, default="replica",
                         help="replica: every candidate from the same state (repeatable); "
-                             "online: candidates one after another on the live loop")
+                             "online: the chip's live experiment (guard, then a test step) "
+                             "on one live loop; online-square: the earlier square-wave live "
+                             "loop")
     add_preset_argument(parser, default="fast",
                         help="tuner parameter set (hdl/pso_tuner.py PSO_PRESETS)")
     parser.add_argument("--engine", choices=("model", "rtl"), default="model",
@@ -96,6 +120,23 @@ def add_arguments(parser):
     parser.add_argument("--iterations", type=int, metavar="I",
                         help="override the preset's iterations")
     add_memo_budget_arguments(parser)
+    live = parser.add_argument_group("online mode (the live experiment)")
+    live.add_argument("--guard-ticks", type=int, default=DEFAULT_GUARD["guard_ticks"],
+                      metavar="N", help="quiet comparator ticks that end a guard, 1..65535")
+    live.add_argument("--guard-timeout", type=int, default=DEFAULT_GUARD["guard_timeout"],
+                      metavar="N", help="most ticks a guard lasts, guard-ticks..16777216")
+    live.add_argument("--trip-ticks", type=int, default=DEFAULT_GUARD["trip_ticks"],
+                      metavar="N", help="ticks within which the comparator must trip on the "
+                                        "test step (else stuck), 0..guard-timeout; 0 = no check")
+    live.add_argument("--guard-band", type=float, default=DEFAULT_GUARD["guard_band"],
+                      metavar="X", help="the guard's comparator band (quiet = at rest) as a "
+                                        "fraction of the test step, in (0, 1)")
+    live.add_argument("--step-fraction", type=float, default=1.0, metavar="X",
+                      help="test step as a fraction of the channel's step, in (0, 1]")
+    live.add_argument("--guard-codes", choices=GUARD_POLICIES, default=GUARD_POLICIES[0],
+                      help="codes that hold the guards (tb/studies/live_loop.py)")
+    live.add_argument("--no-confirm", action="store_true",
+                      help="install the tuner's result without the final confirmation")
     parser.add_argument("--exhaustive", action="store_true",
                         help="also search all 2^(3B) codes and say whether the tuner hit "
                              "the optimum")
@@ -106,6 +147,36 @@ def add_arguments(parser):
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
+_LIVE_DEFAULTS = {"guard_ticks": DEFAULT_GUARD["guard_ticks"],
+                  "guard_timeout": DEFAULT_GUARD["guard_timeout"],
+                  "trip_ticks": DEFAULT_GUARD["trip_ticks"], "step_fraction": 1.0,
+                  "guard_band": DEFAULT_GUARD["guard_band"],
+                  "guard_codes": GUARD_POLICIES[0], "no_confirm": False}
+
+
+def _live_options(args):
+    """The live-experiment options, checked (one-line :class:`UsageError` messages)."""
+    given = [k for k, v in _LIVE_DEFAULTS.items() if getattr(args, k) != v]
+    if args.mode != "online":
+        if given:
+            raise UsageError(f"--{given[0].replace('_', '-')} needs --mode online")
+        return None
+    g, t, r, f = args.guard_ticks, args.guard_timeout, args.trip_ticks, args.step_fraction
+    if not 1 <= g <= 65535:
+        raise UsageError(f"--guard-ticks must be in 1..65535, not {g}")
+    if not g <= t <= 1 << 24:
+        raise UsageError(f"--guard-timeout must be in --guard-ticks..16777216 "
+                         f"({g}..16777216), not {t}")
+    if not 0 <= r <= t:
+        raise UsageError(f"--trip-ticks must be in 0..--guard-timeout (0..{t}), not {r}")
+    if not 0 < f <= 1:        # also rejects nan
+        raise UsageError(f"--step-fraction must be in (0, 1], not {f:g}")
+    if not 0 < args.guard_band < 1:
+        raise UsageError(f"--guard-band must be in (0, 1), not {args.guard_band:g}")
+    return {"guard_ticks": g, "guard_timeout": t, "trip_ticks": r, "step_fraction": f,
+            "guard_band": args.guard_band, "guard_codes": args.guard_codes}
+
+
 def run(args):
     """Tune ``args.plant`` and print the result; return the exit status."""
     if not 1 <= args.seed <= 65535:
@@ -113,6 +184,7 @@ def run(args):
     if not 2 <= args.gain_bits <= 8:
         raise UsageError(f"--gain-bits must be in 2..8, not {args.gain_bits}")
     require_at_least_one(args, ("particles", "iterations"))
+    live = _live_options(args)
     progress = Progress(None if args.quiet else sys.stderr, label="tune: ")
     record = tune(args.plant, mode=args.mode, preset=args.preset, engine=args.engine,
                   seed=args.seed, gain_bits=args.gain_bits, kp_max=args.kp_max,
@@ -122,7 +194,7 @@ def run(args):
                   init_codes=args.init, scenario=args.scenario,
                   overrides={"particles": args.particles, "iterations": args.iterations,
                              "memo_bits": args.memo_bits, "eval_budget": args.eval_budget},
-                  progress=progress)
+                  progress=progress, live=live, confirm=not args.no_confirm)
     if args.json:
         print(json.dumps(record, indent=None, sort_keys=False, allow_nan=False))
     else:

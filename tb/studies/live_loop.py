@@ -1,0 +1,562 @@
+"""The chip's live experiment on one live loop: each online candidate answers a self-applied
+test step from near rest (issue 13; the protocol is :mod:`hdl.live_experiment`'s).
+
+:class:`LiveLoopExperiment` is the ``online`` fitness of ``swarmpid tune``. Per experiment, on
+one closed loop whose state (plant, PID capacitor voltages, comparator) carries over from one
+experiment to the next:
+
+1. **guard**: the reference is lowered by the test step ``delta`` (``step_fraction`` x the
+   channel's replica step ``v_final - v_initial``) and the *guard codes* hold the loop, until
+   window comparator (the bridge's :class:`~tb.bridge.analog_channel.AnalogChannel` one, with
+   the guard's band ``guard_band`` x the test step) has tripped, or been declared
+   stuck after ``trip_ticks``, and then stayed quiet on ``guard_ticks`` consecutive ticks, or
+   ``guard_timeout`` ticks have passed. The decision is made tick by tick by the RTL's own
+   cycle model, :class:`~hdl.live_experiment.LiveExperimentModel`, fed with the comparator bit;
+2. **measure**: the reference goes back up to the set point ``v_final``, the candidate's codes
+   are switched in (capacitor voltages kept: codes change R and C, not charge) and the fitness
+   accumulator counts the ``|e|`` and overshoot 1-bit streams over the window ``W`` exactly as
+   :meth:`Evaluator.sensor_bits <tb.bridge.evaluation.Evaluator.sensor_bits>` does (sensors
+   started fresh at the window start, full scale from the test step).
+
+With the full step and a guard that ends at rest at ``v_initial``, every candidate sees the
+replica experiment: the live fitness *is* the replica fitness (exactly at exact rest; the
+rest state, plant at its ``v_initial`` equilibrium and integrator holding it, does not depend
+on which codes brought the loop there as long as they integrate). How close to rest the guard
+gets is the price/accuracy trade-off of ``guard_ticks``.
+
+Guard codes (``guard_codes``)
+-----------------------------
+``"incumbent"``
+    The protocol as written: the channel's stored codes, i.e. the start codes of the tune,
+    hold every guard. A start that cannot follow the test step (the reset codes ``(0, 0, 0)``:
+    Kp = 0.03, no integrator) never settles: every guard times out, nothing is comparable and
+    nothing is installed; a start that settles slowly (a long integrator tail) ends every guard
+    short of rest, and the candidates whose dynamics resemble it look best.
+``"best"`` (default)
+    The best codes so far: the lowest answer of a valid experiment among codes with integral
+    action (Ki code > 0: without it the integrator's charge is never restored, so a P/PD guard
+    cannot bring the loop to rest), ties keeping the older, as the tuner keeps its global
+    best; the guard improves as the tune does. The incumbent guards the first experiment (the
+    tuner's baseline). A guard that times out is dropped: until the next valid experiment
+    each candidate guards its own experiment (it leads the loop down, then answers the step
+    back up), and the first valid one (with Ki) becomes the guard again. On the chip: a guard
+    register (codes, answer, valid) beside the tuner, loaded on a better valid answer with
+    Ki > 0, cleared on a time-out.
+
+Rest, not quiet, is what makes the window the replica experiment: the peak-held overshoot
+sensor (full scale a quarter of the step) counts an overshoot of 0.5 % of the step caused by
+an integrator charge not yet at rest as ~5 counts over the window, more than the spread between
+the optimum and its neighbours. The 10 % disturbance band only says the loop is near the lowered
+reference; ``band`` sets a narrower rest band for the guard (on the chip: a second pair of
+comparator thresholds, or the window's resistor-string tap switched during the guard). See
+``benchmarks/bench_live_tuning.py`` for what each choice costs and gives.
+
+Validity: an experiment whose guard timed out did not start from rest, so its count is no
+measurement of the candidate; with ``invalidate_timeouts`` (default) it answers the tuner
+with the saturated fitness ``2**fitness_bits - 1`` (the worst), so it can neither become the
+best nor beat the baseline.
+
+Costs are recorded per experiment (:attr:`LiveLoopExperiment.records`) and in total
+(:meth:`LiveLoopExperiment.summary`): plant seconds (guard + window ticks x tick seconds),
+largest deviation of ``v_meas`` from the set point (every analog sample), guard lengths,
+time-outs and stuck flags. :func:`confirm` is the final like-for-like check (start codes and
+winner re-measured back to back).
+
+Simulation: the loop is stepped by a batch-1 scalar copy of
+:meth:`ClosedLoop.simulate <analog_models.closed_loop.ClosedLoop.simulate>` (the same
+recursion, maps and clips, on Python floats; agrees with it to rounding, ~1e-15 V, tested),
+~6x faster than the batched stepper at batch 1; ``stepper="exact"`` runs ``ClosedLoop.simulate``
+itself.
+"""
+
+import math
+import numbers
+
+import numpy as np
+
+from analog_models.afe import Afe
+from analog_models.closed_loop import LinearActuator, Plant, SensedPlant, Sensor
+from analog_models.comparator import WindowComparator
+from analog_models.delta_sigma import AbsErrorSensor, OvershootSensor
+from hdl.fitness_accumulator import window_fitness
+from hdl.live_experiment import LiveExperimentModel, Phase
+
+__all__ = ["LiveLoopExperiment", "confirm", "GUARD_POLICIES", "STEPPERS", "DEFAULT_GUARD"]
+
+GUARD_POLICIES = ("best", "incumbent")
+STEPPERS = ("scalar", "exact")
+#: Default guard parameters in ticks of the channel (chosen by benchmarks/bench_live_tuning.py
+#: on seeds 1..10; see its docstring).
+DEFAULT_GUARD = {"guard_ticks": 32, "guard_timeout": 600, "trip_ticks": 64, "guard_band": 0.01}
+
+
+def _python_maps(loop):
+    """Pure-Python ``(output_map, actuator, input_map)`` of ``loop`` when its maps are the
+    library's plain ones (sensor clip, AFE, linear actuator, identity or heater input), checked
+    to give the very same floats as the numpy maps on probe points; else None. (A numpy ufunc
+    on one float costs ~1 us: these maps are most of a scalar sample's time.)"""
+    from analog_models.thermal import ThermalPlant
+    plant, a = loop.plant, loop.actuator
+    if type(plant).output_map is not SensedPlant.output_map or \
+            type(plant).input_map is not SensedPlant.input_map or \
+            type(a).apply is not LinearActuator.apply:
+        return None
+    sensor, afe, inner = plant.sensor, plant.afe, plant.plant
+    if sensor is not None and type(sensor).output_map is not Sensor.output_map:
+        return None
+    if afe is not None and type(afe).apply is not Afe.apply:
+        return None
+    s_lo, s_hi = (-math.inf, math.inf) if sensor is None else map(float, sensor.output_range)
+    a_g, a_o, a_lo, a_hi = (float(afe.gain), float(afe.offset), float(afe.v_min),
+                            float(afe.v_max)) if afe is not None else (1.0, 0.0, -math.inf,
+                                                                       math.inf)
+    g, o, lo, hi = float(a.gain), float(a.offset), float(a.v_min), float(a.v_max)
+
+    def out_map(y):
+        y = min(max(y, s_lo), s_hi)
+        return min(max(a_g * y + a_o, a_lo), a_hi) if afe is not None else y
+
+    def act(u):
+        return min(max(g * u + o, lo), hi)
+
+    if type(inner).input_map is Plant.input_map:
+        def in_map(v):
+            return v
+    elif type(inner).input_map is ThermalPlant.input_map and inner.pwm_supply is None:
+        r = float(inner.heater_resistance)
+
+        def in_map(v):
+            return v * v / r
+    else:
+        return None
+    probe = np.concatenate([np.linspace(-12.0, 12.0, 481), [0.0, 1e-3, -1e-3, 2.5]])
+    for fast, ref in ((out_map, plant.output_map), (act, a.apply), (in_map, plant.input_map)):
+        want = np.asarray(ref(probe), dtype=float)
+        if not np.array_equal(np.array([fast(float(x)) for x in probe]), want):
+            return None
+    return out_map, act, in_map
+
+
+class _ScalarLoop:
+    """One controller's closed loop stepped sample by sample on Python floats.
+
+    The recursion of :meth:`ClosedLoop.simulate` for a batch of one (same order of the maps,
+    rails, state limits and state guard), on the lifted plant state ``X`` (plant states and
+    delay line) and the controller state ``Xc``.
+    """
+
+    def __init__(self, loop, controller):
+        md = loop.model
+        self.loop = loop
+        a = loop.actuator
+        # the maps ClosedLoop uses (numpy, on one float), or their pure-Python equals
+        self.out_map, self.in_map = loop.plant.output_map, loop.plant.input_map
+        self.act = a.apply if hasattr(a, "apply") else a.averaged if hasattr(a, "averaged") \
+            else a
+        fast = _python_maps(loop)
+        if fast is not None:
+            self.out_map, self.act, self.in_map = fast
+        else:
+            om, ac, im = self.out_map, self.act, self.in_map
+            self.out_map = lambda y: float(om(y))
+            self.act = lambda u: float(ac(u))
+            self.in_map = lambda v: float(im(v))
+        self._fn = None
+        self.N, self.n = md.n_states, md.n_plant
+        w = loop.plant.nominal_disturbance()
+        self.c_state = [float(c) for c in md.Ed @ w + md.gd]
+        self.c_out = float(md.Fd @ w + md.y0)
+        self.Ad = [[float(a) for a in row] for row in md.Ad]
+        self.Bd = [float(b) for b in md.Bd]
+        self.Cd = [float(c) for c in md.Cd]
+        Acd, Bcd = controller.discretise(loop.dt)
+        self.nc = nc = controller.n_states
+        self.Acd = [[float(Acd[0, i, j]) for j in range(nc)] for i in range(nc)]
+        self.Bcd = [float(b) for b in Bcd[0]]
+        self.Cc = [float(c) for c in controller.C[0]]
+        self.Dc = float(controller.D[0])
+        self.umin, self.umax = float(controller.u_min[0]), float(controller.u_max[0])
+        g = loop.state_guard
+        self.g = float(g)
+        self.xmin = [float(v) for v in np.clip(controller.x_min[0], -g, g)]
+        self.xmax = [float(v) for v in np.clip(controller.x_max[0], -g, g)]
+
+    def _compile(self):
+        """The sample loop as straight-line Python for these matrices (zero terms dropped:
+        adding ``0.0 * x`` changes no float), the constants bound as default arguments."""
+        N, nc = self.N, self.nc
+        k = {}
+
+        def const(name, value):
+            k[name] = float(value)
+            return name
+
+        def dot(terms, start):
+            parts = [start] + [f"{const(c, a)} * {x}" for c, a, x in terms if a != 0.0]
+            return " + ".join(parts)
+
+        xs = [f"x{i}" for i in range(N)]
+        cs = [f"c{i}" for i in range(nc)]
+        body = [
+            f"y = {dot([(f'CD{i}', self.Cd[i], xs[i]) for i in range(N)], '0.0')}",
+            f"v = out_map(y + {const('COUT', self.c_out)})",
+            "e = ref - v",
+            f"u = {dot([(f'CC{i}', self.Cc[i], cs[i]) for i in range(nc)], const('DC', self.Dc) + ' * e')}",
+            f"u = _min(_max(u, {const('UMIN', self.umin)}), {const('UMAX', self.umax)})",
+        ]
+        for i in range(nc):
+            expr = dot([(f"AC{i}_{j}", self.Acd[i][j], cs[j]) for j in range(nc)],
+                       f"{const(f'BC{i}', self.Bcd[i])} * e")
+            body.append(f"n{i} = _min(_max({expr}, {const(f'XMIN{i}', self.xmin[i])}), "
+                        f"{const(f'XMAX{i}', self.xmax[i])})")
+        if nc:
+            body.append(f"{', '.join(cs)} = {', '.join(f'n{i}' for i in range(nc))}")
+        body.append("p = in_map(act(u))")
+        const("G", self.g)
+        const("NG", -self.g)
+        for i in range(N):
+            expr = dot([(f"AD{i}_{j}", self.Ad[i][j], xs[j]) for j in range(N)], "0.0")
+            expr += f" + {const(f'BD{i}', self.Bd[i])} * p + {const(f'CS{i}', self.c_state[i])}"
+            body.append(f"t{i} = _min(_max({expr}, NG), G)")
+        body.append(f"{', '.join(xs)}{',' if N == 1 else ''} = "
+                    f"{', '.join(f't{i}' for i in range(N))}")
+        body.append("vs[k] = v; es[k] = e; us[k] = u")
+        state = xs + cs
+        args = ", ".join(state + ["ref", "n", "out_map", "act", "in_map", "vs", "es", "us"]
+                         + [f"{name}={name}" for name in k] + ["_min=min", "_max=max"])
+        src = (f"def run({args}):\n    for k in range(n):\n"
+               + "".join(f"        {line}\n" for line in body)
+               + f"    return ({', '.join(state)}{',' if len(state) == 1 else ''})\n")
+        ns = dict(k)
+        exec(compile(src, "<live_loop scalar stepper>", "exec"), ns)   # noqa: S102
+        return ns["run"]
+
+    def run(self, X, Xc, ref, n_steps):
+        """``n_steps`` samples at reference ``ref`` from ``(X, Xc)``: ``(v, e, u, X, Xc)``
+        (three float arrays of ``n_steps`` samples, the final states as lists)."""
+        if self._fn is None:
+            self._fn = self._compile()
+        vs, es, us = [0.0] * n_steps, [0.0] * n_steps, [0.0] * n_steps
+        state = self._fn(*[float(x) for x in X], *[float(x) for x in Xc], float(ref),
+                         n_steps, self.out_map, self.act, self.in_map, vs, es, us)
+        return (np.array(vs), np.array(es), np.array(us), list(state[:self.N]),
+                list(state[self.N:]))
+
+
+def _check_int(name, value, lo, hi, what=None):
+    what = what or f"an integer in {lo}..{hi}"
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or \
+            not lo <= value <= hi:
+        raise ValueError(f"LiveLoopExperiment {name} must be {what}, not {value!r}")
+    return int(value)
+
+
+def check_guard_parameters(guard_ticks, guard_timeout, trip_ticks, step_fraction):
+    """Validated ``(guard_ticks, guard_timeout, trip_ticks, step_fraction)``.
+
+    Raises
+    ------
+    ValueError
+        One line naming the parameter and its allowed range, e.g.
+        ``"LiveLoopExperiment guard_ticks must be an integer in 1..65535, not 0"``.
+    """
+    guard_ticks = _check_int("guard_ticks", guard_ticks, 1, 65535)
+    guard_timeout = _check_int("guard_timeout", guard_timeout, guard_ticks, 1 << 24,
+                               f"an integer in guard_ticks..{1 << 24} "
+                               f"({guard_ticks}..{1 << 24})")
+    trip_ticks = _check_int("trip_ticks", trip_ticks, 0, guard_timeout,
+                            f"an integer in 0..guard_timeout (0..{guard_timeout})")
+    if isinstance(step_fraction, bool) or not isinstance(step_fraction, numbers.Real) or \
+            not math.isfinite(step_fraction) or not 0 < step_fraction <= 1:
+        raise ValueError(f"LiveLoopExperiment step_fraction must be a number in (0, 1], "
+                         f"not {step_fraction!r}")
+    return guard_ticks, guard_timeout, trip_ticks, float(step_fraction)
+
+
+class LiveLoopExperiment:
+    """The chip's live experiment (guard, then measured window) on one live loop.
+
+    Callable on a code triple -> int fitness (one experiment each call), so it can answer the
+    tuner directly (:func:`tb.studies.tuner_runs.run_tuner`).
+
+    Parameters
+    ----------
+    evaluator : tb.bridge.evaluation.Evaluator
+        The channel, its loop, PID circuit, window, tick and fitness weights.
+    guard_ticks, guard_timeout, trip_ticks : int
+        As :class:`~hdl.live_experiment.LiveExperiment`, in ticks of the channel (defaults
+        :data:`DEFAULT_GUARD`).
+    step_fraction : float
+        Test step as a fraction of the channel's replica step, in (0, 1]; the sensors' full
+        scales follow it (so a linear loop gives the same counts for any step).
+    guard_band : float, optional
+        Half-width of the guard's window comparator as a fraction of the test step, in
+        (0, 1) (default ``DEFAULT_GUARD["guard_band"]``), at least the comparator's
+        hysteresis (so that it releases at all: it releases at ``band - hysteresis/2``).
+    band : float, optional
+        The half-width in volts instead (overrides ``guard_band``).
+    guard_codes : {"best", "incumbent"}
+        Which codes hold the loop during the guard (module docstring).
+    incumbent : tuple of int, optional
+        The channel's stored codes; default the codes of the first experiment (the tuner's
+        baseline is the start codes).
+    invalidate_timeouts : bool
+        A timed-out experiment answers the saturated (worst) fitness.
+    comparator : object, optional
+        Replaces the window comparator (``run(v_meas, v_ref, dt, state=, return_state=)``
+        and ``initial_state(shape, dt)``, as :class:`WindowComparator`), e.g. a faulty one.
+    stepper : {"scalar", "exact"}
+
+    Attributes
+    ----------
+    records : list of dict
+        Per experiment: ``codes``, ``guard_codes``, ``fitness`` (the answer), ``count`` (the
+        accumulator's count, before invalidation), ``valid``, ``guard_ticks``, ``timed_out``,
+        ``stuck``, ``max_deviation`` (V, largest ``|v_meas - v_final|``), ``start_error`` (V,
+        ``v_meas - (v_final - delta)`` when the window opened), ``plant_s``.
+    delta : float
+        The test step (V).
+    """
+
+    def __init__(self, evaluator, *, guard_ticks=DEFAULT_GUARD["guard_ticks"],
+                 guard_timeout=DEFAULT_GUARD["guard_timeout"],
+                 trip_ticks=DEFAULT_GUARD["trip_ticks"], step_fraction=1.0, guard_band=None,
+                 band=None,
+                 guard_codes="best", incumbent=None, invalidate_timeouts=True,
+                 comparator=None, stepper="scalar"):
+        self.guard_ticks, self.guard_timeout, self.trip_ticks, self.step_fraction = \
+            check_guard_parameters(guard_ticks, guard_timeout, trip_ticks, step_fraction)
+        if guard_codes not in GUARD_POLICIES:
+            raise ValueError(f"LiveLoopExperiment guard_codes must be one of "
+                             f"{', '.join(GUARD_POLICIES)}, not {guard_codes!r}")
+        if stepper not in STEPPERS:
+            raise ValueError(f"LiveLoopExperiment stepper must be 'scalar' or 'exact', "
+                             f"not {stepper!r}")
+        self.ev = ev = evaluator
+        ch = ev.channel
+        self.loop = ev.loop
+        self.protocol = LiveExperimentModel(self.guard_ticks, self.guard_timeout,
+                                            self.trip_ticks, ev.fitness_bits)
+        full = ch.v_final - ch.v_initial
+        self.v_set = float(ch.v_final)
+        self.delta = full * self.step_fraction
+        self.direction = 1.0 if self.delta >= 0 else -1.0
+        if band is None:
+            gb = DEFAULT_GUARD["guard_band"] if guard_band is None else guard_band
+            if isinstance(gb, bool) or not isinstance(gb, numbers.Real) or not 0 < gb < 1:
+                raise ValueError(f"LiveLoopExperiment guard_band must be a number in (0, 1), "
+                                 f"not {gb!r}")
+            band = max(gb * abs(self.delta), WindowComparator(1.0).hysteresis)
+        self.band = band
+        self.comparator = WindowComparator(band) if comparator is None else comparator
+        if comparator is None and not abs(self.delta) > self.band + \
+                self.comparator.hysteresis / 2:
+            raise ValueError(f"LiveLoopExperiment test step {abs(self.delta):.4g} V "
+                             f"(step_fraction {self.step_fraction:g}) must exceed the "
+                             f"comparator band {self.band:.4g} V + hysteresis/2, or a "
+                             f"healthy comparator never trips on it")
+        if self.step_fraction == 1.0:
+            self.err_sensor, self.ovs_sensor = ev.err_sensor, ev.ovs_sensor
+        else:
+            self.err_sensor = AbsErrorSensor(full_scale=abs(self.delta))
+            self.ovs_sensor = OvershootSensor(full_scale=abs(self.delta) / 4)
+        self.guard_policy = guard_codes
+        self.invalidate_timeouts = bool(invalidate_timeouts)
+        self.stepper = stepper
+        self.d, self.w = ev.decimation, ev.window_ticks
+        self.tick_seconds = ev.tick_seconds
+        self.worst = (1 << ev.fitness_bits) - 1
+        self._loops = {}
+        self.records = []
+        self.best = None             # (answer, codes): the guard of policy "best", or None
+        self.in_loop = None          # the codes on the block's switches now
+        self.incumbent = None
+        self.X = self.Xc = None
+        if incumbent is not None:
+            self.incumbent = tuple(int(c) for c in incumbent)
+            self.rest_at(self.v_set, self.incumbent)
+
+    # -- the loop ----------------------------------------------------------------------------
+
+    def _loop_of(self, codes):
+        if codes not in self._loops:
+            ctrl = self.ev.controllers(np.array([codes]))
+            self._loops[codes] = (ctrl, _ScalarLoop(self.loop, ctrl))
+        return self._loops[codes]
+
+    def rest_at(self, v, codes):
+        """Put the loop at rest at ``v_meas = v`` held by ``codes`` (plant at its equilibrium,
+        integrator charged to hold it, derivative capacitor discharged, comparator low)."""
+        codes = tuple(int(c) for c in codes)
+        op = self.loop.plant.operating_point(output=v)
+        md = self.loop.model
+        self.X = list(md.lift(np.asarray(op.x, float), float(np.asarray(op.p).reshape(-1)[0])))
+        u0 = self.loop.actuator_inverse(op.actuator)
+        self.Xc = list(self._loop_of(codes)[0].equilibrium_state(u0)[0])
+        self.comp_state = self.comparator.initial_state((1,), self.tick_seconds)
+        self.in_loop = codes
+
+    def _run(self, codes, ref, ticks):
+        """Advance ``ticks`` ticks with ``codes`` at reference ``ref``: (v_meas, e) samples."""
+        n = ticks * self.d
+        ctrl, scalar = self._loop_of(codes)
+        if self.stepper == "scalar":
+            v, e, _, self.X, self.Xc = scalar.run(self.X, self.Xc, ref, n)
+        else:
+            md = self.loop.model
+            X = np.asarray(self.X)
+            res = self.loop.simulate(ctrl, ref, n, x0=X[None, :md.n_plant],
+                                     p_prev=np.array([X[md.n_plant] if md.n_states >
+                                                      md.n_plant else 0.0]),
+                                     controller_state=np.asarray(self.Xc)[None, :],
+                                     store=("v_meas", "e"))
+            v, e = res.v_meas[0], res.e[0]
+            self.X, self.Xc = list(res.x_final[0]), list(res.xc_final[0])
+        self.in_loop = codes
+        return v, e
+
+    def _compare(self, v_ticks, ref):
+        bits, self.comp_state = self.comparator.run(
+            v_ticks[None, :], np.full((1, v_ticks.size), ref), self.tick_seconds,
+            state=self.comp_state, return_state=True)
+        return np.asarray(bits, dtype=np.uint8).reshape(-1)
+
+    # -- one experiment ------------------------------------------------------------------------
+
+    def guard_codes_for(self, codes):
+        """The codes that will hold the guard of an experiment for ``codes``."""
+        if self.incumbent is None or self.guard_policy == "incumbent":
+            return codes if self.incumbent is None else self.incumbent
+        if self.guard_policy == "best" and self.best is not None:
+            return self.best[1]
+        return self.incumbent if not self.records else codes
+
+    def _guard(self, codes):
+        """The guard phase: ``(ticks, timed_out, stuck, largest deviation)``.
+
+        The loop is simulated in runs that end at the earliest tick at which the guard could
+        end (a quiet run of ``guard_ticks`` after the last trip, the stuck verdict, or the
+        time-out), so no run goes past the end of the guard."""
+        p = self.protocol
+        p.step(start=1)
+        ref = self.v_set - self.delta
+        g, trip, tmo, d = self.guard_ticks, self.trip_ticks, self.guard_timeout, self.d
+        n = quiet = 0
+        tripped = stuck = False
+        dev = 0.0
+        while p.phase is Phase.GUARD:
+            end = n + g - quiet
+            if trip and not tripped and not stuck:
+                end = min(n + 1 + g, max(end, trip))
+            end = min(max(end, n + 1), tmo)
+            v, _ = self._run(codes, ref, end - n)
+            dev = max(dev, float(np.max(np.abs(v - self.v_set))))
+            for b in self._compare(v[d - 1::d], ref):
+                p.step(sample=1, out_of_band=int(b))
+                n += 1
+                tripped = tripped or bool(b)
+                quiet = 0 if b else min(quiet + 1, g)
+                stuck = stuck or bool(p.stuck)
+                if p.phase is not Phase.GUARD and n != end:
+                    raise AssertionError("the guard ended before its predicted tick")
+        return n, bool(p.timed_out), bool(p.stuck), dev
+
+    def _measure(self, codes):
+        """The measured window: ``(count, largest deviation, start error)``."""
+        ev, d, w = self.ev, self.d, self.w
+        v, e = self._run(codes, self.v_set, w)
+        start_error = float(v[0]) - (self.v_set - self.delta)
+        vm, ee = v[d - 1:d * w:d][None, :], e[d - 1:d * w:d][None, :]
+        eb = self.err_sensor.run(ee)
+        ob = self.ovs_sensor.run(vm, np.full_like(vm, self.v_set), np.array([self.direction]))
+        self._compare(vm[0], self.v_set)
+        count = int(window_fitness(int(eb.sum()), int(ob.sum()), beta_shift=ev.beta_shift,
+                                   alpha_shift=ev.alpha_shift, fitness_bits=ev.fitness_bits))
+        self.protocol.step(acc_valid=1, acc_fitness=count)
+        return count, float(np.max(np.abs(v - self.v_set))), start_error
+
+    def experiment(self, codes, guard_codes=None):
+        """One experiment for ``codes``; returns its record (also appended to
+        :attr:`records`). ``guard_codes`` overrides the policy's (and freezes nothing)."""
+        codes = tuple(int(c) for c in codes)
+        if self.incumbent is None:
+            self.incumbent = codes
+            self.rest_at(self.v_set, codes)
+        gc = self.guard_codes_for(codes) if guard_codes is None else \
+            tuple(int(c) for c in guard_codes)
+        n, timed_out, stuck, dev_g = self._guard(gc)
+        count, dev_m, start_error = self._measure(codes)
+        valid = not timed_out
+        fit = count if valid or not self.invalidate_timeouts else self.worst
+        if guard_codes is None:
+            if timed_out:
+                self.best = None        # a guard that does not settle is no guard
+            # a guard must integrate: without Ki the integrator's charge is never restored
+            elif codes[1] > 0 and (self.best is None or fit < self.best[0]):
+                self.best = (fit, codes)
+        rec = {"codes": codes, "guard_codes": gc, "fitness": fit, "count": count,
+               "valid": valid, "guard_ticks": n, "timed_out": timed_out, "stuck": stuck,
+               "max_deviation": max(dev_g, dev_m), "start_error": start_error,
+               "plant_s": (n + self.w) * self.tick_seconds}
+        self.records.append(rec)
+        return rec
+
+    def __call__(self, codes):
+        return self.experiment(codes)["fitness"]
+
+    # -- totals --------------------------------------------------------------------------------
+
+    def summary(self, records=None):
+        """Totals over ``records`` (default all): ``experiments``, ``plant_time_s``,
+        ``max_deviation_v``, ``max_deviation_rel`` (of the channel's step), ``guard_ticks``
+        {total, median, max}, ``timeouts``, ``stuck``, ``invalid``."""
+        recs = self.records if records is None else records
+        ticks = [r["guard_ticks"] for r in recs]
+        step = abs(self.ev.channel.v_final - self.ev.channel.v_initial)
+        dev = max((r["max_deviation"] for r in recs), default=0.0)
+        return {
+            "experiments": len(recs),
+            "plant_time_s": sum(r["plant_s"] for r in recs),
+            "max_deviation_v": dev, "max_deviation_rel": dev / step,
+            "guard_ticks": {"total": int(sum(ticks)),
+                            "median": float(np.median(ticks)) if ticks else 0.0,
+                            "max": max(ticks, default=0)},
+            "timeouts": sum(r["timed_out"] for r in recs),
+            "stuck": sum(r["stuck"] for r in recs),
+            "invalid": sum(not r["valid"] for r in recs),
+        }
+
+    def parameters(self):
+        """The experiment's parameters, for the record."""
+        return {"guard_ticks": self.guard_ticks, "guard_timeout": self.guard_timeout,
+                "trip_ticks": self.trip_ticks, "step_fraction": self.step_fraction,
+                "test_step_v": self.delta, "band_v": float(self.band),
+                "guard_band": float(self.band) / abs(self.delta),
+                "guard_codes": self.guard_policy,
+                "invalidate_timeouts": self.invalidate_timeouts}
+
+
+def confirm(live, start_codes, proposed_codes):
+    """The final like-for-like check: re-measure the start codes and the proposed codes back to
+    back under the protocol, both guarded by the tune's guard codes (``live``'s policy: the
+    codes every valid measurement of the tune was made with), and install only on a strict
+    improvement of a valid pair.
+
+    Returns
+    -------
+    dict
+        ``start_fitness``, ``proposed_fitness`` (answers, a timed-out one saturated),
+        ``valid`` (both guards settled), ``install`` (bool), ``records`` (the two).
+    """
+    start_codes = tuple(int(c) for c in start_codes)
+    proposed_codes = tuple(int(c) for c in proposed_codes)
+    if proposed_codes == start_codes:
+        return {"start_fitness": None, "proposed_fitness": None, "valid": None,
+                "install": False, "records": []}
+    guard = live.guard_codes_for(proposed_codes)
+    r_start = live.experiment(start_codes, guard)
+    r_prop = live.experiment(proposed_codes, guard)
+    valid = r_start["valid"] and r_prop["valid"]
+    return {"start_fitness": r_start["fitness"], "proposed_fitness": r_prop["fitness"],
+            "valid": valid, "install": bool(valid and r_prop["fitness"] < r_start["fitness"]),
+            "records": [r_start, r_prop]}
