@@ -1,4 +1,4 @@
-"""Online tuning on the live loop with the chip's live experiment (issue 13): quality, safety, cost.
+"""Online tuning with the live experiment on one live loop (issue 13): quality, safety, cost.
 
 For each plant (motor, thermal, gyro), start codes {``reset`` (0, 0, 0) as ``swarmpid tune``
 uses by default, ``15`` (15, 15, 15), ``random``: one random triple per seed} and seed, one tune

@@ -192,10 +192,19 @@ def test_confirmation_installs_only_a_strict_like_for_like_improvement(evaluator
     assert live.records == []                     # nothing to measure
     better = confirm(live, (15, 15, 15), (5, 7, 5))
     assert better["valid"] and better["install"]
-    assert better["proposed_fitness"] < better["start_fitness"]
-    assert [r["guard_codes"] for r in better["records"]] == [(15, 15, 15)] * 2
+    # measured under each side's guard, start first, back to back
+    assert [(r["codes"], r["guard_codes"]) for r in better["records"]] == [
+        ((15, 15, 15), (15, 15, 15)), ((5, 7, 5), (15, 15, 15)),
+        ((15, 15, 15), (5, 7, 5)), ((5, 7, 5), (5, 7, 5))]
+    assert all(p["proposed_fitness"] < p["start_fitness"] for p in better["pairs"])
     worse = confirm(live, (15, 15, 15), (1, 0, 0))
     assert not worse["install"]
+    # a start that cannot guard (no Ki) is compared under the proposed codes' guard only
+    reset = confirm(LiveLoopExperiment(ev), (0, 0, 0), (5, 7, 5))
+    assert [p["guard"] for p in reset["pairs"]] == [[5, 7, 5]] and reset["install"]
+    # the protocol's incumbent policy confirms under the start's guard only
+    inc = confirm(LiveLoopExperiment(ev, guard_codes="incumbent"), (15, 15, 15), (5, 7, 5))
+    assert [p["guard"] for p in inc["pairs"]] == [[15, 15, 15]]
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
@@ -223,7 +232,8 @@ def test_online_tune_record(capsys):
                overrides={"particles": 4, "iterations": 3})
     lv = rec["live"]
     assert rec["mode"] == "online" and rec["evaluations"]["actual"] == lv["tune_experiments"]
-    assert lv["experiments"] == lv["tune_experiments"] + (2 if lv["tuner_improved"] else 0)
+    conf = lv["confirmation"]
+    assert lv["experiments"] == lv["tune_experiments"] + (2 * len(conf["pairs"]) if conf else 0)
     assert lv["improved_replica"] == (rec["replica_fitness"] < lv["init_replica_fitness"])
     assert rec["improved"] == (lv["confirmation"] is not None and
                                lv["confirmation"]["install"])

@@ -78,6 +78,7 @@ from analog_models.afe import Afe
 from analog_models.closed_loop import LinearActuator, Plant, SensedPlant, Sensor
 from analog_models.comparator import WindowComparator
 from analog_models.delta_sigma import AbsErrorSensor, OvershootSensor
+from analog_models.thermal import ThermalPlant
 from hdl.fitness_accumulator import window_fitness
 from hdl.live_experiment import LiveExperimentModel, Phase
 
@@ -85,9 +86,16 @@ __all__ = ["LiveLoopExperiment", "confirm", "GUARD_POLICIES", "STEPPERS", "DEFAU
 
 GUARD_POLICIES = ("best", "incumbent")
 STEPPERS = ("scalar", "exact")
-#: Default guard parameters in ticks of the channel (chosen by benchmarks/bench_live_tuning.py
-#: on seeds 1..10; see its docstring).
-DEFAULT_GUARD = {"guard_ticks": 32, "guard_timeout": 600, "trip_ticks": 64, "guard_band": 0.01}
+#: Default guard parameters, in ticks of the channel; ``guard_band`` as a fraction of the test
+#: step. Chosen with ``benchmarks/bench_live_tuning.py --select`` on seeds 1..10 (motor, thermal,
+#: gyro x reset / (15, 15, 15) / random starts): the configuration with the most tunes at
+#: F/F_opt <= 1.10 and no worse install. The 10 % band with 16 quiet ticks (the protocol's own
+#: numbers) ends guards far from rest (F/F_opt median 1.6-2.2 with the best-so-far guard, worse
+#: installs); a 1 % band with 32 / 64 / 200 quiet ticks gave 14 / 23 / 32 % of the tunes within
+#: 1.10 and none worse, at ~0.7x / 0.8x / 1x the plant time of the last. ``trip_ticks`` is not
+#: tuned: the test step trips a healthy comparator on the first tick; 64 ticks of a stuck
+#: comparator end the guard blind after max(guard_ticks, 64) ticks.
+DEFAULT_GUARD = {"guard_ticks": 200, "guard_timeout": 2000, "trip_ticks": 64, "guard_band": 0.01}
 
 
 def _python_maps(loop):
@@ -95,7 +103,6 @@ def _python_maps(loop):
     library's plain ones (sensor clip, AFE, linear actuator, identity or heater input), checked
     to give the very same floats as the numpy maps on probe points; else None. (A numpy ufunc
     on one float costs ~1 us: these maps are most of a scalar sample's time.)"""
-    from analog_models.thermal import ThermalPlant
     plant, a = loop.plant, loop.actuator
     if type(plant).output_map is not SensedPlant.output_map or \
             type(plant).input_map is not SensedPlant.input_map or \
@@ -197,11 +204,12 @@ class _ScalarLoop:
 
         xs = [f"x{i}" for i in range(N)]
         cs = [f"c{i}" for i in range(nc)]
+        dc = const("DC", self.Dc)
         body = [
             f"y = {dot([(f'CD{i}', self.Cd[i], xs[i]) for i in range(N)], '0.0')}",
             f"v = out_map(y + {const('COUT', self.c_out)})",
             "e = ref - v",
-            f"u = {dot([(f'CC{i}', self.Cc[i], cs[i]) for i in range(nc)], const('DC', self.Dc) + ' * e')}",
+            f"u = {dot([(f'CC{i}', self.Cc[i], cs[i]) for i in range(nc)], dc + ' * e')}",
             f"u = _min(_max(u, {const('UMIN', self.umin)}), {const('UMAX', self.umax)})",
         ]
         for i in range(nc):
@@ -306,6 +314,9 @@ class LiveLoopExperiment:
         Replaces the window comparator (``run(v_meas, v_ref, dt, state=, return_state=)``
         and ``initial_state(shape, dt)``, as :class:`WindowComparator`), e.g. a faulty one.
     stepper : {"scalar", "exact"}
+    confirm_scale : int
+        The confirmation (:func:`confirm`) runs its guards with ``confirm_scale`` times the
+        quiet ticks and time-out, 1..64: four experiments, so a near-exact rest is cheap there.
 
     Attributes
     ----------
@@ -323,7 +334,7 @@ class LiveLoopExperiment:
                  trip_ticks=DEFAULT_GUARD["trip_ticks"], step_fraction=1.0, guard_band=None,
                  band=None,
                  guard_codes="best", incumbent=None, invalidate_timeouts=True,
-                 comparator=None, stepper="scalar"):
+                 comparator=None, stepper="scalar", confirm_scale=4):
         self.guard_ticks, self.guard_timeout, self.trip_ticks, self.step_fraction = \
             check_guard_parameters(guard_ticks, guard_timeout, trip_ticks, step_fraction)
         if guard_codes not in GUARD_POLICIES:
@@ -360,6 +371,7 @@ class LiveLoopExperiment:
         else:
             self.err_sensor = AbsErrorSensor(full_scale=abs(self.delta))
             self.ovs_sensor = OvershootSensor(full_scale=abs(self.delta) / 4)
+        self.confirm_scale = _check_int("confirm_scale", confirm_scale, 1, 64)
         self.guard_policy = guard_codes
         self.invalidate_timeouts = bool(invalidate_timeouts)
         self.stepper = stepper
@@ -369,7 +381,6 @@ class LiveLoopExperiment:
         self._loops = {}
         self.records = []
         self.best = None             # (answer, codes): the guard of policy "best", or None
-        self.in_loop = None          # the codes on the block's switches now
         self.incumbent = None
         self.X = self.Xc = None
         if incumbent is not None:
@@ -394,7 +405,6 @@ class LiveLoopExperiment:
         u0 = self.loop.actuator_inverse(op.actuator)
         self.Xc = list(self._loop_of(codes)[0].equilibrium_state(u0)[0])
         self.comp_state = self.comparator.initial_state((1,), self.tick_seconds)
-        self.in_loop = codes
 
     def _run(self, codes, ref, ticks):
         """Advance ``ticks`` ticks with ``codes`` at reference ``ref``: (v_meas, e) samples."""
@@ -403,6 +413,8 @@ class LiveLoopExperiment:
         if self.stepper == "scalar":
             v, e, _, self.X, self.Xc = scalar.run(self.X, self.Xc, ref, n)
         else:
+            # ClosedLoop.simulate restarts a dead-time line from its last input (exact for
+            # the presets, which have none); the scalar stepper carries the whole line
             md = self.loop.model
             X = np.asarray(self.X)
             res = self.loop.simulate(ctrl, ref, n, x0=X[None, :md.n_plant],
@@ -412,7 +424,6 @@ class LiveLoopExperiment:
                                      store=("v_meas", "e"))
             v, e = res.v_meas[0], res.e[0]
             self.X, self.Xc = list(res.x_final[0]), list(res.xc_final[0])
-        self.in_loop = codes
         return v, e
 
     def _compare(self, v_ticks, ref):
@@ -440,7 +451,7 @@ class LiveLoopExperiment:
         p = self.protocol
         p.step(start=1)
         ref = self.v_set - self.delta
-        g, trip, tmo, d = self.guard_ticks, self.trip_ticks, self.guard_timeout, self.d
+        g, trip, tmo, d = p.guard_ticks, p.trip_ticks, p.guard_timeout, self.d
         n = quiet = 0
         tripped = stuck = False
         dev = 0.0
@@ -477,7 +488,7 @@ class LiveLoopExperiment:
 
     def experiment(self, codes, guard_codes=None):
         """One experiment for ``codes``; returns its record (also appended to
-        :attr:`records`). ``guard_codes`` overrides the policy's (and freezes nothing)."""
+        :attr:`records`). ``guard_codes`` overrides the policy's (and leaves the guard alone)."""
         codes = tuple(int(c) for c in codes)
         if self.incumbent is None:
             self.incumbent = codes
@@ -532,31 +543,59 @@ class LiveLoopExperiment:
                 "trip_ticks": self.trip_ticks, "step_fraction": self.step_fraction,
                 "test_step_v": self.delta, "band_v": float(self.band),
                 "guard_band": float(self.band) / abs(self.delta),
-                "guard_codes": self.guard_policy,
+                "guard_codes": self.guard_policy, "confirm_scale": self.confirm_scale,
                 "invalidate_timeouts": self.invalidate_timeouts}
 
 
 def confirm(live, start_codes, proposed_codes):
     """The final like-for-like check: re-measure the start codes and the proposed codes back to
-    back under the protocol, both guarded by the tune's guard codes (``live``'s policy: the
-    codes every valid measurement of the tune was made with), and install only on a strict
-    improvement of a valid pair.
+    back under the protocol, and install only on a strict improvement.
+
+    The guards last ``live.confirm_scale`` times longer than the tune's (closer to rest, the
+    pair closer to the replica experiment). A measurement still slightly favours codes that
+    resemble the guard's (it leaves its own slow tail), so the pair is measured under each
+    side's guard: first guarded by the start codes (skipped when they cannot guard: no Ki, or
+    their guard times out, i.e. they cannot even settle the test step), then, with the
+    ``"best"`` policy, guarded by the proposed codes. The proposed codes are installed only if
+    they are strictly better in every pair measured, and at least one pair was.
 
     Returns
     -------
     dict
-        ``start_fitness``, ``proposed_fitness`` (answers, a timed-out one saturated),
-        ``valid`` (both guards settled), ``install`` (bool), ``records`` (the two).
+        ``pairs``: per guard ``{guard, start_fitness, proposed_fitness, valid}``;
+        ``start_fitness``, ``proposed_fitness``: of the last valid pair (None without one);
+        ``valid`` (a pair was measured), ``install`` (bool), ``records`` (the experiments).
     """
     start_codes = tuple(int(c) for c in start_codes)
     proposed_codes = tuple(int(c) for c in proposed_codes)
+    out = {"pairs": [], "start_fitness": None, "proposed_fitness": None, "valid": None,
+           "install": False, "records": []}
     if proposed_codes == start_codes:
-        return {"start_fitness": None, "proposed_fitness": None, "valid": None,
-                "install": False, "records": []}
-    guard = live.guard_codes_for(proposed_codes)
-    r_start = live.experiment(start_codes, guard)
-    r_prop = live.experiment(proposed_codes, guard)
-    valid = r_start["valid"] and r_prop["valid"]
-    return {"start_fitness": r_start["fitness"], "proposed_fitness": r_prop["fitness"],
-            "valid": valid, "install": bool(valid and r_prop["fitness"] < r_start["fitness"]),
-            "records": [r_start, r_prop]}
+        return out
+    guards = [start_codes] if start_codes[1] > 0 else []
+    if live.guard_policy == "best" or not guards:
+        guards.append(proposed_codes)
+    better = []
+    k = live.confirm_scale
+    tune_protocol = live.protocol
+    live.protocol = LiveExperimentModel(
+        min(live.guard_ticks * k, 65535), min(live.guard_timeout * k, 1 << 24),
+        live.trip_ticks, tune_protocol.fitness_bits)
+    try:
+        pairs = [(live.experiment(start_codes, g), live.experiment(proposed_codes, g))
+                 for g in guards]
+    finally:
+        live.protocol = tune_protocol
+    for guard, (r_start, r_prop) in zip(guards, pairs):
+        out["records"] += [r_start, r_prop]
+        valid = r_start["valid"] and r_prop["valid"]
+        out["pairs"].append({"guard": list(guard), "start_fitness": r_start["fitness"],
+                             "proposed_fitness": r_prop["fitness"], "valid": valid})
+        if valid:
+            out["start_fitness"], out["proposed_fitness"] = r_start["fitness"], r_prop["fitness"]
+            better.append(r_prop["fitness"] < r_start["fitness"])
+        elif guard != start_codes:
+            better.append(False)          # the proposed codes cannot settle: no install
+    out["valid"] = bool(better)
+    out["install"] = bool(better) and all(better)
+    return out

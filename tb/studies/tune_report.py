@@ -85,9 +85,13 @@ def _baseline_lines(r):
 def _live_line(lv):
     """One line: plant time and largest deviation of an online tune (and what it cost)."""
     c = lv["confirmation"]
-    conf = "no confirmation" if c is None else (
-        f"confirmation {c['proposed_fitness']} vs start {c['start_fitness']}"
-        f"{'' if c['valid'] else ' (invalid)'}: {'installed' if c['install'] else 'kept start'}")
+    if c is None:
+        conf = "no confirmation"
+    else:
+        pairs = ", ".join(f"{p['proposed_fitness']} vs {p['start_fitness']}"
+                          + ("" if p["valid"] else " (timed out)") for p in c["pairs"])
+        conf = (f"confirmation (result vs start) {pairs}: "
+                f"{'installed' if c['install'] else 'kept the start codes'}")
     return (f"live loop: plant time {_fmt_s(lv['plant_time_s'])}, largest deviation "
             f"{lv['max_deviation_v'] * 1e3:.4g} mV from the set point "
             f"({100 * lv['max_deviation_rel']:.0f} % of the step); {lv['experiments']} "

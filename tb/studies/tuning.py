@@ -19,11 +19,12 @@ Fitness modes
     (:mod:`hdl.live_experiment`) on one live loop. Each candidate answers a test step from
     near rest: a guard lowers the reference by the test step and holds the loop with the guard
     codes (the tuner's best so far, or the start codes) until the window comparator has been
-    quiet for ``guard_ticks`` ticks (or ``guard_timeout`` passed), then the reference steps
-    back up and the candidate's window is counted. With the full step the measurement
-    approximates the replica fitness up to how close to rest the guard ended, and the baseline
-    (the start codes) is measured the same way. With ``confirm`` (default) the tuner's result
-    is re-measured back to back with the start codes before it is installed
+    quiet for ``guard_ticks`` ticks in its rest band (``guard_band``: 1 % of the test step by
+    default) or ``guard_timeout`` passed, then the reference steps back up and the
+    candidate's window is counted. With the full step the measurement approximates the replica
+    fitness up to how close to rest the guard ended, and the baseline (the start codes) is
+    measured the same way. With ``confirm`` (default) the tuner's result is re-measured back
+    to back with the start codes, under longer guards, before it is installed
     (:func:`~tb.studies.live_loop.confirm`): ``improved`` means *confirmed and installed*.
     The record's ``live`` object holds the plant time, the largest deviation from the set
     point and the guard statistics.

@@ -22,7 +22,9 @@ these keys (times in seconds, gains in V/V, 1/s, s; ``null`` for a time that nev
   window_s, window_ticks, tick_s   the evaluation window (s, accumulator ticks, s per tick)
   ranges           {kp_max, ki_max, kd_max}: the gains at the top code
   init_codes, init_fitness         the codes the tune started from and their fitness
-  codes            best [kp, ki, kd] codes;  gains {kp, ki, kd}: their physical gains
+  codes            the resulting [kp, ki, kd] codes (the tuner's best; online mode: the
+                   codes installed, i.e. the start codes unless the confirmation agreed);
+                   gains {kp, ki, kd}: their physical gains
   fitness          the tuner's best fitness (online modes: as measured on the live loop)
   replica_fitness  the replica fitness of ``codes`` (= fitness in replica mode)
   improved         the codes changed: fitness < init_fitness; in online mode only when the
@@ -52,7 +54,9 @@ these keys (times in seconds, gains in V/V, 1/s, s; ``null`` for a time that nev
                    step_fraction, test_step_v, band_v, guard_band, guard_codes,
                    invalidate_timeouts},
                    proposed_codes (the tuner's result), tuner_improved, confirmation
-                   {start_fitness, proposed_fitness, valid, install} (null without one);
+                   {pairs: [{guard, start_fitness, proposed_fitness, valid}] (start and
+                   result re-measured under the start's guard, then the result's), valid,
+                   install, start_fitness, proposed_fitness} (null without one);
                    with --exhaustive also init_replica_fitness, proposed_replica_fitness and
                    improved_replica (replica fitness of codes < of init_codes)
   online_windows   (online-square mode) windows run on the live loop
