@@ -21,8 +21,12 @@ from .validation import check_int
 
 __all__ = ["SwarmPidCore", "check_core_params", "LIVE_EXPERIMENT_KEYS"]
 
-#: The :class:`~hdl.live_experiment.LiveExperiment` parameters ``live_experiment`` may set.
-LIVE_EXPERIMENT_KEYS = ("guard_ticks", "guard_timeout", "trip_ticks")
+#: The :class:`~hdl.live_experiment.LiveExperiment` parameters ``live_experiment`` may set,
+#: and the core's own ``guard_codes`` (who holds the loop during a guard).
+LIVE_EXPERIMENT_KEYS = ("guard_ticks", "guard_timeout", "trip_ticks", "guard_codes")
+#: ``live_experiment["guard_codes"]``: the channel's stored (incumbent) codes, or the best codes
+#: with integral action measured so far in this tune (a guard register beside the tuner).
+GUARD_CODES = ("incumbent", "best")
 
 
 def _check_live_experiment(live, tuner, fitness):
@@ -43,7 +47,13 @@ def _check_live_experiment(live, tuner, fitness):
         if key not in LIVE_EXPERIMENT_KEYS:
             raise ValueError(f"SwarmPidCore live_experiment has no parameter {key!r} (it "
                              f"takes {', '.join(LIVE_EXPERIMENT_KEYS)})")
-    return dict(live)
+    live = dict(live)
+    policy = live.get("guard_codes", GUARD_CODES[0])
+    if policy not in GUARD_CODES:
+        raise ValueError(f"SwarmPidCore live_experiment guard_codes must be one of "
+                         f"{', '.join(GUARD_CODES)}, not {policy!r}")
+    live["guard_codes"] = policy
+    return live
 
 
 def check_core_params(channels, pid_blocks, gain_bits, sample_div, initial_gains,
@@ -154,7 +164,13 @@ class SwarmPidCore(wiring.Component):
         :class:`~hdl.live_experiment.LiveExperiment` parameters (``guard_ticks``,
         ``guard_timeout``, ``trip_ticks``, in ticks of the tuned channel; ``{}`` = its
         defaults): every plant experiment is a test step with a settle guard (class
-        docstring). Only with ``tuner="pso"`` and ``fitness="accumulator"``.
+        docstring), and ``guard_codes`` says who holds the loop during the guard:
+        ``"incumbent"`` (default) the channel's stored codes; ``"best"`` a guard register of
+        the best codes with integral action (Ki code > 0) answered so far in this tune, ties
+        keeping the older, emptied by a guard time-out (then each candidate guards its own
+        experiment until the next valid answer with Ki > 0; the tune's first experiment, the
+        baseline, is guarded by the stored codes). Only with ``tuner="pso"`` and
+        ``fitness="accumulator"``.
 
     Attributes
     ----------
@@ -263,6 +279,7 @@ class SwarmPidCore(wiring.Component):
         if live is not None:
             # after the control box: a bad settle (the bridge's default guard_ticks) is
             # reported as the control box's parameter
+            self._guard_codes = live.pop("guard_codes")
             self._live = LiveExperiment(fitness_bits=fitness_bits, **live)
         self.t_o, self.settle, self.max_retunes = t_o, settle, max_retunes
         n, m, b = channels, pid_blocks, gain_bits
@@ -319,10 +336,12 @@ class SwarmPidCore(wiring.Component):
     @property
     def live_experiment(self):
         """The live experiment's parameters with every default filled in (``guard_ticks``,
-        ``guard_timeout``, ``trip_ticks``), or None when it is off."""
+        ``guard_timeout``, ``trip_ticks``, ``guard_codes``), or None when it is off."""
         if self._live is None:
             return None
-        return {key: getattr(self._live, key) for key in LIVE_EXPERIMENT_KEYS}
+        params = {key: getattr(self._live, key) for key in LIVE_EXPERIMENT_KEYS[:3]}
+        params["guard_codes"] = self._guard_codes
+        return params
 
     @property
     def pso_config(self):
@@ -551,23 +570,61 @@ class SwarmPidCore(wiring.Component):
             mod.d.comb += [live.acc_valid.eq(acc.valid), live.acc_fitness.eq(acc.fitness),
                            pso.fitness_valid.eq(live.valid), pso.fitness.eq(live.fitness)]
 
+    def _guard_register(self, mod, pso, live):
+        """``guard_codes="best"``: the codes that hold the loop during a guard, or None.
+
+        A register (codes, answer, valid) loaded on an answer of the live experiment that
+        did not time out, whose candidate integrates (Ki code > 0: a P/PD guard never restores
+        the integrator's charge, so it cannot bring the loop to rest) and beats the held
+        answer; a time-out empties it. ``first`` is set while the tuner is idle, so the tune's
+        first experiment (the baseline) is guarded by the stored codes. Returns the
+        ``(use_register, use_candidate, kp, ki, kd)`` signals the switch mux needs."""
+        if live is None or self._guard_codes == "incumbent":
+            return None
+        b, f = self.gain_bits, self._live.fitness_bits
+        gkp, gki, gkd = (Signal(b, name=f"guard_{k}") for k in ("kp", "ki", "kd"))
+        gfit = Signal(f, name="guard_fitness")
+        gvalid = Signal(name="guard_valid")
+        first = Signal(init=1, name="guard_first")
+        with mod.If(~pso.port.busy):
+            mod.d.sync += [gvalid.eq(0), first.eq(1)]
+        with mod.Elif(live.valid):
+            mod.d.sync += first.eq(0)
+            with mod.If(live.timed_out):
+                mod.d.sync += gvalid.eq(0)
+            with mod.Elif((pso.cand_ki != 0) & (~gvalid | (live.fitness < gfit))):
+                mod.d.sync += [gvalid.eq(1), gfit.eq(live.fitness), gkp.eq(pso.cand_kp),
+                               gki.eq(pso.cand_ki), gkd.eq(pso.cand_kd)]
+        return gvalid, ~gvalid & ~first, gkp, gki, gkd
+
     def _switch_mux(self, mod, regs, pso, live):
         """What each block's switches show: its registers, or the candidate codes.
 
         Online evaluation: the block under tuning shows the candidate codes on its switches,
         so every candidate is tried in the live loop (paper Fig. 10). With the live
-        experiment only in its MEASURE phase (``show_candidate``): during the guard and
-        between experiments the block shows its registers, the incumbent codes.
+        experiment only in its MEASURE phase (``show_candidate``): between experiments the
+        block shows its registers, the incumbent codes, and so it does during the guard,
+        unless ``guard_codes="best"`` puts the guard register (or, while that is empty after
+        the first experiment, the candidate itself) there (:meth:`_guard_register`).
         """
         ctrl = self._control
+        guard = self._guard_register(mod, pso, live)
+        cand = (pso.cand_kp, pso.cand_ki, pso.cand_kd)
         for j in range(self.pid_blocks):
             show = ctrl.tuning[j] if live is None else ctrl.tuning[j] & live.show_candidate
+            own = (regs[j].kp, regs[j].ki, regs[j].kd)
+            outs = (self.kp[j], self.ki[j], self.kd[j])
             with mod.If(show):
-                mod.d.comb += [self.kp[j].eq(pso.cand_kp), self.ki[j].eq(pso.cand_ki),
-                               self.kd[j].eq(pso.cand_kd)]
+                mod.d.comb += [o.eq(c) for o, c in zip(outs, cand)]
+            if guard is not None:
+                use_reg, use_cand, *gcodes = guard
+                in_guard = ctrl.tuning[j] & (live.phase == Phase.GUARD)
+                with mod.Elif(in_guard & use_reg):
+                    mod.d.comb += [o.eq(c) for o, c in zip(outs, gcodes)]
+                with mod.Elif(in_guard & use_cand):
+                    mod.d.comb += [o.eq(c) for o, c in zip(outs, cand)]
             with mod.Else():
-                mod.d.comb += [self.kp[j].eq(regs[j].kp), self.ki[j].eq(regs[j].ki),
-                               self.kd[j].eq(regs[j].kd)]
+                mod.d.comb += [o.eq(c) for o, c in zip(outs, own)]
 
 
 class SwarmPidCoreModel:

@@ -39,7 +39,8 @@ def test_every_experiment_dips_the_reference_then_measures_from_its_release(live
     run, b = live.run, live.bridge
     params = b.live_experiment
     assert params == live_experiment_defaults(SMALL["window"], scenarios.DEFAULTS["settle"])
-    assert params == {"guard_ticks": 16, "guard_timeout": 50, "trip_ticks": 8}
+    assert params == {"guard_ticks": 16, "guard_timeout": 50, "trip_ticks": 8,
+                      "guard_codes": "incumbent", "guard_band": None}
     tune, = run.tunes
     motor = b.analog[0]
     n = tune["evals_actual"]
@@ -131,21 +132,53 @@ def test_analog_channel_test_offset():
     assert down.v_ref == 3.75 and down.test_direction == -1.0
 
 
+def test_analog_channel_rest_band_while_the_offset_is_on():
+    ch = AnalogChannel(Evaluator("gyro", window_ticks=50))
+    ch.set_codes((8, 8, 2))
+    ch.set_rest_band(0.01 * ch.step_size)
+    hyst = ch.comparator.hysteresis
+    ch.set_offset(True)
+    vm, e, u, oob = ch.advance(200)
+    dist = np.abs(vm - ch.v_ref)
+    clear = np.abs(dist - ch.rest_band) > hyst        # away from the thresholds' hysteresis
+    assert clear.sum() > 150
+    assert np.array_equal(oob[clear].astype(bool), (dist > ch.rest_band)[clear])
+    # out of the rest band long after it is inside the 10 % disturbance band
+    assert np.any(oob.astype(bool) & (dist < ch.band - hyst))
+    ch.set_offset(False)                               # the disturbance band again
+    vm, e, u, oob = ch.advance(200)
+    dist = np.abs(vm - ch.v_ref)
+    clear = np.abs(dist - ch.band) > hyst
+    assert np.array_equal(oob[clear].astype(bool), (dist > ch.band)[clear])
+    with pytest.raises(ValueError, match=r"^AnalogChannel rest_band must be > 0 V, not -1.0$"):
+        ch.set_rest_band(-1)
+
+
 def test_bridge_live_experiment_parameters():
     b = MixedSignalBridge(**SMALL)
-    assert b.live_experiment == {"guard_ticks": 16, "guard_timeout": 50, "trip_ticks": 8}
-    assert b.core.live_experiment == b.live_experiment == b.core_params["live_experiment"]
+    assert b.live_experiment == {"guard_ticks": 16, "guard_timeout": 50, "trip_ticks": 8,
+                                 "guard_codes": "incumbent", "guard_band": None}
+    # the rest band is the analog side's: the core gets the rest
+    core_live = {k: v for k, v in b.live_experiment.items() if k != "guard_band"}
+    assert b.core.live_experiment == core_live == b.core_params["live_experiment"]
     assert b.experiment_ticks == 50 + 1 + 51
     assert MixedSignalBridge(**b.init_args).live_experiment == b.live_experiment
     b = MixedSignalBridge(live_experiment={"guard_ticks": 4}, **SMALL)
-    assert b.live_experiment == {"guard_ticks": 4, "guard_timeout": 50, "trip_ticks": 8}
+    assert b.live_experiment == {"guard_ticks": 4, "guard_timeout": 50, "trip_ticks": 8,
+                                 "guard_codes": "incumbent", "guard_band": None}
     for kwargs in (dict(live_experiment=None), dict(mode="replica")):
         b = MixedSignalBridge(**kwargs, **SMALL)
         assert b.live_experiment is None and b.core.live_experiment is None
         assert "test_offset" not in b.core.signature.members
         assert b.experiment_ticks == 51
     assert live_experiment_defaults(8, 16) == {"guard_ticks": 16, "guard_timeout": 16,
-                                               "trip_ticks": 8}
+                                               "trip_ticks": 8, "guard_codes": "incumbent",
+                                               "guard_band": None}
+    for band in (0, 1.5, "1%", True):
+        with pytest.raises(ValueError, match=r"^MixedSignalBridge live_experiment guard_band "
+                                             r"must be None or a fraction of the test step in "
+                                             r"\(0, 1\], not "):
+            MixedSignalBridge(live_experiment={"guard_band": band}, **SMALL)
     with pytest.raises(ValueError, match=r"^MixedSignalBridge live_experiment needs "
                                          r"mode='online' \(replica candidates never enter the "
                                          r"live loop\), not mode='replica'$"):

@@ -177,6 +177,44 @@ def test_live_experiment_only_adds_latency_on_a_second_landscape():
     assert trace[-1]["store"] == (want.codes if want.improved else INIT)
 
 
+def _expected_guards(requests, timed_out):
+    """The guard codes ``guard_codes="best"`` documents, per experiment: the stored codes for
+    the first; then the best valid answer so far among codes with Ki > 0 (ties keep the
+    older), or, after a time-out emptied it, the candidate itself."""
+    out, best = [], None
+    for k, codes in enumerate(requests):
+        out.append(INIT if k == 0 else best[1] if best else codes)
+        fit = _fitness(codes)
+        if timed_out[k]:
+            best = None
+        elif codes[1] > 0 and (best is None or fit < best[0]):
+            best = (fit, codes)
+    return out
+
+
+def test_best_guard_register_holds_the_best_integrating_codes_and_drops_on_a_time_out():
+    # experiments 4 and 9 never settle (comparator high: time-out), the others trip briefly
+    trace, requests = _run(lambda e, k, rng: e in (4, 9) or k < 2,
+                           live=dict(LIVE, guard_codes="best"), cycles=8000)
+    guards = _guards(trace)
+    assert len(guards) == len(requests) > 10
+    timed_out = [bool(t) for _, _, t in guards]
+    assert [k for k, t in enumerate(timed_out) if t] == [4, 9]
+    want = _expected_guards(requests, timed_out)
+    assert len(set(want)) > 3                 # the register really moves in this run
+    for k, (g0, ticks, _) in enumerate(guards):
+        seen = {tuple(r["switches"][0]) for r in trace[g0:g0 + ticks]}
+        assert seen == {want[k]}, k
+        assert trace[g0 + ticks]["switches"][0] == requests[k]   # MEASURE: the candidate
+    # between experiments and after the tune: the stored codes, as with "incumbent"
+    for r in trace:
+        if r["tuning"] and r["experiment_phase"] is Phase.IDLE:
+            assert r["switches"][0] == r["store"]
+    # the guard only changes what holds the loop: the same requests and result
+    want_tune = PsoTunerModel(gain_bits=4, channels=3, **PSO).run(_fitness, INIT)
+    assert requests == list(want_tune.requests)
+
+
 def test_stuck_comparator_is_flagged_per_channel_until_a_later_step_trips_it():
     # experiments 0..2: the comparator never trips (stuck low) -> stuck verdict, guard of
     # max(guard_ticks, trip_ticks) ticks; from experiment 3 on it trips again -> cleared
@@ -233,13 +271,15 @@ def test_the_dip_confuses_neither_the_control_box_nor_the_allocator():
      "tuner='pso', fitness='external'"),
     (dict(live_experiment=16), TypeError,
      "SwarmPidCore live_experiment must be None or a dict of LiveExperiment parameters "
-     "(guard_ticks, guard_timeout, trip_ticks), not 16"),
+     "(guard_ticks, guard_timeout, trip_ticks, guard_codes), not 16"),
     (dict(live_experiment=dict(fitness_bits=8)), ValueError,
      "SwarmPidCore live_experiment must not set 'fitness_bits': it follows the core's own "
      "parameter"),
     (dict(live_experiment=dict(window=8)), ValueError,
      "SwarmPidCore live_experiment has no parameter 'window' (it takes guard_ticks, "
-     "guard_timeout, trip_ticks)"),
+     "guard_timeout, trip_ticks, guard_codes)"),
+    (dict(live_experiment=dict(guard_codes="newest")), ValueError,
+     "SwarmPidCore live_experiment guard_codes must be one of incumbent, best, not 'newest'"),
     (dict(live_experiment=dict(guard_ticks=0)), ValueError,
      "LiveExperiment guard_ticks must be an integer in 1..65535, not 0"),
     (dict(live_experiment=dict(guard_ticks=8, guard_timeout=4)), ValueError,
@@ -259,7 +299,8 @@ def test_ports_and_parameters():
                  "measure_start"):
         assert name not in off.signature.members
     on = SwarmPidCore(channels=4, live_experiment=dict(guard_ticks=5))
-    assert on.live_experiment == dict(guard_ticks=5, guard_timeout=4096, trip_ticks=64)
+    assert on.live_experiment == dict(guard_ticks=5, guard_timeout=4096, trip_ticks=64,
+                                      guard_codes="incumbent")
     members = on.signature.members
     width = {name: Shape.cast(members[name].shape).width for name in members}
     assert width["test_offset"] == width["comparator_stuck"] == 4
@@ -271,9 +312,12 @@ def test_ports_and_parameters():
                                     dict(channels=3, pid_blocks=1),
                                     dict(channels=4, pid_blocks=2, gain_bits=8)],
                          ids=["n1m1b2", "n3m1b4", "n4m2b8"])
-def test_verilog_with_the_live_experiment_compiles_with_icarus(params, iverilog_compile):
+@pytest.mark.parametrize("policy", ["incumbent", "best"])
+def test_verilog_with_the_live_experiment_compiles_with_icarus(params, policy, iverilog_compile):
     text = to_verilog(SwarmPidCore(live_experiment=dict(guard_ticks=4, guard_timeout=100,
-                                                        trip_ticks=8), **params))
+                                                        trip_ticks=8, guard_codes=policy),
+                                   **params))
+    assert ("guard_valid" in text) == (policy == "best")
     assert "test_offset" in text and "measure_start" in text
     iverilog_compile(text, top="swarmpid_core")
 
@@ -288,10 +332,15 @@ def test_verilog_command_live_options(tmp_path, capsys):
     assert on.read_text() == to_verilog(SwarmPidCore(
         live_experiment=dict(guard_ticks=16, guard_timeout=256, trip_ticks=8)),
         name="swarmpid_core")
+    best = tmp_path / "best.v"
+    assert main(["verilog", "-o", str(best), "--live-guard", "16",
+                 "--live-guard-codes", "best"]) == 0
+    assert "guard_valid" in best.read_text() and "guard_valid" not in on.read_text()
     capsys.readouterr()
     for argv, message in [
             (["--live-timeout", "256"], "--live-timeout needs --live-guard"),
             (["--live-trip", "0"], "--live-trip needs --live-guard"),
+            (["--live-guard-codes", "best"], "--live-guard-codes needs --live-guard"),
             (["--live-guard", "0"],
              "LiveExperiment guard_ticks must be an integer in 1..65535, not 0"),
             (["--live-guard", "8", "--tuner", "external"],

@@ -82,6 +82,11 @@ class AnalogChannel:
         :attr:`offset`.
     offset : bool
         The test offset is applied.
+    rest_band : float or None
+        Half-width of the comparator's window while the test offset is on (V), or None: the
+        disturbance band throughout. A live experiment's guard judges *rest*, not only "back
+        in the disturbance band": on a chip a second pair of thresholds (a resistor-string
+        tap) switched in with the offset; :meth:`set_rest_band`.
     """
 
     def __init__(self, evaluator, band=None, rest_tolerance=1e-7, fast=True, test_step=None):
@@ -100,7 +105,9 @@ class AnalogChannel:
         self.rest_tolerance = rest_tolerance
         self.fast = bool(fast)
         self._stepper = None
-        self.comparator = WindowComparator(self.band)
+        self.comparator = self._band_comparator = WindowComparator(self.band)
+        self.rest_band = None
+        self._rest_comparator = None
         self._loops = {}
         self.scenario = None
         self.loop = self._loop_for(None)
@@ -155,6 +162,22 @@ class AnalogChannel:
         self._stepper = None
         self.at_rest = False
 
+    def set_rest_band(self, band):
+        """Use a window of half-width ``band`` (V) while the test offset is on (None: the
+        disturbance band). The comparator's state (its level and delay line) carries over
+        when the thresholds switch, as a tap switch would leave it."""
+        if band is not None:
+            band = float(band)
+            if not band > 0:
+                raise ValueError(f"AnalogChannel rest_band must be > 0 V, not {band!r}")
+        self.rest_band = band
+        self._rest_comparator = None if band is None else WindowComparator(band)
+        self._use_comparator()
+
+    def _use_comparator(self):
+        rest = self._rest_comparator if self.offset else None
+        self.comparator = self._band_comparator if rest is None else rest
+
     def set_offset(self, on):
         """Lower the reference by the test step (``on``), or restore the set point.
 
@@ -166,6 +189,7 @@ class AnalogChannel:
             return False
         self.offset = on
         self.v_ref = self.set_point - self.test_step if on else self.set_point
+        self._use_comparator()
         self._stepper = None
         self.at_rest = False
         return True

@@ -89,10 +89,18 @@ def live_experiment_defaults(window, settle):
       error) to near rest (motor, load, codes (2, 0, 0): within 1 % of its final value after
       ~0.3 window);
     * ``trip_ticks = min(8, guard_timeout)``: the test step is ten bands, so a healthy
-      comparator trips within a tick or two of it (one tick for the step to reach the loop).
+      comparator trips within a tick or two of it (one tick for the step to reach the loop);
+    * ``guard_codes = "incumbent"``: the stored codes hold every guard (``"best"``: the
+      core's guard register, :class:`~hdl.core.SwarmPidCore`);
+    * ``guard_band = None``: the guard judges settling in the disturbance band; a fraction
+      of the test step narrows the comparator's window to that rest band while the test
+      offset is on (:meth:`AnalogChannel.set_rest_band
+      <tb.bridge.analog_channel.AnalogChannel.set_rest_band>`; the analog side's part, not
+      the core's).
     """
     timeout = max(window, settle)
-    return {"guard_ticks": settle, "guard_timeout": timeout, "trip_ticks": min(8, timeout)}
+    return {"guard_ticks": settle, "guard_timeout": timeout, "trip_ticks": min(8, timeout),
+            "guard_codes": "incumbent", "guard_band": None}
 
 
 @dataclass(frozen=True)
@@ -137,8 +145,8 @@ class MixedSignalBridge:
         ``online`` only: the core's live experiment (module docstring). ``"default"``:
         :func:`live_experiment_defaults` in online mode, off in replica mode; a dict overrides
         single parameters of the defaults (``guard_ticks``, ``guard_timeout``,
-        ``trip_ticks``); None: off (the older online mode, windows from ``eval_start`` on the
-        loop as the last candidate left it).
+        ``trip_ticks``, ``guard_codes``, ``guard_band``); None: off (the older online mode,
+        windows from ``eval_start`` on the loop as the last candidate left it).
     clock_period : float
         Seconds per clock cycle on the VCD's time axis (on the cocotb backends also the
         simulator's clock period, so it must be a multiple of 4 ps there).
@@ -177,7 +185,8 @@ class MixedSignalBridge:
                                  fault_retry=(max(1, int(round(fault_retry
                                                                * self.time_equivalent)))
                                               if fault_retry > 0 else 0),
-                                 live_experiment=live)
+                                 live_experiment=None if live is None else
+                                 {k: v for k, v in live.items() if k != "guard_band"})
         # built now so that a bad parameter fails here; the first run simulates this one
         self.core = SwarmPidCore(**self._core_params)
         self._fresh = True
@@ -187,7 +196,7 @@ class MixedSignalBridge:
 
     @staticmethod
     def _live_parameters(live, mode, window, settle):
-        """``live_experiment`` normalised: a dict of all three parameters, or None."""
+        """``live_experiment`` normalised: a dict of all its parameters, or None."""
         if isinstance(live, str) and live == "default":
             return live_experiment_defaults(window, settle) if mode == "online" else None
         if live is None:
@@ -200,6 +209,11 @@ class MixedSignalBridge:
                              f"candidates never enter the live loop), not mode={mode!r}")
         params = live_experiment_defaults(window, settle)
         params.update(live)
+        band = params["guard_band"]
+        if band is not None and (isinstance(band, bool) or not isinstance(band, (int, float))
+                                 or not 0 < band <= 1):
+            raise ValueError(f"MixedSignalBridge live_experiment guard_band must be None or a "
+                             f"fraction of the test step in (0, 1], not {band!r}")
         return params
 
     @property
@@ -324,6 +338,10 @@ class MixedSignalBridge:
         """
         factory = AnalogChannel if channel_factory is None else channel_factory
         self.analog = [factory(ev) for ev in self.evaluators]
+        rest = None if self.live_experiment is None else self.live_experiment["guard_band"]
+        if rest is not None:
+            for ch in self.analog:
+                ch.set_rest_band(rest * abs(ch.test_step))
         run = BridgeRun(analog=[[] for _ in self.analog], events=list(events),
                         backend=backend.name)
         await CouplingLoop(self, backend, run, events, duration, idle_stop).run_loop()

@@ -69,6 +69,10 @@ def add_core_arguments(parser):
     t.add_argument("--live-trip", type=int, metavar="TICKS",
                    help="with --live-guard: ticks within which the comparator must trip on "
                         "the test step, 0 = no stuck check (default 64)")
+    t.add_argument("--live-guard-codes", choices=("incumbent", "best"), metavar="WHO",
+                   help="with --live-guard: who holds the loop during a guard: the stored "
+                        "codes (incumbent, default) or a guard register of the best "
+                        "integrating codes of the tune so far (best)")
 
 
 def pso_from_args(args):
@@ -95,19 +99,21 @@ def pso_from_args(args):
 
 
 def live_from_args(args):
-    """``SwarmPidCore(live_experiment=...)`` from ``--live-guard/--live-timeout/--live-trip``:
-    None without ``--live-guard``.
+    """``SwarmPidCore(live_experiment=...)`` from ``--live-guard/--live-timeout/--live-trip/
+    --live-guard-codes``: None without ``--live-guard``.
 
     Raises
     ------
     tb.app.errors.UsageError
-        For ``--live-timeout`` or ``--live-trip`` without ``--live-guard``.
+        For ``--live-timeout``, ``--live-trip`` or ``--live-guard-codes`` without
+        ``--live-guard``.
     """
     guard = getattr(args, "live_guard", None)
-    extra = {key: getattr(args, opt, None) for key, opt in (("guard_timeout", "live_timeout"),
-                                                            ("trip_ticks", "live_trip"))}
+    opts = (("guard_timeout", "live_timeout"), ("trip_ticks", "live_trip"),
+            ("guard_codes", "live_guard_codes"))
+    extra = {key: getattr(args, opt, None) for key, opt in opts}
     if guard is None:
-        given = [f"--{opt.replace('_', '-')}" for opt in ("live_timeout", "live_trip")
+        given = [f"--{opt.replace('_', '-')}" for _, opt in opts
                  if getattr(args, opt, None) is not None]
         if given:
             raise UsageError(f"{given[0]} needs --live-guard")
