@@ -17,13 +17,15 @@ from .gain_registers import GainRegisters
 from .live_experiment import LiveExperiment, Phase
 from .pso_tuner import PsoTuner, pso_preset
 from .signatures import tuner_port_signature
+from .tune_confirmation import TuneConfirmation
 from .validation import check_int
 
 __all__ = ["SwarmPidCore", "check_core_params", "LIVE_EXPERIMENT_KEYS"]
 
 #: The :class:`~hdl.live_experiment.LiveExperiment` parameters ``live_experiment`` may set,
 #: and the core's own ``guard_codes`` (who holds the loop during a guard).
-LIVE_EXPERIMENT_KEYS = ("guard_ticks", "guard_timeout", "trip_ticks", "guard_codes")
+LIVE_EXPERIMENT_KEYS = ("guard_ticks", "guard_timeout", "trip_ticks", "guard_codes", "confirm",
+                        "invalidate_timeouts")
 #: ``live_experiment["guard_codes"]``: the channel's stored (incumbent) codes, or the best codes
 #: with integral action measured so far in this tune (a guard register beside the tuner).
 GUARD_CODES = ("incumbent", "best")
@@ -53,6 +55,11 @@ def _check_live_experiment(live, tuner, fitness):
         raise ValueError(f"SwarmPidCore live_experiment guard_codes must be one of "
                          f"{', '.join(GUARD_CODES)}, not {policy!r}")
     live["guard_codes"] = policy
+    for key in ("confirm", "invalidate_timeouts"):
+        flag = live.get(key, False)
+        if not isinstance(flag, bool):
+            raise TypeError(f"SwarmPidCore live_experiment {key} must be a bool, not {flag!r}")
+        live[key] = flag
     return live
 
 
@@ -169,8 +176,14 @@ class SwarmPidCore(wiring.Component):
         the best codes with integral action (Ki code > 0) answered so far in this tune, ties
         keeping the older, emptied by a guard time-out (then each candidate guards its own
         experiment until the next valid answer with Ki > 0; the tune's first experiment, the
-        baseline, is guarded by the stored codes). Only with ``tuner="pso"`` and
-        ``fitness="accumulator"``.
+        baseline, is guarded by the stored codes). ``confirm=True`` puts a
+        :class:`~hdl.tune_confirmation.TuneConfirmation` on the tuner port: a claimed
+        improvement is installed only after the start codes and the result, re-measured back
+        to back (guarded as the tune's last experiments were), confirm it strictly.
+        ``invalidate_timeouts=True``: an experiment whose guard timed out answers the tuner
+        with the worst fitness (all ones), so it can neither become the best nor beat the
+        baseline (the confirmation re-measures a start whose own guard timed out). Only with
+        ``tuner="pso"`` and ``fitness="accumulator"``.
 
     Attributes
     ----------
@@ -257,7 +270,7 @@ class SwarmPidCore(wiring.Component):
                              f"not {fitness!r}")
         self.fitness_kind = fitness
         live = _check_live_experiment(live_experiment, tuner, fitness)
-        self._pso = self._acc = self._live = None
+        self._pso = self._acc = self._live = self._confirm = None
         if tuner == "pso":
             params = dict(pso_preset("paper")) if pso is None else dict(pso)
             for key in ("gain_bits", "channels", "fitness_bits"):
@@ -280,6 +293,9 @@ class SwarmPidCore(wiring.Component):
             # after the control box: a bad settle (the bridge's default guard_ticks) is
             # reported as the control box's parameter
             self._guard_codes = live.pop("guard_codes")
+            self._confirm = TuneConfirmation(gain_bits, fitness_bits) if live.pop("confirm") \
+                else None
+            self._invalidate_timeouts = live.pop("invalidate_timeouts")
             self._live = LiveExperiment(fitness_bits=fitness_bits, **live)
         self.t_o, self.settle, self.max_retunes = t_o, settle, max_retunes
         n, m, b = channels, pid_blocks, gain_bits
@@ -331,16 +347,25 @@ class SwarmPidCore(wiring.Component):
                     "comparator_stuck": Out(n),
                     "measure_start": Out(1),
                 })
+            if self._confirm is not None:
+                members.update({
+                    "confirm_active": Out(1),
+                    "confirm_start_fitness": Out(fitness_bits),
+                    "confirm_result_fitness": Out(fitness_bits),
+                })
         super().__init__(members)
 
     @property
     def live_experiment(self):
         """The live experiment's parameters with every default filled in (``guard_ticks``,
-        ``guard_timeout``, ``trip_ticks``, ``guard_codes``), or None when it is off."""
+        ``guard_timeout``, ``trip_ticks``, ``guard_codes``, ``confirm``,
+        ``invalidate_timeouts``), or None when it is off."""
         if self._live is None:
             return None
         params = {key: getattr(self._live, key) for key in LIVE_EXPERIMENT_KEYS[:3]}
         params["guard_codes"] = self._guard_codes
+        params["confirm"] = self._confirm is not None
+        params["invalidate_timeouts"] = self._invalidate_timeouts
         return params
 
     @property
@@ -481,14 +506,14 @@ class SwarmPidCore(wiring.Component):
     def _tuner_wiring(self, mod):
         """The on-chip PSO tuner on the control box's port, and its status outputs."""
         mod.submodules.tuner = pso = self._pso
-        connect(mod, self._control.tuner, pso.port)
+        port = self._port_wiring(mod, pso)
         mod.d.comb += [
             self.eval_start.eq(pso.eval_start),
             self.cand_kp.eq(pso.cand_kp), self.cand_ki.eq(pso.cand_ki),
             self.cand_kd.eq(pso.cand_kd),
             self.cand_strobe.eq(pso.cand_strobe),
             self.eval_channel.eq(pso.eval_channel),
-            self.tuner_busy.eq(pso.port.busy),
+            self.tuner_busy.eq(port.busy),
             self.iteration.eq(pso.iteration),
             self.particle.eq(pso.particle),
             self.evals_nominal.eq(pso.evals_nominal),
@@ -496,9 +521,39 @@ class SwarmPidCore(wiring.Component):
             self.best_fitness.eq(pso.best_fitness),
             self.init_fitness.eq(pso.init_fitness),
             self.result_kp.eq(pso.port.kp), self.result_ki.eq(pso.port.ki),
-            self.result_kd.eq(pso.port.kd), self.improved.eq(pso.port.improved),
+            self.result_kd.eq(pso.port.kd), self.improved.eq(port.improved),
         ]
         return pso
+
+    def _port_wiring(self, mod, pso):
+        """The tuner on the control box's port, directly or (``confirm``) through the
+        :class:`~hdl.tune_confirmation.TuneConfirmation`, which holds back a claimed
+        improvement until the start codes and the result have been re-measured. Returns the
+        port as the control box sees it."""
+        ctl = self._control.tuner
+        conf = self._confirm
+        if conf is None:
+            connect(mod, ctl, pso.port)
+            return pso.port
+        mod.submodules.confirmation = conf
+        init = (ctl.init_kp, ctl.init_ki, ctl.init_kd)
+        mod.d.comb += [
+            pso.port.start.eq(ctl.start), pso.port.channel.eq(ctl.channel),
+            pso.port.block.eq(ctl.block),
+            pso.port.init_kp.eq(init[0]), pso.port.init_ki.eq(init[1]),
+            pso.port.init_kd.eq(init[2]),
+            conf.tuner_busy.eq(pso.port.busy), conf.tuner_done.eq(pso.port.done),
+            conf.tuner_improved.eq(pso.port.improved),
+            conf.tuner_kp.eq(pso.port.kp), conf.tuner_ki.eq(pso.port.ki),
+            conf.tuner_kd.eq(pso.port.kd),
+            conf.init_kp.eq(init[0]), conf.init_ki.eq(init[1]), conf.init_kd.eq(init[2]),
+            ctl.busy.eq(conf.busy), ctl.done.eq(conf.done), ctl.improved.eq(conf.improved),
+            ctl.kp.eq(conf.kp), ctl.ki.eq(conf.ki), ctl.kd.eq(conf.kd),
+            self.confirm_active.eq(conf.active),
+            self.confirm_start_fitness.eq(conf.start_fitness),
+            self.confirm_result_fitness.eq(conf.result_fitness),
+        ]
+        return ctl
 
     def _live_wiring(self, mod, pso):
         """The :class:`~hdl.live_experiment.LiveExperiment` between the tuner's experiment
@@ -528,7 +583,8 @@ class SwarmPidCore(wiring.Component):
         oob = self.out_of_band.bit_select(chan, 1)
         one = Const(1, n) << chan
         mod.d.comb += [
-            live.start.eq(pso.eval_start),
+            live.start.eq(pso.eval_start if self._confirm is None
+                          else pso.eval_start | self._confirm.start),
             live.sample.eq(sample),
             live.out_of_band.eq(oob),
             self.test_offset.eq(Mux(live.offset, one, 0)),
@@ -567,8 +623,18 @@ class SwarmPidCore(wiring.Component):
         if live is None:
             mod.d.comb += [pso.fitness_valid.eq(acc.valid), pso.fitness.eq(acc.fitness)]
         else:
+            # a confirmation's answers are the confirmation's, not the tuner's
+            answer = live.valid if self._confirm is None else live.valid & ~self._confirm.active
+            fitness = live.fitness
+            if self._invalidate_timeouts:
+                # a guard that timed out did not start the window from rest: no measurement
+                fitness = Mux(live.timed_out, (1 << self._live.fitness_bits) - 1, live.fitness)
             mod.d.comb += [live.acc_valid.eq(acc.valid), live.acc_fitness.eq(acc.fitness),
-                           pso.fitness_valid.eq(live.valid), pso.fitness.eq(live.fitness)]
+                           pso.fitness_valid.eq(answer), pso.fitness.eq(fitness)]
+            if self._confirm is not None:
+                conf = self._confirm
+                mod.d.comb += [conf.valid.eq(live.valid), conf.fitness.eq(live.fitness),
+                               conf.timed_out.eq(live.timed_out)]
 
     def _guard_register(self, mod, pso, live):
         """``guard_codes="best"``: the codes that hold the loop during a guard, or None.
@@ -586,9 +652,13 @@ class SwarmPidCore(wiring.Component):
         gfit = Signal(f, name="guard_fitness")
         gvalid = Signal(name="guard_valid")
         first = Signal(init=1, name="guard_first")
-        with mod.If(~pso.port.busy):
+        conf = self._confirm
+        # kept through a confirmation (its guards too are the register's), not loaded by it
+        busy = pso.port.busy if conf is None else conf.busy
+        answer = live.valid if conf is None else live.valid & ~conf.active
+        with mod.If(~busy):
             mod.d.sync += [gvalid.eq(0), first.eq(1)]
-        with mod.Elif(live.valid):
+        with mod.Elif(answer):
             mod.d.sync += first.eq(0)
             with mod.If(live.timed_out):
                 mod.d.sync += gvalid.eq(0)
@@ -610,6 +680,10 @@ class SwarmPidCore(wiring.Component):
         ctrl = self._control
         guard = self._guard_register(mod, pso, live)
         cand = (pso.cand_kp, pso.cand_ki, pso.cand_kd)
+        if self._confirm is not None:
+            conf = self._confirm
+            cand = tuple(Mux(conf.active, c, t) for c, t in zip(
+                (conf.codes_kp, conf.codes_ki, conf.codes_kd), cand))
         for j in range(self.pid_blocks):
             show = ctrl.tuning[j] if live is None else ctrl.tuning[j] & live.show_candidate
             own = (regs[j].kp, regs[j].ki, regs[j].kd)

@@ -39,14 +39,19 @@ def test_every_experiment_dips_the_reference_then_measures_from_its_release(live
     run, b = live.run, live.bridge
     params = b.live_experiment
     assert params == live_experiment_defaults(SMALL["window"], scenarios.DEFAULTS["settle"])
-    assert params == {"guard_ticks": 16, "guard_timeout": 50, "trip_ticks": 8,
-                      "guard_codes": "incumbent", "guard_band": None}
+    assert params == {"guard_ticks": 200, "guard_timeout": 2000, "trip_ticks": 8,
+                      "guard_codes": "best", "guard_band": 0.01, "confirm": True,
+                      "invalidate_timeouts": True}
     tune, = run.tunes
     motor = b.analog[0]
-    n = tune["evals_actual"]
+    # the tuner's experiments, then the confirmation's two (start codes, result)
+    assert tune["confirmation"] is not None
+    n = tune["evals_actual"] + 2
+    assert tune["experiments"] == n
     # the motor's reference: down by the test step, back to the set point, once per experiment,
     # only inside the tune, on no other channel
     assert motor.test_step == pytest.approx(0.5) and motor.set_point == 2.5
+    assert motor.rest_band == pytest.approx(0.005)
     assert [(c, v) for _, c, v in run.references] == [(0, 2.0), (0, 2.5)] * n
     ticks = [t for t, _, _ in run.references]
     assert all(tune["start"] < t < tune["end"] for t in ticks) and ticks == sorted(ticks)
@@ -55,17 +60,36 @@ def test_every_experiment_dips_the_reference_then_measures_from_its_release(live
     guards = [r - d for d, r in zip(dips, releases)]
     assert tune["guard_ticks"] == sum(guards)
     assert all(params["guard_ticks"] <= g <= params["guard_timeout"] for g in guards)
-    # the P-only start codes keep a steady error outside the band under the load: every guard
-    # with them runs to its timeout
-    assert tune["guard_timeouts"] == guards.count(params["guard_timeout"]) == n
+    # the P-only start codes keep a steady error outside the rest band under the load: the
+    # first guard (theirs) runs to its time-out; the later ones, held by integrating codes,
+    # settle
+    timed_out = [g == params["guard_timeout"] for g in guards]
+    assert timed_out[0] and tune["guard_timeouts"] == sum(timed_out) < n
     # the windows open at the releases (measure_start), one per experiment
     assert [t for t, _, words in run.stimulus if words is not None] == releases
-    # the evaluated codes: each on the switches from its release, the stored ones in the guard
+    # the evaluated codes: each on the switches from its release; in each guard the codes the
+    # guard register documents (SwarmPidCore guard_codes="best"), computed here from what the
+    # chip measured: the start codes first, then the best answer so far with Ki > 0
     evaluated = [c[4] for c in run.candidates if c[5]]
-    assert len(evaluated) == n and evaluated[0] == tune["init_codes"]
-    for d in run.digital:
-        if tune["start"] < d["tick"] < tune["end"] and d["test_offset"] & 1:
-            assert d["codes"][0] == tune["init_codes"] and d["state"] == ["TUNING"]
+    assert len(evaluated) == n - 2 and evaluated[0] == tune["init_codes"]
+    evaluated += [tune["init_codes"], tune["result_codes"]]
+    measured, = live.notes["fitness"]
+    assert (measured[-2], measured[-1]) == (tune["confirmation"]["start_fitness"],
+                                            tune["confirmation"]["result_fitness"])
+    want, best = [], None
+    for k, codes in enumerate(evaluated):
+        want.append(tune["init_codes"] if k == 0 else best[1] if best else codes)
+        if k >= n - 2:
+            continue                   # the confirmation's answers do not load the register
+        if timed_out[k]:
+            best = None
+        elif codes[1] > 0 and (best is None or measured[k] < best[0]):
+            best = (measured[k], codes)
+    assert len(set(want)) > 1
+    for k, (d0, r) in enumerate(zip(dips, releases)):
+        held = {tuple(d["codes"][0]) for d in run.digital
+                if d0 < d["tick"] < r and d["test_offset"] & 1}
+        assert held <= {tuple(want[k])}, k
     for r, codes in zip(releases, evaluated):
         at = [d for d in run.digital if d["tick"] == r]
         assert at and at[-1]["codes"][0] == codes and at[-1]["test_offset"] == 0
@@ -74,8 +98,11 @@ def test_every_experiment_dips_the_reference_then_measures_from_its_release(live
 def test_candidates_are_measured_on_an_excited_loop_not_a_quiet_one(live, plain):
     fits = live.notes["fitness"][0]
     tune = live.run.tunes[0]
-    assert len(fits) == tune["evals_actual"] and fits[0] == tune["init_fitness"]
-    assert min(fits) == tune["best_fitness"] > 0
+    # the P-only start's own guard times out: the tuner hears the worst fitness for it
+    assert len(fits) == tune["evals_actual"] + 2 and tune["init_fitness"] == 0xFFFF
+    assert min(fits[:-2]) == tune["best_fitness"] > 0
+    # the confirmation re-measured start and result; installed only on a strict improvement
+    assert tune["improved"] == (fits[-1] < fits[-2])
     assert len(set(fits[1:])) >= 6                     # the candidates are told apart
     assert live.notes["guard_share"][0] == tune["guard_ticks"] / (tune["end"] - tune["start"])
     # without it (the older online mode) the first candidates quiet the loop and all later
@@ -156,24 +183,30 @@ def test_analog_channel_rest_band_while_the_offset_is_on():
 
 def test_bridge_live_experiment_parameters():
     b = MixedSignalBridge(**SMALL)
-    assert b.live_experiment == {"guard_ticks": 16, "guard_timeout": 50, "trip_ticks": 8,
-                                 "guard_codes": "incumbent", "guard_band": None}
+    assert b.live_experiment == {"guard_ticks": 200, "guard_timeout": 2000, "trip_ticks": 8,
+                                 "guard_codes": "best", "guard_band": 0.01, "confirm": True,
+                                 "invalidate_timeouts": True}
     # the rest band is the analog side's: the core gets the rest
     core_live = {k: v for k, v in b.live_experiment.items() if k != "guard_band"}
     assert b.core.live_experiment == core_live == b.core_params["live_experiment"]
-    assert b.experiment_ticks == 50 + 1 + 51
+    assert b.experiment_ticks == 50 + 1 + 2001
     assert MixedSignalBridge(**b.init_args).live_experiment == b.live_experiment
-    b = MixedSignalBridge(live_experiment={"guard_ticks": 4}, **SMALL)
-    assert b.live_experiment == {"guard_ticks": 4, "guard_timeout": 50, "trip_ticks": 8,
-                                 "guard_codes": "incumbent", "guard_band": None}
+    b = MixedSignalBridge(live_experiment={"guard_ticks": 4, "guard_codes": "incumbent",
+                                           "guard_band": None}, **SMALL)
+    assert b.live_experiment == {"guard_ticks": 4, "guard_timeout": 2000, "trip_ticks": 8,
+                                 "guard_codes": "incumbent", "guard_band": None,
+                                 "confirm": True, "invalidate_timeouts": True}
     for kwargs in (dict(live_experiment=None), dict(mode="replica")):
         b = MixedSignalBridge(**kwargs, **SMALL)
         assert b.live_experiment is None and b.core.live_experiment is None
         assert "test_offset" not in b.core.signature.members
         assert b.experiment_ticks == 51
-    assert live_experiment_defaults(8, 16) == {"guard_ticks": 16, "guard_timeout": 16,
-                                               "trip_ticks": 8, "guard_codes": "incumbent",
-                                               "guard_band": None}
+    # settle and window only bound the guard from below
+    assert live_experiment_defaults(8, 300) == {"guard_ticks": 300, "guard_timeout": 2000,
+                                                "trip_ticks": 8, "guard_codes": "best",
+                                                "guard_band": 0.01, "confirm": True,
+                                                "invalidate_timeouts": True}
+    assert live_experiment_defaults(4000, 16)["guard_timeout"] == 4000
     for band in (0, 1.5, "1%", True):
         with pytest.raises(ValueError, match=r"^MixedSignalBridge live_experiment guard_band "
                                              r"must be None or a fraction of the test step in "
@@ -187,6 +220,6 @@ def test_bridge_live_experiment_parameters():
                                         r"'default', a dict or None, not 'on'$"):
         MixedSignalBridge(live_experiment="on", **SMALL)
     with pytest.raises(ValueError, match=r"^LiveExperiment guard_timeout must be an integer "
-                                         r"in guard_ticks\.\.16777216 \(16\.\.16777216\), "
+                                         r"in guard_ticks\.\.16777216 \(200\.\.16777216\), "
                                          r"not 10$"):
         MixedSignalBridge(live_experiment={"guard_timeout": 10}, **SMALL)

@@ -40,10 +40,13 @@ def _fitness(codes):
     return min(WINDOW, abs(codes[0] - 9) + abs(codes[1] - 5) // 3 + abs(codes[2] - 12) // 4)
 
 
-def _run(comparator, *, live=LIVE, pid_blocks=1, cycles=6000, fitness=_fitness, seed=0):
+def _run(comparator, *, live=LIVE, pid_blocks=1, cycles=6000, fitness=_fitness, seed=0,
+         confirm_fitness=None):
     """Disturb channel CHANNEL until the tune is over; answer the test steps with
     ``comparator(experiment, tick_of_guard, rng) -> out_of_band`` and each window with a bit
-    stream counting ``fitness(codes)``. Returns a per-cycle trace and the requests."""
+    stream counting ``fitness(codes)`` of the codes on the switches when it opens (a
+    confirmation's windows: ``confirm_fitness(codes)``, default ``fitness``). Returns a
+    per-cycle trace and the requests."""
     core = SwarmPidCore(channels=3, pid_blocks=pid_blocks, t_o=5, settle=2, max_retunes=1,
                         pso=PSO, initial_gains=[(0, 0, 0), INIT, (0, 0, 0)], window=WINDOW,
                         live_experiment=live)
@@ -72,14 +75,21 @@ def _run(comparator, *, live=LIVE, pid_blocks=1, cycles=6000, fitness=_fitness, 
             ctx.set(core.out_of_band, oob << CHANNEL)
             if ctx.get(core.measure_start):
                 # the window's first counted sample is the next tick
-                value = fitness(requests[-1])
+                shown = (ctx.get(core.kp[0]), ctx.get(core.ki[0]), ctx.get(core.kd[0]))
+                confirming = "confirm_active" in core.signature.members and \
+                    ctx.get(core.confirm_active)
+                value = (confirm_fitness or fitness)(shown) if confirming else fitness(shown)
                 bits = [1] * value + [0] * (WINDOW - value)
                 ctx.set(core.err_bit, 0)
             else:
                 ctx.set(core.err_bit, bits.pop(0) if bits else 0)
             row = {name: ctx.get(getattr(core, name)) for name in (
                 "eval_start", "measure_start", "test_offset", "experiment_phase",
-                "guard_timed_out", "comparator_stuck", "tuner_busy", "faulted", "busy")}
+                "guard_timed_out", "comparator_stuck", "tuner_busy", "faulted", "busy",
+                "improved")}
+            if "confirm_active" in core.signature.members:
+                row.update({name: ctx.get(getattr(core, name)) for name in (
+                    "confirm_active", "confirm_start_fitness", "confirm_result_fitness")})
             row.update(cycle=cycle, oob=oob, state=[ctx.get(core.state[j])
                                                     for j in range(pid_blocks)],
                        select=[ctx.get(core.select[j]) for j in range(pid_blocks)],
@@ -215,6 +225,33 @@ def test_best_guard_register_holds_the_best_integrating_codes_and_drops_on_a_tim
     assert requests == list(want_tune.requests)
 
 
+@pytest.mark.parametrize("confirm_fitness, install", [
+    (None, True),                                  # re-measured as before: confirmed
+    (lambda codes: 0 if codes == INIT else WINDOW, False),   # the start re-measures best
+])
+def test_confirmation_remeasures_start_and_result_before_installing(confirm_fitness, install):
+    live = dict(LIVE, guard_codes="best", confirm=True)
+    trace, requests = _run(lambda e, k, rng: k < 2, live=live, confirm_fitness=confirm_fitness)
+    want = PsoTunerModel(gain_bits=4, channels=3, **PSO).run(_fitness, INIT)
+    assert want.improved and requests == list(want.requests)
+    guards = _guards(trace)
+    # the tune's experiments, then two more: the start codes, then the result
+    assert len(guards) == len(requests) + 2
+    measured = [tuple(trace[g0 + t]["switches"][0]) for g0, t, _ in guards]
+    assert measured[:-2] == requests and measured[-2:] == [INIT, want.codes]
+    confirming = [r for r in trace if r["confirm_active"]]
+    assert confirming and all(r["tuner_busy"] and r["tuning"] for r in confirming)
+    end = next(r for r in trace[1:] if not r["tuner_busy"] and trace[r["cycle"] - 1]["tuner_busy"])
+    last = trace[end["cycle"] - 1]
+    f = confirm_fitness or _fitness
+    assert (last["confirm_start_fitness"], last["confirm_result_fitness"]) == (
+        f(INIT), f(want.codes))
+    assert bool(last["improved"]) is install
+    assert trace[-1]["store"] == (want.codes if install else INIT)
+    # the guard register holds the confirmation's guards, and the tuner heard no answer
+    assert end["result"] == want.codes and end["best"] == want.fitness
+
+
 def test_stuck_comparator_is_flagged_per_channel_until_a_later_step_trips_it():
     # experiments 0..2: the comparator never trips (stuck low) -> stuck verdict, guard of
     # max(guard_ticks, trip_ticks) ticks; from experiment 3 on it trips again -> cleared
@@ -233,6 +270,25 @@ def test_stuck_comparator_is_flagged_per_channel_until_a_later_step_trips_it():
     cleared = next(c for c, f in flags if c > set_at and f == 0)
     assert cleared == guards[3][0] + 1
     assert all(f == 0 for c, f in flags if c >= cleared)
+
+
+def test_invalidated_time_outs_answer_the_tuner_with_the_worst_fitness():
+    # experiments 2 and 5 never settle: with invalidate_timeouts their answers are all ones,
+    # so the tuner runs as its model does on that fitness (and not as on the raw counts)
+    bad = {2, 5}
+
+    def comparator(e, k, rng):
+        return e in bad or k < 2
+
+    trace, requests = _run(comparator, cycles=8000, live=dict(LIVE, invalidate_timeouts=True))
+    assert [k for k, (_, _, t) in enumerate(_guards(trace)) if t] == sorted(bad)
+    answer = {}
+    for k, codes in enumerate(requests):
+        answer.setdefault(codes, 0xFFFF if k in bad else _fitness(codes))
+    model = PsoTunerModel(gain_bits=4, channels=3, **PSO)
+    assert requests == list(model.run(lambda c: answer.get(c, _fitness(c)), INIT).requests)
+    _, raw = _run(comparator, cycles=8000)
+    assert raw != requests
 
 
 def test_comparator_stuck_high_times_the_guard_out():
@@ -271,13 +327,16 @@ def test_the_dip_confuses_neither_the_control_box_nor_the_allocator():
      "tuner='pso', fitness='external'"),
     (dict(live_experiment=16), TypeError,
      "SwarmPidCore live_experiment must be None or a dict of LiveExperiment parameters "
-     "(guard_ticks, guard_timeout, trip_ticks, guard_codes), not 16"),
+     "(guard_ticks, guard_timeout, trip_ticks, guard_codes, confirm, invalidate_timeouts), "
+     "not 16"),
     (dict(live_experiment=dict(fitness_bits=8)), ValueError,
      "SwarmPidCore live_experiment must not set 'fitness_bits': it follows the core's own "
      "parameter"),
     (dict(live_experiment=dict(window=8)), ValueError,
      "SwarmPidCore live_experiment has no parameter 'window' (it takes guard_ticks, "
-     "guard_timeout, trip_ticks, guard_codes)"),
+     "guard_timeout, trip_ticks, guard_codes, confirm, invalidate_timeouts)"),
+    (dict(live_experiment=dict(confirm=1)), TypeError,
+     "SwarmPidCore live_experiment confirm must be a bool, not 1"),
     (dict(live_experiment=dict(guard_codes="newest")), ValueError,
      "SwarmPidCore live_experiment guard_codes must be one of incumbent, best, not 'newest'"),
     (dict(live_experiment=dict(guard_ticks=0)), ValueError,
@@ -292,6 +351,10 @@ def test_live_experiment_parameter_validation(kwargs, exc, message):
     assert str(info.value) == message
 
 
+def members_of(core):
+    return core.signature.members
+
+
 def test_ports_and_parameters():
     off = SwarmPidCore()
     assert off.live_experiment is None
@@ -300,7 +363,13 @@ def test_ports_and_parameters():
         assert name not in off.signature.members
     on = SwarmPidCore(channels=4, live_experiment=dict(guard_ticks=5))
     assert on.live_experiment == dict(guard_ticks=5, guard_timeout=4096, trip_ticks=64,
-                                      guard_codes="incumbent")
+                                      guard_codes="incumbent", confirm=False,
+                                      invalidate_timeouts=False)
+    assert "confirm_active" not in members_of(on)
+    conf = SwarmPidCore(live_experiment=dict(confirm=True))
+    assert conf.live_experiment["confirm"] is True
+    assert {"confirm_active", "confirm_start_fitness", "confirm_result_fitness"} <= \
+        set(members_of(conf))
     members = on.signature.members
     width = {name: Shape.cast(members[name].shape).width for name in members}
     assert width["test_offset"] == width["comparator_stuck"] == 4

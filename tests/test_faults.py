@@ -30,8 +30,20 @@ NAMES = ("motor", "thermal", "gyro")
 OVERLOAD = {"load_torque": 4.0e-3}     # beyond what the 6 V drive holds at 5000 rpm
 
 
+#: The fault runs' live experiment: the bridge's first protocol (16 quiet ticks in the
+#: disturbance band, the stored codes holding every guard, a time-out of one window, no
+#: confirmation). The
+#: faults, not the guard, are under test here, and with the default guard (2000-tick time-outs)
+#: a faulty channel's tune would outlast these runs; the default is what
+#: test_online_tune_never_worsens_the_replica_fitness and tests/test_bridge_live.py check.
+SHORT_GUARD = {"guard_ticks": 16, "guard_timeout": WINDOW, "guard_codes": "incumbent",
+               "guard_band": None, "confirm": False, "invalidate_timeouts": False}
+
+
 def _bridge(channels=NAMES, mode="online", pso=PSO, gains=None, **extra):
     params = dict(scenarios.DEFAULTS)
+    if mode == "online":
+        params["live_experiment"] = SHORT_GUARD
     params.update(pso=pso, window=WINDOW, **extra)
     gains = gains or [scenarios.SLUGGISH] * len(channels)
     return MixedSignalBridge(channels=channels, mode=mode, initial_gains=gains, **params)
@@ -327,20 +339,21 @@ def test_replica_tune_of_the_unstable_plant_improves_the_replica_fitness():
     assert _growth_rates(evd.channel, evd, np.array([t["result_codes"]]))[0] <= STABLE
 
 
-@pytest.mark.parametrize("live", [
-    "default",
-    pytest.param(None, marks=pytest.mark.xfail(
+@pytest.mark.parametrize("seed, live", [
+    (3, "default"), (4, "default"),
+    pytest.param(3, None, marks=pytest.mark.xfail(
         strict=True, reason="online evaluation without the live experiment: do-no-harm holds "
         "only for the live measurement. The baseline is measured first, while the error is "
         "large; later candidates run on a settled loop and measure ~0, so any of them 'beats' "
         "it. Motor, load, seed 3: replica fitness 10 -> 48 (IAE 0.021 -> 0.038 V s).")),
-], ids=["live_experiment", "no_live_experiment"])
-def test_online_tune_never_worsens_the_replica_fitness(live):
-    # With the live experiment (the bridge's online default) every candidate, the start codes
-    # first, answers the same test step from near rest (the guard under the start codes), so
-    # the comparison that decides "improved" is like with like: seed 3 ends on (12, 3, 4),
-    # replica fitness 10 -> 10 (measured live 22 -> 7).
-    res = scenarios.sustained(mode="online", pso=dict(PSO, seed=3), window=WINDOW,
+], ids=["live_experiment-3", "live_experiment-4", "no_live_experiment"])
+def test_online_tune_never_worsens_the_replica_fitness(seed, live):
+    # With the live experiment (the bridge's online default: 200 quiet ticks in a 1 % rest band,
+    # the guard register holding the loop with the best integrating codes so far) every
+    # candidate answers the same test step from near rest. Seed 3 ends on (7, 3, 8), replica
+    # fitness 10 -> 4; seed 4 on (5, 4, 3), 10 -> 10. (The first protocol, 16 quiet ticks in
+    # the 10 % band under the stored codes, ended seed 4 on (1, 4, 1): 10 -> 12.)
+    res = scenarios.sustained(mode="online", pso=dict(PSO, seed=seed), window=WINDOW,
                               live_experiment=live)
     ev = Evaluator("motor", window_ticks=WINDOW, scenario="load")
     assert res.run.tunes

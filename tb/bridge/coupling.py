@@ -102,6 +102,7 @@ class CouplingLoop:
         self.blocks = params["pid_blocks"]
         self.n_channels = params["channels"]
         self.live = params.get("live_experiment") is not None
+        self.confirm = self.live and bool(params["live_experiment"].get("confirm"))
         #: the core output whose strobe opens an evaluation window (one definition, shared
         #: with the harnesses' bit player)
         self.window_start = window_start_name(bridge.core)
@@ -255,7 +256,7 @@ class CouplingLoop:
         if out.busy and self.tune is None:
             chan = be.get("eval_channel")
             self.tune = {"channel": chan, "start": self.now, "init_codes": out.store[chan],
-                         "guard_ticks": 0, "guard_timeouts": 0}
+                         "guard_ticks": 0, "guard_timeouts": 0, "experiments": 0}
         if self.tune is not None and self.live:
             chan = self.tune["channel"]
             if out.test_offset >> chan & 1 and self.guard_from is None:
@@ -263,6 +264,7 @@ class CouplingLoop:
             if be.get("measure_start") and self.guard_from is not None:
                 self.tune["guard_ticks"] += self.now - self.guard_from
                 self.tune["guard_timeouts"] += be.get("guard_timed_out")
+                self.tune["experiments"] += 1
                 self.guard_from = None
         if not out.busy and self.tune is not None:
             chan = self.tune["channel"]
@@ -278,8 +280,20 @@ class CouplingLoop:
                                                                self.now))
             if self.live:
                 self.tune["comparator_stuck"] = bool(be.get("comparator_stuck") >> chan & 1)
+                self.tune["confirmation"] = self._confirmation()
             self.run.tunes.append(self.tune)
             self.tune = None
+
+    def _confirmation(self):
+        """The tune's confirmation (the core's ``TuneConfirmation``): ``{start_fitness,
+        result_fitness}`` re-measured, or None when the core has none or the tuner claimed no
+        improvement (nothing was re-measured)."""
+        be = self.be
+        if not self.confirm or \
+                not be.get("best_fitness") < be.get("init_fitness"):
+            return None
+        return {"start_fitness": be.get("confirm_start_fitness"),
+                "result_fitness": be.get("confirm_result_fitness")}
 
     def _max_deviation(self, chan, start, end):
         """Largest ``|v_meas - set point|`` (V) of channel ``chan``'s samples in ticks

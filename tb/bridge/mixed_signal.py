@@ -78,29 +78,43 @@ from tb.bridge.records import BridgeRun
 __all__ = ["Event", "MixedSignalBridge", "BridgeRun", "live_experiment_defaults"]
 
 
+#: The live experiment's settle guard in the bridge, in ticks of the evaluated channel: the
+#: numbers ``swarmpid tune --mode online`` uses (:data:`tb.studies.live_loop.DEFAULT_GUARD`,
+#: chosen on seeds 1..10 of the model's live loop; see benchmarks/bench_live_tuning.py).
+GUARD_TICKS, GUARD_TIMEOUT, GUARD_BAND = 200, 2000, 0.01
+
+
 def live_experiment_defaults(window, settle):
     """The bridge's default live-experiment parameters (ticks of the evaluated channel).
 
-    * ``guard_ticks = settle``: the quiet count after which the control box calls a loop
-      settled (16 by default) also ends the guard;
-    * ``guard_timeout = max(window, settle)``: the window is sized to hold a step response
-      (that is what it is chosen for), so a guard as long as a window brings even an
-      incumbent that never gets inside the band (a P-only loop under load keeps a steady
-      error) to near rest (motor, load, codes (2, 0, 0): within 1 % of its final value after
-      ~0.3 window);
-    * ``trip_ticks = min(8, guard_timeout)``: the test step is ten bands, so a healthy
-      comparator trips within a tick or two of it (one tick for the step to reach the loop);
-    * ``guard_codes = "incumbent"``: the stored codes hold every guard (``"best"``: the
-      core's guard register, :class:`~hdl.core.SwarmPidCore`);
-    * ``guard_band = None``: the guard judges settling in the disturbance band; a fraction
-      of the test step narrows the comparator's window to that rest band while the test
-      offset is on (:meth:`AnalogChannel.set_rest_band
-      <tb.bridge.analog_channel.AnalogChannel.set_rest_band>`; the analog side's part, not
-      the core's).
+    * ``guard_ticks`` = 200 quiet ticks in a rest band ``guard_band`` = 1 % of the test step
+      (the comparator's window narrowed while the test offset is on,
+      :meth:`AnalogChannel.set_rest_band
+      <tb.bridge.analog_channel.AnalogChannel.set_rest_band>`: the analog side's part, not
+      the core's), with ``guard_codes = "best"`` (the core's guard register,
+      :class:`~hdl.core.SwarmPidCore`): the protocol of ``swarmpid tune --mode online``.
+      The older defaults (16 quiet ticks = ``settle``, the 10 % disturbance band, the stored
+      codes holding every guard, a time-out of one window) installed codes worse than the
+      start in 8 of 20 sustained-load tunes (motor, 4 x 3 swarm, window 50, seeds 1..20,
+      replica metric); these in 0 of 20;
+    * ``guard_timeout = max(2000, window, settle)`` ticks: a start without integral action
+      (the sluggish (2, 0, 0)) never reaches the rest band, so the first guard ends here;
+    * ``trip_ticks = 8``: the test step is a hundred rest bands, so a healthy comparator trips
+      within a tick or two of it (one tick for the step to reach the loop).
+
+    * ``confirm = True``: the core's :class:`~hdl.tune_confirmation.TuneConfirmation`
+      re-measures the start codes and the result back to back before a claimed improvement
+      is installed; ``invalidate_timeouts = True``: an experiment whose guard timed out
+      answers the tuner with the worst fitness (the start's own, P-only, guard among them: the
+      confirmation then compares it like for like).
+
+    ``settle`` (the control box's quiet count) only bounds the guard from below.
     """
-    timeout = max(window, settle)
-    return {"guard_ticks": settle, "guard_timeout": timeout, "trip_ticks": min(8, timeout),
-            "guard_codes": "incumbent", "guard_band": None}
+    guard = max(GUARD_TICKS, settle)
+    timeout = max(GUARD_TIMEOUT, window, guard)
+    return {"guard_ticks": guard, "guard_timeout": timeout, "trip_ticks": min(8, timeout),
+            "guard_codes": "best", "guard_band": GUARD_BAND, "confirm": True,
+            "invalidate_timeouts": True}
 
 
 @dataclass(frozen=True)
@@ -145,7 +159,8 @@ class MixedSignalBridge:
         ``online`` only: the core's live experiment (module docstring). ``"default"``:
         :func:`live_experiment_defaults` in online mode, off in replica mode; a dict overrides
         single parameters of the defaults (``guard_ticks``, ``guard_timeout``,
-        ``trip_ticks``, ``guard_codes``, ``guard_band``); None: off (the older online mode,
+        ``trip_ticks``, ``guard_codes``, ``guard_band``, ``confirm``,
+        ``invalidate_timeouts``); None: off (the older online mode,
         windows from ``eval_start`` on the loop as the last candidate left it).
     clock_period : float
         Seconds per clock cycle on the VCD's time axis (on the cocotb backends also the
