@@ -82,10 +82,12 @@ def test_scenario_records_equal_amaranth(simulator, name, need_simulator):
     if name != "momentary":
         assert got.run.tunes and got.run.tunes[0]["improved"] and got.run.candidates
     if name == "sustained_online":
-        # the live experiment ran: every experiment a dip of the reference and a guard
+        # the live experiment ran: every experiment (the tuner's and the confirmation's two)
+        # a dip of the reference and a guard
         tune = got.run.tunes[0]
-        assert len(got.run.references) == 2 * tune["evals_actual"]
-        assert tune["guard_ticks"] >= tune["evals_actual"] * got.bridge.live_experiment[
+        assert tune["experiments"] == tune["evals_actual"] + 2 and tune["confirmation"]
+        assert len(got.run.references) == 2 * tune["experiments"]
+        assert tune["guard_ticks"] >= tune["experiments"] * got.bridge.live_experiment[
             "guard_ticks"]
     else:
         assert got.run.references == []

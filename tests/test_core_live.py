@@ -381,12 +381,14 @@ def test_ports_and_parameters():
                                     dict(channels=3, pid_blocks=1),
                                     dict(channels=4, pid_blocks=2, gain_bits=8)],
                          ids=["n1m1b2", "n3m1b4", "n4m2b8"])
-@pytest.mark.parametrize("policy", ["incumbent", "best"])
+@pytest.mark.parametrize("policy", ["incumbent", "best", "chip"])
 def test_verilog_with_the_live_experiment_compiles_with_icarus(params, policy, iverilog_compile):
+    chip = dict(guard_codes="best", confirm=True, invalidate_timeouts=True)
+    extra = chip if policy == "chip" else dict(guard_codes=policy)
     text = to_verilog(SwarmPidCore(live_experiment=dict(guard_ticks=4, guard_timeout=100,
-                                                        trip_ticks=8, guard_codes=policy),
-                                   **params))
-    assert ("guard_valid" in text) == (policy == "best")
+                                                        trip_ticks=8, **extra), **params))
+    assert ("guard_valid" in text) == (policy != "incumbent")
+    assert ("confirm_state" in text) == (policy == "chip")
     assert "test_offset" in text and "measure_start" in text
     iverilog_compile(text, top="swarmpid_core")
 
@@ -405,11 +407,18 @@ def test_verilog_command_live_options(tmp_path, capsys):
     assert main(["verilog", "-o", str(best), "--live-guard", "16",
                  "--live-guard-codes", "best"]) == 0
     assert "guard_valid" in best.read_text() and "guard_valid" not in on.read_text()
+    chip = tmp_path / "chip.v"
+    assert main(["verilog", "-o", str(chip), "--live-guard", "200", "--live-timeout", "2000",
+                 "--live-guard-codes", "best", "--live-confirm", "--live-invalidate"]) == 0
+    assert chip.read_text() == to_verilog(SwarmPidCore(live_experiment=dict(
+        guard_ticks=200, guard_timeout=2000, guard_codes="best", confirm=True,
+        invalidate_timeouts=True)), name="swarmpid_core")
     capsys.readouterr()
     for argv, message in [
             (["--live-timeout", "256"], "--live-timeout needs --live-guard"),
             (["--live-trip", "0"], "--live-trip needs --live-guard"),
             (["--live-guard-codes", "best"], "--live-guard-codes needs --live-guard"),
+            (["--live-confirm"], "--live-confirm needs --live-guard"),
             (["--live-guard", "0"],
              "LiveExperiment guard_ticks must be an integer in 1..65535, not 0"),
             (["--live-guard", "8", "--tuner", "external"],

@@ -185,9 +185,9 @@ def test_oscillating_incumbent_times_out(evaluators):
 
 
 # ----------------------------------------------------------------------------- do no harm
-def test_confirmation_installs_only_a_strict_like_for_like_improvement(evaluators):
+def test_confirmation_pairs_installs_only_a_strict_like_for_like_improvement(evaluators):
     ev = evaluators["gyro"]
-    live = LiveLoopExperiment(ev, incumbent=(15, 15, 15))
+    live = LiveLoopExperiment(ev, incumbent=(15, 15, 15), confirm="pairs")
     assert confirm(live, (15, 15, 15), (15, 15, 15))["install"] is False
     assert live.records == []                     # nothing to measure
     better = confirm(live, (15, 15, 15), (5, 7, 5))
@@ -200,11 +200,39 @@ def test_confirmation_installs_only_a_strict_like_for_like_improvement(evaluator
     worse = confirm(live, (15, 15, 15), (1, 0, 0))
     assert not worse["install"]
     # a start that cannot guard (no Ki) is compared under the proposed codes' guard only
-    reset = confirm(LiveLoopExperiment(ev), (0, 0, 0), (5, 7, 5))
+    reset = confirm(LiveLoopExperiment(ev, confirm="pairs"), (0, 0, 0), (5, 7, 5))
     assert [p["guard"] for p in reset["pairs"]] == [[5, 7, 5]] and reset["install"]
     # the protocol's incumbent policy confirms under the start's guard only
-    inc = confirm(LiveLoopExperiment(ev, guard_codes="incumbent"), (15, 15, 15), (5, 7, 5))
+    inc = confirm(LiveLoopExperiment(ev, guard_codes="incumbent", confirm="pairs"),
+                  (15, 15, 15), (5, 7, 5))
     assert [p["guard"] for p in inc["pairs"]] == [[15, 15, 15]]
+
+
+def test_chip_confirmation_is_the_rtl_check(evaluators):
+    # as hdl/tune_confirmation.py: start then result, each guarded as a tune experiment of
+    # its codes would be (the guard register: the best integrating codes so far), which the
+    # check does not load; install on a strict improvement with no guard timed out
+    ev = evaluators["gyro"]
+    live = LiveLoopExperiment(ev, incumbent=(15, 15, 15))
+    assert live.confirm_mode == "chip"
+    live.experiment((15, 15, 15))                 # the baseline: (15, 15, 15) guards next
+    better = confirm(live, (15, 15, 15), (5, 7, 5))
+    assert [(r["codes"], r["guard_codes"]) for r in better["records"]] == [
+        ((15, 15, 15), (15, 15, 15)), ((5, 7, 5), (15, 15, 15))]
+    assert better["install"] and live.best[1] == (15, 15, 15)   # not loaded by the check
+    pair, = better["pairs"]
+    assert pair["proposed_fitness"] < pair["start_fitness"]
+    assert not confirm(live, (15, 15, 15), (1, 0, 0))["install"]
+    # an emptied register (the reset start cannot settle its own guard): each guards itself;
+    # (0, 0, 0)'s guard times out, so nothing is comparable and nothing is installed
+    reset = LiveLoopExperiment(ev, guard_timeout=400)
+    assert reset.experiment((0, 0, 0))["timed_out"] and reset.best is None
+    r = confirm(reset, (0, 0, 0), (5, 7, 5))
+    assert [x["guard_codes"] for x in r["records"]] == [(0, 0, 0), (5, 7, 5)]
+    assert r["valid"] is False and r["install"] is False
+    with pytest.raises(ValueError, match=r"^LiveLoopExperiment confirm must be one of chip, "
+                                         r"pairs, not 'both'$"):
+        LiveLoopExperiment(ev, confirm="both")
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])

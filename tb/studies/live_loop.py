@@ -82,9 +82,11 @@ from analog_models.thermal import ThermalPlant
 from hdl.fitness_accumulator import window_fitness
 from hdl.live_experiment import LiveExperimentModel, Phase
 
-__all__ = ["LiveLoopExperiment", "confirm", "GUARD_POLICIES", "STEPPERS", "DEFAULT_GUARD"]
+__all__ = ["LiveLoopExperiment", "confirm", "GUARD_POLICIES", "CONFIRM_MODES", "STEPPERS",
+           "DEFAULT_GUARD"]
 
 GUARD_POLICIES = ("best", "incumbent")
+CONFIRM_MODES = ("chip", "pairs")
 STEPPERS = ("scalar", "exact")
 #: Default guard parameters, in ticks of the channel; ``guard_band`` as a fraction of the test
 #: step. Chosen with ``benchmarks/bench_live_tuning.py --select`` on seeds 1..10 (motor, thermal,
@@ -314,9 +316,16 @@ class LiveLoopExperiment:
         Replaces the window comparator (``run(v_meas, v_ref, dt, state=, return_state=)``
         and ``initial_state(shape, dt)``, as :class:`WindowComparator`), e.g. a faulty one.
     stepper : {"scalar", "exact"}
+    confirm : {"chip", "pairs"}
+        How :func:`confirm` checks a result before it is installed. ``"chip"`` (default): as
+        the core's :class:`~hdl.tune_confirmation.TuneConfirmation` does, the start codes then
+        the result, each guarded as a tune experiment of those codes would be (the guard
+        register, else the codes themselves), the register not loaded; install on a strict
+        improvement with neither guard timed out. ``"pairs"`` (not in the RTL): the pair under
+        the start's guard and again under the result's, with ``confirm_scale`` times longer
+        guards; install only if the result wins both.
     confirm_scale : int
-        The confirmation (:func:`confirm`) runs its guards with ``confirm_scale`` times the
-        quiet ticks and time-out, 1..64: four experiments, so a near-exact rest is cheap there.
+        ``confirm="pairs"`` only: the guards' quiet ticks and time-out multiplier, 1..64.
 
     Attributes
     ----------
@@ -334,7 +343,7 @@ class LiveLoopExperiment:
                  trip_ticks=DEFAULT_GUARD["trip_ticks"], step_fraction=1.0, guard_band=None,
                  band=None,
                  guard_codes="best", incumbent=None, invalidate_timeouts=True,
-                 comparator=None, stepper="scalar", confirm_scale=4):
+                 comparator=None, stepper="scalar", confirm="chip", confirm_scale=4):
         self.guard_ticks, self.guard_timeout, self.trip_ticks, self.step_fraction = \
             check_guard_parameters(guard_ticks, guard_timeout, trip_ticks, step_fraction)
         if guard_codes not in GUARD_POLICIES:
@@ -371,6 +380,10 @@ class LiveLoopExperiment:
         else:
             self.err_sensor = AbsErrorSensor(full_scale=abs(self.delta))
             self.ovs_sensor = OvershootSensor(full_scale=abs(self.delta) / 4)
+        if confirm not in CONFIRM_MODES:
+            raise ValueError(f"LiveLoopExperiment confirm must be one of "
+                             f"{', '.join(CONFIRM_MODES)}, not {confirm!r}")
+        self.confirm_mode = confirm
         self.confirm_scale = _check_int("confirm_scale", confirm_scale, 1, 64)
         self.guard_policy = guard_codes
         self.invalidate_timeouts = bool(invalidate_timeouts)
@@ -543,13 +556,51 @@ class LiveLoopExperiment:
                 "trip_ticks": self.trip_ticks, "step_fraction": self.step_fraction,
                 "test_step_v": self.delta, "band_v": float(self.band),
                 "guard_band": float(self.band) / abs(self.delta),
-                "guard_codes": self.guard_policy, "confirm_scale": self.confirm_scale,
+                "guard_codes": self.guard_policy, "confirm": self.confirm_mode,
+                "confirm_scale": self.confirm_scale,
                 "invalidate_timeouts": self.invalidate_timeouts}
 
 
 def confirm(live, start_codes, proposed_codes):
-    """The final like-for-like check: re-measure the start codes and the proposed codes back to
-    back under the protocol, and install only on a strict improvement.
+    """The final like-for-like check before the tuner's result is installed
+    (``live.confirm_mode``: :class:`LiveLoopExperiment`'s ``confirm``).
+
+    Returns
+    -------
+    dict
+        ``pairs``: per pair measured ``{guard, start_fitness, proposed_fitness, valid}``
+        (``guard``: the codes that held the two guards); ``start_fitness``,
+        ``proposed_fitness``: of the last valid pair (None without one); ``valid`` (a valid
+        pair decided), ``install`` (bool), ``records`` (the experiments).
+    """
+    start_codes = tuple(int(c) for c in start_codes)
+    proposed_codes = tuple(int(c) for c in proposed_codes)
+    if proposed_codes == start_codes:
+        return {"pairs": [], "start_fitness": None, "proposed_fitness": None, "valid": None,
+                "install": False, "records": []}
+    if live.confirm_mode == "chip":
+        return _confirm_chip(live, start_codes, proposed_codes)
+    return _confirm_pairs(live, start_codes, proposed_codes)
+
+
+def _confirm_chip(live, start_codes, proposed_codes):
+    """:class:`~hdl.tune_confirmation.TuneConfirmation`'s check: start, then result, each
+    under the guard a tune experiment of its codes would get (the register is not loaded)."""
+    guards = [live.guard_codes_for(start_codes), live.guard_codes_for(proposed_codes)]
+    r_start = live.experiment(start_codes, guards[0])
+    r_prop = live.experiment(proposed_codes, guards[1])
+    valid = not r_start["timed_out"] and not r_prop["timed_out"]
+    pair = {"guard": [list(g) for g in guards], "start_fitness": r_start["count"],
+            "proposed_fitness": r_prop["count"], "valid": valid}
+    return {"pairs": [pair], "start_fitness": pair["start_fitness"] if valid else None,
+            "proposed_fitness": pair["proposed_fitness"] if valid else None, "valid": valid,
+            "install": bool(valid and r_prop["count"] < r_start["count"]),
+            "records": [r_start, r_prop]}
+
+
+def _confirm_pairs(live, start_codes, proposed_codes):
+    """Re-measure the start codes and the proposed codes back to back under the protocol,
+    and install only on a strict improvement.
 
     The guards last ``live.confirm_scale`` times longer than the tune's (closer to rest, the
     pair closer to the replica experiment). A measurement still slightly favours codes that
@@ -566,12 +617,8 @@ def confirm(live, start_codes, proposed_codes):
         ``start_fitness``, ``proposed_fitness``: of the last valid pair (None without one);
         ``valid`` (a pair was measured), ``install`` (bool), ``records`` (the experiments).
     """
-    start_codes = tuple(int(c) for c in start_codes)
-    proposed_codes = tuple(int(c) for c in proposed_codes)
     out = {"pairs": [], "start_fitness": None, "proposed_fitness": None, "valid": None,
            "install": False, "records": []}
-    if proposed_codes == start_codes:
-        return out
     guards = [start_codes] if start_codes[1] > 0 else []
     if live.guard_policy == "best" or not guards:
         guards.append(proposed_codes)

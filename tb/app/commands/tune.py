@@ -79,7 +79,7 @@ from tb.app.commands.options import (add_memo_budget_arguments, add_preset_argum
 from tb.app.errors import UsageError
 from tb.io.progress import Progress
 from tb.studies.baselines import BASELINE_GROUPS
-from tb.studies.live_loop import DEFAULT_GUARD, GUARD_POLICIES
+from tb.studies.live_loop import CONFIRM_MODES, DEFAULT_GUARD, GUARD_POLICIES
 from tb.studies.tuning import MODES, result_text, tune
 
 __all__ = ["add_arguments", "run"]
@@ -141,6 +141,9 @@ def add_arguments(parser):
                       help="codes that hold the guards (tb/studies/live_loop.py)")
     live.add_argument("--no-confirm", action="store_true",
                       help="install the tuner's result without the final confirmation")
+    live.add_argument("--confirm", choices=CONFIRM_MODES, default=CONFIRM_MODES[0],
+                      help="the final confirmation: as the chip's TuneConfirmation (chip), or "
+                           "under both sides' guards, 4x longer (pairs, not in the RTL)")
     parser.add_argument("--exhaustive", action="store_true",
                         help="also search all 2^(3B) codes and say whether the tuner hit "
                              "the optimum")
@@ -155,7 +158,8 @@ _LIVE_DEFAULTS = {"guard_ticks": DEFAULT_GUARD["guard_ticks"],
                   "guard_timeout": DEFAULT_GUARD["guard_timeout"],
                   "trip_ticks": DEFAULT_GUARD["trip_ticks"], "step_fraction": 1.0,
                   "guard_band": DEFAULT_GUARD["guard_band"],
-                  "guard_codes": GUARD_POLICIES[0], "no_confirm": False}
+                  "guard_codes": GUARD_POLICIES[0], "no_confirm": False,
+                  "confirm": CONFIRM_MODES[0]}
 
 
 def _live_options(args):
@@ -178,7 +182,8 @@ def _live_options(args):
     if not 0 < args.guard_band < 1:
         raise UsageError(f"--guard-band must be in (0, 1), not {args.guard_band:g}")
     return {"guard_ticks": g, "guard_timeout": t, "trip_ticks": r, "step_fraction": f,
-            "guard_band": args.guard_band, "guard_codes": args.guard_codes}
+            "guard_band": args.guard_band, "guard_codes": args.guard_codes,
+            "confirm": args.confirm}
 
 
 def run(args):

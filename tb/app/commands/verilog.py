@@ -73,6 +73,13 @@ def add_core_arguments(parser):
                    help="with --live-guard: who holds the loop during a guard: the stored "
                         "codes (incumbent, default) or a guard register of the best "
                         "integrating codes of the tune so far (best)")
+    t.add_argument("--live-confirm", action="store_const", const=True, default=None,
+                   help="with --live-guard: re-measure the start codes and the result back to "
+                        "back before a claimed improvement is installed "
+                        "(hdl/tune_confirmation.py)")
+    t.add_argument("--live-invalidate", action="store_const", const=True, default=None,
+                   help="with --live-guard: an experiment whose guard timed out answers the "
+                        "tuner with the worst fitness")
 
 
 def pso_from_args(args):
@@ -100,17 +107,18 @@ def pso_from_args(args):
 
 def live_from_args(args):
     """``SwarmPidCore(live_experiment=...)`` from ``--live-guard/--live-timeout/--live-trip/
-    --live-guard-codes``: None without ``--live-guard``.
+    --live-guard-codes/--live-confirm/--live-invalidate``: None without ``--live-guard``.
 
     Raises
     ------
     tb.app.errors.UsageError
-        For ``--live-timeout``, ``--live-trip`` or ``--live-guard-codes`` without
-        ``--live-guard``.
+        For ``--live-timeout``, ``--live-trip``, ``--live-guard-codes``, ``--live-confirm``
+        or ``--live-invalidate`` without ``--live-guard``.
     """
     guard = getattr(args, "live_guard", None)
     opts = (("guard_timeout", "live_timeout"), ("trip_ticks", "live_trip"),
-            ("guard_codes", "live_guard_codes"))
+            ("guard_codes", "live_guard_codes"), ("confirm", "live_confirm"),
+            ("invalidate_timeouts", "live_invalidate"))
     extra = {key: getattr(args, opt, None) for key, opt in opts}
     if guard is None:
         given = [f"--{opt.replace('_', '-')}" for _, opt in opts
