@@ -21,9 +21,15 @@ Judged by the replica table (:meth:`Evaluator.table`, the yardstick):
 Honesty rule: the guard parameters are chosen with ``--select`` on seeds 1..10 only (a grid of
 configurations, one table each); the report is on seeds 11..30 (default ``--seeds``).
 
+``--family test`` runs the held-out test half of the plant family
+(:func:`analog_models.plant_family.plant_family`, seed 2026, 48 plants: the one
+``benchmarks/bench_generalise.py`` reports in replica mode; its exhaustive tables are read from
+that benchmark's cache when it is there) instead of ``--plants``, with ``--preset`` (``field``
+is the family's preset).
+
 Run: ``python benchmarks/bench_live_tuning.py [--seeds 11..30] [--plants motor,thermal,gyro]
-[--starts reset,15,random] [--config JSON] [--select] [--json PATH]``. One process; a full run
-takes on the order of an hour on one core.
+[--family test] [--preset fast] [--starts reset,15,random] [--config JSON] [--select]
+[--json PATH]``. One process; the three channels take about 15 minutes on one core.
 """
 
 import argparse
@@ -31,13 +37,16 @@ import json
 import os
 import platform
 import sys
+import tempfile
 import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 import numpy as np  # noqa: E402
 
+from analog_models.plant_family import plant_family  # noqa: E402
 from tb.bridge.evaluation import Evaluator  # noqa: E402
+from tb.studies.fitness_modes import make_evaluator  # noqa: E402
 from tb.studies.live_loop import DEFAULT_GUARD, LiveLoopExperiment  # noqa: E402
 from tb.studies.tuner_runs import run_tuner, tuner_kwargs  # noqa: E402
 from tb.studies.tuning import live_outcome  # noqa: E402
@@ -70,12 +79,12 @@ def live_kwargs(config):
     return dict(DEFAULT_GUARD, **config)
 
 
-def one_tune(ev, table, config, start, seed):
+def one_tune(ev, table, config, start, seed, preset="fast"):
     """One online tune and its figures (a dict)."""
     init = start_codes(start, seed)
     t0 = time.perf_counter()
     live = LiveLoopExperiment(ev, **live_kwargs(config))
-    res = run_tuner(tuner_kwargs("fast", 4, seed), live, init)
+    res = run_tuner(tuner_kwargs(preset, 4, seed), live, init)
     out = live_outcome(live, res, init)
     wall = time.perf_counter() - t0
     s = live.summary()
@@ -125,7 +134,8 @@ def print_table(title, per_plant):
     sys.stdout.flush()
 
 
-def run_config(config, seeds, plants, starts, evaluators, tables, progress=True):
+def run_config(config, seeds, plants, starts, evaluators, tables, progress=True,
+               preset="fast"):
     """Every (plant, start, seed) tune of one configuration; per-plant/per-start summaries and
     the rows."""
     out, rows_all = {}, []
@@ -133,7 +143,7 @@ def run_config(config, seeds, plants, starts, evaluators, tables, progress=True)
         out[plant] = {}
         rows_plant = []
         for start in starts:
-            rows = [one_tune(evaluators[plant], tables[plant], config, start, s)
+            rows = [one_tune(evaluators[plant], tables[plant], config, start, s, preset)
                     for s in seeds]
             for r in rows:
                 r["plant"] = plant
@@ -147,6 +157,36 @@ def run_config(config, seeds, plants, starts, evaluators, tables, progress=True)
     return out, rows_all
 
 
+def family_plants(half):
+    """Evaluators and exhaustive tables of the family's ``half`` (members that can be built
+    as a circuit), tables from bench_generalise's cache where it has them."""
+    cache = os.path.join(tempfile.gettempdir(), "swarmpid_generalise_tables.npz")
+    have = {}
+    if os.path.exists(cache):
+        with np.load(cache) as z:
+            have = {k: z[k] for k in z.files}
+    evaluators, tables = {}, {}
+    for p in plant_family(seed=2026, size=48):
+        if p.half != half:
+            continue
+        try:
+            ev = make_evaluator(p.spec)
+        except ValueError:
+            continue
+        t = have.get(p.spec)
+        if t is not None and t.size <= 1:
+            continue
+        try:
+            LiveLoopExperiment(ev, **DEFAULT_GUARD)
+        except ValueError as exc:      # e.g. a step smaller than the comparator can see
+            print(f"  {p.name}: no live experiment ({str(exc)[:90]}), skipped")
+            continue
+        evaluators[p.spec] = ev
+        tables[p.spec] = t.reshape(16, 16, 16) if t is not None else \
+            ev.table().reshape(16, 16, 16)
+    return evaluators, tables
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", default="11..30", help="LFSR seeds, LO..HI")
@@ -157,19 +197,31 @@ def main(argv=None):
     ap.add_argument("--select", action="store_true",
                     help="compare SELECT_GRID on seeds 1..10 (the selection data)")
     ap.add_argument("--json", metavar="PATH", help="also write every row and summary")
+    ap.add_argument("--family", choices=("fit", "test"),
+                    help="the plant family's half instead of --plants")
+    ap.add_argument("--preset", default="fast")
     args = ap.parse_args(argv)
     lo, hi = (int(x) for x in args.seeds.split(".."))
     seeds = range(1, 11) if args.select else range(lo, hi + 1)
     plants, starts = args.plants.split(","), args.starts.split(",")
     print(f"# bench_live_tuning: {platform.python_version()} on {platform.machine()}, seeds "
-          f"{seeds.start}..{seeds.stop - 1}, preset fast, 4-bit codes")
-    evaluators = {p: Evaluator(p) for p in plants}
-    tables = {p: evaluators[p].table().reshape(16, 16, 16) for p in plants}
+          f"{seeds.start}..{seeds.stop - 1}, preset {args.preset}, 4-bit codes"
+          + (f", family {args.family} half" if args.family else ""))
+    if args.family:
+        evaluators, tables = family_plants(args.family)
+        plants = list(evaluators)
+    else:
+        evaluators = {p: Evaluator(p) for p in plants}
+        tables = {p: evaluators[p].table().reshape(16, 16, 16) for p in plants}
     configs = SELECT_GRID if args.select else [json.loads(args.config) if args.config else {}]
     report = []
     for config in configs:
         t0 = time.perf_counter()
-        per_plant, rows = run_config(config, seeds, plants, starts, evaluators, tables)
+        per_plant, rows = run_config(config, seeds, plants, starts, evaluators, tables,
+                                     preset=args.preset)
+        if args.family:
+            everything = [r for r in rows]
+            per_plant["FAMILY"] = {"all": summarise(everything)}
         print_table(f"config {json.dumps(dict(DEFAULT_GUARD, **config))} "
                     f"({time.perf_counter() - t0:.0f} s)", per_plant)
         report.append({"config": config, "summary": per_plant, "rows": rows})

@@ -29,6 +29,9 @@ LIVE_EXPERIMENT_KEYS = ("guard_ticks", "guard_timeout", "trip_ticks", "guard_cod
 #: ``live_experiment["guard_codes"]``: the channel's stored (incumbent) codes, or the best codes
 #: with integral action measured so far in this tune (a guard register beside the tuner).
 GUARD_CODES = ("incumbent", "best")
+#: With ``confirm``, the confirmation's guards wait ``guard_ticks << 2`` quiet ticks and time out
+#: after ``guard_timeout << 2`` (:class:`~hdl.live_experiment.LiveExperiment` ``long_shift``).
+CONFIRM_LONG_SHIFT = 2
 
 
 def _check_live_experiment(live, tuner, fitness):
@@ -179,7 +182,8 @@ class SwarmPidCore(wiring.Component):
         baseline, is guarded by the stored codes). ``confirm=True`` puts a
         :class:`~hdl.tune_confirmation.TuneConfirmation` on the tuner port: a claimed
         improvement is installed only after the start codes and the result, re-measured back
-        to back (guarded as the tune's last experiments were), confirm it strictly.
+        to back (guarded as the tune's last experiments were, with four times the quiet ticks
+        and time-out), confirm it strictly.
         ``invalidate_timeouts=True``: an experiment whose guard timed out answers the tuner
         with the worst fitness (all ones), so it can neither become the best nor beat the
         baseline (the confirmation re-measures a start whose own guard timed out). Only with
@@ -296,7 +300,9 @@ class SwarmPidCore(wiring.Component):
             self._confirm = TuneConfirmation(gain_bits, fitness_bits) if live.pop("confirm") \
                 else None
             self._invalidate_timeouts = live.pop("invalidate_timeouts")
-            self._live = LiveExperiment(fitness_bits=fitness_bits, **live)
+            # the confirmation's two guards are CONFIRM_LONG_SHIFT-fold longer (near rest)
+            self._live = LiveExperiment(fitness_bits=fitness_bits, **live,
+                                        long_shift=CONFIRM_LONG_SHIFT if self._confirm else 0)
         self.t_o, self.settle, self.max_retunes = t_o, settle, max_retunes
         n, m, b = channels, pid_blocks, gain_bits
         members = {
@@ -596,6 +602,8 @@ class SwarmPidCore(wiring.Component):
         # on channel n; cleared by a later experiment on n whose test step trips the
         # comparator (proof that it works again); else held until reset. A late trip in the
         # very experiment that was judged stuck clears it too.
+        if self._confirm is not None:
+            mod.d.comb += live.long.eq(self._confirm.active)
         stuck_q = Signal(name="live_stuck_q")
         mod.d.sync += stuck_q.eq(live.stuck)
         set_ = Mux(live.stuck & ~stuck_q, one, 0)

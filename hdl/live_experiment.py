@@ -62,7 +62,7 @@ while ``show_candidate``; ``offset`` goes to the tuned channel's reference-offse
 tuner is latency-agnostic, so the guard needs nothing from it.
 """
 
-from amaranth.hdl import Module, Signal
+from amaranth.hdl import Module, Mux, Signal
 from amaranth.lib import enum, wiring
 from amaranth.lib.wiring import In, Out
 
@@ -83,6 +83,15 @@ class Phase(enum.Enum, shape=2):
     GUARD = 1
     #: Step released (``offset`` = 0), candidate codes; the accumulator's window is open.
     MEASURE = 2
+
+
+def _check_long_shift(owner, long_shift, guard_timeout):
+    """``long_shift`` in 0..4 with ``guard_timeout << long_shift`` within the counter's range."""
+    long_shift = _check_int(owner, "long_shift", long_shift, 0, 4)
+    if guard_timeout << long_shift > _GUARD_TIMEOUT_MAX:
+        raise ValueError(f"{owner} guard_timeout << long_shift must be at most "
+                         f"{_GUARD_TIMEOUT_MAX}, not {guard_timeout << long_shift}")
+    return long_shift
 
 
 def _check_params(owner, guard_ticks, guard_timeout, trip_ticks, fitness_bits):
@@ -125,17 +134,20 @@ class LiveExperimentModel:
     OUTPUTS = ("phase", "offset", "show_candidate", "acc_start", "valid", "fitness", "busy",
                "guard_count", "timed_out", "stuck")
 
-    def __init__(self, guard_ticks=16, guard_timeout=4096, trip_ticks=64, fitness_bits=16):
+    def __init__(self, guard_ticks=16, guard_timeout=4096, trip_ticks=64, fitness_bits=16,
+                 long_shift=0):
         (self.guard_ticks, self.guard_timeout, self.trip_ticks,
          self.fitness_bits) = _check_params("LiveExperimentModel", guard_ticks, guard_timeout,
                                             trip_ticks, fitness_bits)
+        self.long_shift = _check_long_shift("LiveExperimentModel", long_shift,
+                                            self.guard_timeout)
         self.reset()
 
     def reset(self):
         """Back to the reset state (IDLE, all counters and flags 0)."""
         self.phase = Phase.IDLE
         self.acc_start = self.guard_count = self.timed_out = self.stuck = 0
-        self._quiet = self._tripped = 0
+        self._quiet = self._tripped = self._long = 0
 
     offset = property(lambda self: int(self.phase is Phase.GUARD))
     show_candidate = property(lambda self: int(self.phase is Phase.MEASURE))
@@ -151,8 +163,10 @@ class LiveExperimentModel:
             "guard_count": self.guard_count, "timed_out": self.timed_out, "stuck": self.stuck,
         }
 
-    def step(self, start=0, sample=0, out_of_band=0, acc_valid=0, acc_fitness=0):
-        """One clock: return :meth:`outputs` as seen in this cycle, then apply the edge."""
+    def step(self, start=0, sample=0, out_of_band=0, acc_valid=0, acc_fitness=0, long=0):
+        """One clock: return :meth:`outputs` as seen in this cycle, then apply the edge.
+        ``long`` (read with an accepted ``start``): this guard's quiet ticks and time-out
+        are ``2**long_shift`` times the parameters."""
         out = self.outputs(acc_valid, acc_fitness)
         self.acc_start = 0
         if self.phase is Phase.IDLE:
@@ -160,17 +174,20 @@ class LiveExperimentModel:
                 self.phase = Phase.GUARD
                 self.guard_count = self.timed_out = self.stuck = 0
                 self._quiet = self._tripped = 0
+                self._long = int(bool(long) and self.long_shift > 0)
         elif self.phase is Phase.GUARD:
             if sample:
+                k = self.long_shift if self._long else 0
+                g, tmo = self.guard_ticks << k, self.guard_timeout << k
                 n1 = self.guard_count + 1
                 tripped = self._tripped or bool(out_of_band)
                 stuck_now = self.trip_ticks > 0 and n1 == self.trip_ticks and not tripped
-                quiet = 0 if out_of_band else min(self._quiet + 1, self.guard_ticks)
-                settled = (quiet == self.guard_ticks
+                quiet = 0 if out_of_band else min(self._quiet + 1, g)
+                settled = (quiet == g
                            and (self.trip_ticks == 0 or tripped or self.stuck or stuck_now))
                 self.guard_count, self._quiet, self._tripped = n1, quiet, int(tripped)
                 self.stuck = int(self.stuck or stuck_now)
-                if settled or n1 == self.guard_timeout:
+                if settled or n1 == tmo:
                     self.timed_out = int(not settled)
                     self.phase = Phase.MEASURE
                     self.acc_start = 1
@@ -200,11 +217,18 @@ class LiveExperiment(wiring.Component):
         step, 0..guard_timeout; 0 = no stuck-low check.
     fitness_bits : int
         Width of ``acc_fitness``/``fitness``, 1..32 (the accumulator's and the tuner's).
+    long_shift : int
+        0..4. With ``long_shift`` > 0 a guard started while ``long`` is 1 waits
+        ``guard_ticks << long_shift`` quiet ticks and times out after ``guard_timeout <<
+        long_shift`` (the tune confirmation's guards: near-exact rest for two experiments);
+        0 = no such input (the block as before).
 
     Attributes
     ----------
     start : In(1)
         Strobe from the tuner's ``eval_start``: begin an experiment (ignored while ``busy``).
+    long : In(1)
+        ``long_shift`` > 0 only: read with an accepted ``start``, the guard is a long one.
     sample : In(1)
         The tuned channel's sample tick (strobe).
     out_of_band : In(1)
@@ -241,11 +265,14 @@ class LiveExperiment(wiring.Component):
         guard_ticks must be an integer in 1..65535, not 0"``.
     """
 
-    def __init__(self, guard_ticks=16, guard_timeout=4096, trip_ticks=64, fitness_bits=16):
+    def __init__(self, guard_ticks=16, guard_timeout=4096, trip_ticks=64, fitness_bits=16,
+                 long_shift=0):
         (self._guard_ticks, self._guard_timeout, self._trip_ticks,
          self._fitness_bits) = _check_params("LiveExperiment", guard_ticks, guard_timeout,
                                              trip_ticks, fitness_bits)
-        super().__init__({
+        self._long_shift = _check_long_shift("LiveExperiment", long_shift, self._guard_timeout)
+        longest = self._guard_timeout << self._long_shift
+        members = {
             "start": In(1),
             "sample": In(1),
             "out_of_band": In(1),
@@ -258,20 +285,24 @@ class LiveExperiment(wiring.Component):
             "valid": Out(1),
             "fitness": Out(self._fitness_bits),
             "busy": Out(1),
-            "guard_count": Out(range(self._guard_timeout + 1)),
+            "guard_count": Out(range(longest + 1)),
             "timed_out": Out(1),
             "stuck": Out(1),
-        })
+        }
+        if self._long_shift:
+            members["long"] = In(1)
+        super().__init__(members)
 
     guard_ticks = property(lambda self: self._guard_ticks)
     guard_timeout = property(lambda self: self._guard_timeout)
     trip_ticks = property(lambda self: self._trip_ticks)
     fitness_bits = property(lambda self: self._fitness_bits)
+    long_shift = property(lambda self: self._long_shift)
 
     def model(self):
         """A fresh :class:`LiveExperimentModel` with these parameters."""
         return LiveExperimentModel(self._guard_ticks, self._guard_timeout, self._trip_ticks,
-                                   self._fitness_bits)
+                                   self._fitness_bits, self._long_shift)
 
     def elaborate(self, platform):
         m = Module()
@@ -286,17 +317,25 @@ class LiveExperiment(wiring.Component):
             self.fitness.eq(self.acc_fitness),
         ]
 
-        quiet = Signal(range(g + 1))       # saturating run of quiet ticks
+        k = self._long_shift
+        quiet = Signal(range((g << k) + 1))   # saturating run of quiet ticks
         tripped = Signal()                 # the comparator was out of band since start
         n = self.guard_count
         tripped_next = Signal()
         quiet_full = Signal()
         armed = Signal()
         stuck_now = Signal()
+        if k:
+            # the guard's own length: the parameters, or (long) 2**k times them
+            is_long = Signal(name="long_guard")
+            g_now = Mux(is_long, g << k, g)
+            last_tick = Mux(is_long, (self._guard_timeout << k) - 1, self._guard_timeout - 1)
+        else:
+            g_now, last_tick = g, self._guard_timeout - 1
         m.d.comb += [
             tripped_next.eq(tripped | self.out_of_band),
             # quiet + 1 reaches g (or stays there, saturated) on a quiet tick
-            quiet_full.eq(~self.out_of_band & (quiet >= g - 1)),
+            quiet_full.eq(~self.out_of_band & (quiet >= g_now - 1)),
         ]
         if trip:
             m.d.comb += [
@@ -306,7 +345,7 @@ class LiveExperiment(wiring.Component):
         else:
             m.d.comb += armed.eq(1)
         settled = quiet_full & armed
-        expired = n == self._guard_timeout - 1
+        expired = n == last_tick
 
         m.d.sync += self.acc_start.eq(0)
         with m.Switch(self.phase):
@@ -314,12 +353,14 @@ class LiveExperiment(wiring.Component):
                 with m.If(self.start):
                     m.d.sync += [self.phase.eq(Phase.GUARD), n.eq(0), quiet.eq(0),
                                  tripped.eq(0), self.timed_out.eq(0), self.stuck.eq(0)]
+                    if k:
+                        m.d.sync += is_long.eq(self.long)
             with m.Case(Phase.GUARD):
                 with m.If(self.sample):
                     m.d.sync += [n.eq(n + 1), tripped.eq(tripped_next)]
                     with m.If(self.out_of_band):
                         m.d.sync += quiet.eq(0)
-                    with m.Elif(quiet != g):
+                    with m.Elif(quiet != g_now):
                         m.d.sync += quiet.eq(quiet + 1)
                     if trip:
                         with m.If(stuck_now):

@@ -416,3 +416,58 @@ def test_verilog_conversion(params):
     assert "module live_experiment" in text
     for port in ("out_of_band", "acc_start", "show_candidate", "guard_count", "stuck"):
         assert port in text
+
+
+@pytest.mark.parametrize("params,long_shift", [((2, 9, 3, 8), 1), ((3, 12, 0, 16), 2),
+                                                ((1, 5, 4, 4), 3)])
+def test_long_guards_rtl_matches_model_and_oracle(params, long_shift):
+    # ``long`` read with an accepted start: that guard waits g << k quiet ticks and times out
+    # after timeout << k; the others as before
+    dut = LiveExperiment(*params, long_shift=long_shift)
+    policy = RandomPolicy(7 + long_shift, 0.7, 0.04, 0.3, params[3])
+    rng = random.Random(long_shift)
+    rows = []
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+
+    async def bench(ctx):
+        for c in range(5000):
+            regs = {k: ctx.get(getattr(dut, k)) for k in REGISTERED}
+            inputs = {k: 0 for k in INPUTS}
+            inputs.update(policy(c, regs))
+            inputs["long"] = int(rng.random() < 0.5)
+            for k in inputs:
+                ctx.set(getattr(dut, k), inputs[k])
+            rows.append((inputs, {k: ctx.get(getattr(dut, k)) for k in OUTPUTS}))
+            await ctx.tick()
+
+    sim.add_testbench(bench)
+    sim.run()
+    model = dut.model()
+    for c, (inputs, got) in enumerate(rows):
+        assert got == model.step(**inputs), f"cycle {c}"
+    g, timeout, trip, _ = params
+    lengths = {0: set(), 1: set()}
+    for start, after in experiments(rows):
+        guard = [r for r in after if r[1]["phase"] is GUARD]
+        if not guard or len(guard) == len(after):
+            continue
+        is_long = rows[start][0]["long"]
+        k = long_shift if is_long else 0
+        oobs = [i["out_of_band"] for i, _ in guard if i["sample"]]
+        first = after[len(guard)][1]
+        assert (first["guard_count"], first["timed_out"], first["stuck"]) == guard_oracle(
+            g << k, timeout << k, trip, oobs)
+        lengths[is_long].add(first["guard_count"])
+    assert lengths[0] and lengths[1] and max(lengths[1]) > timeout
+
+
+def test_long_shift_validation():
+    with pytest.raises(ValueError, match=r"^LiveExperiment long_shift must be an integer in "
+                                         r"0\.\.4, not 5$"):
+        LiveExperiment(long_shift=5)
+    with pytest.raises(ValueError, match=r"^LiveExperimentModel guard_timeout << long_shift "
+                                         r"must be at most 16777216, not 33554432$"):
+        LiveExperimentModel(guard_timeout=1 << 24, long_shift=1)
+    assert "long" not in LiveExperiment().signature.members
+    assert "long" in LiveExperiment(long_shift=2).signature.members

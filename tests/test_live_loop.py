@@ -9,6 +9,7 @@ import pytest
 
 from analog_models.comparator import WindowComparator
 from tb.bridge.evaluation import Evaluator
+from tb.studies.fitness_modes import make_evaluator
 from tb.studies.live_loop import LiveLoopExperiment, check_guard_parameters, confirm
 from tb.studies.tuner_runs import run_tuner, tuner_kwargs
 from tb.studies.tuning import live_outcome, tune
@@ -61,8 +62,10 @@ def test_exact_rest_gives_exactly_the_replica_fitness(evaluators, plant):
     assert got == [int(f) for f in want]
 
 
-def test_scalar_stepper_is_the_batched_loop_to_rounding(evaluators):
-    ev = evaluators["motor"]
+@pytest.mark.parametrize("plant", ["motor", "tf:2;0.5,1"])
+def test_scalar_stepper_is_the_batched_loop_to_rounding(evaluators, plant):
+    # the first-order plant has one state (the scalar stepper once unpacked it as a tuple)
+    ev = evaluators["motor"] if plant == "motor" else make_evaluator(plant)
     runs = {}
     for stepper in ("scalar", "exact"):
         live = LiveLoopExperiment(ev, stepper=stepper)

@@ -214,8 +214,8 @@ def _figures(results, out_dir):
     starts = [tick for tick, _, words in sus.run.stimulus if words is not None]
     fits = [f for per_tune in sus.notes.get("fitness", []) for f in per_tune]
     if fits and len(starts) == len(fits):
-        ax[2].plot(_te_axis(sus, starts), fits, "o-", ms=3, lw=0.6)
-    ax[2].set_ylabel("measured fitness")
+        _fitness_panel(ax[2], sus, starts)
+    ax[2].set_ylabel("measured fitness\n(counts, lower is better)")
     ax[2].set_xlabel("time equivalents (PSO iterations)")
     save(fig, "fig10_gains.png")
 
@@ -247,6 +247,25 @@ def _figures(results, out_dir):
     ax[0].set_title("Contention: three channels, one PID block, one tuner (orange: tuning)")
     save(fig, "contention.png")
     return written
+
+
+def _fitness_panel(axis, sus, starts):
+    """Each plant experiment's measured fitness, the tuner's best so far (how the tune
+    converges) and the confirmation's two re-measurements (start codes, result)."""
+    k = 0
+    for tune, per_tune in zip(sus.run.tunes, sus.notes["fitness"]):
+        n_conf = 2 if tune.get("confirmation") else 0
+        t = _te_axis(sus, starts[k:k + len(per_tune)])
+        n = len(per_tune) - n_conf
+        axis.plot(t[:n], per_tune[:n], "o", ms=3, color="C0",
+                  label="experiment" if k == 0 else None)
+        axis.step(t[:n], np.minimum.accumulate(per_tune[:n]), where="post", color="C1",
+                  label="best so far" if k == 0 else None)
+        if n_conf:
+            axis.plot(t[n:], per_tune[n:], "s", ms=5, color="C3",
+                      label="confirmation (start, result)" if k == 0 else None)
+        k += len(per_tune)
+    axis.legend(fontsize=7)
 
 
 # -- summary -------------------------------------------------------------------------------

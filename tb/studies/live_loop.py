@@ -69,6 +69,7 @@ recursion, maps and clips, on Python floats; agrees with it to rounding, ~1e-15 
 itself.
 """
 
+import contextlib
 import math
 import numbers
 
@@ -228,8 +229,8 @@ class _ScalarLoop:
             expr = dot([(f"AD{i}_{j}", self.Ad[i][j], xs[j]) for j in range(N)], "0.0")
             expr += f" + {const(f'BD{i}', self.Bd[i])} * p + {const(f'CS{i}', self.c_state[i])}"
             body.append(f"t{i} = _min(_max({expr}, NG), G)")
-        body.append(f"{', '.join(xs)}{',' if N == 1 else ''} = "
-                    f"{', '.join(f't{i}' for i in range(N))}")
+        # (one state: "x0 = t0"; a trailing comma would unpack a float)
+        body.append(f"{', '.join(xs)} = {', '.join(f't{i}' for i in range(N))}")
         body.append("vs[k] = v; es[k] = e; us[k] = u")
         state = xs + cs
         args = ", ".join(state + ["ref", "n", "out_map", "act", "in_map", "vs", "es", "us"]
@@ -325,7 +326,8 @@ class LiveLoopExperiment:
         the start's guard and again under the result's, with ``confirm_scale`` times longer
         guards; install only if the result wins both.
     confirm_scale : int
-        ``confirm="pairs"`` only: the guards' quiet ticks and time-out multiplier, 1..64.
+        The confirmation's guards: quiet ticks and time-out multiplier, 1..64 (default 4, the
+        core's ``guard_ticks << 2``).
 
     Attributes
     ----------
@@ -585,10 +587,13 @@ def confirm(live, start_codes, proposed_codes):
 
 def _confirm_chip(live, start_codes, proposed_codes):
     """:class:`~hdl.tune_confirmation.TuneConfirmation`'s check: start, then result, each
-    under the guard a tune experiment of its codes would get (the register is not loaded)."""
+    under the guard a tune experiment of its codes would get (the register is not loaded),
+    with ``confirm_scale`` times the quiet ticks and time-out (the core's long guards,
+    :data:`hdl.core.CONFIRM_LONG_SHIFT`)."""
     guards = [live.guard_codes_for(start_codes), live.guard_codes_for(proposed_codes)]
-    r_start = live.experiment(start_codes, guards[0])
-    r_prop = live.experiment(proposed_codes, guards[1])
+    with _long_guards(live):
+        r_start = live.experiment(start_codes, guards[0])
+        r_prop = live.experiment(proposed_codes, guards[1])
     valid = not r_start["timed_out"] and not r_prop["timed_out"]
     pair = {"guard": [list(g) for g in guards], "start_fitness": r_start["count"],
             "proposed_fitness": r_prop["count"], "valid": valid}
@@ -596,6 +601,20 @@ def _confirm_chip(live, start_codes, proposed_codes):
             "proposed_fitness": pair["proposed_fitness"] if valid else None, "valid": valid,
             "install": bool(valid and r_prop["count"] < r_start["count"]),
             "records": [r_start, r_prop]}
+
+
+@contextlib.contextmanager
+def _long_guards(live):
+    """Run ``live``'s experiments with ``confirm_scale`` times the quiet ticks and time-out."""
+    k = live.confirm_scale
+    tune_protocol = live.protocol
+    live.protocol = LiveExperimentModel(
+        min(live.guard_ticks * k, 65535), min(live.guard_timeout * k, 1 << 24),
+        live.trip_ticks, tune_protocol.fitness_bits)
+    try:
+        yield
+    finally:
+        live.protocol = tune_protocol
 
 
 def _confirm_pairs(live, start_codes, proposed_codes):
@@ -623,16 +642,9 @@ def _confirm_pairs(live, start_codes, proposed_codes):
     if live.guard_policy == "best" or not guards:
         guards.append(proposed_codes)
     better = []
-    k = live.confirm_scale
-    tune_protocol = live.protocol
-    live.protocol = LiveExperimentModel(
-        min(live.guard_ticks * k, 65535), min(live.guard_timeout * k, 1 << 24),
-        live.trip_ticks, tune_protocol.fitness_bits)
-    try:
+    with _long_guards(live):
         pairs = [(live.experiment(start_codes, g), live.experiment(proposed_codes, g))
                  for g in guards]
-    finally:
-        live.protocol = tune_protocol
     for guard, (r_start, r_prop) in zip(guards, pairs):
         out["records"] += [r_start, r_prop]
         valid = r_start["valid"] and r_prop["valid"]
