@@ -10,7 +10,8 @@ import pytest
 from analog_models.comparator import WindowComparator
 from tb.bridge.evaluation import Evaluator
 from tb.studies.fitness_modes import make_evaluator
-from tb.studies.live_loop import LiveLoopExperiment, check_guard_parameters, confirm
+from tb.studies.live_confirmation import confirm
+from tb.studies.live_loop import LiveLoopExperiment, check_guard_parameters
 from tb.studies.tuner_runs import run_tuner, tuner_kwargs
 from tb.studies.tuning import live_outcome, tune
 

@@ -25,7 +25,7 @@ Fitness modes
     fitness up to how close to rest the guard ended, and the baseline (the start codes) is
     measured the same way. With ``confirm`` (default) the tuner's result is re-measured back
     to back with the start codes, under longer guards, before it is installed
-    (:func:`~tb.studies.live_loop.confirm`): ``improved`` means *confirmed and installed*.
+    (:func:`~tb.studies.live_confirmation.confirm`): ``improved`` means *confirmed and installed*.
     The record's ``live`` object holds the plant time, the largest deviation from the set
     point and the guard statistics.
 ``online-square``
@@ -51,7 +51,8 @@ from hdl.pso_tuner import PsoTunerModel
 from tb.io.progress import Progress
 from tb.studies.baselines import compute_baselines
 from tb.studies.fitness_modes import BlockFitness, OnlineEvaluator, make_evaluator, physical_gains
-from tb.studies.live_loop import DEFAULT_GUARD, LiveLoopExperiment, confirm as confirm_result
+from tb.studies.live_confirmation import confirm as confirm_result
+from tb.studies.live_loop import DEFAULT_GUARD, LiveLoopExperiment
 # parse_plant, parse_tf, tf_channel and result_text are imported from here by the app's
 # commands, tb.studies.faults and tests/analog: part of this module's API.
 from tb.studies.plants import parse_plant, parse_tf, tf_channel
@@ -192,7 +193,7 @@ def live_outcome(live, res, init, *, confirm=True):
         The start codes.
     confirm : bool
         Re-measure the start codes and the tuner's result back to back under the protocol and
-        install only on a strict improvement (:func:`tb.studies.live_loop.confirm`).
+        install only on a strict improvement (:func:`tb.studies.live_confirmation.confirm`).
 
     Returns
     -------
