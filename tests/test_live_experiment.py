@@ -39,9 +39,10 @@ def guard_oracle(g, timeout, trip, oobs):
     raise AssertionError("unreachable")
 
 
-def simulate(dut, policy, cycles):
-    """Run ``cycles`` cycles; ``policy(cycle, registered_outputs) -> inputs``. Returns a list of
-    ``(inputs, outputs)`` per cycle (outputs as seen in that cycle, after the inputs)."""
+def simulate(dut, policy, cycles, extra=None):
+    """Run ``cycles`` cycles; ``policy(cycle, registered_outputs) -> inputs`` (and
+    ``extra(cycle) -> more inputs``, e.g. ``long``). Returns a list of ``(inputs, outputs)``
+    per cycle (outputs as seen in that cycle, after the inputs)."""
     rows = []
     sim = Simulator(dut)
     sim.add_clock(1e-6)
@@ -51,7 +52,9 @@ def simulate(dut, policy, cycles):
             regs = {k: ctx.get(getattr(dut, k)) for k in REGISTERED}
             inputs = {k: 0 for k in INPUTS}
             inputs.update(policy(c, regs))
-            for k in INPUTS:
+            if extra is not None:
+                inputs.update(extra(c))
+            for k in inputs:
                 ctx.set(getattr(dut, k), inputs[k])
             rows.append((inputs, {k: ctx.get(getattr(dut, k)) for k in OUTPUTS}))
             await ctx.tick()
@@ -426,23 +429,7 @@ def test_long_guards_rtl_matches_model_and_oracle(params, long_shift):
     dut = LiveExperiment(*params, long_shift=long_shift)
     policy = RandomPolicy(7 + long_shift, 0.7, 0.04, 0.3, params[3])
     rng = random.Random(long_shift)
-    rows = []
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-
-    async def bench(ctx):
-        for c in range(5000):
-            regs = {k: ctx.get(getattr(dut, k)) for k in REGISTERED}
-            inputs = {k: 0 for k in INPUTS}
-            inputs.update(policy(c, regs))
-            inputs["long"] = int(rng.random() < 0.5)
-            for k in inputs:
-                ctx.set(getattr(dut, k), inputs[k])
-            rows.append((inputs, {k: ctx.get(getattr(dut, k)) for k in OUTPUTS}))
-            await ctx.tick()
-
-    sim.add_testbench(bench)
-    sim.run()
+    rows = simulate(dut, policy, 5000, extra=lambda c: {"long": int(rng.random() < 0.5)})
     model = dut.model()
     for c, (inputs, got) in enumerate(rows):
         assert got == model.step(**inputs), f"cycle {c}"
