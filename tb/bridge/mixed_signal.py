@@ -34,11 +34,13 @@ Evaluation modes
 default every plant experiment is a *live experiment* (the core's ``live_experiment``,
 ``hdl/live_experiment.py``): the core raises ``test_offset`` and the bridge lowers the evaluated
 channel's reference by its test step (:meth:`tb.bridge.analog_channel.AnalogChannel.set_offset`)
-while the block shows its own (incumbent) codes; once the comparator has tripped and been quiet
-for the guard (or the guard timed out), the reference returns to the set point, the candidate's
-codes go onto the switches, and the window opens at ``measure_start``: every candidate answers
-the same step from near rest, so the windows stay informative after the loop has quieted and the
-do-no-harm comparison compares like with like. During the guard the bridge wakes on every tick
+and narrows its comparator to the rest band while the core's guard register holds the loop with
+the best integrating codes so far; once the comparator has tripped and been quiet for the
+guard (or the guard timed out), the reference returns to the set point, the candidate's codes
+go onto the switches, and the window opens at ``measure_start``: every candidate answers the
+same step from near rest, so the windows stay informative after the loop has quieted. Before a
+claimed improvement is installed, the core's confirmation re-measures the start codes and the
+result back to back (:func:`live_experiment_defaults`). During the guard the bridge wakes on every tick
 (the comparator decides when it ends). ``live_experiment=None`` keeps the older online mode:
 each window opens at ``eval_start`` and continues from the state the previous candidate left
 (Fig. 10: the gains move while the error falls). ``replica``: every candidate runs the channel's
