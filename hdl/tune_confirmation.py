@@ -228,18 +228,16 @@ class TuneConfirmation(wiring.Component):
                 with m.If(holding):
                     m.d.sync += [r.eq(t) for r, t in zip(result, tuner)]
                     m.d.sync += state.eq(S.START)
-            with m.Case(S.START):
-                m.d.sync += state.eq(S.WAIT_START)
-            with m.Case(S.WAIT_START):
-                with m.If(self.valid):
-                    m.d.sync += [self.start_fitness.eq(self.fitness),
-                                 start_to.eq(self.timed_out), state.eq(S.RESULT)]
-            with m.Case(S.RESULT):
-                m.d.sync += state.eq(S.WAIT_RESULT)
-            with m.Case(S.WAIT_RESULT):
-                with m.If(self.valid):
-                    m.d.sync += [self.result_fitness.eq(self.fitness),
-                                 result_to.eq(self.timed_out), state.eq(S.DONE)]
+            # the two experiments alike: start it, wait for its answer, keep it, go on
+            for go, wait, fit, to, after in (
+                    (S.START, S.WAIT_START, self.start_fitness, start_to, S.RESULT),
+                    (S.RESULT, S.WAIT_RESULT, self.result_fitness, result_to, S.DONE)):
+                with m.Case(go):
+                    m.d.sync += state.eq(wait)
+                with m.Case(wait):
+                    with m.If(self.valid):
+                        m.d.sync += [fit.eq(self.fitness), to.eq(self.timed_out),
+                                     state.eq(after)]
             with m.Case(S.DONE):
                 m.d.sync += [self.checked.eq(1), decision.eq(ok), state.eq(S.IDLE)]
         return m
