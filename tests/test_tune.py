@@ -27,7 +27,7 @@ TOP_KEYS = {"plant", "channel", "mode", "preset", "engine", "seed", "gain_bits",
             "window_s", "window_ticks", "tick_s", "ranges", "init_codes", "init_fitness",
             "codes", "gains", "fitness", "replica_fitness", "improved", "metrics",
             "evaluations", "iterations_run", "convergence_iteration", "stopped_early",
-            "tuner_cycles", "tune_time_s", "notes", "wall_time_s"}
+            "tuner_cycles", "tune_time_s", "notes", "wall_time_s", "linear", "warnings"}
 
 
 @pytest.fixture(autouse=True)
@@ -68,6 +68,13 @@ def test_json_record_has_the_documented_keys(capsys):
     assert x["quality"] == pytest.approx(rec["replica_fitness"] / x["fitness"])
     assert [b["method"] for b in rec["baselines"]] == ["zn-step", "zn-ultimate", "relay",
                                                        "simc"]
+    lin_keys = {"stable", "overshoot_pct", "settling_time_s", "settles_in_window", "iae",
+                "steady_state_error", "gain_margin", "phase_margin_deg", "ms", "load_iae",
+                "load_peak", "top_codes"}
+    assert lin_keys <= set(rec["linear"]) and lin_keys <= set(x["linear"])
+    assert rec["linear"]["codes"] == rec["codes"] and x["linear"]["codes"] == x["codes"]
+    assert all(b["linear"] is None or lin_keys <= set(b["linear"]) for b in rec["baselines"])
+    assert isinstance(rec["warnings"], list)
     # progress went to stderr, not into the JSON
     assert "tune:" in err
 
@@ -288,6 +295,15 @@ BAD = [
     (["--plant", "motor", "--guard-band", "0.05"], "--guard-band needs --mode online"),
     (["--plant", "motor", "--mode", "online", "--guard-codes", "newest"],
      "invalid choice: 'newest'"),
+    (["--plant", "gyro", "--evaluate", "5,7,16"], "codes must be three integers in 0..15"),
+    (["--plant", "gyro", "--evaluate", "5,7"], "must be three comma-separated integers"),
+    (["--plant", "gyro", "--evaluate", "5,7,5", "--scenario", "bogus"],
+     "unknown scenario 'bogus' for gyro: known drag, payload, or all"),
+    (["--plant", "gyro", "--evaluate", "5,7,5", "--seed", "3"],
+     "--seed does not apply to --evaluate"),
+    (["--plant", "gyro", "--evaluate", "5,7,5", "--mode", "online"],
+     "--mode does not apply to --evaluate"),
+    (["--plant", "gyro", "--scenario", "all"], "--scenario all needs --evaluate"),
 ]
 
 

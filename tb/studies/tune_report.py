@@ -4,7 +4,8 @@ import math
 
 import numpy as np
 
-__all__ = ["json_safe", "metrics_record", "result_text"]
+__all__ = ["json_safe", "metrics_record", "result_text", "format_gains", "format_metrics",
+           "format_linear"]
 
 
 def json_safe(x):
@@ -48,7 +49,7 @@ def _fmt_s(x):
     return f"{x:.3g} s"
 
 
-def _fmt_m(m):
+def format_metrics(m):
     if m is None:
         return "-"
     ov = m["overshoot_pct"]
@@ -57,8 +58,22 @@ def _fmt_m(m):
             if ov is not None else "no step")
 
 
-def _fmt_g(g):
+def format_gains(g):
     return f"Kp {g['kp']:.4g} V/V, Ki {g['ki']:.4g} 1/s, Kd {g['kd']:.4g} s"
+
+
+def format_linear(c):
+    """One line of a linear check (:func:`tb.studies.linear_check.linear_check`)."""
+    if c is None:
+        return "-"
+    if not c["stable"]:
+        return "small-signal loop UNSTABLE"
+    st = c["settling_time_s"]
+    settle = "never" if st is None else f"{_fmt_s(st)} ({st / c['window_s']:.2g} windows)"
+    gm = "inf" if c["gain_margin"] is None else f"{c['gain_margin']:.3g}"
+    pm = "-" if c["phase_margin_deg"] is None else f"{c['phase_margin_deg']:.0f} deg"
+    return (f"overshoot {c['overshoot_pct']:.1f} %, settling {settle}, IAE {c['iae']:.4g} V s, "
+            f"GM {gm}, PM {pm}, Ms {c['ms']:.2f}, load IAE {c['load_iae']:.3g} V s/V")
 
 
 def _baseline_lines(r):
@@ -69,7 +84,7 @@ def _baseline_lines(r):
              if "exhaustive" in r and r["exhaustive"]["fitness"] else None)
     lines.append(f"  {'pso':12} {str(tuple(r['codes'])):>15} "
                  f"{r['replica_fitness']!s:>7} "
-                 f"{'' if pso_q is None else f'{pso_q:.3f}':>7}  {_fmt_m(r['metrics'])}")
+                 f"{'' if pso_q is None else f'{pso_q:.3f}':>7}  {format_metrics(r['metrics'])}")
     for b in r["baselines"]:
         if b["gains"] is None:
             lines.append(f"  {b['method']:12} {'-':>15} {'-':>7} {'-':>7}  n/a: {b['note']}")
@@ -77,8 +92,10 @@ def _baseline_lines(r):
         clip = f" (clipped {','.join(b['clipped'])})" if b["clipped"] else ""
         q = "" if b["quality"] is None else f"{b['quality']:.3f}"
         lines.append(f"  {b['method']:12} {str(tuple(b['codes'])):>15} {b['fitness']:>7} "
-                     f"{q:>7}  {_fmt_g(b['gains'])}{clip}")
-        lines.append(f"  {'':12} {'':>15} {'':>7} {'':>7}  -> {_fmt_m(b['metrics'])}")
+                     f"{q:>7}  {format_gains(b['gains'])}{clip}")
+        lines.append(f"  {'':12} {'':>15} {'':>7} {'':>7}  -> {format_metrics(b['metrics'])}")
+        lines.append(f"  {'':12} {'':>15} {'':>7} {'':>7}  small-signal: "
+                     f"{format_linear(b.get('linear'))}")
     return lines
 
 
@@ -126,15 +143,17 @@ def result_text(r):
         lines.append(f"  {r['notes']}")
     e = r["evaluations"]
     lines += [
-        f"best codes (kp, ki, kd) = {tuple(r['codes'])}: {_fmt_g(r['gains'])}",
+        f"best codes (kp, ki, kd) = {tuple(r['codes'])}: {format_gains(r['gains'])}",
         f"  fitness {r['fitness']}" + (f" (replica {r['replica_fitness']})"
                                        if r["mode"] != "replica" and r["replica_fitness"]
                                        is not None else "")
         + f", start {tuple(r['init_codes'])} fitness {r['init_fitness']}, "
           f"improved {'yes' if r['improved'] else 'no'}",
-        f"  step response: {_fmt_m(r['metrics'])}",
+        f"  step response: {format_metrics(r['metrics'])}",
+        f"  small-signal check (linear, no rails): {format_linear(r['linear'])}",
         f"  evaluations: {e['nominal']} nominal, {e['actual']} plant experiments, "
-        f"{e['memo_hits']} from the memo, {e['distinct']} distinct codes; best found at evaluation {e['to_best']}, "
+        f"{e['memo_hits']} from the memo, {e['distinct']} distinct codes; best found at "
+        f"evaluation {e['to_best']}, "
         f"iteration {r['convergence_iteration']} of {r['iterations_run']}"
         + (" (stopped early)" if r["stopped_early"] else ""),
     ]
@@ -145,8 +164,10 @@ def result_text(r):
         lines.append(f"exhaustive optimum {tuple(x['codes'])} fitness {x['fitness']} "
                      f"({x['n_optimal']} optimal codes of {x['evaluations']}): "
                      f"{'HIT' if x['hit'] else 'missed'}, F/F_opt {x['quality']:.3f}")
-        lines.append(f"  {_fmt_g(x['gains'])}; {_fmt_m(x['metrics'])}")
+        lines.append(f"  {format_gains(x['gains'])}; {format_metrics(x['metrics'])}")
+        lines.append(f"  small-signal check: {format_linear(x['linear'])}")
     if "baselines" in r:
         lines += _baseline_lines(r)
+    lines += [f"warning: {w}" for w in r.get("warnings", ())]
     lines.append(f"wall time {r['wall_time_s']:.2f} s (tune {r['tune_time_s']:.2f} s)")
     return "\n".join(lines)

@@ -56,6 +56,7 @@ from tb.studies.live_loop import DEFAULT_GUARD, LiveLoopExperiment
 # parse_plant, parse_tf, tf_channel and result_text are imported from here by the app's
 # commands, tb.studies.faults and tests/analog: part of this module's API.
 from tb.studies.plants import parse_plant, parse_tf, tf_channel
+from tb.studies.linear_check import check_warnings, linear_check
 from tb.studies.tune_report import json_safe, metrics_record, result_text
 from tb.studies.tuner_runs import (DEFAULT_INIT, ENGINES, convergence_iteration, distinct,
                                    evals_to_best, quality, run_tuner, tuner_kwargs)
@@ -121,6 +122,7 @@ def _exhaustive_record(ev, table, gain_bits, replica_fit):
         "codes": list(ex.codes), "fitness": int(ex.fitness), "n_optimal": ex.n_optimal,
         "gains": _gains_record(physical_gains(ev, ex.codes)),
         "metrics": metrics_record(ev.metrics(ex.codes)),
+        "linear": linear_check(ev, ex.codes),
         "hit": bool(replica_fit == ex.fitness), "quality": ex.quality(replica_fit),
         "evaluations": ex.evaluations}
 
@@ -138,6 +140,7 @@ def _baseline_rows(ev, methods, table):
             "clipped": b.clipped, "fitness": b.fitness,
             "quality": None if b.fitness is None or opt is None else quality(b.fitness, opt),
             "metrics": None if b.metrics is None else metrics_record(b.metrics),
+            "linear": None if b.codes is None else linear_check(ev, b.codes),
             "identification": b.identification, "note": b.note})
     return rows
 
@@ -146,6 +149,7 @@ def _tune_record(ev, res, replica_fit, *, plant, mode, preset, engine, seed, gai
                  model_cfg, init, tune_time, codes, improved):
     """The record's keys every tune has (documented in :mod:`tb.app.commands.tune`)."""
     kp, ki, kd = physical_gains(ev, codes)
+    chk = linear_check(ev, codes)
     return {
         "plant": plant,
         "channel": ev.channel.name,
@@ -167,6 +171,8 @@ def _tune_record(ev, res, replica_fit, *, plant, mode, preset, engine, seed, gai
         "replica_fitness": replica_fit,
         "improved": improved,
         "metrics": metrics_record(ev.metrics(codes)),
+        "linear": chk,
+        "warnings": check_warnings(chk),
         "evaluations": {"nominal": res.evals_nominal, "actual": res.evals_actual,
                         "memo_hits": res.memo_hits, "distinct": distinct(res),
                         "to_best": evals_to_best(res)},

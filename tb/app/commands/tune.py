@@ -32,6 +32,16 @@ these keys (times in seconds, gains in V/V, 1/s, s; ``null`` for a time that nev
                    unless --no-confirm
   metrics          step response of ``codes`` (replica experiment): overshoot_pct,
                    rise_time_s, settling_time_s (2 %), iae (V s), peak_time_s, final_error (V)
+  linear           the independent small-signal check of ``codes`` (python-control: the
+                   plant linearised at the step's mid point, the ideal PID with the
+                   circuit's derivative filter, no rails; tb/studies/linear_check.py):
+                   stable, overshoot_pct, settling_time_s (2 %, null if still outside
+                   after horizon_s = 10 windows), settles_in_window, iae (V s),
+                   steady_state_error, gain_margin (null = infinite), phase_margin_deg,
+                   ms (peak sensitivity), crossover_rad_s, load_iae (V s per V of a load
+                   step on u), load_peak, top_codes, gains {kp, ki, kd, tau_d}, window_s
+  warnings         one line each: unstable small-signal loop, no settling inside the
+                   window, steady-state error, a gain at its top code, Ms > 2
   evaluations      {nominal: P x iterations run, actual: plant experiments (eval_start
                    pulses), memo_hits: evaluations answered by the fitness memo,
                    distinct: distinct codes evaluated, to_best: evaluations until the
@@ -39,12 +49,12 @@ these keys (times in seconds, gains in V/V, 1/s, s; ``null`` for a time that nev
   iterations_run, convergence_iteration (first iteration with the final best fitness),
   stopped_early, tuner_cycles (tuner clock cycles without the fitness waits), tune_time_s
   notes            the channel's notes (for a tf: plant: how its channel was derived)
-  exhaustive       (--exhaustive) {codes, fitness, n_optimal, gains, metrics, hit (the
+  exhaustive       (--exhaustive) {codes, fitness, n_optimal, gains, metrics, linear, hit (the
                    tuner's replica fitness equals the optimum), quality (F / F_opt),
                    evaluations}
   baselines        (--baseline) list of {method, gains (the rule's), codes, snapped_gains,
                    clipped, fitness, quality (F / F_opt; null above 6 bits without
-                   --exhaustive), metrics, identification, note}
+                   --exhaustive), metrics, linear, identification, note}
   live             (online mode) the live loop: experiments (tune + confirmation),
                    tune_experiments, plant_time_s (guard + window ticks x tick_s, summed),
                    max_deviation_v / max_deviation_rel (largest |v_meas - v_final| over every
@@ -61,6 +71,11 @@ these keys (times in seconds, gains in V/V, 1/s, s; ``null`` for a time that nev
                    improved_replica (replica fitness of codes < of init_codes)
   online_windows   (online-square mode) windows run on the live loop
   wall_time_s      the whole command
+
+With ``--evaluate KP,KI,KD`` no tune runs: the codes are scored as they are, on the nominal
+plant or (``--scenario NAME``, ``--scenario all``) under the preset's plant changes; JSON keys
+plant, channel, codes, gain_bits, window_s, ranges, wall_time_s and rows: one per scenario
+{scenario (null = nominal), gains, fitness, err_count, ovs_count, metrics, linear, warnings}.
 
 Modes: ``replica`` (every candidate from the same state: the yardstick); ``online`` (the
 chip's live experiment, hdl/live_experiment.py: per candidate a guard lowers the reference
@@ -79,6 +94,7 @@ from tb.app.commands.options import (add_memo_budget_arguments, add_preset_argum
 from tb.app.errors import UsageError
 from tb.io.progress import Progress
 from tb.studies.baselines import BASELINE_GROUPS
+from tb.studies.code_evaluation import evaluate_codes, evaluation_text
 from tb.studies.live_loop import CONFIRM_MODES, DEFAULT_GUARD, GUARD_POLICIES
 from tb.studies.tuning import MODES, result_text, tune
 
@@ -119,7 +135,8 @@ def add_arguments(parser):
                         help="the channel's codes before the tune (evaluated first)")
     parser.add_argument("--scenario", metavar="NAME",
                         help="a named disturbance of a preset (motor: load, flywheel; "
-                             "thermal: draught, cold; gyro: payload, drag)")
+                             "thermal: draught, cold; gyro: payload, drag); with --evaluate "
+                             "also all (nominal and every named one)")
     parser.add_argument("--particles", type=int, metavar="P", help="override the preset's P")
     parser.add_argument("--iterations", type=int, metavar="I",
                         help="override the preset's iterations")
@@ -150,6 +167,9 @@ def add_arguments(parser):
     parser.add_argument("--baseline", choices=("all", "zn", "relay", "simc"),
                         help="classical tunings beside the PSO result (zn = step-response "
                              "and ultimate-gain Ziegler-Nichols)")
+    parser.add_argument("--evaluate", type=code_triple, metavar="KP,KI,KD",
+                        help="score these codes without tuning: fitness, step response and "
+                             "the small-signal check (with --scenario NAME or all)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
@@ -186,8 +206,34 @@ def _live_options(args):
             "confirm": args.confirm}
 
 
+_TUNE_ONLY = ("mode", "engine", "seed", "particles", "iterations", "exhaustive", "baseline")
+
+
+def _run_evaluate(args):
+    """``--evaluate``: score fixed codes, no tuner (tb/studies/code_evaluation.py)."""
+    parser_defaults = {"mode": "replica", "engine": "model", "seed": 1, "particles": None,
+                       "iterations": None, "exhaustive": False, "baseline": None}
+    for k in _TUNE_ONLY:
+        if getattr(args, k) != parser_defaults[k]:
+            raise UsageError(f"--{k} does not apply to --evaluate (no tune runs)")
+    if not 2 <= args.gain_bits <= 8:
+        raise UsageError(f"--gain-bits must be in 2..8, not {args.gain_bits}")
+    record = evaluate_codes(args.plant, args.evaluate, scenario=args.scenario,
+                            gain_bits=args.gain_bits, kp_max=args.kp_max, ki_max=args.ki_max,
+                            kd_max=args.kd_max, window=args.window)
+    if args.json:
+        print(json.dumps(record, allow_nan=False))
+    else:
+        print(evaluation_text(record))
+    return 0
+
+
 def run(args):
     """Tune ``args.plant`` and print the result; return the exit status."""
+    if args.evaluate is not None:
+        return _run_evaluate(args)
+    if args.scenario == "all":
+        raise UsageError("--scenario all needs --evaluate (a tune runs on one plant)")
     if not 1 <= args.seed <= 65535:
         raise UsageError(f"--seed must be in 1..65535, not {args.seed}")
     if not 2 <= args.gain_bits <= 8:
