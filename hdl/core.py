@@ -166,6 +166,11 @@ class SwarmPidCore(wiring.Component):
         Ticks per evaluation window W of the accumulator.
     beta_shift, alpha_shift : int
         Fitness weights as shifts (0, 0: the paper's equal weights).
+    late_weights : bool
+        The accumulator counts error ticks in the window's second half twice and in its last
+        quarter four times (:class:`~hdl.fitness_accumulator.FitnessAccumulator`); False
+        (default): the paper's plain count. Only with ``fitness="accumulator"`` and the PSO
+        tuner.
     fitness_bits : int
         Width of the fitness word.
     live_experiment : dict, optional
@@ -262,7 +267,7 @@ class SwarmPidCore(wiring.Component):
     def __init__(self, channels=3, pid_blocks=1, gain_bits=4, t_o=64, settle=8, max_retunes=3,
                  sample_div=1, initial_gains=None, tuner="pso", pso=None,
                  fitness="accumulator", window=256, beta_shift=0, alpha_shift=0,
-                 fitness_bits=16, fault_retry=0, live_experiment=None):
+                 fitness_bits=16, fault_retry=0, live_experiment=None, late_weights=False):
         sample_div, initial_gains = check_core_params(channels, pid_blocks, gain_bits,
                                                       sample_div, initial_gains)
         self.fault_retry = check_int("SwarmPidCore", "fault_retry", fault_retry, 0, 1 << 24,
@@ -284,7 +289,11 @@ class SwarmPidCore(wiring.Component):
             self._pso = PsoTuner(gain_bits=gain_bits, channels=channels,
                                  fitness_bits=fitness_bits, **params)
             if fitness == "accumulator":
-                self._acc = FitnessAccumulator(window, beta_shift, alpha_shift, fitness_bits)
+                self._acc = FitnessAccumulator(window, beta_shift, alpha_shift, fitness_bits,
+                                               late_weights=late_weights)
+        if late_weights is not False and self._acc is None:
+            raise ValueError(f"SwarmPidCore late_weights needs tuner='pso' and "
+                             f"fitness='accumulator', not tuner={tuner!r}, fitness={fitness!r}")
         self.channels, self.pid_blocks, self.gain_bits = channels, pid_blocks, gain_bits
         self.sample_div, self.initial_gains = sample_div, initial_gains
         self.tuner_kind = tuner

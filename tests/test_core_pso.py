@@ -12,12 +12,14 @@ from hdl.pso_tuner import PsoTunerModel
 PSO = dict(particles=4, iterations=3, seed=11)
 
 
-def _tune_once(fitness_fn, *, fitness_mode, window=6, latency=3, init=(2, 3, 4), pso=PSO):
+def _tune_once(fitness_fn, *, fitness_mode, window=6, latency=3, init=(2, 3, 4), pso=PSO,
+               late_weights=False, ones_last=False):
     """Disturb channel 1 until the tuner has finished; answer every evaluation with
-    ``fitness_fn(codes)``. Return (candidates requested, final store of channel 1, trace)."""
+    ``fitness_fn(codes)`` (accumulator: that many error bits, at the window's start, or at its
+    end with ``ones_last``). Return (candidates requested, final store of channel 1, trace)."""
     core = SwarmPidCore(channels=3, pid_blocks=1, t_o=5, settle=2, max_retunes=1, pso=pso,
                         initial_gains=[(0, 0, 0), init, (0, 0, 0)], fitness=fitness_mode,
-                        window=window)
+                        window=window, late_weights=late_weights)
     seen = {"requests": [], "on_switches": [], "done_cycle": None, "states": []}
 
     async def bench(ctx):
@@ -35,6 +37,8 @@ def _tune_once(fitness_fn, *, fitness_mode, window=6, latency=3, init=(2, 3, 4),
                 else:
                     # a pulse stream whose count over the window is `value` (<= window)
                     bits = [1] * value + [0] * (window - value)
+                    if ones_last:
+                        bits.reverse()
             if ctx.get(core.tuning):
                 seen["on_switches"].append((ctx.get(core.kp[0]), ctx.get(core.ki[0]),
                                             ctx.get(core.kd[0])) ==
@@ -65,6 +69,7 @@ def _tune_once(fitness_fn, *, fitness_mode, window=6, latency=3, init=(2, 3, 4),
                          ctx.get(core.store_kd[1]))
         seen["select"] = ctx.get(core.select[0])
         seen["evals_actual"] = ctx.get(core.evals_actual)
+        seen["best_fitness"] = ctx.get(core.best_fitness)
 
     sim = Simulator(core)
     sim.add_clock(1e-6)
@@ -102,6 +107,28 @@ def test_fitness_accumulator_path_counts_the_sensor_bits():
     want = PsoTunerModel(gain_bits=4, channels=3, **PSO).run(fitness, (2, 3, 4))
     assert seen["requests"] == list(want.requests)
     assert seen["store"] == (want.codes if want.improved else (2, 3, 4))
+
+
+def test_late_weights_reach_the_tuner():
+    """With ``late_weights`` the core's accumulator weighs the window's tail: the tuner sees
+    the weighted counts (independent reference: weights 1, 2, 4 by quarter)."""
+    window = 8
+    weights = [1, 1, 1, 1, 2, 2, 4, 4]
+
+    def ones(codes):
+        return min(window, abs(codes[0] - 9) + abs(codes[1] - 5) // 3 + abs(codes[2] - 12) // 4)
+
+    def weighted(codes):
+        n = ones(codes)
+        return sum(weights[window - n:]) if n else 0      # the n ones sit at the window's end
+
+    seen = _tune_once(ones, fitness_mode="accumulator", window=window, late_weights=True,
+                      ones_last=True)
+    want = PsoTunerModel(gain_bits=4, channels=3, **PSO).run(weighted, (2, 3, 4))
+    plain = PsoTunerModel(gain_bits=4, channels=3, **PSO).run(ones, (2, 3, 4))
+    assert seen["requests"] == list(want.requests)
+    # a monotone re-weighting of this landscape keeps the search; the answers differ
+    assert seen["best_fitness"] == want.fitness != plain.fitness
 
 
 def test_do_no_harm_keeps_codes_that_are_already_best():

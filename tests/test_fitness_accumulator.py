@@ -8,7 +8,8 @@ import pytest
 from amaranth.back import verilog
 from amaranth.sim import Simulator
 
-from hdl.fitness_accumulator import FitnessAccumulator, FitnessAccumulatorModel, window_fitness
+from hdl.fitness_accumulator import (FitnessAccumulator, FitnessAccumulatorModel,
+                                     late_tick_weights, weighted_error_count, window_fitness)
 from hdl.pso_tuner import PsoTuner
 
 
@@ -73,6 +74,35 @@ def test_known_counts(window, n_err, n_ovs, beta, alpha, gap):
     assert all(f == want for v, f, b in seen[valids[0]:])
 
 
+@pytest.mark.parametrize("window,gap", [(8, 0), (37, 2), (250, 1), (1, 0), (3, 1)])
+def test_late_weights_count_the_window_tail_more(window, gap):
+    rng = random.Random(window + 100)
+    err = [rng.randint(0, 1) for _ in range(window)]
+    ovs = [rng.randint(0, 1) for _ in range(window)]
+    dut = FitnessAccumulator(window=window, beta_shift=1, late_weights=True, fitness_bits=20)
+    seen = _run(dut, _window_stimulus(err, ovs, gap, rng))
+    # independent reference: tick i (0-based) weighs 1, 2 from W // 2, 4 from 3W // 4
+    weights = [1 if i < window // 2 else 2 if i < (3 * window) // 4 else 4
+               for i in range(window)]
+    want = (sum(w * e for w, e in zip(weights, err)) << 1) + sum(ovs)
+    assert [f for v, f, b in seen if v] == [want]
+    assert dut.model().evaluate(err, ovs) == want
+    assert late_tick_weights(window).tolist() == weights
+    assert int(weighted_error_count(np.array(err), late_weights=True)) == \
+        sum(w * e for w, e in zip(weights, err))
+
+
+def test_late_weights_all_ones_and_saturation():
+    window = 100
+    dut = FitnessAccumulator(window=window, late_weights=True)
+    seen = _run(dut, _window_stimulus([1] * window, [0] * window, 0, random.Random(3)))
+    assert [f for v, f, b in seen if v] == [50 + 2 * 25 + 4 * 25]
+    assert dut.err_count.shape().width >= (200).bit_length()
+    small = FitnessAccumulator(window=window, late_weights=True, fitness_bits=7)
+    seen = _run(small, _window_stimulus([1] * window, [0] * window, 0, random.Random(3)))
+    assert [f for v, f, b in seen if v] == [127]
+
+
 def test_equal_weights_by_default():
     dut = FitnessAccumulator(window=8)
     assert (dut.beta_shift, dut.alpha_shift) == (0, 0)
@@ -102,9 +132,10 @@ def test_restart_mid_window_and_back_to_back():
     assert [f for v, f, b in seen if v] == [4, 8]
 
 
-@pytest.mark.parametrize("window,beta,alpha,bits,p_sample", [
-    (1, 0, 0, 16, 1.0), (5, 1, 0, 6, 0.5), (23, 0, 2, 16, 0.2), (9, 3, 3, 5, 0.7)])
-def test_rtl_matches_model_random_stimulus(window, beta, alpha, bits, p_sample):
+@pytest.mark.parametrize("window,beta,alpha,bits,p_sample,late", [
+    (1, 0, 0, 16, 1.0, False), (5, 1, 0, 6, 0.5, False), (23, 0, 2, 16, 0.2, False),
+    (9, 3, 3, 5, 0.7, False), (23, 3, 0, 16, 0.4, True), (4, 0, 0, 6, 0.8, True)])
+def test_rtl_matches_model_random_stimulus(window, beta, alpha, bits, p_sample, late):
     rng = random.Random(window * 7 + bits)
     stim = []
     for _ in range(max(1500, int(30 * window / p_sample))):
@@ -112,7 +143,8 @@ def test_rtl_matches_model_random_stimulus(window, beta, alpha, bits, p_sample):
         p_start = min(0.05, p_sample / (1.5 * window))
         stim.append(dict(start=int(rng.random() < p_start), sample=int(rng.random() < p_sample),
                          err_bit=rng.randint(0, 1), ovs_bit=rng.randint(0, 1)))
-    dut = FitnessAccumulator(window=window, beta_shift=beta, alpha_shift=alpha, fitness_bits=bits)
+    dut = FitnessAccumulator(window=window, beta_shift=beta, alpha_shift=alpha, fitness_bits=bits,
+                             late_weights=late)
     seen = _run(dut, stim)
     model = dut.model()
     want = []
@@ -186,6 +218,7 @@ def test_drives_the_tuner_in_a_closed_loop():
      "FitnessAccumulator alpha_shift must be an integer in 0..16, not -1"),
     (dict(fitness_bits=0), ValueError,
      "FitnessAccumulator fitness_bits must be an integer in 1..32, not 0"),
+    (dict(late_weights=1), TypeError, "FitnessAccumulator late_weights must be a bool, not 1"),
 ])
 def test_parameter_validation(kwargs, exc, msg):
     with pytest.raises(exc) as info:

@@ -59,6 +59,12 @@ def add_core_arguments(parser):
                    help="count the 1-bit sensor streams on chip, or take the fitness from pins")
     t.add_argument("--window", type=int, default=256, metavar="TICKS",
                    help="ticks per evaluation window of the fitness accumulator")
+    t.add_argument("--beta-shift", type=int, default=0, metavar="K",
+                   help="error weight of the fitness as a left shift, 0..16 (0: the paper's "
+                        "equal weights)")
+    t.add_argument("--late-weights", action="store_true",
+                   help="the accumulator counts error ticks in the window's 2nd half twice and "
+                        "in its last quarter 4x (hdl/fitness_accumulator.py; default: off)")
     t.add_argument("--live-guard", type=int, metavar="TICKS",
                    help="run every plant experiment as a self-applied test step whose settle "
                         "guard ends after TICKS quiet comparator ticks (the live experiment, "
@@ -145,7 +151,9 @@ def core_from_args(args):
                         max_retunes=args.max_retunes, sample_div=args.sample_div,
                         fault_retry=args.fault_retry,
                         tuner=args.tuner, pso=pso_from_args(args), fitness=args.fitness,
-                        window=args.window, live_experiment=live)
+                        window=args.window, live_experiment=live,
+                        beta_shift=getattr(args, "beta_shift", 0),
+                        late_weights=getattr(args, "late_weights", False))
 
 
 def add_arguments(parser):
