@@ -13,7 +13,13 @@ it only through two 1-bit delta-sigma streams sampled on the channel's ticks:
 and the :class:`~hdl.fitness_accumulator.FitnessAccumulator` counts them over ``window_ticks``
 ticks: ``F = (err_count << beta_shift) + (ovs_count << alpha_shift)``, equal weights as in the
 paper. :func:`hdl.fitness_accumulator.window_fitness` is the one definition of that sum, used
-here and by the RTL's model.
+here and by the RTL's model; with ``late_weights`` the error count weighs the window's second
+half 2x and its last quarter 4x (:func:`hdl.fitness_accumulator.weighted_error_count`).
+
+``small_step`` (a fraction, e.g. 0.2) adds a second step experiment of that fraction of the
+step, with the same sensors (full scales of the large step), and sums the two windows'
+fitness: a loop whose good large-step behaviour comes from the rails then pays for its
+small-signal overshoot (issue 20; the RTL does not run the second experiment yet).
 
 A tick is ``decimation`` analog samples of the channel (``decimation = n_steps //
 window_ticks``): the loop is integrated at the channel's ``dt`` and the sensors are clocked at the
@@ -24,7 +30,7 @@ tick rate.
 the exhaustive fitness table, which both the PSO model and the exhaustive oracle read.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -32,7 +38,7 @@ from analog_models.channels import GainRanges, all_channels, all_codes
 from analog_models.closed_loop import BatchedController, ideal_pid
 from analog_models.delta_sigma import AbsErrorSensor, OvershootSensor
 from analog_models.pid_circuit import PidCircuit
-from hdl.fitness_accumulator import window_fitness
+from hdl.fitness_accumulator import weighted_error_count, window_fitness
 
 __all__ = ["Evaluator", "channel_preset", "CHANNEL_NAMES", "circuit_for"]
 
@@ -88,6 +94,11 @@ class Evaluator:
         Fitness weights as shifts (0, 0: equal weights, the paper's).
     fitness_bits : int
         Width of the fitness word (saturates).
+    late_weights : bool
+        The accumulator's late weights (module docstring).
+    small_step : float, optional
+        Fraction in (0, 1) of the step for a second, small step experiment whose fitness is
+        added (module docstring); None (default): one experiment.
     chunk : int
         Candidates per batch (bounds memory: ``chunk * n_steps * 16`` bytes).
     """
@@ -100,6 +111,8 @@ class Evaluator:
     beta_shift: int = 0
     alpha_shift: int = 0
     fitness_bits: int = 16
+    late_weights: bool = False
+    small_step: object = None
     chunk: int = 1024
     _table: object = field(default=None, init=False, repr=False)
 
@@ -124,6 +137,27 @@ class Evaluator:
         self.err_sensor = AbsErrorSensor(full_scale=abs(step))
         self.ovs_sensor = OvershootSensor(full_scale=abs(step) / 4)
         self.loop = self.channel.closed_loop()
+        if not isinstance(self.late_weights, bool):
+            raise TypeError(f"late_weights must be a bool, not {self.late_weights!r}")
+        self._small = None
+        if self.small_step is not None:
+            f = self.small_step
+            if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 < f < 1:
+                raise ValueError(f"small_step must be None or a fraction in (0, 1), not {f!r}")
+            ch = self.channel
+            small = replace(ch, v_final=ch.v_initial + f * (ch.v_final - ch.v_initial))
+            self._small = Evaluator(small, gain_bits=self.gain_bits,
+                                    window_ticks=self.window_ticks, controller=self.controller,
+                                    beta_shift=self.beta_shift, alpha_shift=self.alpha_shift,
+                                    fitness_bits=self.fitness_bits,
+                                    late_weights=self.late_weights, chunk=self.chunk)
+            # the large step's full scales: the two experiments' counts add up like for like
+            self._small.err_sensor, self._small.ovs_sensor = self.err_sensor, self.ovs_sensor
+
+    @property
+    def small(self):
+        """The second (small-step) experiment's :class:`Evaluator`, or None."""
+        return self._small
 
     # -- physical view -----------------------------------------------------------------------
 
@@ -193,12 +227,26 @@ class Evaluator:
         """:meth:`bits` of every code triple, in :meth:`table` order (cached)."""
         if getattr(self, "_bit_table", None) is None:
             self._bit_table = self.bits(all_codes(self.gain_bits))
-            err, ovs = self._bit_table
-            self._table = window_fitness(
-                err.sum(-1, dtype=np.int64), ovs.sum(-1, dtype=np.int64),
-                beta_shift=self.beta_shift, alpha_shift=self.alpha_shift,
-                fitness_bits=self.fitness_bits).astype(np.int64)
+            if self._table is None:
+                self._table = self._add_small(self.fitness_of_bits(*self._bit_table),
+                                              lambda: self._small.table())
         return self._bit_table
+
+    def fitness_of_bits(self, err_bits, ovs_bits):
+        """The accumulator's fitness of one window's streams ``(..., W)`` each (int64): the
+        weighted error count (``late_weights``) and the overshoot count, shifted, saturated.
+        Not the small-step experiment's part (:attr:`small_step`)."""
+        return np.asarray(window_fitness(
+            weighted_error_count(err_bits, self.late_weights),
+            np.asarray(ovs_bits).sum(axis=-1, dtype=np.int64),
+            beta_shift=self.beta_shift, alpha_shift=self.alpha_shift,
+            fitness_bits=self.fitness_bits), dtype=np.int64)
+
+    def _add_small(self, f, small):
+        """``f`` plus the small-step experiment's fitness (``small()``), saturated."""
+        if self._small is None:
+            return f
+        return np.minimum(f + small(), (1 << self.fitness_bits) - 1).astype(np.int64)
 
     def index(self, codes):
         """Row of code triples in :meth:`table` / :meth:`bit_table`."""
@@ -207,18 +255,21 @@ class Evaluator:
         return (c[..., 0] << (2 * b)) | (c[..., 1] << b) | c[..., 2]
 
     def counts(self, codes):
-        """``(err_count, ovs_count)`` arrays for code triples (b, 3)."""
+        """``(err_count, ovs_count)`` arrays for code triples (b, 3) (the error count weighted
+        with ``late_weights``; the large step's experiment only)."""
         # summed per chunk: a 6-bit grid's whole bit table would not fit in memory comfortably
-        sums = [(eb.sum(axis=-1, dtype=np.int64), ob.sum(axis=-1, dtype=np.int64))
-                for eb, ob in self._chunk_bits(codes)]
+        sums = [(weighted_error_count(eb, self.late_weights),
+                 ob.sum(axis=-1, dtype=np.int64)) for eb, ob in self._chunk_bits(codes)]
         errs, ovss = zip(*sums)
         return np.concatenate(errs), np.concatenate(ovss)
 
     def fitness(self, codes):
-        """The chip's fitness of code triples (b, 3) -> int64 array (b,)."""
+        """The chip's fitness of code triples (b, 3) -> int64 array (b,) (with
+        :attr:`small_step`: both experiments' sum)."""
         err, ovs = self.counts(codes)
-        return window_fitness(err, ovs, beta_shift=self.beta_shift, alpha_shift=self.alpha_shift,
-                              fitness_bits=self.fitness_bits).astype(np.int64)
+        f = window_fitness(err, ovs, beta_shift=self.beta_shift, alpha_shift=self.alpha_shift,
+                           fitness_bits=self.fitness_bits).astype(np.int64)
+        return self._add_small(f, lambda: self._small.fitness(codes))
 
     @property
     def has_table(self):

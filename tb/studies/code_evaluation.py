@@ -41,7 +41,7 @@ def scenario_names(plant, scenario, **plant_kwargs):
 
 
 def evaluate_codes(plant, codes, *, scenario=None, gain_bits=4, kp_max=None, ki_max=None,
-                   kd_max=None, window=None):
+                   kd_max=None, window=None, objective="paper"):
     """The fitness, step response and linear check of ``codes`` on ``plant``.
 
     Parameters
@@ -55,6 +55,8 @@ def evaluate_codes(plant, codes, *, scenario=None, gain_bits=4, kp_max=None, ki_
     gain_bits : int
     kp_max, ki_max, kd_max, window : float, optional
         As for :func:`tb.studies.plants.parse_plant`.
+    objective : str
+        The fitness objective (:mod:`tb.studies.objectives`).
 
     Returns
     -------
@@ -83,7 +85,7 @@ def evaluate_codes(plant, codes, *, scenario=None, gain_bits=4, kp_max=None, ki_
     kw = {"kp_max": kp_max, "ki_max": ki_max, "kd_max": kd_max, "window": window}
     rows, ev = [], None
     for name in scenario_names(plant, scenario, **kw):
-        ev = make_evaluator(plant, gain_bits=gain_bits, scenario=name, **kw)
+        ev = make_evaluator(plant, gain_bits=gain_bits, scenario=name, objective=objective, **kw)
         err, ovs = ev.counts(np.array([codes]))
         chk = linear_check(ev, codes)
         rows.append({"scenario": name,
@@ -93,7 +95,7 @@ def evaluate_codes(plant, codes, *, scenario=None, gain_bits=4, kp_max=None, ki_
                      "metrics": metrics_record(ev.metrics(codes)), "linear": chk,
                      "warnings": check_warnings(chk)})
     return json_safe({
-        "plant": plant, "channel": ev.channel.name, "codes": list(codes),
+        "plant": plant, "channel": ev.channel.name, "codes": list(codes), "objective": objective,
         "gain_bits": gain_bits, "window_s": ev.channel.window,
         "ranges": dict(zip(("kp_max", "ki_max", "kd_max"), ev.ranges.maxima)),
         "rows": rows, "wall_time_s": time.perf_counter() - t0})

@@ -19,6 +19,7 @@ import numpy as np
 from analog_models.delta_sigma import OvershootState
 from hdl.fitness_accumulator import window_fitness
 from tb.bridge.evaluation import Evaluator
+from tb.studies.objectives import parse_objective
 from tb.studies.plants import parse_plant
 
 __all__ = ["make_evaluator", "OnlineEvaluator", "BlockFitness", "code_grid", "physical_gains",
@@ -29,7 +30,7 @@ WINDOW_TICKS = 250
 
 
 def make_evaluator(spec, *, gain_bits=4, kp_max=None, ki_max=None, kd_max=None, window=None,
-                   scenario=None, controller="circuit"):
+                   scenario=None, controller="circuit", objective="paper"):
     """:class:`Evaluator` for a plant spec.
 
     Parameters
@@ -44,11 +45,13 @@ def make_evaluator(spec, *, gain_bits=4, kp_max=None, ki_max=None, kd_max=None, 
         A named disturbance of the channel.
     controller : {"circuit", "ideal"}
         The op-amp PID circuit model or the ideal PID.
+    objective : str
+        A fitness objective name (:func:`tb.studies.objectives.parse_objective`).
 
     Raises
     ------
     ValueError
-        Bad bit count, plant or scenario (one-line messages).
+        Bad bit count, plant, scenario or objective (one-line messages).
     """
     if isinstance(gain_bits, bool) or not isinstance(gain_bits, int) or \
             not 2 <= gain_bits <= 8:
@@ -58,7 +61,7 @@ def make_evaluator(spec, *, gain_bits=4, kp_max=None, ki_max=None, kd_max=None, 
         known = ", ".join(sorted(ch.scenarios)) or "none"
         raise ValueError(f"unknown scenario {scenario!r} for {ch.name}: known {known}")
     return Evaluator(ch, gain_bits=gain_bits, window_ticks=min(WINDOW_TICKS, ch.n_steps),
-                     scenario=scenario, controller=controller)
+                     scenario=scenario, controller=controller, **parse_objective(objective))
 
 
 def code_grid(axes):
@@ -118,6 +121,9 @@ class OnlineEvaluator:
     """
 
     def __init__(self, evaluator):
+        if evaluator.small_step is not None or evaluator.late_weights:
+            raise ValueError("online-square mode counts the paper's fitness: no small_step "
+                             "or late_weights")
         self.ev = evaluator
         ch = evaluator.channel
         self.loop = evaluator.loop

@@ -79,7 +79,6 @@ from analog_models.closed_loop import LinearActuator, Plant, SensedPlant, Sensor
 from analog_models.comparator import WindowComparator
 from analog_models.delta_sigma import AbsErrorSensor, OvershootSensor
 from analog_models.thermal import ThermalPlant
-from hdl.fitness_accumulator import window_fitness
 from hdl.live_experiment import LiveExperimentModel, Phase
 
 __all__ = ["LiveLoopExperiment", "GUARD_POLICIES", "CONFIRM_MODES", "STEPPERS", "DEFAULT_GUARD"]
@@ -345,6 +344,9 @@ class LiveLoopExperiment:
                  band=None,
                  guard_codes="best", incumbent=None, invalidate_timeouts=True,
                  comparator=None, stepper="scalar", confirm="chip", confirm_scale=4):
+        if evaluator.small_step is not None:
+            raise ValueError("LiveLoopExperiment runs one experiment per candidate: an "
+                             "evaluator with small_step needs replica mode")
         self.guard_ticks, self.guard_timeout, self.trip_ticks, self.step_fraction = \
             check_guard_parameters(guard_ticks, guard_timeout, trip_ticks, step_fraction)
         if guard_codes not in GUARD_POLICIES:
@@ -495,8 +497,7 @@ class LiveLoopExperiment:
         eb = self.err_sensor.run(ee)
         ob = self.ovs_sensor.run(vm, np.full_like(vm, self.v_set), np.array([self.direction]))
         self._compare(vm[0], self.v_set)
-        count = int(window_fitness(int(eb.sum()), int(ob.sum()), beta_shift=ev.beta_shift,
-                                   alpha_shift=ev.alpha_shift, fitness_bits=ev.fitness_bits))
+        count = int(ev.fitness_of_bits(eb[0], ob[0]))
         self.protocol.step(acc_valid=1, acc_fitness=count)
         return count, float(np.max(np.abs(v - self.v_set))), start_error
 

@@ -142,6 +142,13 @@ def result_text(r):
     if r.get("notes"):
         lines.append(f"  {r['notes']}")
     e = r["evaluations"]
+    obj = r.get("objective") or {"name": "paper", "experiments_per_evaluation": 1}
+    per = obj["experiments_per_evaluation"]
+    if obj["name"] != "paper":
+        lines.append(f"  objective {obj['name']}: error weight << {obj['beta_shift']}"
+                     + (", late ticks weighted 2x/4x" if obj["late_weights"] else "")
+                     + (f", + a {obj['small_step']:g} x step experiment" if obj["small_step"]
+                        else ""))
     lines += [
         f"best codes (kp, ki, kd) = {tuple(r['codes'])}: {format_gains(r['gains'])}",
         f"  fitness {r['fitness']}" + (f" (replica {r['replica_fitness']})"
@@ -151,7 +158,9 @@ def result_text(r):
           f"improved {'yes' if r['improved'] else 'no'}",
         f"  step response: {format_metrics(r['metrics'])}",
         f"  small-signal check (linear, no rails): {format_linear(r['linear'])}",
-        f"  evaluations: {e['nominal']} nominal, {e['actual']} plant experiments, "
+        f"  evaluations: {e['nominal']} nominal, {e['actual']} "
+        + (f"measured ({e['actual'] * per} plant experiments, {per} each), " if per > 1 else
+           "plant experiments, ") +
         f"{e['memo_hits']} from the memo, {e['distinct']} distinct codes; best found at "
         f"evaluation {e['to_best']}, "
         f"iteration {r['convergence_iteration']} of {r['iterations_run']}"

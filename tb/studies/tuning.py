@@ -57,6 +57,7 @@ from tb.studies.live_loop import DEFAULT_GUARD, LiveLoopExperiment
 # commands, tb.studies.faults and tests/analog: part of this module's API.
 from tb.studies.plants import parse_plant, parse_tf, tf_channel
 from tb.studies.linear_check import check_warnings, linear_check
+from tb.studies.objectives import experiments_of
 from tb.studies.tune_report import json_safe, metrics_record, result_text
 from tb.studies.tuner_runs import (DEFAULT_INIT, ENGINES, convergence_iteration, distinct,
                                    evals_to_best, quality, run_tuner, tuner_kwargs)
@@ -238,7 +239,7 @@ def _live_record(live, res, outcome, table, init, tune_records):
 def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1, gain_bits=4,
          kp_max=None, ki_max=None, kd_max=None, window=None, exhaustive=False, baselines=(),
          init_codes=DEFAULT_INIT, scenario=None, overrides=None, progress=None, live=None,
-         confirm=True):
+         confirm=True, objective="paper"):
     """Tune one plant; returns the result record (the JSON object of ``swarmpid tune``).
 
     Parameters
@@ -272,6 +273,9 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
         ``guard_codes``...; default :data:`~tb.studies.live_loop.DEFAULT_GUARD`).
     confirm : bool
         ``online`` mode: confirm the result before installing it (:func:`live_outcome`).
+    objective : str
+        The fitness objective (:mod:`tb.studies.objectives`); one with a second (small-step)
+        experiment needs ``mode="replica"``.
 
     Returns
     -------
@@ -285,7 +289,11 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
         raise ValueError(f"unknown engine {engine!r}: choose model or rtl")
     prog = progress or Progress(None)
     ev = make_evaluator(plant, gain_bits=gain_bits, kp_max=kp_max, ki_max=ki_max,
-                        kd_max=kd_max, window=window, scenario=scenario)
+                        kd_max=kd_max, window=window, scenario=scenario, objective=objective)
+    if mode != "replica" and (ev.small_step is not None or
+                              (mode == "online-square" and ev.late_weights)):
+        raise ValueError(f"objective {objective!r} needs --mode replica (the live experiments "
+                         f"run one window per candidate with the accumulator's weights)")
     kwargs = tuner_kwargs(preset, gain_bits, seed, **(overrides or {}))
     model_cfg = PsoTunerModel(**kwargs).config       # validates (one-line messages)
     init = _check_init_codes(init_codes, gain_bits)
@@ -312,6 +320,9 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
                        improved=outcome["improved"])
     if mode == "online":
         out["live"] = _live_record(fitness, res, outcome, table, init, n_tune)
+    out["objective"] = {"name": objective, "beta_shift": ev.beta_shift,
+                        "late_weights": ev.late_weights, "small_step": ev.small_step,
+                        "experiments_per_evaluation": experiments_of(objective)}
     if exhaustive:
         out["exhaustive"] = _exhaustive_record(ev, table, gain_bits, replica_fit)
     if baselines:

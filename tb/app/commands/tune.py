@@ -27,6 +27,9 @@ these keys (times in seconds, gains in V/V, 1/s, s; ``null`` for a time that nev
                    gains {kp, ki, kd}: their physical gains
   fitness          the tuner's best fitness (online modes: as measured on the live loop)
   replica_fitness  the replica fitness of ``codes`` (= fitness in replica mode)
+  objective        {name, beta_shift, late_weights, small_step, experiments_per_evaluation}:
+                   what the fitness counts (tb/studies/objectives.py; 2 experiments per
+                   evaluation with a small step)
   improved         the codes changed: fitness < init_fitness; in online mode only when the
                    final confirmation (start and result re-measured back to back) agreed,
                    unless --no-confirm
@@ -95,6 +98,7 @@ from tb.app.errors import UsageError
 from tb.io.progress import Progress
 from tb.studies.baselines import BASELINE_GROUPS
 from tb.studies.code_evaluation import evaluate_codes, evaluation_text
+from tb.studies.objectives import CHOSEN
 from tb.studies.live_loop import CONFIRM_MODES, DEFAULT_GUARD, GUARD_POLICIES
 from tb.studies.tuning import MODES, result_text, tune
 
@@ -161,6 +165,10 @@ def add_arguments(parser):
     live.add_argument("--confirm", choices=CONFIRM_MODES, default=CONFIRM_MODES[0],
                       help="the final confirmation: as the chip's TuneConfirmation (chip), or "
                            "under both sides' guards, 4x longer (pairs, not in the RTL)")
+    parser.add_argument("--objective", default="paper", metavar="NAME",
+                        help="the fitness objective: paper, b<k>, late<k>, small<k>, "
+                             "small-late<k>, tiny<k>, tiny-late<k> (tb/studies/objectives.py; "
+                             f"{CHOSEN} was chosen on the plant family's FIT half)")
     parser.add_argument("--exhaustive", action="store_true",
                         help="also search all 2^(3B) codes and say whether the tuner hit "
                              "the optimum")
@@ -220,7 +228,7 @@ def _run_evaluate(args):
         raise UsageError(f"--gain-bits must be in 2..8, not {args.gain_bits}")
     record = evaluate_codes(args.plant, args.evaluate, scenario=args.scenario,
                             gain_bits=args.gain_bits, kp_max=args.kp_max, ki_max=args.ki_max,
-                            kd_max=args.kd_max, window=args.window)
+                            kd_max=args.kd_max, window=args.window, objective=args.objective)
     if args.json:
         print(json.dumps(record, allow_nan=False))
     else:
@@ -249,7 +257,8 @@ def run(args):
                   init_codes=args.init, scenario=args.scenario,
                   overrides={"particles": args.particles, "iterations": args.iterations,
                              "memo_bits": args.memo_bits, "eval_budget": args.eval_budget},
-                  progress=progress, live=live, confirm=not args.no_confirm)
+                  progress=progress, live=live, confirm=not args.no_confirm,
+                  objective=args.objective)
     if args.json:
         print(json.dumps(record, indent=None, sort_keys=False, allow_nan=False))
     else:

@@ -1,0 +1,71 @@
+"""Named fitness objectives: what the chip counts, and over which experiments (issue 20).
+
+An objective is three settings of :class:`tb.bridge.evaluation.Evaluator`: the error weight
+``beta_shift`` (the accumulator's left shift), ``late_weights`` (the window's second half
+counted 2x, its last quarter 4x) and ``small_step`` (a second step experiment of that fraction
+of the step, its fitness added). Names (``benchmarks/bench_objective.py`` measures them):
+
+``paper``
+    The paper's ``F = err + ovs``, one experiment.
+``b<k>``
+    ``beta_shift = k``.
+``late<k>``
+    Late weights, ``beta_shift = k``.
+``small<k>``, ``tiny<k>``
+    A second experiment at 1/5 (``tiny``: 1/20) of the step, ``beta_shift = k``.
+``small-late<k>``, ``tiny-late<k>``
+    Both.
+
+:data:`CHOSEN` is the objective chosen on the plant family's FIT half (largest sum of the four
+goals' pass fractions, ``bench_objective.py``); it is not the default, which stays the paper's.
+
+Examples
+--------
+>>> parse_objective("small-late3")
+{'beta_shift': 3, 'late_weights': True, 'small_step': 0.2}
+>>> parse_objective("paper")
+{'beta_shift': 0, 'late_weights': False, 'small_step': None}
+"""
+
+import re
+
+__all__ = ["parse_objective", "objective_names", "SMALL_STEPS", "CHOSEN", "experiments_of"]
+
+#: The second experiment's step, as a fraction of the channel's step, by name.
+SMALL_STEPS = {"small": 0.2, "tiny": 0.05}
+#: The objective chosen on the FIT half of the plant family (issue 20).
+CHOSEN = "small-late3"
+_KINDS = ("b", "late", "small", "tiny", "small-late", "tiny-late")
+_NAME = re.compile(r"^(b|late|small|tiny|small-late|tiny-late)(\d{1,2})$")
+
+
+def objective_names(max_shift=4):
+    """Every name of the grammar with shifts ``0..max_shift`` (``b0`` is ``paper``)."""
+    return ("paper",) + tuple(f"{k}{n}" for k in _KINDS for n in range(max_shift + 1)
+                              if (k, n) != ("b", 0))
+
+
+def parse_objective(name):
+    """The Evaluator settings of an objective name (module docstring).
+
+    Raises
+    ------
+    ValueError
+        ``"unknown objective 'x': paper, b<k>, late<k>, small<k>, tiny<k>, small-late<k> or
+        tiny-late<k> (k = 0..16)"``.
+    """
+    if name == "paper":
+        return {"beta_shift": 0, "late_weights": False, "small_step": None}
+    m = _NAME.match(name) if isinstance(name, str) else None
+    if m is None or int(m.group(2)) > 16:
+        raise ValueError(f"unknown objective {name!r}: paper, b<k>, late<k>, small<k>, "
+                         f"tiny<k>, small-late<k> or tiny-late<k> (k = 0..16)")
+    kind, k = m.group(1), int(m.group(2))
+    base = kind.replace("-late", "")
+    return {"beta_shift": k, "late_weights": kind.endswith("late"),
+            "small_step": SMALL_STEPS.get(base)}
+
+
+def experiments_of(name):
+    """Plant experiments per candidate evaluation of an objective (1 or 2)."""
+    return 1 if parse_objective(name)["small_step"] is None else 2

@@ -1,0 +1,108 @@
+"""Fitness objectives (tb/studies/objectives.py) as the Evaluator forms them, against
+independent reconstructions: per-quarter weights written out here, the delta-sigma count bound
+of the small-step experiment, and the objective benchmark's own arithmetic."""
+
+import importlib.util
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from analog_models.channels import all_codes
+from tb.bridge.evaluation import Evaluator
+from tb.studies.fitness_modes import make_evaluator
+from tb.studies.objectives import (CHOSEN, experiments_of, objective_names, parse_objective)
+from tb.studies.tuning import tune
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def plain():
+    return Evaluator("gyro")
+
+
+@pytest.fixture(scope="module")
+def chosen():
+    return Evaluator("gyro", **parse_objective(CHOSEN))
+
+
+def test_names_parse_to_settings():
+    assert parse_objective("b2") == {"beta_shift": 2, "late_weights": False, "small_step": None}
+    assert parse_objective("tiny-late1") == {"beta_shift": 1, "late_weights": True,
+                                             "small_step": 0.05}
+    assert experiments_of("small3") == 2 and experiments_of("late3") == 1
+    assert len(set(objective_names())) == len(objective_names()) == 30
+    for bad in ("", "b", "late17", "small-tiny2", "Paper", None):
+        with pytest.raises(ValueError) as info:
+            parse_objective(bad)
+        assert str(info.value).startswith(f"unknown objective {bad!r}: paper, b<k>")
+
+
+def test_late_weights_reweigh_the_same_bit_streams(plain):
+    err, ovs = plain.bit_table()
+    w = np.array([1] * 125 + [2] * 62 + [4] * 63)          # W = 250: ticks 125.., 187..
+    ev = Evaluator("gyro", late_weights=True, beta_shift=2)
+    want = ((err.astype(np.int64) @ w) << 2) + ovs.sum(1)
+    assert np.array_equal(ev.table(), want)
+    codes = all_codes(4)[::997]
+    assert np.array_equal(ev.fitness(codes), want[::997])
+
+
+def test_the_small_step_experiment_is_added_and_counts_its_own_error(plain, chosen):
+    small_only = chosen.table() - Evaluator("gyro", beta_shift=3, late_weights=True).table()
+    assert np.all(small_only > 0)
+    # delta-sigma bound: a window's error count is within one count of sum |e| / full scale,
+    # here for the small step (0.2 of 0.5 V) measured with the large step's full scale
+    ch = plain.channel
+    small = replace(ch, v_final=ch.v_initial + 0.2 * (ch.v_final - ch.v_initial))
+    codes = np.array([(5, 7, 5), (0, 0, 0), (15, 3, 9)])
+    res = small.step_response(plain.controllers(codes), store=("v_meas", "e"))
+    d = plain.decimation
+    e = res.e[:, d - 1:d * plain.window_ticks:d]
+    expected = np.abs(e).sum(1) / abs(ch.v_final - ch.v_initial)
+    no_late = Evaluator("gyro", small_step=0.2)
+    err_small = no_late.fitness(codes) - plain.fitness(codes) - _ovs_small(no_late, codes)
+    assert np.all(np.abs(err_small - expected) < 1.0 + 1e-9)
+    # the fitness of codes and the table agree
+    assert np.array_equal(chosen.fitness(codes), chosen.lookup(codes))
+
+
+def _ovs_small(ev, codes):
+    # the small experiment's overshoot count, from its own evaluator's streams
+    _, ovs = ev.small.bits(codes)
+    return ovs.sum(1)
+
+
+def test_the_benchmark_forms_the_same_fitness(plain, chosen):
+    spec = importlib.util.spec_from_file_location("bench_objective",
+                                                  ROOT / "benchmarks" / "bench_objective.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    err, ovs = plain.bit_table()
+    serr, sovs = chosen.small.bit_table()
+    d = {"err": err, "ovs": ovs, "serr": serr, "sovs": sovs}
+    assert np.array_equal(bench.objective(CHOSEN, d), chosen.table())
+    assert np.array_equal(bench.objective("paper", d), plain.table())
+
+
+def test_bad_settings_are_one_line_errors():
+    with pytest.raises(ValueError, match=r"small_step must be None or a fraction in \(0, 1\)"):
+        Evaluator("gyro", small_step=1.5)
+    with pytest.raises(TypeError, match="late_weights must be a bool, not 1"):
+        Evaluator("gyro", late_weights=1)
+    with pytest.raises(ValueError, match="unknown objective 'x'"):
+        make_evaluator("gyro", objective="x")
+    with pytest.raises(ValueError, match="needs --mode replica"):
+        tune("gyro", mode="online", objective="small1")
+
+
+def test_tune_with_an_objective_reports_it():
+    rec = tune("gyro", objective="small-late3", overrides={"particles": 6, "iterations": 4},
+               exhaustive=True)
+    assert rec["objective"] == {"name": "small-late3", "beta_shift": 3, "late_weights": True,
+                                "small_step": 0.2, "experiments_per_evaluation": 2}
+    ev = make_evaluator("gyro", objective="small-late3")
+    assert rec["replica_fitness"] == int(ev.lookup(np.array(rec["codes"])))
+    assert rec["exhaustive"]["fitness"] == int(ev.table().min())
