@@ -68,6 +68,25 @@ def test_replica_tune_is_bit_exact_with_the_tuner_model_on_the_replica_table(
     assert tune["evals_actual"] == want.evals_actual
 
 
+def test_a_weighted_accumulator_tunes_on_the_weighted_replica_table():
+    """The core's late weights and error shift (issue 20) through the bridge: the tune is the
+    tuner model's on the Evaluator's weighted table, and the scenario's per-experiment counts
+    (from the bits the bridge played) are the chip's own."""
+    res = scenarios.sustained(mode="replica", late_weights=True, beta_shift=3, **SMALL)
+    tune = res.run.tunes[0]
+    ev = Evaluator("motor", window_ticks=SMALL["window"], scenario="load", late_weights=True,
+                   beta_shift=3)
+    model = PsoTunerModel(gain_bits=4, channels=3, **res.bridge.pso_params)
+    want = model.run(lambda c: int(ev.lookup(c)), scenarios.SLUGGISH)
+    got = [c[4] for c in res.run.candidates if c[1] == 0 and c[5]]
+    assert got == list(want.requests)
+    assert tune["best_fitness"] == want.fitness and tune["init_fitness"] == want.init_fitness
+    plain = Evaluator("motor", window_ticks=SMALL["window"], scenario="load")
+    assert want.init_fitness != int(plain.lookup(np.array(scenarios.SLUGGISH)))
+    assert res.notes["fitness"][0][0] == tune["init_fitness"]
+    assert min(res.notes["fitness"][0]) == tune["best_fitness"]
+
+
 def test_online_candidates_run_in_the_live_loop(sustained_online):
     # online: each window continues from the live state, so the candidates' windows are
     # consecutive stretches of the motor's recorded trajectory during the tune

@@ -26,6 +26,8 @@ Every scenario takes the bridge's parameters as keyword overrides, and ``backend
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from tb.bridge.mixed_signal import Event, MixedSignalBridge
 
 __all__ = ["ScenarioResult", "momentary", "sustained", "contention", "experiment_fitness",
@@ -103,21 +105,29 @@ def sustained(mode="online", progress=False, vcd=None, **overrides):
     run = b.run(events, duration=int((2 + b.t_o_ticks / te + iterations * 1.3 * stretch + 6)
                                      * te),
                 vcd=vcd, idle_stop=2 * te, **_run_options(overrides))
-    notes = {"tunes": run.tunes, "fitness": experiment_fitness(run),
+    notes = {"tunes": run.tunes, "fitness": experiment_fitness(run, b),
              "guard_share": [t["guard_ticks"] / max(1, t["end"] - t["start"])
                              for t in run.tunes]}
     return ScenarioResult("sustained", b, run, events, notes)
 
 
-def experiment_fitness(run):
+def experiment_fitness(run, bridge=None):
     """Per tune of ``run``, the fitness the chip measured in each of its plant experiments
-    (in order), counted from the sensor bits the bridge played (equal weights, the bridge's
-    accumulator; a lower count is better)."""
+    (in order), counted from the sensor bits the bridge played (the accumulator's weights:
+    ``bridge``'s evaluators, equal weights without one; a lower count is better)."""
     out = []
     for tune in run.tunes:
-        out.append([sum((w & 1) + (w >> 1 & 1) for w in words)
-                    for tick, _, words in run.stimulus
-                    if words is not None and tune["start"] <= tick <= tune["end"]])
+        ev = None if bridge is None else bridge.evaluators[tune["channel"]]
+        row = []
+        for tick, _, words in run.stimulus:
+            if words is None or not tune["start"] <= tick <= tune["end"]:
+                continue
+            if ev is None:
+                row.append(sum((w & 1) + (w >> 1 & 1) for w in words))
+                continue
+            w = np.asarray(words, dtype=np.int64)
+            row.append(int(ev.fitness_of_bits(w & 1, w >> 1 & 1)))
+        out.append(row)
     return out
 
 

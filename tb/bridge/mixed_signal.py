@@ -164,6 +164,11 @@ class MixedSignalBridge:
         ``trip_ticks``, ``guard_codes``, ``guard_band``, ``confirm``,
         ``invalidate_timeouts``); None: off (the older online mode,
         windows from ``eval_start`` on the loop as the last candidate left it).
+    beta_shift : int
+        The accumulator's error weight (a left shift; 0 = the paper's equal weights).
+    late_weights : bool
+        The accumulator weighs the window's second half 2x and its last quarter 4x
+        (:class:`~hdl.fitness_accumulator.FitnessAccumulator`); the evaluators count alike.
     clock_period : float
         Seconds per clock cycle on the VCD's time axis (on the cocotb backends also the
         simulator's clock period, so it must be a multiple of 4 ps there).
@@ -174,7 +179,7 @@ class MixedSignalBridge:
     def __init__(self, channels=("motor", "thermal", "gyro"), pid_blocks=1, preset="paper-skip",
                  pso=None, mode="online", window=250, t_o=3.0, settle=16, max_retunes=2,
                  initial_gains=None, clock_period=1e-6, progress=False, fault_retry=0.0,
-                 live_experiment="default"):
+                 live_experiment="default", beta_shift=0, late_weights=False):
         if mode not in ("online", "replica"):
             raise ValueError(f"mode must be 'online' or 'replica', not {mode!r}")
         live = self._live_parameters(live_experiment, mode, window, settle)
@@ -184,12 +189,14 @@ class MixedSignalBridge:
                                window=window, t_o=t_o, settle=settle, max_retunes=max_retunes,
                                initial_gains=initial_gains, clock_period=clock_period,
                                progress=False, fault_retry=fault_retry,
-                               live_experiment=None if live is None else dict(live))
+                               live_experiment=None if live is None else dict(live),
+                               beta_shift=beta_shift, late_weights=late_weights)
         self.mode = mode
         #: the core's live-experiment parameters (ticks), or None when it is off
         self.live_experiment = live
         self.names = tuple(channels)
-        self.evaluators = [Evaluator(name, window_ticks=window) for name in self.names]
+        self.evaluators = [Evaluator(name, window_ticks=window, beta_shift=beta_shift,
+                                     late_weights=late_weights) for name in self.names]
         self.window = window
         params = pso_preset(preset, **(pso or {}))
         self.pso_params = params
@@ -203,7 +210,8 @@ class MixedSignalBridge:
                                                                * self.time_equivalent)))
                                               if fault_retry > 0 else 0),
                                  live_experiment=None if live is None else
-                                 {k: v for k, v in live.items() if k != "guard_band"})
+                                 {k: v for k, v in live.items() if k != "guard_band"},
+                                 beta_shift=beta_shift, late_weights=late_weights)
         # built now so that a bad parameter fails here; the first run simulates this one
         self.core = SwarmPidCore(**self._core_params)
         self._fresh = True
