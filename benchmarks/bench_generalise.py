@@ -29,7 +29,8 @@ directory; ``--no-cache`` recomputes and does not write). Delete the cache after
 plant or fitness models.
 
 Run: ``.venv/bin/python benchmarks/bench_generalise.py [--part 1|2|both] [--presets fast,field]
-[--seeds-fit 20] [--seeds-held 21..60]``.
+[--seeds-fit 20] [--seeds-held 21..60] [--objective small-late3]`` (``--objective``: the tables of
+another fitness objective, cached separately).
 """
 
 import argparse
@@ -48,6 +49,7 @@ from hdl.landscapes import Deceptive  # noqa: E402
 from hdl.pso_tuner import PSO_PRESETS, PsoTunerModel, pso_preset  # noqa: E402
 from tb.bridge.evaluation import Evaluator  # noqa: E402
 from tb.studies.fitness_modes import make_evaluator  # noqa: E402
+from tb.studies.objectives import parse_objective  # noqa: E402
 
 CHANNELS = ("motor", "thermal", "gyro")
 EXTRA = ("tf:1;1,3,3,1", "tf:-0.1,1;1,3,3,1", "deceptive")
@@ -80,12 +82,16 @@ VARIANTS = {
 
 
 # --------------------------------------------------------------------------- tables
+#: The fitness objective of the tables (``--objective``; tb/studies/objectives.py).
+OBJECTIVE = "paper"
+
+
 def _table_of(name):
     if name == "deceptive":
         return np.asarray(Deceptive(4).table).reshape(16, 16, 16)
     if name in CHANNELS:
-        return Evaluator(name).table().reshape(16, 16, 16)
-    return make_evaluator(name).table().reshape(16, 16, 16)
+        return Evaluator(name, **parse_objective(OBJECTIVE)).table().reshape(16, 16, 16)
+    return make_evaluator(name, objective=OBJECTIVE).table().reshape(16, 16, 16)
 
 
 def load_tables(names, cache, log=print):
@@ -244,15 +250,26 @@ def main(argv=None):
     ap.add_argument("--presets", default="fast,field", help="presets of part 2")
     ap.add_argument("--seeds-fit", default="1..20", help="fitting seeds (part 1)")
     ap.add_argument("--seeds-held", default="21..60", help="held-out seeds (part 2)")
-    ap.add_argument("--cache", default=os.path.join(tempfile.gettempdir(),
-                                                    "swarmpid_generalise_tables.npz"))
+    ap.add_argument("--cache", help="table cache (default swarmpid_generalise_tables[_OBJ].npz "
+                                    "in the system temporary directory)")
     ap.add_argument("--no-cache", action="store_true")
+    ap.add_argument("--objective", default="paper",
+                    help="fitness objective of the tables (tb/studies/objectives.py)")
     args = ap.parse_args(argv)
+    global OBJECTIVE
+    try:
+        parse_objective(args.objective)
+    except ValueError as exc:
+        ap.error(str(exc))
+    OBJECTIVE = args.objective
+    if args.cache is None:
+        tail = "" if OBJECTIVE == "paper" else f"_{OBJECTIVE}"
+        args.cache = os.path.join(tempfile.gettempdir(), f"swarmpid_generalise_tables{tail}.npz")
     seeds_fit, seeds_held = _seed_range(args.seeds_fit), _seed_range(args.seeds_held)
     family = plant_family(**FAMILY)
     print(f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}; "
           f"replica mode, 4-bit codes, model engine; family seed {FAMILY['seed']} size "
-          f"{FAMILY['size']}")
+          f"{FAMILY['size']}; objective {OBJECTIVE}")
     names = list(CHANNELS) + list(EXTRA) + [p.spec for p in family]
     tables = load_tables(names, None if args.no_cache else args.cache)
     fit = [p.spec for p in family if p.half == "fit" and tables[p.spec] is not None]

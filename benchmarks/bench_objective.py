@@ -61,14 +61,16 @@ from analog_models.plant_family import plant_family  # noqa: E402
 from hdl.exhaustive_search import all_codes  # noqa: E402
 from tb.bridge.evaluation import Evaluator  # noqa: E402
 from tb.studies.fitness_modes import make_evaluator  # noqa: E402
+from hdl.fitness_accumulator import weighted_error_count, window_fitness  # noqa: E402
 from tb.studies.linear_check import grid_check  # noqa: E402
+from tb.studies.objectives import (SMALL_STEPS, experiments_of, objective_names,  # noqa: E402
+                                   parse_objective)
 
 CHANNELS = ("motor", "thermal", "gyro")
 AVR = "tf:10;0.0004,0.0454,0.555,1.51,1"
 AVR_RANGES = dict(kp_max=1.5, ki_max=1.0, kd_max=1.0)
 FAMILY = dict(seed=2026, size=48)
-#: Amplitudes of the second (small) step experiment, as fractions of the channel's step.
-SMALL_STEPS = {"small": 0.2, "tiny": 0.05}
+FITNESS_BITS = 16
 GRID_KEYS = ("stable", "iae", "overshoot_pct", "settling_time_s", "ms", "load_iae",
              "steady_state_error")
 
@@ -123,48 +125,25 @@ def plant_data(name, cache):
     return d
 
 
-def _weights(n):
-    w = np.ones(n, dtype=np.int64)
-    w[n // 2:] = 2
-    w[3 * n // 4:] = 4
-    return w
-
-
-def _window_f(err, ovs, k, late):
-    e = err.astype(np.int64) @ _weights(err.shape[1]) if late else err.sum(1, dtype=np.int64)
-    return (e << k) + ovs.sum(1, dtype=np.int64)
-
-
 def objective(name, d):
-    """F of every code under objective ``name`` (int64 array, table order): ``paper``, or
-    ``<kind><k>`` with kind ``b``, ``late``, ``small``, ``tiny``, ``small-late``,
-    ``tiny-late`` and ``k`` the error shift."""
-    if name == "paper":
-        return _window_f(d["err"], d["ovs"], 0, False)
-    kind, k = name.rstrip("0123456789"), int(name[len(name.rstrip("0123456789")):] or 0)
-    late = kind.endswith("-late") or kind == "late"
-    base = kind.replace("-late", "")
-    f = _window_f(d["err"], d["ovs"], k, late)
-    if base in ("b", "late"):
+    """F of every code under objective ``name`` (int64 array, table order), from the cached
+    bit tables, as :class:`~tb.bridge.evaluation.Evaluator` forms it (the tests check that
+    the two agree)."""
+    o = parse_objective(name)
+
+    def window_f(err, ovs):
+        return window_fitness(weighted_error_count(err, o["late_weights"]),
+                              ovs.sum(1, dtype=np.int64), beta_shift=o["beta_shift"],
+                              fitness_bits=FITNESS_BITS).astype(np.int64)
+    f = window_f(d["err"], d["ovs"])
+    if o["small_step"] is None:
         return f
-    if base == "small":
-        return f + _window_f(d["serr"], d["sovs"], k, late)
-    if base == "tiny":
-        return f + _window_f(d["terr"], d["tovs"], k, late)
-    raise ValueError(f"unknown objective {name!r}")
+    second = ("serr", "sovs") if o["small_step"] == SMALL_STEPS["small"] else ("terr", "tovs")
+    return np.minimum(f + window_f(d[second[0]], d[second[1]]), (1 << FITNESS_BITS) - 1)
 
 
-OBJECTIVES = ("paper",) + tuple(f"{kind}{k}" for kind in ("b", "late", "small", "tiny",
-                                                         "small-late", "tiny-late")
-                                 for k in range(5) if (kind, k) != ("b", 0))
-#: Experiments per candidate of an objective's kind (the selection's tie-break: cost).
-EXPERIMENTS = {"paper": 1, "b": 1, "late": 1, "small": 2, "tiny": 2, "small-late": 2,
-               "tiny-late": 2}
+OBJECTIVES = objective_names()
 GOALS = ("iae", "step", "ss_os", "ms")
-
-
-def _kind(name):
-    return name.rstrip("0123456789")
 
 
 def select(objs, data, fit):
@@ -173,7 +152,7 @@ def select(objs, data, fit):
     def key(o):
         rows = [score(o, data[s]) for s in fit]
         total = sum(sum(r[g] for r in rows) / len(rows) for g in GOALS)
-        return (-round(total, 9), EXPERIMENTS[_kind(o)], objs.index(o))
+        return (-round(total, 9), experiments_of(o), objs.index(o))
     return min(objs, key=key)
 
 
