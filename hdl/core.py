@@ -18,6 +18,7 @@ from .live_experiment import LiveExperiment, Phase
 from .pso_tuner import PsoTuner, pso_preset
 from .signatures import tuner_port_signature
 from .tune_confirmation import TuneConfirmation
+from .two_step_experiment import TwoStepExperiment
 from .validation import check_int
 
 __all__ = ["SwarmPidCore", "check_core_params", "LIVE_EXPERIMENT_KEYS"]
@@ -171,6 +172,13 @@ class SwarmPidCore(wiring.Component):
         quarter four times (:class:`~hdl.fitness_accumulator.FitnessAccumulator`); False
         (default): the paper's plain count. Only with ``fitness="accumulator"`` and the PSO
         tuner.
+    two_step : bool
+        Every evaluation is two plant experiments with the candidate's codes, the channel's
+        step and then a small step (``small_step`` high: the analog side scales its reference
+        step), the tuner answered with the sum of the two fitness counts
+        (:class:`~hdl.two_step_experiment.TwoStepExperiment`); ``eval_start`` then pulses
+        once per experiment. False (default): one experiment. Needs the PSO tuner and the
+        accumulator; not yet with ``live_experiment``.
     fitness_bits : int
         Width of the fitness word.
     live_experiment : dict, optional
@@ -222,7 +230,10 @@ class SwarmPidCore(wiring.Component):
     fitness_valid, fitness : In(1), In(fitness_bits)
         The fitness of the candidate on ``cand_k*`` (``fitness="external"``).
     eval_start : Out(1)
-        Strobe: a plant experiment with the candidate codes begins (``tuner="pso"``).
+        Strobe: a plant experiment with the candidate codes begins (``tuner="pso"``; with
+        ``two_step`` twice per evaluation).
+    small_step : Out(1)
+        ``two_step`` only: the current experiment is the small step.
     cand_kp, cand_ki, cand_kd : Out(B)
         The tuner's candidate codes; block ``m`` shows them while ``tuning[m]``.
     cand_strobe : Out(1)
@@ -267,7 +278,8 @@ class SwarmPidCore(wiring.Component):
     def __init__(self, channels=3, pid_blocks=1, gain_bits=4, t_o=64, settle=8, max_retunes=3,
                  sample_div=1, initial_gains=None, tuner="pso", pso=None,
                  fitness="accumulator", window=256, beta_shift=0, alpha_shift=0,
-                 fitness_bits=16, fault_retry=0, live_experiment=None, late_weights=False):
+                 fitness_bits=16, fault_retry=0, live_experiment=None, late_weights=False,
+                 two_step=False):
         sample_div, initial_gains = check_core_params(channels, pid_blocks, gain_bits,
                                                       sample_div, initial_gains)
         self.fault_retry = check_int("SwarmPidCore", "fault_retry", fault_retry, 0, 1 << 24,
@@ -279,7 +291,7 @@ class SwarmPidCore(wiring.Component):
                              f"not {fitness!r}")
         self.fitness_kind = fitness
         live = _check_live_experiment(live_experiment, tuner, fitness)
-        self._pso = self._acc = self._live = self._confirm = None
+        self._pso = self._acc = self._live = self._confirm = self._two = None
         if tuner == "pso":
             params = dict(pso_preset("paper")) if pso is None else dict(pso)
             for key in ("gain_bits", "channels", "fitness_bits"):
@@ -291,6 +303,13 @@ class SwarmPidCore(wiring.Component):
             if fitness == "accumulator":
                 self._acc = FitnessAccumulator(window, beta_shift, alpha_shift, fitness_bits,
                                                late_weights=late_weights)
+        if not isinstance(two_step, bool):
+            raise TypeError(f"SwarmPidCore two_step must be a bool, not {two_step!r}")
+        if two_step:
+            if self._acc is None or live is not None:
+                raise ValueError("SwarmPidCore two_step needs tuner='pso', "
+                                 "fitness='accumulator' and no live_experiment")
+            self._two = TwoStepExperiment(fitness_bits)
         if late_weights is not False and self._acc is None:
             raise ValueError(f"SwarmPidCore late_weights needs tuner='pso' and "
                              f"fitness='accumulator', not tuner={tuner!r}, fitness={fitness!r}")
@@ -362,6 +381,8 @@ class SwarmPidCore(wiring.Component):
                     "comparator_stuck": Out(n),
                     "measure_start": Out(1),
                 })
+            if self._two is not None:
+                members["small_step"] = Out(1)
             if self._confirm is not None:
                 members.update({
                     "confirm_active": Out(1),
@@ -523,7 +544,7 @@ class SwarmPidCore(wiring.Component):
         mod.submodules.tuner = pso = self._pso
         port = self._port_wiring(mod, pso)
         mod.d.comb += [
-            self.eval_start.eq(pso.eval_start),
+            self.eval_start.eq(pso.eval_start if self._two is None else self._two.acc_start),
             self.cand_kp.eq(pso.cand_kp), self.cand_ki.eq(pso.cand_ki),
             self.cand_kd.eq(pso.cand_kd),
             self.cand_strobe.eq(pso.cand_strobe),
@@ -631,13 +652,20 @@ class SwarmPidCore(wiring.Component):
         mod.submodules.fitness = acc = self._acc
         block = pso.eval_block
         start = pso.eval_start if live is None else live.acc_start
+        if self._two is not None:
+            mod.submodules.two_step = two = self._two
+            mod.d.comb += [two.start.eq(pso.eval_start), two.acc_valid.eq(acc.valid),
+                           two.acc_fitness.eq(acc.fitness), self.small_step.eq(two.small)]
+            start = two.acc_start
         mod.d.comb += [
             acc.start.eq(start),
             acc.sample.eq(self.tick.bit_select(pso.eval_channel, 1)),
             acc.err_bit.eq(self.err_bit.bit_select(block, 1)),
             acc.ovs_bit.eq(self.ovs_bit.bit_select(block, 1)),
         ]
-        if live is None:
+        if self._two is not None:
+            mod.d.comb += [pso.fitness_valid.eq(two.valid), pso.fitness.eq(two.fitness)]
+        elif live is None:
             mod.d.comb += [pso.fitness_valid.eq(acc.valid), pso.fitness.eq(acc.fitness)]
         else:
             # a confirmation's answers are the confirmation's, not the tuner's

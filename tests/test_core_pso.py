@@ -13,13 +13,14 @@ PSO = dict(particles=4, iterations=3, seed=11)
 
 
 def _tune_once(fitness_fn, *, fitness_mode, window=6, latency=3, init=(2, 3, 4), pso=PSO,
-               late_weights=False, ones_last=False):
+               late_weights=False, ones_last=False, small_fn=None):
     """Disturb channel 1 until the tuner has finished; answer every evaluation with
     ``fitness_fn(codes)`` (accumulator: that many error bits, at the window's start, or at its
-    end with ``ones_last``). Return (candidates requested, final store of channel 1, trace)."""
+    end with ``ones_last``; with ``small_fn`` a two-step core, whose small-step experiments get
+    ``small_fn(codes)`` bits). Return (candidates requested, final store of channel 1, trace)."""
     core = SwarmPidCore(channels=3, pid_blocks=1, t_o=5, settle=2, max_retunes=1, pso=pso,
                         initial_gains=[(0, 0, 0), init, (0, 0, 0)], fitness=fitness_mode,
-                        window=window, late_weights=late_weights)
+                        window=window, late_weights=late_weights, two_step=small_fn is not None)
     seen = {"requests": [], "on_switches": [], "done_cycle": None, "states": []}
 
     async def bench(ctx):
@@ -30,8 +31,12 @@ def _tune_once(fitness_fn, *, fitness_mode, window=6, latency=3, init=(2, 3, 4),
         for cycle in range(4000):
             if ctx.get(core.eval_start):
                 codes = (ctx.get(core.cand_kp), ctx.get(core.cand_ki), ctx.get(core.cand_kd))
-                seen["requests"].append(codes)
-                value = int(fitness_fn(codes))
+                small = small_fn is not None and ctx.get(core.small_step)
+                if small:
+                    seen.setdefault("small_requests", []).append(codes)
+                else:
+                    seen["requests"].append(codes)
+                value = int((small_fn if small else fitness_fn)(codes))
                 if fitness_mode == "external":
                     pending = (latency, value)
                 else:
@@ -129,6 +134,25 @@ def test_late_weights_reach_the_tuner():
     assert seen["requests"] == list(want.requests)
     # a monotone re-weighting of this landscape keeps the search; the answers differ
     assert seen["best_fitness"] == want.fitness != plain.fitness
+
+
+def test_two_step_core_answers_with_both_experiments():
+    """``two_step``: every evaluation is the large and then the small experiment with the same
+    codes; the tuner sees the sum (reference: the tuner model on the summed landscape)."""
+    window = 6
+
+    def large(codes):
+        return min(window, abs(codes[0] - 9) + abs(codes[2] - 12) // 4)
+
+    def small(codes):
+        return min(window, abs(codes[1] - 5) // 2 + (codes[0] > 11))
+
+    seen = _tune_once(large, fitness_mode="accumulator", window=window, small_fn=small)
+    want = PsoTunerModel(gain_bits=4, channels=3, **PSO).run(
+        lambda c: large(c) + small(c), (2, 3, 4))
+    assert seen["requests"] == list(want.requests) == seen["small_requests"]
+    assert seen["best_fitness"] == want.fitness
+    assert seen["store"] == (want.codes if want.improved else (2, 3, 4))
 
 
 def test_do_no_harm_keeps_codes_that_are_already_best():

@@ -65,6 +65,10 @@ def add_core_arguments(parser):
     t.add_argument("--late-weights", action="store_true",
                    help="the accumulator counts error ticks in the window's 2nd half twice and "
                         "in its last quarter 4x (hdl/fitness_accumulator.py; default: off)")
+    t.add_argument("--two-step", action="store_true",
+                   help="every evaluation is two plant experiments, the channel's step and a "
+                        "small step (output small_step), fitness summed "
+                        "(hdl/two_step_experiment.py; not with --live-guard)")
     t.add_argument("--live-guard", type=int, metavar="TICKS",
                    help="run every plant experiment as a self-applied test step whose settle "
                         "guard ends after TICKS quiet comparator ticks (the live experiment, "
@@ -153,7 +157,8 @@ def core_from_args(args):
                         tuner=args.tuner, pso=pso_from_args(args), fitness=args.fitness,
                         window=args.window, live_experiment=live,
                         beta_shift=getattr(args, "beta_shift", 0),
-                        late_weights=getattr(args, "late_weights", False))
+                        late_weights=getattr(args, "late_weights", False),
+                        two_step=getattr(args, "two_step", False))
 
 
 def add_arguments(parser):
