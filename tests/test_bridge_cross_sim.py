@@ -45,9 +45,9 @@ SCENARIOS = {
     "sustained_online": (scenarios.sustained, {"mode": "online"}),
     "sustained_online_plain": (scenarios.sustained, {"mode": "online", "live_experiment": None}),
     "sustained_replica": (scenarios.sustained, {"mode": "replica"}),
-    # issue 20's accumulator: late weights and the error weight in Verilog
+    # issue 20's objective in Verilog: two experiments per evaluation, late weights, error x8
     "sustained_replica_late": (scenarios.sustained, {"mode": "replica", "late_weights": True,
-                                                     "beta_shift": 3}),
+                                                     "beta_shift": 3, "small_step": 0.2}),
     # The fast preset's RTL options in Verilog: a 512-entry memo (its sweep outlasts the
     # 50-tick baseline, so memo_wait runs), hits (24 experiments in 33 slots) and the budget.
     "sustained_replica_memo": (scenarios.sustained, {

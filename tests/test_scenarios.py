@@ -68,14 +68,17 @@ def test_replica_tune_is_bit_exact_with_the_tuner_model_on_the_replica_table(
     assert tune["evals_actual"] == want.evals_actual
 
 
-def test_a_weighted_accumulator_tunes_on_the_weighted_replica_table():
-    """The core's late weights and error shift (issue 20) through the bridge: the tune is the
-    tuner model's on the Evaluator's weighted table, and the scenario's per-experiment counts
-    (from the bits the bridge played) are the chip's own."""
-    res = scenarios.sustained(mode="replica", late_weights=True, beta_shift=3, **SMALL)
+@pytest.mark.parametrize("small_step", [None, 0.2])
+def test_a_weighted_accumulator_tunes_on_the_weighted_replica_table(small_step):
+    """The core's late weights and error shift (issue 20) through the bridge, with and
+    without its second (small-step) experiment: the tune is the tuner model's on the
+    Evaluator's table of the same objective, and the scenario's per-experiment counts (from
+    the bits the bridge played) are the chip's own."""
+    res = scenarios.sustained(mode="replica", late_weights=True, beta_shift=3,
+                              small_step=small_step, **SMALL)
     tune = res.run.tunes[0]
     ev = Evaluator("motor", window_ticks=SMALL["window"], scenario="load", late_weights=True,
-                   beta_shift=3)
+                   beta_shift=3, small_step=small_step)
     model = PsoTunerModel(gain_bits=4, channels=3, **res.bridge.pso_params)
     want = model.run(lambda c: int(ev.lookup(c)), scenarios.SLUGGISH)
     got = [c[4] for c in res.run.candidates if c[1] == 0 and c[5]]
@@ -83,8 +86,13 @@ def test_a_weighted_accumulator_tunes_on_the_weighted_replica_table():
     assert tune["best_fitness"] == want.fitness and tune["init_fitness"] == want.init_fitness
     plain = Evaluator("motor", window_ticks=SMALL["window"], scenario="load")
     assert want.init_fitness != int(plain.lookup(np.array(scenarios.SLUGGISH)))
-    assert res.notes["fitness"][0][0] == tune["init_fitness"]
-    assert min(res.notes["fitness"][0]) == tune["best_fitness"]
+    counts = res.notes["fitness"][0]
+    if small_step is not None:
+        # two experiments per evaluation: the large and the small step's windows, in turn
+        assert len(counts) == 2 * tune["evals_actual"]
+        counts = [a + b for a, b in zip(counts[::2], counts[1::2])]
+    assert counts[0] == tune["init_fitness"]
+    assert min(counts) == tune["best_fitness"]
 
 
 def test_online_candidates_run_in_the_live_loop(sustained_online):

@@ -103,6 +103,8 @@ class CouplingLoop:
         self.n_channels = params["channels"]
         self.live = params.get("live_experiment") is not None
         self.confirm = self.live and bool(params["live_experiment"].get("confirm"))
+        self.two_step = bool(params.get("two_step"))
+        self.small_step = bridge.small_step
         #: the core output whose strobe opens an evaluation window (one definition, shared
         #: with the harnesses' bit player)
         self.window_start = window_start_name(bridge.core)
@@ -231,19 +233,22 @@ class CouplingLoop:
                                       direction=ch.test_direction if self.live else None)
             self.window_end[chan] = ch.tick
         else:
-            err, ovs = self._replica_bits(chan, cand)
+            small = self.two_step and bool(self.be.get("small_step"))
+            err, ovs = self._replica_bits(chan, cand, small)
         words = (err.astype(int) | (ovs.astype(int) << 1)).tolist()
         self.analog_wall += time.perf_counter() - t_a
         self.be.load_player(words)
         self.run.stimulus.append((self.now, None, words))
 
-    def _replica_bits(self, chan, cand):
-        """The replica window bits of ``cand`` on channel ``chan`` (tables cached per scenario)."""
+    def _replica_bits(self, chan, cand, small=False):
+        """The replica window bits of ``cand`` on channel ``chan`` (tables cached per scenario);
+        ``small``: of the two-step core's small-step experiment."""
         scenario = self.channels[chan].scenario
-        key = (chan, repr(scenario))
+        key = (chan, repr(scenario), small)
         if key not in self.replica_tables:
-            self.replica_tables[key] = Evaluator(self.names[chan], window_ticks=self.window,
-                                                 scenario=scenario).bit_table()
+            ev = Evaluator(self.names[chan], window_ticks=self.window, scenario=scenario,
+                           small_step=self.small_step if small else None)
+            self.replica_tables[key] = (ev.small if small else ev).bit_table()
         eb, ob = self.replica_tables[key]
         row = self.evaluators[chan].index(cand)
         return eb[row], ob[row]

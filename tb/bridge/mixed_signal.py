@@ -169,6 +169,11 @@ class MixedSignalBridge:
     late_weights : bool
         The accumulator weighs the window's second half 2x and its last quarter 4x
         (:class:`~hdl.fitness_accumulator.FitnessAccumulator`); the evaluators count alike.
+    small_step : float, optional
+        ``replica`` only: the core runs every evaluation as two experiments
+        (``SwarmPidCore(two_step=True)``), the second on a step of this fraction of the
+        channel's step (the replica bits of ``Evaluator(small_step=...)``); None (default):
+        one experiment.
     clock_period : float
         Seconds per clock cycle on the VCD's time axis (on the cocotb backends also the
         simulator's clock period, so it must be a multiple of 4 ps there).
@@ -179,10 +184,16 @@ class MixedSignalBridge:
     def __init__(self, channels=("motor", "thermal", "gyro"), pid_blocks=1, preset="paper-skip",
                  pso=None, mode="online", window=250, t_o=3.0, settle=16, max_retunes=2,
                  initial_gains=None, clock_period=1e-6, progress=False, fault_retry=0.0,
-                 live_experiment="default", beta_shift=0, late_weights=False):
+                 live_experiment="default", beta_shift=0, late_weights=False,
+                 small_step=None):
         if mode not in ("online", "replica"):
             raise ValueError(f"mode must be 'online' or 'replica', not {mode!r}")
         live = self._live_parameters(live_experiment, mode, window, settle)
+        if small_step is not None and mode != "replica":
+            raise ValueError(f"MixedSignalBridge small_step needs mode='replica' (the live "
+                             f"experiment runs one step per evaluation), not mode={mode!r}")
+        #: the two-step core's small step (fraction of each channel's step), or None
+        self.small_step = small_step
         # what a simulator process needs to build the same bridge (init_args)
         self._init_args = dict(channels=tuple(channels), pid_blocks=pid_blocks, preset=preset,
                                pso=None if pso is None else dict(pso), mode=mode,
@@ -190,13 +201,15 @@ class MixedSignalBridge:
                                initial_gains=initial_gains, clock_period=clock_period,
                                progress=False, fault_retry=fault_retry,
                                live_experiment=None if live is None else dict(live),
-                               beta_shift=beta_shift, late_weights=late_weights)
+                               beta_shift=beta_shift, late_weights=late_weights,
+                               small_step=small_step)
         self.mode = mode
         #: the core's live-experiment parameters (ticks), or None when it is off
         self.live_experiment = live
         self.names = tuple(channels)
         self.evaluators = [Evaluator(name, window_ticks=window, beta_shift=beta_shift,
-                                     late_weights=late_weights) for name in self.names]
+                                     late_weights=late_weights, small_step=small_step)
+                           for name in self.names]
         self.window = window
         params = pso_preset(preset, **(pso or {}))
         self.pso_params = params
@@ -211,7 +224,8 @@ class MixedSignalBridge:
                                               if fault_retry > 0 else 0),
                                  live_experiment=None if live is None else
                                  {k: v for k, v in live.items() if k != "guard_band"},
-                                 beta_shift=beta_shift, late_weights=late_weights)
+                                 beta_shift=beta_shift, late_weights=late_weights,
+                                 two_step=small_step is not None)
         # built now so that a bad parameter fails here; the first run simulates this one
         self.core = SwarmPidCore(**self._core_params)
         self._fresh = True
