@@ -62,7 +62,8 @@ from hdl.exhaustive_search import all_codes  # noqa: E402
 from tb.bridge.evaluation import Evaluator  # noqa: E402
 from tb.studies.fitness_modes import make_evaluator  # noqa: E402
 from hdl.fitness_accumulator import weighted_error_count, window_fitness  # noqa: E402
-from tb.studies.linear_check import grid_check  # noqa: E402
+from tb.studies.baselines import compute_baselines  # noqa: E402
+from tb.studies.linear_check import grid_check, linear_check  # noqa: E402
 from tb.studies.objectives import (SMALL_STEPS, experiments_of, objective_names,  # noqa: E402
                                    parse_objective)
 
@@ -199,12 +200,52 @@ def _plant_line(label, r):
             f"Ms {r['ms_max']:.2f} step {'ok' if r['step'] else 'NO'}")
 
 
+#: The preset scenarios the issue names for settling growth under plant changes.
+PLANT_CHANGES = {"motor": "flywheel", "gyro": "payload", "thermal": "cold"}
+
+
+def preset_details(name, objective_name, d):
+    """The chip's optimum under an objective on a preset (or the AVR), in a control
+    engineer's terms: replica step, small-signal check, load step against SIMC snapped to the
+    chip's codes, and the step under the preset's plant change (one line each)."""
+    f = objective(objective_name, d)
+    opt = np.nonzero(f == f.min())[0]
+    codes = [tuple(int(c) for c in all_codes(4)[i]) for i in opt]
+    ev = _evaluator(name)
+    rep = [ev.metrics(c) for c in codes]
+    lin = [linear_check(ev, c) for c in codes]
+    # an unstable small-signal loop (overshoot None) is the worst
+    worst = max(range(len(codes)), key=lambda i: np.inf if lin[i]["overshoot_pct"] is None
+                else lin[i]["overshoot_pct"])
+    c, m, chk = codes[worst], rep[worst], lin[worst]
+    st = chk["settling_time_s"]
+    out = [f"    {objective_name:12} {name if name != AVR else 'AVR':8} F-opt {c} (worst of "
+           f"{len(codes)} by small-signal overshoot): step os {m['overshoot']:.2f} % settle "
+           f"{m['settling_time'] * 1e3:.4g} ms | small-signal os {chk['overshoot_pct']:.1f} % "
+           f"settle {'never' if st is None else f'{st * 1e3:.4g} ms'} Ms {chk['ms']:.2f} "
+           f"PM {chk['phase_margin_deg']:.0f} deg"]
+    if name in CHANNELS:
+        simc = compute_baselines(ev, ("simc",))[0]
+        if simc.codes is not None:
+            ls = linear_check(ev, simc.codes)["load_iae"]
+            out.append(f"      load IAE {chk['load_iae']:.4g} vs SIMC snapped {simc.codes} "
+                       f"{ls:.4g}: x{chk['load_iae'] / ls:.2f}")
+        sc = PLANT_CHANGES[name]
+        ms = Evaluator(name, scenario=sc).metrics(c)
+        out.append(f"      under '{sc}': step os {ms['overshoot']:.2f} % settle "
+                   f"{ms['settling_time'] * 1e3:.4g} ms (x{ms['settling_time'] / m['settling_time']:.2f}"
+                   f" of nominal)")
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--objectives", default=",".join(OBJECTIVES))
     ap.add_argument("--cache", default=os.path.join(tempfile.gettempdir(),
                                                     "swarmpid_objective.npz"))
     ap.add_argument("--per-plant", action="store_true", help="one line per plant")
+    ap.add_argument("--details", default="",
+                    help="comma-separated objectives whose preset/AVR optima are detailed")
     ap.add_argument("--summary", action="store_true",
                     help="only the half lines of every objective (no preset lines)")
     args = ap.parse_args(argv)
@@ -254,6 +295,10 @@ def main(argv=None):
         if not args.summary:
             for s in list(CHANNELS) + [AVR]:
                 print(_plant_line(s if s != AVR else "AVR", score(o, data[s])))
+    for o in [x for x in args.details.split(",") if x]:
+        print(f"details of {o}:")
+        for s in list(CHANNELS) + [AVR]:
+            print("\n".join(preset_details(s, o, data[s])))
 
 
 if __name__ == "__main__":
