@@ -183,3 +183,23 @@ def test_evaluate_through_the_command(capsys, monkeypatch):
     assert tb.app.cli.main(["tune", "--plant", "motor", "--evaluate", "6,6,6"]) == 0
     out, _ = capsys.readouterr()
     assert "nominal: fitness 13" in out and "small-signal check" in out
+
+
+def test_plot_option_writes_the_loop_figure_and_the_controller(tmp_path, capsys, monkeypatch):
+    import control
+    commands = dict(tb.app.cli.COMMANDS)
+    commands.setdefault("tune", ("tune", "tune one plant with the PSO tuner"))
+    monkeypatch.setattr(tb.app.cli, "COMMANDS", commands)
+    assert tb.app.cli.main(["tune", "--plant", "gyro", "--particles", "4", "--iterations", "2",
+                            "--exhaustive", "--plot", str(tmp_path), "--json",
+                            "--quiet"]) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["plot"] == str(tmp_path / "tune_gyro.png")
+    with open(rec["plot"], "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+    # the exported controller is C(s) at the result's gains
+    c, g = rec["linear"]["controller"], rec["linear"]["gains"]
+    s = 2j
+    want = g["kp"] + g["ki"] / s + g["kd"] * s / (g["tau_d"] * s + 1)
+    assert complex(control.tf(c["num"], c["den"])(s)) == pytest.approx(want)
+    assert [p.name for p in tmp_path.iterdir()] == ["tune_gyro.png"]     # nothing half-written

@@ -261,8 +261,9 @@ def linear_check(evaluator, codes, *, horizon=None, pade_order=PADE_ORDER):
     -------
     dict
         The module docstring's figures plus ``codes``, ``window_s``, ``horizon_s``,
-        ``gains`` {kp, ki, kd, tau_d} and ``top_codes`` (names of the gains at their top
-        code). For an unstable loop the time-domain figures are None.
+        ``gains`` {kp, ki, kd, tau_d}, ``top_codes`` (names of the gains at their top
+        code) and ``controller`` {num, den}: ``C(s)`` as ``control.tf(num, den)``. For an
+        unstable loop the time-domain figures are None.
     """
     import control
     codes = [int(c) for c in np.asarray(codes).reshape(3)]
@@ -285,6 +286,10 @@ def linear_check(evaluator, codes, *, horizon=None, pade_order=PADE_ORDER):
     rec.update(frequency_figures(sy["plant"], sy["gains"], _frequency_grid(sy["plant"], tau)))
     top = (1 << evaluator.gain_bits) - 1
     rec["top_codes"] = [n for n, c in zip(("kp", "ki", "kd"), codes) if c == top]
+    ctf = controller_tf(kp, ki, kd, tau)
+    # the tuned controller, for python-control: control.tf(num, den)
+    rec["controller"] = {"num": [float(x) for x in np.asarray(ctf.num[0][0])],
+                         "den": [float(x) for x in np.asarray(ctf.den[0][0])]}
     return rec
 
 

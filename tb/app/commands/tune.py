@@ -42,7 +42,9 @@ these keys (times in seconds, gains in V/V, 1/s, s; ``null`` for a time that nev
                    after horizon_s = 10 windows), settles_in_window, iae (V s),
                    steady_state_error, gain_margin (null = infinite), phase_margin_deg,
                    ms (peak sensitivity), crossover_rad_s, load_iae (V s per V of a load
-                   step on u), load_peak, top_codes, gains {kp, ki, kd, tau_d}, window_s
+                   step on u), load_peak, top_codes, gains {kp, ki, kd, tau_d}, window_s,
+                   controller {num, den}: the tuned C(s) as control.tf(num, den)
+  plot             (--plot) the path of the loop figure
   warnings         one line each: unstable small-signal loop, no settling inside the
                    window, steady-state error, a gain at its top code, Ms > 2
   evaluations      {nominal: P x iterations run, actual: plant experiments (eval_start
@@ -90,6 +92,7 @@ previous one left).
 
 import argparse
 import json
+import os
 import sys
 
 from tb.app.commands.options import (add_memo_budget_arguments, add_preset_argument,
@@ -97,7 +100,10 @@ from tb.app.commands.options import (add_memo_budget_arguments, add_preset_argum
 from tb.app.errors import UsageError
 from tb.io.progress import Progress
 from tb.studies.baselines import BASELINE_GROUPS
+from tb.bridge.evaluation import CHANNEL_NAMES
 from tb.studies.code_evaluation import evaluate_codes, evaluation_text
+from tb.studies.fitness_modes import make_evaluator
+from tb.studies.loop_plots import write_loop_figure
 from tb.studies.objectives import CHOSEN
 from tb.studies.live_loop import CONFIRM_MODES, DEFAULT_GUARD, GUARD_POLICIES
 from tb.studies.tuning import MODES, result_text, tune
@@ -178,6 +184,10 @@ def add_arguments(parser):
     parser.add_argument("--evaluate", type=code_triple, metavar="KP,KI,KD",
                         help="score these codes without tuning: fitness, step response and "
                              "the small-signal check (with --scenario NAME or all)")
+    parser.add_argument("--plot", metavar="DIR",
+                        help="also write DIR/tune_<plant>.png (with --evaluate "
+                             "DIR/evaluate_<plant>.png): the chip's step, the small-signal "
+                             "step, Bode and Nyquist of the loop (tb/studies/loop_plots.py)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
@@ -229,11 +239,24 @@ def _run_evaluate(args):
     record = evaluate_codes(args.plant, args.evaluate, scenario=args.scenario,
                             gain_bits=args.gain_bits, kp_max=args.kp_max, ki_max=args.ki_max,
                             kd_max=args.kd_max, window=args.window, objective=args.objective)
+    if args.plot:
+        record["plot"] = _plot(args, "evaluate", [("codes", args.evaluate)])
     if args.json:
         print(json.dumps(record, allow_nan=False))
     else:
         print(evaluation_text(record))
     return 0
+
+
+def _plot(args, what, entries):
+    """Write the loop figure of ``entries`` ((label, codes) pairs) into ``args.plot``."""
+    ev = make_evaluator(args.plant, gain_bits=args.gain_bits, kp_max=args.kp_max,
+                        ki_max=args.ki_max, kd_max=args.kd_max, window=args.window,
+                        objective=args.objective,
+                        scenario=None if args.scenario in (None, "all") else args.scenario)
+    name = args.plant if args.plant in CHANNEL_NAMES else "tf"
+    return write_loop_figure(ev, entries, os.path.join(args.plot, f"{what}_{name}.png"),
+                             f"swarmpid tune {args.plant}")
 
 
 def run(args):
@@ -259,6 +282,11 @@ def run(args):
                              "memo_bits": args.memo_bits, "eval_budget": args.eval_budget},
                   progress=progress, live=live, confirm=not args.no_confirm,
                   objective=args.objective)
+    if args.plot:
+        entries = [("result", record["codes"])]
+        if "exhaustive" in record and record["exhaustive"]["codes"] != record["codes"]:
+            entries.append(("optimum", record["exhaustive"]["codes"]))
+        record["plot"] = _plot(args, "tune", entries)
     if args.json:
         print(json.dumps(record, indent=None, sort_keys=False, allow_nan=False))
     else:
