@@ -156,6 +156,9 @@ def result_text(r):
                                        is not None else "")
         + f", start {tuple(r['init_codes'])} fitness {r['init_fitness']}, "
           f"improved {'yes' if r['improved'] else 'no'}",
+        f"  (fitness: pulses counted over the {r['window_ticks']}-tick window, lower is better: "
+        f"|e| pulses, one per tick at an error of a whole step, plus held-overshoot pulses, "
+        f"one per tick at a quarter step; 0 = on the set point from the first tick)",
         f"  step response: {format_metrics(r['metrics'])}",
         f"  small-signal check (linear, no rails): {format_linear(r['linear'])}",
         f"  evaluations: {e['nominal']} nominal, {e['actual']} "
