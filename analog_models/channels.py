@@ -66,6 +66,8 @@ from .afe import table1_afe
 from .closed_loop import ClosedLoop, LinearActuator, SensedPlant, V_MID, ideal_pid
 from .dc_motor import DcMotor
 from .gyroscope import GyroAxis, RateGyro
+from .sensor_noise import SensorNoise
+from .sensor_ripple import ChargePumpRipple
 from .tachometer import TachometerSensor
 from .thermal import ThermalPlant
 from .validation import positive_integer as _positive_int, positive_number as _positive
@@ -207,11 +209,39 @@ class Channel:
         """:class:`ClosedLoop` of this channel (or of a changed ``plant``)."""
         return ClosedLoop(self.plant if plant is None else plant, self.actuator, self.dt)
 
-    def step_response(self, controller, *, loop=None, store=("v_meas", "e", "u")):
-        """Run the step experiment for a :class:`BatchedController`."""
+    def step_response(self, controller, *, loop=None, store=("v_meas", "e", "u"),
+                      sensor_effects=()):
+        """Run the step experiment for a :class:`BatchedController` (``sensor_effects``: see
+        :meth:`sensor_effects`)."""
         loop = self.closed_loop() if loop is None else loop
         return loop.step(controller, self.v_final, self.n_steps, v_initial=self.v_initial,
-                         store=store)
+                         store=store, sensor_effects=sensor_effects)
+
+    def sensor_effects(self, ripple=False, noise_rms=0.0, noise_seed=0):
+        """What the averaged sensor model leaves out, as effects for :meth:`step_response`.
+
+        Parameters
+        ----------
+        ripple : bool
+            The sensor's own ripple where it has one: the tachometer's charge-pump pulse
+            ripple (:class:`~analog_models.sensor_ripple.ChargePumpRipple`); the AD22100 and
+            the rate gyro have none in their models.
+        noise_rms : float
+            White noise (V rms per sample, :class:`~analog_models.sensor_noise.SensorNoise`)
+            on the sensor output; 0: none.
+        noise_seed : int
+
+        Returns
+        -------
+        tuple
+        """
+        effects = []
+        sensor = getattr(self.plant, "sensor", None)
+        if ripple and hasattr(sensor, "charge_per_pulse"):
+            effects.append(ChargePumpRipple(sensor))
+        if SensorNoise(noise_rms, noise_seed).rms > 0:
+            effects.append(SensorNoise(noise_rms, noise_seed))
+        return tuple(effects)
 
     def cost(self, result):
         """:func:`reference_cost` of a step-experiment result."""

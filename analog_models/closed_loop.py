@@ -415,6 +415,15 @@ class Plant:
         """Measured output -> linear output, within the output range."""
         return v
 
+    def sensor_voltage(self, y):
+        """Linear output -> the sensor's own output voltage, before any front end (where
+        :class:`ClosedLoop` adds sensor effects). :meth:`output_map` by default."""
+        return self.output_map(y)
+
+    def front_end(self, v):
+        """Sensor voltage -> measured output (the analog front end). Identity by default."""
+        return v
+
     def nominal_disturbance(self):
         """Nominal disturbance vector ``w`` (shape (nw,)), e.g. the set load torque."""
         return np.zeros(self.linear_model().n_disturbances)
@@ -551,6 +560,12 @@ class SensedPlant(Plant):
         if self.afe is not None:
             y = self.afe.apply(y)
         return y
+
+    def sensor_voltage(self, y):
+        return y if self.sensor is None else self.sensor.output_map(y)
+
+    def front_end(self, v):
+        return v if self.afe is None else self.afe.apply(v)
 
     def inverse_output_map(self, v):
         if self.afe is not None:
@@ -987,7 +1002,8 @@ class ClosedLoop:
         return 0.5 * (lo + hi)
 
     def simulate(self, controller, v_ref, n_steps, *, x0=None, p_prev=None,
-                 controller_state=None, disturbance=None, store=("v_meas", "e", "u")):
+                 controller_state=None, disturbance=None, store=("v_meas", "e", "u"),
+                 sensor_effects=()):
         """Run the loop for ``n_steps`` samples for every candidate of ``controller``.
 
         Parameters
@@ -1009,6 +1025,13 @@ class ClosedLoop:
             Default :meth:`Plant.nominal_disturbance`.
         store : tuple of str
             Which of ``"v_meas"``, ``"e"``, ``"u"``, ``"v_act"`` to return.
+        sensor_effects : sequence, optional
+            Additive effects on the sensor's output voltage (e.g.
+            :class:`~analog_models.sensor_ripple.ChargePumpRipple`,
+            :class:`~analog_models.sensor_noise.SensorNoise`): objects with ``start(b)`` and
+            ``sample(state, v_sensor, dt) -> (extra, state)``. Their sum is added to
+            :meth:`Plant.sensor_voltage` before :meth:`Plant.front_end`, so the controller and
+            ``v_meas`` see it. Default none (the averaged sensor).
 
         Returns
         -------
@@ -1068,6 +1091,14 @@ class ClosedLoop:
         plant = (_RingDelayState if _has_shift_delay_line(md) else _DenseState)(md, X, g)
         act, in_map, out_map = self._act, self.plant.input_map, self.plant.output_map
 
+        effects = tuple(sensor_effects)
+        for fx in effects:
+            if not (callable(getattr(fx, "start", None)) and callable(getattr(fx, "sample", None))):
+                raise TypeError("ClosedLoop sensor_effects must have start() and sample(), not "
+                                f"{fx!r}")
+        fx_state = [fx.start(b) for fx in effects]
+        sensor_v, front_end, dt = self.plant.sensor_voltage, self.plant.front_end, self.dt
+
         rec = {name: np.empty((n_steps, b)) for name in store}
         rv, re, ru, ra = (rec.get(k) for k in ("v_meas", "e", "u", "v_act"))
         pairs = [(i, j) for i in range(nc) for j in range(nc)]
@@ -1077,7 +1108,15 @@ class ClosedLoop:
                 c_state, c_out = c_state_seq[k], c_out_seq[k]
             y = plant.output(k)
             y += c_out
-            v = out_map(y)
+            if effects:
+                vs = sensor_v(y)
+                extra = np.zeros(b)
+                for i, fx in enumerate(effects):
+                    x, fx_state[i] = fx.sample(fx_state[i], vs, dt)
+                    extra += x
+                v = front_end(vs + extra)
+            else:
+                v = out_map(y)
             e = r[k] - v
             u = Dc * e
             for i in range(nc):
@@ -1111,17 +1150,18 @@ class ClosedLoop:
                           plant.final(n_steps).T.copy(), Xc.T.copy())
 
     def step(self, controller, v_final, n_steps, *, v_initial=None, disturbance=None,
-             store=("v_meas", "e", "u")):
+             store=("v_meas", "e", "u"), sensor_effects=()):
         """Step response: reference ``v_final`` from ``t = 0``.
 
         With ``v_initial=None`` the plant starts at rest (:meth:`rest_point`) and the
         controller discharged. Otherwise the plant starts at its equilibrium for
         ``v_meas = v_initial`` and the controller at the equilibrium that holds it
-        (:meth:`BatchedController.equilibrium_state`).
+        (:meth:`BatchedController.equilibrium_state`), both the averaged sensor's; any
+        ``sensor_effects`` (as for :meth:`simulate`) start at ``t = 0``.
         """
         if v_initial is None:
             return self.simulate(controller, v_final, n_steps, disturbance=disturbance,
-                                 store=store)
+                                 store=store, sensor_effects=sensor_effects)
         w0 = None if disturbance is None else np.asarray(disturbance, dtype=float)
         if w0 is not None and w0.ndim == 2:
             w0 = w0[0]
@@ -1129,7 +1169,8 @@ class ClosedLoop:
         u0 = self.actuator_inverse(op.actuator)
         xc0 = controller.equilibrium_state(u0)
         return self.simulate(controller, v_final, n_steps, x0=op.x, p_prev=op.p,
-                             controller_state=xc0, disturbance=disturbance, store=store)
+                             controller_state=xc0, disturbance=disturbance, store=store,
+                             sensor_effects=sensor_effects)
 
 
 # ----------------------------------------------------------------------------- metrics

@@ -236,6 +236,9 @@ TUNE = [
     ["--plant", "motor", "--init", "1,2"], ["--plant", "motor", "--init", "16,0,0"],
     ["--plant", "motor", "--window", "-1"], ["--plant", "motor", "--kp-max", "-1"],
     ["--plant", "motor", "--scenario", "bogus"], ["--plant", "motor", "--mode", "bogus"],
+    ["--plant", "motor", "--sensor-noise", "-1"], ["--plant", "motor", "--sensor-noise", "nan"],
+    ["--plant", "motor", "--noise-seed", "3"],
+    ["--plant", "motor", "--mode", "online", "--sensor-ripple"],
 ]
 
 CATALOGUE = ([("verilog", a) for a in VERILOG] + [("demo", a) for a in DEMO]
@@ -269,7 +272,7 @@ def test_catalogue(cmd, args, files):
 
 def test_catalogue_size():
     # the issue-8 report quotes these numbers
-    assert len(CATALOGUE) == 41 + 11 + 37 + 17
+    assert len(CATALOGUE) == 41 + 11 + 37 + 21
     assert len(GENERIC) >= 35
 
 

@@ -19,7 +19,13 @@ half 2x and its last quarter 4x (:func:`hdl.fitness_accumulator.weighted_error_c
 ``small_step`` (a fraction, e.g. 0.2) adds a second step experiment of that fraction of the
 step, with the same sensors (full scales of the large step), and sums the two windows'
 fitness: a loop whose good large-step behaviour comes from the rails then pays for its
-small-signal overshoot (issue 20; the RTL does not run the second experiment yet).
+small-signal overshoot (issue 20; in the RTL: :class:`hdl.two_step_experiment.TwoStepExperiment`).
+
+``sensor_ripple`` / ``sensor_noise`` put what the averaged sensor leaves out into the
+experiment (:meth:`analog_models.channels.Channel.sensor_effects`): the tachometer's pulse
+ripple and white noise on the sensor output, seen by the controller and by the 1-bit sensors
+alike. Off by default, so the fitness tables every figure of the project was measured on stay
+those of the averaged sensors; ``benchmarks/bench_sensor_effects.py`` measures what they change.
 
 A tick is ``decimation`` analog samples of the channel (``decimation = n_steps //
 window_ticks``): the loop is integrated at the channel's ``dt`` and the sensors are clocked at the
@@ -33,6 +39,7 @@ the exhaustive fitness table, which both the PSO model and the exhaustive oracle
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.signal import lfilter
 
 from analog_models.channels import GainRanges, all_channels, all_codes
 from analog_models.closed_loop import BatchedController, ideal_pid
@@ -99,6 +106,17 @@ class Evaluator:
     small_step : float, optional
         Fraction in (0, 1) of the step for a second, small step experiment whose fitness is
         added (module docstring); None (default): one experiment.
+    sensor_ripple : bool
+        The sensor's ripple in the experiment (the tachometer's charge-pump pulses:
+        :meth:`Channel.sensor_effects`); False (default): the averaged sensor.
+    sensor_noise : float
+        White noise on the sensor output, V rms per loop sample (0, default: none); the same
+        sequence (``noise_seed``) for every candidate.
+    noise_seed : int
+    sensor_filter : float
+        Time constant (s) of an RC low-pass in front of the two 1-bit fitness sensors only
+        (the PID sees the sensor unfiltered); 0 (default): none. A chip-side remedy for
+        ripple and noise that the benchmark measures; not in the bridge.
     chunk : int
         Candidates per batch (bounds memory: ``chunk * n_steps * 16`` bytes).
     """
@@ -113,6 +131,10 @@ class Evaluator:
     fitness_bits: int = 16
     late_weights: bool = False
     small_step: object = None
+    sensor_ripple: bool = False
+    sensor_noise: float = 0.0
+    noise_seed: int = 0
+    sensor_filter: float = 0.0
     chunk: int = 1024
     _table: object = field(default=None, init=False, repr=False)
 
@@ -139,6 +161,16 @@ class Evaluator:
         self.loop = self.channel.closed_loop()
         if not isinstance(self.late_weights, bool):
             raise TypeError(f"late_weights must be a bool, not {self.late_weights!r}")
+        if not isinstance(self.sensor_ripple, bool):
+            raise TypeError(f"sensor_ripple must be a bool, not {self.sensor_ripple!r}")
+        n = self.sensor_noise
+        if isinstance(n, bool) or not isinstance(n, (int, float)) or not 0 <= n < 1e308:
+            raise ValueError(f"sensor_noise must be a number of volts >= 0, not {n!r}")
+        self.effects = self.channel.sensor_effects(self.sensor_ripple, float(n),
+                                                   self.noise_seed)
+        tf = self.sensor_filter
+        if isinstance(tf, bool) or not isinstance(tf, (int, float)) or not 0 <= tf < 1e308:
+            raise ValueError(f"sensor_filter must be a time constant in s >= 0, not {tf!r}")
         self._small = None
         if self.small_step is not None:
             f = self.small_step
@@ -150,7 +182,11 @@ class Evaluator:
                                     window_ticks=self.window_ticks, controller=self.controller,
                                     beta_shift=self.beta_shift, alpha_shift=self.alpha_shift,
                                     fitness_bits=self.fitness_bits,
-                                    late_weights=self.late_weights, chunk=self.chunk)
+                                    late_weights=self.late_weights,
+                                    sensor_ripple=self.sensor_ripple,
+                                    sensor_noise=self.sensor_noise,
+                                    noise_seed=self.noise_seed,
+                                    sensor_filter=self.sensor_filter, chunk=self.chunk)
             # the large step's full scales: the two experiments' counts add up like for like
             self._small.err_sensor, self._small.ovs_sensor = self.err_sensor, self.ovs_sensor
 
@@ -187,7 +223,8 @@ class Evaluator:
     def step_response(self, codes):
         """The step experiment for code triples (b, 3): a :class:`LoopResult`."""
         return self.channel.step_response(self.controllers(codes), loop=self.loop,
-                                          store=("v_meas", "e", "u"))
+                                          store=("v_meas", "e", "u"),
+                                          sensor_effects=self.effects)
 
     def metrics(self, codes):
         """python-control ``step_info`` style metrics (+ IAE) of one code triple."""
@@ -197,8 +234,22 @@ class Evaluator:
 
     # -- what the chip measures -------------------------------------------------------------
 
+    def _prefilter(self, v_meas, e):
+        """``v_meas`` and ``e`` (b, K) through :attr:`sensor_filter`'s RC low-pass, exact for
+        a signal held over each ``dt``, starting at rest on the first sample."""
+        if not self.sensor_filter:
+            return v_meas, e
+        a = np.exp(-self.channel.dt / self.sensor_filter)
+        out = []
+        for x in (v_meas, e):
+            y, _ = lfilter([1.0 - a], [1.0, -a], x, axis=-1, zi=a * x[:, :1])
+            out.append(y)
+        return tuple(out)
+
     def sensor_bits(self, v_meas, e):
-        """1-bit streams at the tick rate from sampled ``v_meas`` and ``e`` (b, K)."""
+        """1-bit streams at the tick rate from sampled ``v_meas`` and ``e`` (b, K) (through
+        :attr:`sensor_filter` first, when set)."""
+        v_meas, e = self._prefilter(v_meas, e)
         d = self.decimation
         w = self.window_ticks
         vm = v_meas[:, d - 1:d * w:d]
@@ -215,7 +266,8 @@ class Evaluator:
         for lo in range(0, len(codes), self.chunk):
             part = codes[lo:lo + self.chunk]
             res = self.channel.step_response(self.controllers(part), loop=self.loop,
-                                             store=("v_meas", "e"))
+                                             store=("v_meas", "e"),
+                                             sensor_effects=self.effects)
             yield self.sensor_bits(res.v_meas, res.e)
 
     def bits(self, codes):

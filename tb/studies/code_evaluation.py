@@ -11,11 +11,11 @@ import time
 
 import numpy as np
 
-from tb.studies.fitness_modes import make_evaluator, physical_gains
+from tb.studies.fitness_modes import make_evaluator, physical_gains, sensor_record
 from tb.studies.linear_check import check_warnings, linear_check
 from tb.studies.plants import parse_plant
 from tb.studies.tune_report import (format_gains, format_linear, format_metrics, json_safe,
-                                    metrics_record)
+                                    metrics_record, sensor_lines)
 
 __all__ = ["evaluate_codes", "evaluation_text", "scenario_names"]
 
@@ -41,7 +41,7 @@ def scenario_names(plant, scenario, **plant_kwargs):
 
 
 def evaluate_codes(plant, codes, *, scenario=None, gain_bits=4, kp_max=None, ki_max=None,
-                   kd_max=None, window=None, objective="paper"):
+                   kd_max=None, window=None, objective="paper", sensor=None):
     """The fitness, step response and linear check of ``codes`` on ``plant``.
 
     Parameters
@@ -57,6 +57,9 @@ def evaluate_codes(plant, codes, *, scenario=None, gain_bits=4, kp_max=None, ki_
         As for :func:`tb.studies.plants.parse_plant`.
     objective : str
         The fitness objective (:mod:`tb.studies.objectives`).
+    sensor : dict, optional
+        Sensor effects in the fitness experiment and the step metrics
+        (:func:`tb.studies.fitness_modes.sensor_options`); the linear check has none.
 
     Returns
     -------
@@ -85,7 +88,8 @@ def evaluate_codes(plant, codes, *, scenario=None, gain_bits=4, kp_max=None, ki_
     kw = {"kp_max": kp_max, "ki_max": ki_max, "kd_max": kd_max, "window": window}
     rows, ev = [], None
     for name in scenario_names(plant, scenario, **kw):
-        ev = make_evaluator(plant, gain_bits=gain_bits, scenario=name, objective=objective, **kw)
+        ev = make_evaluator(plant, gain_bits=gain_bits, scenario=name, objective=objective,
+                            sensor=sensor, **kw)
         err, ovs = ev.counts(np.array([codes]))
         chk = linear_check(ev, codes)
         rows.append({"scenario": name,
@@ -96,6 +100,7 @@ def evaluate_codes(plant, codes, *, scenario=None, gain_bits=4, kp_max=None, ki_
                      "warnings": check_warnings(chk)})
     return json_safe({
         "plant": plant, "channel": ev.channel.name, "codes": list(codes), "objective": objective,
+        "sensor": sensor_record(ev),
         "gain_bits": gain_bits, "window_s": ev.channel.window,
         "ranges": dict(zip(("kp_max", "ki_max", "kd_max"), ev.ranges.maxima)),
         "rows": rows, "wall_time_s": time.perf_counter() - t0})
@@ -105,6 +110,7 @@ def evaluation_text(r):
     """Human-readable lines of an :func:`evaluate_codes` record."""
     lines = [f"plant {r['plant']}: codes (kp, ki, kd) = {tuple(r['codes'])}, "
              f"{r['gain_bits']}-bit, window {r['window_s']:.4g} s"]
+    lines += sensor_lines(r.get("sensor"))
     for row in r["rows"]:
         lines += [f"{row['scenario'] or 'nominal'}: fitness {row['fitness']} "
                   f"(error count {row['err_count']}, overshoot count {row['ovs_count']}); "

@@ -23,14 +23,14 @@ from tb.studies.objectives import parse_objective
 from tb.studies.plants import parse_plant
 
 __all__ = ["make_evaluator", "OnlineEvaluator", "BlockFitness", "code_grid", "physical_gains",
-           "WINDOW_TICKS"]
+           "sensor_options", "sensor_record", "WINDOW_TICKS"]
 
 #: Accumulator window in ticks (the Evaluator's default).
 WINDOW_TICKS = 250
 
 
 def make_evaluator(spec, *, gain_bits=4, kp_max=None, ki_max=None, kd_max=None, window=None,
-                   scenario=None, controller="circuit", objective="paper"):
+                   scenario=None, controller="circuit", objective="paper", sensor=None):
     """:class:`Evaluator` for a plant spec.
 
     Parameters
@@ -47,6 +47,9 @@ def make_evaluator(spec, *, gain_bits=4, kp_max=None, ki_max=None, kd_max=None, 
         The op-amp PID circuit model or the ideal PID.
     objective : str
         A fitness objective name (:func:`tb.studies.objectives.parse_objective`).
+    sensor : dict, optional
+        Sensor effects in the experiment (:func:`sensor_options`): ``ripple`` (bool),
+        ``noise_rms`` (V), ``noise_seed``; default none (the averaged sensor).
 
     Raises
     ------
@@ -60,8 +63,44 @@ def make_evaluator(spec, *, gain_bits=4, kp_max=None, ki_max=None, kd_max=None, 
     if scenario is not None and isinstance(scenario, str) and scenario not in ch.scenarios:
         known = ", ".join(sorted(ch.scenarios)) or "none"
         raise ValueError(f"unknown scenario {scenario!r} for {ch.name}: known {known}")
+    sensor = sensor_options(sensor)
     return Evaluator(ch, gain_bits=gain_bits, window_ticks=min(WINDOW_TICKS, ch.n_steps),
-                     scenario=scenario, controller=controller, **parse_objective(objective))
+                     scenario=scenario, controller=controller, **parse_objective(objective),
+                     sensor_ripple=sensor["ripple"], sensor_noise=sensor["noise_rms"],
+                     noise_seed=sensor["noise_seed"])
+
+
+def sensor_options(sensor=None):
+    """The sensor-effect options with defaults filled in: ``{"ripple": bool, "noise_rms":
+    float (V), "noise_seed": int}``.
+
+    Raises
+    ------
+    ValueError
+        An unknown key, a negative or non-finite noise, a bad seed (one-line messages).
+    """
+    out = {"ripple": False, "noise_rms": 0.0, "noise_seed": 0}
+    sensor = dict(sensor or {})
+    unknown = set(sensor) - set(out)
+    if unknown:
+        raise ValueError(f"unknown sensor option {sorted(unknown)[0]!r}: known "
+                         f"{', '.join(out)}")
+    out.update(sensor)
+    n, seed = out["noise_rms"], out["noise_seed"]
+    if isinstance(n, bool) or not isinstance(n, (int, float)) or not 0 <= n < float("inf"):
+        raise ValueError(f"sensor noise must be a finite number of volts >= 0, not {n!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"noise seed must be an integer >= 0, not {seed!r}")
+    out["ripple"], out["noise_rms"] = bool(out["ripple"]), float(n)
+    return out
+
+
+def sensor_record(ev):
+    """The JSON record of an evaluator's sensor effects: what was asked (``ripple``,
+    ``noise_rms`` V, ``noise_seed``) and what the channel's sensor has (``effects``: class
+    names; the tachometer alone has a ripple)."""
+    return {"ripple": ev.sensor_ripple, "noise_rms": ev.sensor_noise,
+            "noise_seed": ev.noise_seed, "effects": [type(fx).__name__ for fx in ev.effects]}
 
 
 def code_grid(axes):

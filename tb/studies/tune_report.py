@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 
-__all__ = ["json_safe", "metrics_record", "result_text", "format_gains", "format_metrics",
-           "format_linear"]
+__all__ = ["json_safe", "metrics_record", "result_text", "sensor_lines", "format_gains",
+           "format_metrics", "format_linear"]
 
 
 def json_safe(x):
@@ -116,6 +116,21 @@ def _live_line(lv):
             f"{lv['timeouts']} timed out, {lv['stuck']} stuck; {conf}")
 
 
+def sensor_lines(sensor):
+    """What a record's ``sensor`` field put into the fitness experiment, as text lines (none
+    for the averaged sensors)."""
+    if not sensor or not (sensor["ripple"] or sensor["noise_rms"]):
+        return []
+    names = {"ChargePumpRipple": "the tachometer's pulse ripple",
+             "SensorNoise": f"white noise {sensor['noise_rms'] * 1e3:g} mV rms "
+                            f"(seed {sensor['noise_seed']})"}
+    parts = [names[n] for n in sensor["effects"]]
+    line = "  sensor in the experiment: " + (", ".join(parts) or "the averaged sensor")
+    if sensor["ripple"] and "ChargePumpRipple" not in sensor["effects"]:
+        line += " (this channel's sensor has no ripple model)"
+    return [line]
+
+
 def result_text(r):
     """Human-readable lines of a :func:`tb.studies.tuning.tune` record.
 
@@ -149,6 +164,7 @@ def result_text(r):
                      + (", late ticks weighted 2x/4x" if obj["late_weights"] else "")
                      + (f", + a {obj['small_step']:g} x step experiment" if obj["small_step"]
                         else ""))
+    lines += sensor_lines(r.get("sensor"))
     lines += [
         f"best codes (kp, ki, kd) = {tuple(r['codes'])}: {format_gains(r['gains'])}",
         f"  fitness {r['fitness']}" + (f" (replica {r['replica_fitness']})"

@@ -50,7 +50,8 @@ from hdl.exhaustive_search import exhaustive_search
 from hdl.pso_tuner import PsoTunerModel
 from tb.io.progress import Progress
 from tb.studies.baselines import compute_baselines
-from tb.studies.fitness_modes import BlockFitness, OnlineEvaluator, make_evaluator, physical_gains
+from tb.studies.fitness_modes import (BlockFitness, OnlineEvaluator, make_evaluator,
+                                      physical_gains, sensor_record)
 from tb.studies.live_confirmation import confirm as confirm_result
 from tb.studies.live_loop import DEFAULT_GUARD, LiveLoopExperiment
 # parse_plant, parse_tf, tf_channel and result_text are imported from here by the app's
@@ -239,7 +240,7 @@ def _live_record(live, res, outcome, table, init, tune_records):
 def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1, gain_bits=4,
          kp_max=None, ki_max=None, kd_max=None, window=None, exhaustive=False, baselines=(),
          init_codes=DEFAULT_INIT, scenario=None, overrides=None, progress=None, live=None,
-         confirm=True, objective="paper"):
+         confirm=True, objective="paper", sensor=None):
     """Tune one plant; returns the result record (the JSON object of ``swarmpid tune``).
 
     Parameters
@@ -276,6 +277,9 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
     objective : str
         The fitness objective (:mod:`tb.studies.objectives`); one with a second (small-step)
         experiment needs ``mode="replica"``.
+    sensor : dict, optional
+        Sensor effects in the fitness experiment (:func:`tb.studies.fitness_modes.
+        sensor_options`: the tachometer's ripple, white noise); ``mode="replica"`` only.
 
     Returns
     -------
@@ -289,7 +293,11 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
         raise ValueError(f"unknown engine {engine!r}: choose model or rtl")
     prog = progress or Progress(None)
     ev = make_evaluator(plant, gain_bits=gain_bits, kp_max=kp_max, ki_max=ki_max,
-                        kd_max=kd_max, window=window, scenario=scenario, objective=objective)
+                        kd_max=kd_max, window=window, scenario=scenario, objective=objective,
+                        sensor=sensor)
+    if mode != "replica" and ev.effects:
+        raise ValueError("sensor ripple and noise need --mode replica (the live loop's stepper "
+                         "runs the averaged sensors)")
     if mode != "replica" and (ev.small_step is not None or
                               (mode == "online-square" and ev.late_weights)):
         raise ValueError(f"objective {objective!r} needs --mode replica (the live experiments "
@@ -323,6 +331,7 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
     out["objective"] = {"name": objective, "beta_shift": ev.beta_shift,
                         "late_weights": ev.late_weights, "small_step": ev.small_step,
                         "experiments_per_evaluation": experiments_of(objective)}
+    out["sensor"] = sensor_record(ev)
     if exhaustive:
         out["exhaustive"] = _exhaustive_record(ev, table, gain_bits, replica_fit)
     if baselines:

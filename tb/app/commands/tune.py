@@ -30,6 +30,10 @@ these keys (times in seconds, gains in V/V, 1/s, s; ``null`` for a time that nev
   objective        {name, beta_shift, late_weights, small_step, experiments_per_evaluation}:
                    what the fitness counts (tb/studies/objectives.py; 2 experiments per
                    evaluation with a small step)
+  sensor           {ripple, noise_rms (V), noise_seed, effects}: sensor effects in the
+                   fitness experiment (--sensor-ripple, --sensor-noise; effects lists the
+                   ones the channel's sensor has: ChargePumpRipple for the tachometer,
+                   SensorNoise); all off by default (the averaged sensors)
   improved         the codes changed: fitness < init_fitness; in online mode only when the
                    final confirmation (start and result re-measured back to back) agreed,
                    unless --no-confirm
@@ -79,7 +83,7 @@ these keys (times in seconds, gains in V/V, 1/s, s; ``null`` for a time that nev
 
 With ``--evaluate KP,KI,KD`` no tune runs: the codes are scored as they are, on the nominal
 plant or (``--scenario NAME``, ``--scenario all``) under the preset's plant changes; JSON keys
-plant, channel, codes, gain_bits, window_s, ranges, wall_time_s and rows: one per scenario
+plant, channel, codes, objective, sensor, gain_bits, window_s, ranges, wall_time_s and rows: one per scenario
 {scenario (null = nominal), gains, fitness, err_count, ovs_count, metrics, linear, warnings}.
 
 Modes: ``replica`` (every candidate from the same state: the yardstick); ``online`` (the
@@ -175,6 +179,14 @@ def add_arguments(parser):
                         help="the fitness objective: paper, b<k>, late<k>, small<k>, "
                              "small-late<k>, tiny<k>, tiny-late<k> (tb/studies/objectives.py; "
                              f"{CHOSEN} was chosen on the plant family's FIT half)")
+    parser.add_argument("--sensor-ripple", action="store_true",
+                        help="put the sensor's ripple into the fitness experiment (the motor's "
+                             "2-pulse tachometer: 0.32 V peak-to-peak; replica mode)")
+    parser.add_argument("--sensor-noise", type=float, default=0.0, metavar="MV",
+                        help="white noise on the sensor output in the fitness experiment, mV "
+                             "rms per loop sample (default 0; replica mode)")
+    parser.add_argument("--noise-seed", type=int, default=0, metavar="N",
+                        help="seed of --sensor-noise's sequence (default 0)")
     parser.add_argument("--exhaustive", action="store_true",
                         help="also search all 2^(3B) codes and say whether the tuner hit "
                              "the optimum")
@@ -238,7 +250,8 @@ def _run_evaluate(args):
         raise UsageError(f"--gain-bits must be in 2..8, not {args.gain_bits}")
     record = evaluate_codes(args.plant, args.evaluate, scenario=args.scenario,
                             gain_bits=args.gain_bits, kp_max=args.kp_max, ki_max=args.ki_max,
-                            kd_max=args.kd_max, window=args.window, objective=args.objective)
+                            kd_max=args.kd_max, window=args.window, objective=args.objective,
+                            sensor=args.sensor)
     if args.plot:
         record["plot"] = _plot(args, "evaluate", [("codes", args.evaluate)])
     if args.json:
@@ -252,15 +265,33 @@ def _plot(args, what, entries):
     """Write the loop figure of ``entries`` ((label, codes) pairs) into ``args.plot``."""
     ev = make_evaluator(args.plant, gain_bits=args.gain_bits, kp_max=args.kp_max,
                         ki_max=args.ki_max, kd_max=args.kd_max, window=args.window,
-                        objective=args.objective,
+                        objective=args.objective, sensor=args.sensor,
                         scenario=None if args.scenario in (None, "all") else args.scenario)
     name = args.plant if args.plant in CHANNEL_NAMES else "tf"
     return write_loop_figure(ev, entries, os.path.join(args.plot, f"{what}_{name}.png"),
                              f"swarmpid tune {args.plant}")
 
 
+def _sensor(args):
+    """The sensor-effect options of the command line (one-line :class:`UsageError`)."""
+    mv = args.sensor_noise
+    if not 0 <= mv < float("inf"):           # also rejects nan
+        raise UsageError(f"--sensor-noise must be a finite number of mV >= 0, not {mv:g}")
+    if args.noise_seed < 0:
+        raise UsageError(f"--noise-seed must be >= 0, not {args.noise_seed}")
+    if args.noise_seed and not mv:
+        raise UsageError("--noise-seed needs --sensor-noise")
+    sensor = {"ripple": args.sensor_ripple, "noise_rms": mv * 1e-3,
+              "noise_seed": args.noise_seed}
+    if (args.sensor_ripple or mv) and args.mode != "replica":
+        raise UsageError("--sensor-ripple and --sensor-noise need --mode replica (the live "
+                         "loop's stepper runs the averaged sensors)")
+    return sensor
+
+
 def run(args):
     """Tune ``args.plant`` and print the result; return the exit status."""
+    args.sensor = _sensor(args)
     if args.evaluate is not None:
         return _run_evaluate(args)
     if args.scenario == "all":
@@ -281,7 +312,7 @@ def run(args):
                   overrides={"particles": args.particles, "iterations": args.iterations,
                              "memo_bits": args.memo_bits, "eval_budget": args.eval_budget},
                   progress=progress, live=live, confirm=not args.no_confirm,
-                  objective=args.objective)
+                  objective=args.objective, sensor=args.sensor)
     if args.plot:
         entries = [("result", record["codes"])]
         if "exhaustive" in record and record["exhaustive"]["codes"] != record["codes"]:

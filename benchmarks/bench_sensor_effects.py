@@ -1,0 +1,127 @@
+"""What the averaged sensors hide: the tachometer's pulse ripple and sensor noise in the fitness
+experiment (issue 20).
+
+Every fitness figure of the project is computed with averaged sensors. This benchmark puts what
+they leave out into the replica step experiment (:class:`tb.bridge.evaluation.Evaluator` with
+``sensor_ripple`` / ``sensor_noise``; the controller and the 1-bit sensors see it alike) and
+asks, per plant and per effect, over all 4096 codes:
+
+* ``opt``: the F-optimum under the effect (the codes a tuner that finds the optimum installs;
+  the first of the optimal set) and ``n``, the size of that set;
+* ``F/Fopt clean``: the largest averaged-sensor fitness over that set, over the averaged
+  sensor's optimum (1.00: the effect does not change what the chip installs);
+* ``rho``: Spearman rank correlation of the two fitness tables over all codes;
+* ``os %`` and ``ss-os %``, ``Ms``: the chip's step (averaged sensor) and the independent
+  small-signal check (:func:`tb.studies.linear_check.linear_check`) of the installed codes;
+* ``u p-p``: peak-to-peak controller output (V) over the window's last quarter under the effect
+  (the PWM sees it): what the loop passes of the ripple or noise to the actuator.
+
+Effects: ``none``; the motor's charge-pump ripple (:class:`~analog_models.sensor_ripple.
+ChargePumpRipple`) with the paper's 2 pulses per revolution and with 4..32 (the same volts per
+rpm, ``C_pump`` scaled by 2/N: N times less ripple) -- how fine a tachometer the fitness needs;
+white noise (:class:`~analog_models.sensor_noise.SensorNoise`) of 2, 5, 10 and 20 mV rms per
+loop sample on every channel, three noise seeds each (the worst of the three is shown). For the
+motor also an RC low-pass of 1 and 3 ms in front of the two fitness sensors only
+(``Evaluator(sensor_filter=...)``, the PID unfiltered): whether a filter could rescue the
+fitness instead of a finer tachometer.
+
+Nothing is fitted here: no parameter is chosen on these figures.
+
+Run: ``.venv/bin/python benchmarks/bench_sensor_effects.py [--plants motor,thermal,gyro]
+[--noise 2,5,10,20] [--pulses 2,4,8,16,32] [--seeds 3] [--filters 1,3]``. One process, about 3 minutes.
+"""
+
+import argparse
+from dataclasses import replace
+import os
+import platform
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+import numpy as np  # noqa: E402
+from scipy.stats import spearmanr  # noqa: E402
+
+from analog_models.channels import all_codes  # noqa: E402
+from analog_models.tachometer import TachometerSensor  # noqa: E402
+from tb.bridge.evaluation import Evaluator, channel_preset  # noqa: E402
+from tb.studies.linear_check import linear_check  # noqa: E402
+
+
+def tachometer_channel(pulses):
+    """The motor channel with an N-pulse tachometer of the paper's volts per rpm."""
+    ch = channel_preset("motor")
+    tach = TachometerSensor(pulses_per_rev=pulses, pump_capacitance=30e-9 * 2 / pulses)
+    return replace(ch, plant=ch.plant.with_params(sensor=tach))
+
+
+def row(channel, clean_table, label, **effect):
+    """One effect's figures on ``channel`` (module docstring)."""
+    ev = Evaluator(channel, **effect)
+    table = ev.table()
+    best = np.flatnonzero(table == table.min())
+    codes = all_codes(4)[best]
+    opt = tuple(int(c) for c in codes[0])
+    ratio = float(clean_table[best].max() / clean_table.min())
+    rho = float(spearmanr(clean_table, table).statistic)
+    clean_ev = Evaluator(channel)
+    m = clean_ev.metrics(opt)
+    chk = linear_check(clean_ev, opt)
+    res = ev.step_response(np.array([opt]))
+    u = res.u[0, -channel.n_steps // 4:]
+    return {"plant": channel.name, "effect": label, "opt": opt, "n": int(best.size),
+            "F": int(table.min()), "ratio": ratio, "rho": rho, "os": m["overshoot"],
+            "ss_os": chk["overshoot_pct"], "ms": chk["ms"], "u_pp": float(np.ptp(u))}
+
+
+def fmt(r):
+    def num(x, f):
+        return "   -" if x is None or not np.isfinite(x) else format(x, f)
+    return (f"{r['plant']:8s} {r['effect']:16s} {str(r['opt']):12s} {r['n']:4d} {r['F']:5d} "
+            f"{r['ratio']:12.2f} {r['rho']:6.2f} {num(r['os'], '7.1f')} "
+            f"{num(r['ss_os'], '7.1f')} {num(r['ms'], '5.2f')} {r['u_pp']:6.2f}")
+
+
+HEADER = (f"{'plant':8s} {'effect':16s} {'opt':12s} {'n':>4s} {'F':>5s} {'F/Fopt clean':>12s} "
+          f"{'rho':>6s} {'os %':>7s} {'ss-os %':>7s} {'Ms':>5s} {'u p-p':>6s}")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--plants", default="motor,thermal,gyro")
+    ap.add_argument("--noise", default="2,5,10,20", help="noise levels, mV rms")
+    ap.add_argument("--pulses", default="2,4,8,16,32", help="tachometer pulses per revolution")
+    ap.add_argument("--seeds", type=int, default=3, help="noise seeds per level")
+    ap.add_argument("--filters", default="1,3", help="motor: fitness-sensor RC filters, ms")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    print(f"# {platform.node()}, python {platform.python_version()}, numpy {np.__version__}")
+    print(HEADER)
+    for plant in args.plants.split(","):
+        ch = channel_preset(plant)
+        clean = Evaluator(ch).table()
+        print(fmt(row(ch, clean, "none")), flush=True)
+        if plant == "motor":
+            for n in (int(x) for x in args.pulses.split(",")):
+                tch = tachometer_channel(n)
+                print(fmt(row(tch, Evaluator(tch).table(), f"ripple {n} p/rev",
+                              sensor_ripple=True)), flush=True)
+            for ms in (float(x) for x in args.filters.split(",") if x):
+                for label, kw in (("", {}), ("rip2", {"sensor_ripple": True}),
+                                  ("noise5", {"sensor_noise": 5e-3})):
+                    print(fmt(row(ch, clean, f"RC {ms:g} ms {label}".strip(),
+                                  sensor_filter=ms * 1e-3, **kw)), flush=True)
+        for mv in (float(x) for x in args.noise.split(",")):
+            rows = [row(ch, clean, f"noise {mv:g} mV", sensor_noise=mv * 1e-3, noise_seed=s)
+                    for s in range(args.seeds)]
+            worst = max(rows, key=lambda r: r["ratio"])
+            worst["effect"] += f" s{rows.index(worst)}"
+            ratios = ", ".join(f"{r['ratio']:.2f}" for r in rows)
+            print(fmt(worst) + f"   (ratios {ratios})", flush=True)
+    print(f"# {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
