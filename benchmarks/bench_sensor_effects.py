@@ -20,15 +20,17 @@ Effects: ``none``; the motor's charge-pump ripple (:class:`~analog_models.sensor
 ChargePumpRipple`) with the paper's 2 pulses per revolution and with 4..32 (the same volts per
 rpm, ``C_pump`` scaled by 2/N: N times less ripple) -- how fine a tachometer the fitness needs;
 white noise (:class:`~analog_models.sensor_noise.SensorNoise`) of 2, 5, 10 and 20 mV rms per
-loop sample on every channel, three noise seeds each (the worst of the three is shown). For the
-motor also an RC low-pass of 1 and 3 ms in front of the two fitness sensors only
-(``Evaluator(sensor_filter=...)``, the PID unfiltered): whether a filter could rescue the
-fitness instead of a finer tachometer.
+loop sample on every channel, three noise seeds each (the worst of the three is shown). Then an
+RC low-pass in front of the two fitness sensors only (``Evaluator(sensor_filter=...)``, the PID
+unfiltered), its time constant a fraction of the window (``--filters``: 1/800, 1/400, 1/200,
+i.e. 0.25, 0.5, 1 ms on the motor), without effects, with each noise level and (motor) with the
+2-pulse ripple: whether a filter could rescue the fitness. A sweep, shown whole: nothing is
+selected from it.
 
 Nothing is fitted here: no parameter is chosen on these figures.
 
 Run: ``.venv/bin/python benchmarks/bench_sensor_effects.py [--plants motor,thermal,gyro]
-[--noise 2,5,10,20] [--pulses 2,4,8,16,32] [--seeds 3] [--filters 1,3]``. One process, about 3 minutes.
+[--noise 2,5,10,20] [--pulses 2,4,8,16,32] [--seeds 3] [--filters 800,400,200]``. One process, about 4 minutes.
 """
 
 import argparse
@@ -78,12 +80,12 @@ def row(channel, clean_table, label, **effect):
 def fmt(r):
     def num(x, f):
         return "   -" if x is None or not np.isfinite(x) else format(x, f)
-    return (f"{r['plant']:8s} {r['effect']:16s} {str(r['opt']):12s} {r['n']:4d} {r['F']:5d} "
+    return (f"{r['plant']:8s} {r['effect']:20s} {str(r['opt']):12s} {r['n']:4d} {r['F']:5d} "
             f"{r['ratio']:12.2f} {r['rho']:6.2f} {num(r['os'], '7.1f')} "
             f"{num(r['ss_os'], '7.1f')} {num(r['ms'], '5.2f')} {r['u_pp']:6.2f}")
 
 
-HEADER = (f"{'plant':8s} {'effect':16s} {'opt':12s} {'n':>4s} {'F':>5s} {'F/Fopt clean':>12s} "
+HEADER = (f"{'plant':8s} {'effect':20s} {'opt':12s} {'n':>4s} {'F':>5s} {'F/Fopt clean':>12s} "
           f"{'rho':>6s} {'os %':>7s} {'ss-os %':>7s} {'Ms':>5s} {'u p-p':>6s}")
 
 
@@ -93,7 +95,8 @@ def main(argv=None):
     ap.add_argument("--noise", default="2,5,10,20", help="noise levels, mV rms")
     ap.add_argument("--pulses", default="2,4,8,16,32", help="tachometer pulses per revolution")
     ap.add_argument("--seeds", type=int, default=3, help="noise seeds per level")
-    ap.add_argument("--filters", default="1,3", help="motor: fitness-sensor RC filters, ms")
+    ap.add_argument("--filters", default="800,400,200",
+                    help="fitness-sensor RC filters: window / K for each K")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     print(f"# {platform.node()}, python {platform.python_version()}, numpy {np.__version__}")
@@ -107,18 +110,22 @@ def main(argv=None):
                 tch = tachometer_channel(n)
                 print(fmt(row(tch, Evaluator(tch).table(), f"ripple {n} p/rev",
                               sensor_ripple=True)), flush=True)
-            for ms in (float(x) for x in args.filters.split(",") if x):
-                for label, kw in (("", {}), ("rip2", {"sensor_ripple": True}),
-                                  ("noise5", {"sensor_noise": 5e-3})):
-                    print(fmt(row(ch, clean, f"RC {ms:g} ms {label}".strip(),
-                                  sensor_filter=ms * 1e-3, **kw)), flush=True)
-        for mv in (float(x) for x in args.noise.split(",")):
-            rows = [row(ch, clean, f"noise {mv:g} mV", sensor_noise=mv * 1e-3, noise_seed=s)
-                    for s in range(args.seeds)]
-            worst = max(rows, key=lambda r: r["ratio"])
-            worst["effect"] += f" s{rows.index(worst)}"
-            ratios = ", ".join(f"{r['ratio']:.2f}" for r in rows)
-            print(fmt(worst) + f"   (ratios {ratios})", flush=True)
+        noise = [float(x) for x in args.noise.split(",") if x]
+        for k in [None] + [int(x) for x in args.filters.split(",") if x]:
+            rc = {} if k is None else {"sensor_filter": ch.window / k}
+            tag = "" if k is None else f"RC W/{k} "
+            if k is not None:
+                print(fmt(row(ch, clean, tag.strip(), **rc)), flush=True)
+                if plant == "motor":
+                    print(fmt(row(ch, clean, tag + "rip2", sensor_ripple=True, **rc)),
+                          flush=True)
+            for mv in noise:
+                rows = [row(ch, clean, f"{tag}noise {mv:g}", sensor_noise=mv * 1e-3,
+                            noise_seed=s, **rc) for s in range(args.seeds)]
+                worst = max(rows, key=lambda r: r["ratio"])
+                worst["effect"] += f" s{rows.index(worst)}"
+                ratios = ", ".join(f"{r['ratio']:.2f}" for r in rows)
+                print(fmt(worst) + f"   (ratios {ratios})", flush=True)
     print(f"# {time.perf_counter() - t0:.0f} s")
     return 0
 

@@ -8,6 +8,7 @@ store, and either the on-chip PSO tuner or a tuner port brought out to the pins.
 
 from amaranth.hdl import Const, Module, Mux, Signal
 from amaranth.lib import data, wiring
+from amaranth.lib.cdc import FFSynchronizer
 from amaranth.lib.wiring import In, Out, connect
 
 from .allocator import Allocator
@@ -65,6 +66,17 @@ def _check_live_experiment(live, tuner, fitness):
             raise TypeError(f"SwarmPidCore live_experiment {key} must be a bool, not {flag!r}")
         live[key] = flag
     return live
+
+
+def check_input_sync(owner, input_sync):
+    """``input_sync``: 0 (no synchroniser) or 2..4 flip-flop stages."""
+    v = check_int(owner, "input_sync", input_sync, 0, 4,
+                  what="0 or an integer in 2..4 (synchroniser stages)")
+    if v == 1:
+        raise ValueError(f"{owner} input_sync must be 0 or an integer in 2..4 (synchroniser "
+                         f"stages), not 1: one flop does not give a metastable state time to "
+                         f"resolve")
+    return v
 
 
 def check_core_params(channels, pid_blocks, gain_bits, sample_div, initial_gains,
@@ -179,6 +191,13 @@ class SwarmPidCore(wiring.Component):
         (:class:`~hdl.two_step_experiment.TwoStepExperiment`); ``eval_start`` then pulses
         once per experiment. False (default): one experiment. Needs the PSO tuner and the
         accumulator; not yet with ``live_experiment``.
+    input_sync : int
+        Flip-flop stages of a synchroniser (:class:`amaranth.lib.cdc.FFSynchronizer`) on
+        every input from the analog side (``out_of_band``, ``err_bit``, ``ovs_bit``): the
+        comparators are asynchronous to the clock, and a metastable ``out_of_band`` seen
+        differently by two flops could give the allocator two grants. 0 (default, as every
+        figure so far was measured) or 2..4; the core then behaves exactly as the
+        unsynchronised one fed the inputs ``input_sync`` clocks later.
     fitness_bits : int
         Width of the fitness word.
     live_experiment : dict, optional
@@ -279,9 +298,10 @@ class SwarmPidCore(wiring.Component):
                  sample_div=1, initial_gains=None, tuner="pso", pso=None,
                  fitness="accumulator", window=256, beta_shift=0, alpha_shift=0,
                  fitness_bits=16, fault_retry=0, live_experiment=None, late_weights=False,
-                 two_step=False):
+                 two_step=False, input_sync=0):
         sample_div, initial_gains = check_core_params(channels, pid_blocks, gain_bits,
                                                       sample_div, initial_gains)
+        self.input_sync = check_input_sync("SwarmPidCore", input_sync)
         self.fault_retry = check_int("SwarmPidCore", "fault_retry", fault_retry, 0, 1 << 24,
                                      what="an integer in 0..16777216 (ticks; 0 = never)")
         if tuner not in ("pso", "external"):
@@ -409,8 +429,25 @@ class SwarmPidCore(wiring.Component):
         """The tuner's :class:`~hdl.pso_tuner.PsoConfig` (``tuner="pso"``), else None."""
         return None if self._pso is None else self._pso.config
 
+    def _synchronised_inputs(self, mod):
+        """The analog side's inputs as the logic sees them: through ``input_sync`` flops, or
+        as they come (``input_sync=0``). Sets ``self._oob``, ``self._err``, ``self._ovs``."""
+        names = ["out_of_band"] + (["err_bit", "ovs_bit"] if hasattr(self, "err_bit") else [])
+        seen = {}
+        for name in names:
+            port = getattr(self, name)
+            if not self.input_sync:
+                seen[name] = port
+                continue
+            s = Signal(len(port), name=f"{name}_sync")
+            mod.submodules[f"sync_{name}"] = FFSynchronizer(port, s, stages=self.input_sync)
+            seen[name] = s
+        self._oob = seen["out_of_band"]
+        self._err, self._ovs = seen.get("err_bit"), seen.get("ovs_bit")
+
     def elaborate(self, platform):
         mod = Module()
+        self._synchronised_inputs(mod)
         mod.submodules.allocator = self._allocator
         mod.submodules.control = self._control
         regs = []
@@ -468,7 +505,7 @@ class SwarmPidCore(wiring.Component):
         mod.d.comb += served.eq(served_expr)
         faulted = Signal(n)
         mod.d.comb += [
-            alloc.request.eq(self.out_of_band & ~served & ~faulted),
+            alloc.request.eq(self._oob & ~served & ~faulted),
             alloc.release.eq(ctrl.release),
             self.busy.eq(alloc.busy),
             self.faulted.eq(faulted),
@@ -479,7 +516,7 @@ class SwarmPidCore(wiring.Component):
                 self.select[j].eq(alloc.select[j]),
                 ctrl.assign[j].eq(alloc.assign[j]),
                 ctrl.channel[j].eq(chan),
-                ctrl.out_of_band[j].eq(self.out_of_band.bit_select(chan, 1)),
+                ctrl.out_of_band[j].eq(self._oob.bit_select(chan, 1)),
                 ctrl.tick[j].eq(self.tick.bit_select(chan, 1)),
                 ctrl.cur_kp[j].eq(regs[j].kp),
                 ctrl.cur_ki[j].eq(regs[j].ki),
@@ -528,7 +565,7 @@ class SwarmPidCore(wiring.Component):
                     mod.d.sync += age.eq(0)
                 with mod.Elif(self.tick[i]):
                     mod.d.sync += age.eq(Mux(last, 0, age + 1))
-        mod.d.comb += fault_clear.eq(self.tick & (~self.out_of_band | retry_due))
+        mod.d.comb += fault_clear.eq(self.tick & (~self._oob | retry_due))
         mod.d.sync += faulted.eq((faulted & ~fault_clear) | fault_set)
 
     def _external_tuner(self, mod, regs):
@@ -616,7 +653,7 @@ class SwarmPidCore(wiring.Component):
         mod.submodules.live = live = self._live
         chan = pso.eval_channel
         sample = self.tick.bit_select(chan, 1)
-        oob = self.out_of_band.bit_select(chan, 1)
+        oob = self._oob.bit_select(chan, 1)
         one = Const(1, n) << chan
         mod.d.comb += [
             live.start.eq(pso.eval_start if self._confirm is None
@@ -660,8 +697,8 @@ class SwarmPidCore(wiring.Component):
         mod.d.comb += [
             acc.start.eq(start),
             acc.sample.eq(self.tick.bit_select(pso.eval_channel, 1)),
-            acc.err_bit.eq(self.err_bit.bit_select(block, 1)),
-            acc.ovs_bit.eq(self.ovs_bit.bit_select(block, 1)),
+            acc.err_bit.eq(self._err.bit_select(block, 1)),
+            acc.ovs_bit.eq(self._ovs.bit_select(block, 1)),
         ]
         if self._two is not None:
             mod.d.comb += [pso.fitness_valid.eq(two.valid), pso.fitness.eq(two.fitness)]
@@ -761,7 +798,7 @@ class SwarmPidCoreModel:
     """
 
     def __init__(self, channels=3, pid_blocks=1, gain_bits=4, t_o=64, settle=8, max_retunes=3,
-                 sample_div=1, initial_gains=None, fault_retry=0):
+                 sample_div=1, initial_gains=None, fault_retry=0, input_sync=0):
         from .allocator import AllocatorModel
         from .control_box import ControlBoxModel
         self.sample_div, self.initial_gains = check_core_params(
@@ -769,6 +806,7 @@ class SwarmPidCoreModel:
             owner="SwarmPidCoreModel")
         self.fault_retry = check_int("SwarmPidCoreModel", "fault_retry", fault_retry, 0, 1 << 24,
                                      what="an integer in 0..16777216 (ticks; 0 = never)")
+        self.input_sync = check_input_sync("SwarmPidCoreModel", input_sync)
         self.channels, self.pid_blocks, self.gain_bits = channels, pid_blocks, gain_bits
         self.alloc = AllocatorModel(channels, pid_blocks)
         self.ctrl = ControlBoxModel(channels, pid_blocks, gain_bits, t_o=t_o, settle=settle,
@@ -783,6 +821,7 @@ class SwarmPidCoreModel:
         self.regs = [[0, 0, 0] for _ in range(self.pid_blocks)]
         self.faulted = 0
         self.fault_age = [0] * self.channels
+        self.sync_flops = [0] * self.input_sync     # [-1]: what the logic sees
         self.cycle = 0
 
     @property
@@ -807,7 +846,12 @@ class SwarmPidCoreModel:
         }
 
     def step(self, out_of_band, busy=0, done=0, kp=0, ki=0, kd=0, improved=0):
-        """Apply ``out_of_band`` (N-bit mask) and the tuner's side of the port; advance a clock."""
+        """Apply ``out_of_band`` (N-bit mask) and the tuner's side of the port; advance a clock
+        (with ``input_sync``, the logic sees the mask that entered the synchroniser
+        ``input_sync`` clocks earlier)."""
+        if self.input_sync:
+            self.sync_flops, out_of_band = [out_of_band] + self.sync_flops[:-1], \
+                self.sync_flops[-1]
         a, c = self.alloc.outputs(), self.ctrl.outputs()
         tick = self.tick
         served = 0

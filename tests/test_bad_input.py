@@ -194,6 +194,7 @@ VERILOG = [
     ["--t-o", "0"], ["--t-o", "-5"], ["--t-o", BIG], ["--settle", "0"], ["--settle", "100"],
     ["--max-retunes", "0"], ["--max-retunes", BIG],
     ["--sample-div", "0"], ["--sample-div", "1,2"], ["--sample-div", "2,x"],
+    ["--input-sync", "1"], ["--input-sync", "5"],
     ["--sample-div", "0,1,1"], ["--sample-div", "-1"], ["--sample-div", BIG],
     ["--particles", "0"], ["--particles", "65"], ["--iterations", "0"],
     ["--iterations", "256"], ["--iterations", BIG], ["--seed", "0"], ["--seed", "65536"],
@@ -272,7 +273,7 @@ def test_catalogue(cmd, args, files):
 
 def test_catalogue_size():
     # the issue-8 report quotes these numbers
-    assert len(CATALOGUE) == 41 + 11 + 37 + 21
+    assert len(CATALOGUE) == 43 + 11 + 37 + 21
     assert len(GENERIC) >= 35
 
 

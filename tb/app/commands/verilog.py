@@ -41,6 +41,9 @@ def add_core_arguments(parser):
                         "comparator never went quiet (0 = never)")
     g.add_argument("--sample-div", type=int_or_int_list, default=1, metavar="D[,D...]",
                    help="clock cycles per sample tick, one for all channels or one per channel")
+    g.add_argument("--input-sync", type=int, default=0, metavar="K",
+                   help="K-flop synchronisers (2..4) on the comparator inputs out_of_band, "
+                        "err_bit, ovs_bit; 0 (default) = none")
 
     t = parser.add_argument_group("tuner parameters")
     t.add_argument("--tuner", choices=("pso", "external"), default="pso",
@@ -158,7 +161,8 @@ def core_from_args(args):
                         window=args.window, live_experiment=live,
                         beta_shift=getattr(args, "beta_shift", 0),
                         late_weights=getattr(args, "late_weights", False),
-                        two_step=getattr(args, "two_step", False))
+                        two_step=getattr(args, "two_step", False),
+                        input_sync=getattr(args, "input_sync", 0))
 
 
 def add_arguments(parser):

@@ -1,0 +1,119 @@
+# amaranth: UnusedElaboratable=no
+"""Synchronisers on the analog side's inputs (issue 14): ``SwarmPidCore(input_sync=K)``.
+
+Oracle: the synchronised core must behave exactly like the unsynchronised one fed the same
+inputs K clocks later (every output, every cycle, random stimulus), with the PSO tuner and the
+accumulator as well as with an external tuner; the composed reference model gains the same
+latency; the flops are in the generated Verilog.
+"""
+
+import random
+
+import pytest
+from amaranth.hdl import Module
+from amaranth.lib.wiring import Out
+from amaranth.sim import Simulator
+
+from hdl.core import SwarmPidCore, SwarmPidCoreModel
+from hdl.verilog import to_verilog
+from tests.test_core import _co_simulate
+
+INPUTS = ("out_of_band", "err_bit", "ovs_bit")
+
+
+def _outputs(dut):
+    """Every output signal of the core, by path."""
+    return [(".".join(map(str, path)), sig) for path, member, sig in
+            dut.signature.flatten(dut) if member.flow == Out]
+
+
+@pytest.mark.parametrize("stages, params", [
+    (2, dict(channels=3, pid_blocks=1)),
+    (3, dict(channels=4, pid_blocks=2, sample_div=2, late_weights=True)),
+])
+def test_synchronised_pso_core_is_the_plain_core_fed_k_clocks_later(stages, params):
+    common = dict(t_o=8, settle=2, max_retunes=2, window=12,
+                  pso=dict(particles=3, iterations=3), **params)
+    sync = SwarmPidCore(input_sync=stages, **common)
+    plain = SwarmPidCore(**common)
+    top = Module()
+    top.submodules.sync = sync
+    top.submodules.plain = plain
+    rng = random.Random(stages)
+    n, m = common["channels"], common["pid_blocks"]
+    widths = {"out_of_band": n, "err_bit": m, "ovs_bit": m}
+    history = []
+    seen = {"tuned": 0}
+
+    async def bench(ctx):
+        oob = 0
+        for cycle in range(3000):
+            # bursty disturbances (so that channels get tuned) and random sensor bits
+            if rng.random() < 0.02:
+                oob ^= 1 << rng.randrange(n)
+            now = {"out_of_band": oob, "err_bit": rng.getrandbits(widths["err_bit"]),
+                   "ovs_bit": rng.getrandbits(widths["ovs_bit"])}
+            history.append(now)
+            late = history[-1 - stages] if len(history) > stages else dict.fromkeys(INPUTS, 0)
+            for name in INPUTS:
+                ctx.set(getattr(sync, name), now[name])
+                ctx.set(getattr(plain, name), late[name])
+            for (path, a), (_, b) in zip(_outputs(sync), _outputs(plain)):
+                assert ctx.get(a) == ctx.get(b), f"cycle {cycle}: {path}"
+            seen["tuned"] += ctx.get(plain.tuner_busy) if hasattr(plain, "tuner_busy") else 0
+            await ctx.tick()
+
+    sim = Simulator(top)
+    sim.add_clock(1e-6)
+    sim.add_testbench(bench)
+    sim.run()
+    # the comparison must have covered tunes, or it proves little
+    assert seen["tuned"] > 0
+
+
+@pytest.mark.parametrize("params, seed", [
+    (dict(channels=3, pid_blocks=1, t_o=12, settle=3, max_retunes=2, input_sync=2), 5),
+    (dict(channels=5, pid_blocks=2, t_o=6, settle=2, max_retunes=2, sample_div=(1, 2, 3, 4, 5),
+          fault_retry=3, input_sync=3), 6),
+])
+def test_rtl_matches_the_model_with_its_synchroniser_latency(params, seed):
+    seen = _co_simulate(params, cycles=2000, seed=seed)
+    assert seen["starts"] > 0
+
+
+def test_model_sees_a_pulse_input_sync_clocks_later():
+    for k in (2, 3):
+        model = SwarmPidCoreModel(channels=2, pid_blocks=1, t_o=4, settle=1, input_sync=k)
+        states = []
+        for cycle in range(8):
+            model.step(0b01 if cycle == 0 else 0)
+            states.append(model.alloc.outputs()["busy"])
+        # the request reaches the allocator k clocks late: granted one clock after that
+        assert states.index(next(s for s in states if s)) == k
+
+
+@pytest.mark.parametrize("value, exc, message", [
+    (1, ValueError, "SwarmPidCore input_sync must be 0 or an integer in 2..4 (synchroniser "
+                    "stages), not 1: one flop does not give a metastable state time to resolve"),
+    (5, ValueError, "SwarmPidCore input_sync must be 0 or an integer in 2..4 (synchroniser "
+                    "stages), not 5"),
+    (True, TypeError, "SwarmPidCore input_sync must be 0 or an integer in 2..4 (synchroniser "
+                      "stages), not True"),
+])
+def test_input_sync_is_validated(value, exc, message):
+    with pytest.raises(exc) as info:
+        SwarmPidCore(input_sync=value)
+    assert str(info.value) == message
+
+
+def test_synchronisers_are_flops_in_the_verilog():
+    plain = to_verilog(SwarmPidCore(channels=3, pid_blocks=1))
+    text = to_verilog(SwarmPidCore(channels=3, pid_blocks=1, input_sync=2))
+    for name in INPUTS:
+        assert f"{name}_sync" in text and f"{name}_sync" not in plain
+        # two clocked stages, the first fed by the port itself, neither reset (a reset would
+        # put a second asynchronous path into the first flop)
+        body = text[text.index(f"module \\swarmpid_core.sync_{name} "):]
+        body = body[:body.index("endmodule")]
+        assert f"stage0 <= {name};" in body and "stage1 <= stage0;" in body
+        assert "if (rst)" not in body
