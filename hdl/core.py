@@ -196,8 +196,11 @@ class SwarmPidCore(wiring.Component):
         every input from the analog side (``out_of_band``, ``err_bit``, ``ovs_bit``): the
         comparators are asynchronous to the clock, and a metastable ``out_of_band`` seen
         differently by two flops could give the allocator two grants. 0 (default, as every
-        figure so far was measured) or 2..4; the core then behaves exactly as the
-        unsynchronised one fed the inputs ``input_sync`` clocks later.
+        figure so far was measured) or 2..4. The control path then behaves exactly as the
+        unsynchronised one fed ``out_of_band`` ``input_sync`` clocks later; the accumulator's
+        start and sample strobes are delayed as much as the sensor bits, so each window
+        counts the same samples of the experiment (the answer reaches the tuner
+        ``input_sync`` clocks later).
     fitness_bits : int
         Width of the fitness word.
     live_experiment : dict, optional
@@ -694,9 +697,16 @@ class SwarmPidCore(wiring.Component):
             mod.d.comb += [two.start.eq(pso.eval_start), two.acc_valid.eq(acc.valid),
                            two.acc_fitness.eq(acc.fitness), self.small_step.eq(two.small)]
             start = two.acc_start
+        sample = self.tick.bit_select(pso.eval_channel, 1)
+        # The synchronisers delay the sensor bits by input_sync clocks: the window's start
+        # and sample strobes take the same delay, so it counts the experiment's own samples.
+        for k in range(self.input_sync):
+            s_d, t_d = Signal(name=f"acc_start_d{k}"), Signal(name=f"acc_sample_d{k}")
+            mod.d.sync += [s_d.eq(start), t_d.eq(sample)]
+            start, sample = s_d, t_d
         mod.d.comb += [
             acc.start.eq(start),
-            acc.sample.eq(self.tick.bit_select(pso.eval_channel, 1)),
+            acc.sample.eq(sample),
             acc.err_bit.eq(self._err.bit_select(block, 1)),
             acc.ovs_bit.eq(self._ovs.bit_select(block, 1)),
         ]

@@ -45,6 +45,9 @@ SCENARIOS = {
     "sustained_online": (scenarios.sustained, {"mode": "online"}),
     "sustained_online_plain": (scenarios.sustained, {"mode": "online", "live_experiment": None}),
     "sustained_replica": (scenarios.sustained, {"mode": "replica"}),
+    # issue 14: 2-flop synchronisers on the comparator inputs (reset-less flops in Verilog),
+    # with the live experiment and the accumulator's aligned window
+    "sustained_online_sync": (scenarios.sustained, {"mode": "online", "input_sync": 2}),
     # issue 20's objective in Verilog: two experiments per evaluation, late weights, error x8
     "sustained_replica_late": (scenarios.sustained, {"mode": "replica", "late_weights": True,
                                                      "beta_shift": 3, "small_step": 0.2}),
@@ -84,7 +87,7 @@ def test_scenario_records_equal_amaranth(simulator, name, need_simulator):
     assert len(got.run.digital) > 3 and got.run.ticks > 2000
     if name != "momentary":
         assert got.run.tunes and got.run.tunes[0]["improved"] and got.run.candidates
-    if name == "sustained_online":
+    if name in ("sustained_online", "sustained_online_sync"):
         # the live experiment ran: every experiment (the tuner's and the confirmation's two)
         # a dip of the reference and a guard
         tune = got.run.tunes[0]

@@ -1,10 +1,11 @@
 # amaranth: UnusedElaboratable=no
 """Synchronisers on the analog side's inputs (issue 14): ``SwarmPidCore(input_sync=K)``.
 
-Oracle: the synchronised core must behave exactly like the unsynchronised one fed the same
-inputs K clocks later (every output, every cycle, random stimulus), with the PSO tuner and the
-accumulator as well as with an external tuner; the composed reference model gains the same
-latency; the flops are in the generated Verilog.
+Oracles: the synchronised control path behaves exactly like the unsynchronised one fed
+``out_of_band`` K clocks later (every output, every cycle, random stimulus; PSO tuner with the
+fitness from pins, and the external tuner against the composed reference model, which gains
+the same latency); the accumulator's window takes the bits' delay, so a replica tune through
+the bridge is unchanged (``tests/test_scenarios.py``); the flops are in the Verilog.
 """
 
 import random
@@ -27,12 +28,31 @@ def _outputs(dut):
             dut.signature.flatten(dut) if member.flow == Out]
 
 
+class _FitnessPins:
+    """The fitness pins of a ``fitness="external"`` core: ``latency`` clocks after
+    ``eval_start`` they answer with a fitness that depends only on the candidate's codes."""
+
+    def __init__(self, latency):
+        self.latency, self.due, self.value = latency, None, 0
+
+    def drive(self, ctx, dut, cycle):
+        valid = self.due == cycle
+        ctx.set(dut.fitness_valid, valid)
+        ctx.set(dut.fitness, self.value if valid else 0)
+        if ctx.get(dut.eval_start):
+            codes = (ctx.get(dut.cand_kp), ctx.get(dut.cand_ki), ctx.get(dut.cand_kd))
+            self.due = cycle + self.latency
+            self.value = (codes[0] * 7 + codes[1] * 13 + codes[2] * 29) % 97
+
+
 @pytest.mark.parametrize("stages, params", [
     (2, dict(channels=3, pid_blocks=1)),
-    (3, dict(channels=4, pid_blocks=2, sample_div=2, late_weights=True)),
+    (3, dict(channels=4, pid_blocks=2, sample_div=2, fault_retry=5)),
 ])
-def test_synchronised_pso_core_is_the_plain_core_fed_k_clocks_later(stages, params):
-    common = dict(t_o=8, settle=2, max_retunes=2, window=12,
+def test_synchronised_control_path_is_the_plain_core_fed_k_clocks_later(stages, params):
+    """PSO tuner, fitness from pins: every output of the synchronised core equals the plain
+    core's, every cycle, when the plain core gets ``out_of_band`` ``stages`` clocks later."""
+    common = dict(t_o=8, settle=2, max_retunes=2, fitness="external",
                   pso=dict(particles=3, iterations=3), **params)
     sync = SwarmPidCore(input_sync=stages, **common)
     plain = SwarmPidCore(**common)
@@ -40,27 +60,24 @@ def test_synchronised_pso_core_is_the_plain_core_fed_k_clocks_later(stages, para
     top.submodules.sync = sync
     top.submodules.plain = plain
     rng = random.Random(stages)
-    n, m = common["channels"], common["pid_blocks"]
-    widths = {"out_of_band": n, "err_bit": m, "ovs_bit": m}
+    n = common["channels"]
+    pins = {id(sync): _FitnessPins(9), id(plain): _FitnessPins(9)}
     history = []
-    seen = {"tuned": 0}
+    seen = {"tuning": 0}
 
     async def bench(ctx):
         oob = 0
         for cycle in range(3000):
-            # bursty disturbances (so that channels get tuned) and random sensor bits
-            if rng.random() < 0.02:
+            if rng.random() < 0.02:       # bursty disturbances, so that channels get tuned
                 oob ^= 1 << rng.randrange(n)
-            now = {"out_of_band": oob, "err_bit": rng.getrandbits(widths["err_bit"]),
-                   "ovs_bit": rng.getrandbits(widths["ovs_bit"])}
-            history.append(now)
-            late = history[-1 - stages] if len(history) > stages else dict.fromkeys(INPUTS, 0)
-            for name in INPUTS:
-                ctx.set(getattr(sync, name), now[name])
-                ctx.set(getattr(plain, name), late[name])
+            history.append(oob)
+            ctx.set(sync.out_of_band, oob)
+            ctx.set(plain.out_of_band, history[-1 - stages] if len(history) > stages else 0)
+            for dut in (sync, plain):
+                pins[id(dut)].drive(ctx, dut, cycle)
             for (path, a), (_, b) in zip(_outputs(sync), _outputs(plain)):
                 assert ctx.get(a) == ctx.get(b), f"cycle {cycle}: {path}"
-            seen["tuned"] += ctx.get(plain.tuner_busy) if hasattr(plain, "tuner_busy") else 0
+            seen["tuning"] += ctx.get(plain.tuner_busy)
             await ctx.tick()
 
     sim = Simulator(top)
@@ -68,7 +85,7 @@ def test_synchronised_pso_core_is_the_plain_core_fed_k_clocks_later(stages, para
     sim.add_testbench(bench)
     sim.run()
     # the comparison must have covered tunes, or it proves little
-    assert seen["tuned"] > 0
+    assert seen["tuning"] > 500
 
 
 @pytest.mark.parametrize("params, seed", [

@@ -95,6 +95,44 @@ def test_a_weighted_accumulator_tunes_on_the_weighted_replica_table(small_step):
     assert min(counts) == tune["best_fitness"]
 
 
+@pytest.mark.parametrize("small_step", [None, 0.2])
+def test_synchronised_core_tunes_exactly_as_the_tuner_model_on_the_replica_table(small_step):
+    """2-flop synchronisers on the comparator inputs (issue 14): the accumulator's window
+    takes their delay, so the replica tune is still the tuner model's on the Evaluator's table,
+    candidate for candidate; each answer comes 2 ticks later than without them."""
+    res = scenarios.sustained(mode="replica", input_sync=2, small_step=small_step, **SMALL)
+    base = scenarios.sustained(mode="replica", small_step=small_step, **SMALL)
+    tune, tune0 = res.run.tunes[0], base.run.tunes[0]
+    ev = Evaluator("motor", window_ticks=SMALL["window"], scenario="load",
+                   small_step=small_step)
+    model = PsoTunerModel(gain_bits=4, channels=3, **res.bridge.pso_params)
+    want = model.run(lambda c: int(ev.lookup(c)), scenarios.SLUGGISH)
+    got = [c[4] for c in res.run.candidates if c[1] == 0 and c[5]]
+    assert got == list(want.requests)
+    assert tune["result_codes"] == want.codes
+    assert tune["best_fitness"] == want.fitness and tune["init_fitness"] == want.init_fitness
+    assert res.notes["fitness"] == base.notes["fitness"]
+    # the control box saw the load 2 ticks late, and each experiment's answer came 2 late
+    assert tune["start"] == tune0["start"] + 2
+    experiments = len(res.notes["fitness"][0])
+    assert tune["end"] - tune["start"] == tune0["end"] - tune0["start"] + 2 * experiments
+
+
+def test_synchronised_core_runs_the_live_experiment():
+    """The live experiment with 2-flop synchronisers: its guards see the comparator 2 ticks
+    late; the tune still installs codes no worse than the start by the replica metric and the
+    motor ends back inside its band."""
+    res = scenarios.sustained(mode="online", input_sync=2, **SMALL)
+    tune = res.run.tunes[0]
+    ev = Evaluator("motor", window_ticks=SMALL["window"], scenario="load")
+    assert tune["init_codes"] == scenarios.SLUGGISH and not tune["comparator_stuck"]
+    start = int(ev.lookup(np.array(scenarios.SLUGGISH)))
+    assert int(ev.lookup(np.array(tune["result_codes"]))) <= start
+    assert tune["improved"] == (int(ev.lookup(np.array(tune["result_codes"]))) < start)
+    motor = res.bridge.analog[0]
+    assert abs(motor.v_meas - motor.v_ref) < motor.band
+
+
 def test_online_candidates_run_in_the_live_loop(sustained_online):
     # online: each window continues from the live state, so the candidates' windows are
     # consecutive stretches of the motor's recorded trajectory during the tune

@@ -174,6 +174,10 @@ class MixedSignalBridge:
         (``SwarmPidCore(two_step=True)``), the second on a step of this fraction of the
         channel's step (the replica bits of ``Evaluator(small_step=...)``); None (default):
         one experiment.
+    input_sync : int
+        Synchroniser stages on the core's comparator inputs (``SwarmPidCore(input_sync=)``;
+        0 = none, 2..4). The replica fitness is unchanged by them (the accumulator's window
+        takes the same delay); every answer reaches the tuner that many ticks later.
     clock_period : float
         Seconds per clock cycle on the VCD's time axis (on the cocotb backends also the
         simulator's clock period, so it must be a multiple of 4 ps there).
@@ -185,7 +189,7 @@ class MixedSignalBridge:
                  pso=None, mode="online", window=250, t_o=3.0, settle=16, max_retunes=2,
                  initial_gains=None, clock_period=1e-6, progress=False, fault_retry=0.0,
                  live_experiment="default", beta_shift=0, late_weights=False,
-                 small_step=None):
+                 small_step=None, input_sync=0):
         if mode not in ("online", "replica"):
             raise ValueError(f"mode must be 'online' or 'replica', not {mode!r}")
         live = self._live_parameters(live_experiment, mode, window, settle)
@@ -202,7 +206,7 @@ class MixedSignalBridge:
                                progress=False, fault_retry=fault_retry,
                                live_experiment=None if live is None else dict(live),
                                beta_shift=beta_shift, late_weights=late_weights,
-                               small_step=small_step)
+                               small_step=small_step, input_sync=input_sync)
         self.mode = mode
         #: the core's live-experiment parameters (ticks), or None when it is off
         self.live_experiment = live
@@ -225,7 +229,7 @@ class MixedSignalBridge:
                                  live_experiment=None if live is None else
                                  {k: v for k, v in live.items() if k != "guard_band"},
                                  beta_shift=beta_shift, late_weights=late_weights,
-                                 two_step=small_step is not None)
+                                 two_step=small_step is not None, input_sync=input_sync)
         # built now so that a bad parameter fails here; the first run simulates this one
         self.core = SwarmPidCore(**self._core_params)
         self._fresh = True
