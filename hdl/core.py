@@ -819,11 +819,17 @@ class SwarmPidCoreModel:
         self.input_sync = check_input_sync("SwarmPidCoreModel", input_sync)
         self.channels, self.pid_blocks, self.gain_bits = channels, pid_blocks, gain_bits
         self.alloc = AllocatorModel(channels, pid_blocks)
+        # the synchroniser's flops are not reset (as in the RTL): a reset keeps what they hold
+        self.sync_flops = [0] * self.input_sync     # [-1]: what the logic sees
         self.ctrl = ControlBoxModel(channels, pid_blocks, gain_bits, t_o=t_o, settle=settle,
                                     max_retunes=max_retunes)
         self.reset()
 
-    def reset(self):
+    def reset(self, out_of_band=None):
+        """Reset (a cycle with ``rst`` high). The synchroniser's flops are not reset: given the
+        cycle's ``out_of_band``, they clock it in as on every edge."""
+        if self.input_sync and out_of_band is not None:
+            self.sync_flops = [out_of_band] + self.sync_flops[:-1]
         self.alloc.reset()
         self.ctrl.reset()
         self.presc = [0] * self.channels
@@ -831,7 +837,6 @@ class SwarmPidCoreModel:
         self.regs = [[0, 0, 0] for _ in range(self.pid_blocks)]
         self.faulted = 0
         self.fault_age = [0] * self.channels
-        self.sync_flops = [0] * self.input_sync     # [-1]: what the logic sees
         self.cycle = 0
 
     @property

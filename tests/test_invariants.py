@@ -68,7 +68,9 @@ def core_params(draw):
                                     st.integers(0, top)), min_size=n, max_size=n))
     return dict(channels=n, pid_blocks=m, gain_bits=b, t_o=t_o, settle=settle,
                 max_retunes=draw(st.integers(1, 3)), sample_div=div, initial_gains=gains,
-                fault_retry=draw(st.sampled_from([0, 0, 1, 2, 7, 40])))
+                fault_retry=draw(st.sampled_from([0, 0, 1, 2, 7, 40])),
+                # synchronisers on out_of_band: the monitors judge what the logic sees
+                input_sync=draw(st.sampled_from([0, 0, 2, 3])))
 
 
 latencies = st.integers(1, 30) | st.tuples(st.integers(1, 10), st.integers(10, 40))
@@ -199,6 +201,21 @@ def test_reset_at_every_cycle_of_a_contended_tune_leaves_a_clean_chip():
     # release). A reset lands at every cycle of it in turn.
     params = dict(channels=3, pid_blocks=2, t_o=6, settle=2, max_retunes=2,
                   initial_gains=[(1, 2, 3), (4, 5, 6), (7, 8, 9)])
+
+    def script(t):
+        return 0b011 | (0b100 if 20 <= t < 60 else 0)
+
+    oob, rst = _episodes(130, range(1, 126), script)
+    stats = run_external(params, oob, rst, latency=9, p_improved=1.0)
+    assert stats.resets == 2 * 125
+    assert stats.loads > 0 and stats.faults > 0
+
+
+def test_reset_at_every_cycle_with_synchronisers_leaves_a_clean_chip():
+    # the synchroniser's flops are not reset: after a reset the logic sees the inputs of the
+    # two cycles before it, in the RTL and the model alike, and every invariant still holds
+    params = dict(channels=3, pid_blocks=2, t_o=6, settle=2, max_retunes=2,
+                  initial_gains=[(1, 2, 3), (4, 5, 6), (7, 8, 9)], input_sync=2)
 
     def script(t):
         return 0b011 | (0b100 if 20 <= t < 60 else 0)
@@ -341,9 +358,9 @@ def test_monitor_catches_a_reset_that_keeps_the_gain_store(monkeypatch):
     params = dict(channels=2, pid_blocks=1, t_o=4, settle=2, max_retunes=3)
     reset = SwarmPidCoreModel.reset
 
-    def partial(self):
+    def partial(self, out_of_band=None):
         store = getattr(self, "store", None)
-        reset(self)
+        reset(self, out_of_band)
         if store is not None:
             self.store = store
 

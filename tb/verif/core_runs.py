@@ -23,7 +23,8 @@ from hdl.pso_tuner import PsoTunerModel
 from tb.verif.bounds import hold_bound, pso_latency_bound, queue_bound, service_bound
 from tb.verif.invariants import CoreMonitor, InvariantError
 
-__all__ = ["CoreProbe", "ScriptedTuner", "run_external", "run_model", "run_pso"]
+__all__ = ["CoreProbe", "ScriptedTuner", "run_external", "run_model", "run_pso",
+           "synchronised"]
 
 
 # ------------------------------------------------------------------------------------------
@@ -192,11 +193,20 @@ def _bounds(params, latency, pid_blocks, channels):
             queue_bound(pid_blocks, latency))
 
 
+def synchronised(oob, stages):
+    """The ``out_of_band`` masks the core's logic sees each cycle behind ``stages``
+    synchroniser flops (``SwarmPidCore(input_sync=)``): the input ``stages`` cycles earlier,
+    0 before that (the flops are not reset, so a reset does not interrupt the delay). The
+    invariant monitors judge the logic against these."""
+    oob = list(oob)
+    return oob if not stages else [0] * stages + oob[:len(oob) - stages]
+
+
 def _monitor_for(params, tuner, latency, check_bounds, fitness=None):
     core = SwarmPidCoreModel(**{k: v for k, v in params.items()
                                 if k in ("channels", "pid_blocks", "gain_bits", "t_o",
                                          "settle", "max_retunes", "sample_div",
-                                         "initial_gains", "fault_retry")})
+                                         "initial_gains", "fault_retry", "input_sync")})
     n, m = core.channels, core.pid_blocks
     if check_bounds:
         wait, hold, queue = _bounds(params, latency, m, n)
@@ -239,6 +249,7 @@ def run_external(params, oob, resets, *, latency=7, seed=0, p_improved=0.5,
     model_tuner = ScriptedTuner(core.gain_bits, latency, random.Random(seed), p_improved)
     port = core.tuner
     cycles = len(oob)
+    seen = synchronised(oob, params.get("input_sync", 0))
 
     async def bench(ctx):
         last_inputs = None
@@ -252,7 +263,7 @@ def run_external(params, oob, resets, *, latency=7, seed=0, p_improved=0.5,
             rst = resets[t]
             ctx.set(probe.rst, int(rst))
             outs = probe.decode(ctx.get(probe.digest))
-            monitor.observe(outs, oob[t], rst, ti,
+            monitor.observe(outs, seen[t], rst, ti,
                             tuner.current["channel"] if tuner.current else None)
             if compare_model:
                 want = model.outputs()
@@ -262,7 +273,7 @@ def run_external(params, oob, resets, *, latency=7, seed=0, p_improved=0.5,
                                                  f"{value}")
                 mi = model_tuner.inputs(t)
                 if rst:
-                    model.reset()
+                    model.reset(oob[t])
                 else:
                     model.step(oob[t], **mi)
                 model_tuner.clock(t, want)
@@ -288,14 +299,15 @@ def run_model(params, oob, resets, *, latency=7, seed=0, p_improved=0.5, check_b
                                   latency if isinstance(latency, int) else latency[1],
                                   check_bounds)
     tuner = ScriptedTuner(model.gain_bits, latency, random.Random(seed), p_improved)
+    seen = synchronised(oob, model.input_sync)
     for t in range(len(oob)):
         outs = model.outputs()
         ti = tuner.inputs(t)
         rst = resets[t]
-        monitor.observe(outs, oob[t], rst, ti,
+        monitor.observe(outs, seen[t], rst, ti,
                         tuner.current["channel"] if tuner.current else None)
         if rst:
-            model.reset()
+            model.reset(oob[t])
         else:
             model.step(oob[t], **ti)
         tuner.clock(t, outs)
@@ -336,6 +348,7 @@ def run_pso(params, pso, fitness, oob, resets, *, latency=2, noise=None, seed=0,
         ``improved``, ``best``, ``init_fitness``).
     """
     probe = CoreProbe(SwarmPidCore(tuner="pso", fitness="external", pso=pso, **params))
+    seen = synchronised(oob, params.get("input_sync", 0))
     core = probe.core
     rng = random.Random(seed)
     oracle = None if noise is not None else fitness
@@ -399,7 +412,7 @@ def run_pso(params, pso, fitness, oob, resets, *, latency=2, noise=None, seed=0,
                                                  f"{outs['improved']} != model {r}")
             ctx.set(core.out_of_band, oob[t])
             ctx.set(probe.rst, int(rst))
-            monitor.observe(outs, oob[t], rst)
+            monitor.observe(outs, seen[t], rst)
             prev_busy = busy
             if rst:
                 model.reset()
