@@ -41,9 +41,9 @@ def add_core_arguments(parser):
                         "comparator never went quiet (0 = never)")
     g.add_argument("--sample-div", type=int_or_int_list, default=1, metavar="D[,D...]",
                    help="clock cycles per sample tick, one for all channels or one per channel")
-    g.add_argument("--input-sync", type=int, default=0, metavar="K",
+    g.add_argument("--input-sync", type=int, default=2, metavar="K",
                    help="K-flop synchronisers (2..4) on the comparator inputs out_of_band, "
-                        "err_bit, ovs_bit; 0 (default) = none")
+                        "err_bit, ovs_bit (default 2); 0 = none")
 
     t = parser.add_argument_group("tuner parameters")
     t.add_argument("--tuner", choices=("pso", "external"), default="pso",
