@@ -27,10 +27,13 @@ i.e. 0.25, 0.5, 1 ms on the motor), without effects, with each noise level and (
 2-pulse ripple: whether a filter could rescue the fitness. A sweep, shown whole: nothing is
 selected from it.
 
+``--objective NAME`` (:mod:`tb.studies.objectives`, default ``paper``) counts every table with
+that objective; ``F/Fopt clean`` is then that objective's averaged-sensor fitness.
+
 Nothing is fitted here: no parameter is chosen on these figures.
 
 Run: ``.venv/bin/python benchmarks/bench_sensor_effects.py [--plants motor,thermal,gyro]
-[--noise 2,5,10,20] [--pulses 2,4,8,16,32] [--seeds 3] [--filters 800,400,200]``. One process, about 4 minutes.
+[--noise 2,5,10,20] [--pulses 2,4,8,16,32] [--seeds 3] [--filters 800,400,200] [--objective paper]``. One process, about 4 minutes.
 """
 
 import argparse
@@ -49,6 +52,10 @@ from analog_models.channels import all_codes  # noqa: E402
 from analog_models.tachometer import TachometerSensor  # noqa: E402
 from tb.bridge.evaluation import Evaluator, channel_preset  # noqa: E402
 from tb.studies.linear_check import linear_check  # noqa: E402
+from tb.studies.objectives import parse_objective  # noqa: E402
+
+#: the Evaluator settings of ``--objective`` (set by :func:`main`)
+OBJECTIVE = parse_objective("paper")
 
 
 def tachometer_channel(pulses):
@@ -60,14 +67,14 @@ def tachometer_channel(pulses):
 
 def row(channel, clean_table, label, **effect):
     """One effect's figures on ``channel`` (module docstring)."""
-    ev = Evaluator(channel, **effect)
+    ev = Evaluator(channel, **OBJECTIVE, **effect)
     table = ev.table()
     best = np.flatnonzero(table == table.min())
     codes = all_codes(4)[best]
     opt = tuple(int(c) for c in codes[0])
     ratio = float(clean_table[best].max() / clean_table.min())
     rho = float(spearmanr(clean_table, table).statistic)
-    clean_ev = Evaluator(channel)
+    clean_ev = Evaluator(channel, **OBJECTIVE)
     m = clean_ev.metrics(opt)
     chk = linear_check(clean_ev, opt)
     res = ev.step_response(np.array([opt]))
@@ -97,18 +104,22 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, default=3, help="noise seeds per level")
     ap.add_argument("--filters", default="800,400,200",
                     help="fitness-sensor RC filters: window / K for each K")
+    ap.add_argument("--objective", default="paper", help="the fitness objective")
     args = ap.parse_args(argv)
+    global OBJECTIVE
+    OBJECTIVE = parse_objective(args.objective)
     t0 = time.perf_counter()
-    print(f"# {platform.node()}, python {platform.python_version()}, numpy {np.__version__}")
+    print(f"# {platform.node()}, python {platform.python_version()}, numpy {np.__version__}, "
+          f"objective {args.objective}")
     print(HEADER)
     for plant in args.plants.split(","):
         ch = channel_preset(plant)
-        clean = Evaluator(ch).table()
+        clean = Evaluator(ch, **OBJECTIVE).table()
         print(fmt(row(ch, clean, "none")), flush=True)
         if plant == "motor":
             for n in (int(x) for x in args.pulses.split(",")):
                 tch = tachometer_channel(n)
-                print(fmt(row(tch, Evaluator(tch).table(), f"ripple {n} p/rev",
+                print(fmt(row(tch, Evaluator(tch, **OBJECTIVE).table(), f"ripple {n} p/rev",
                               sensor_ripple=True)), flush=True)
         noise = [float(x) for x in args.noise.split(",") if x]
         for k in [None] + [int(x) for x in args.filters.split(",") if x]:
