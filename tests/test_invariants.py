@@ -195,27 +195,15 @@ def _episodes(length, offsets, script):
     return oob, rst
 
 
-def test_reset_at_every_cycle_of_a_contended_tune_leaves_a_clean_chip():
+@pytest.mark.parametrize("input_sync", [0, 2])
+def test_reset_at_every_cycle_of_a_contended_tune_leaves_a_clean_chip(input_sync):
     # Two channels that never settle and one burst, two blocks, one tuner: the episode passes
     # through every state (assign, ACTIVE, QUEUED, TUNING, the done and load cycles, the fault
-    # release). A reset lands at every cycle of it in turn.
+    # release). A reset lands at every cycle of it in turn. With synchronisers, whose flops are
+    # not reset, the logic sees the inputs of the cycles before a reset, in the RTL and the
+    # model alike, and every invariant still holds.
     params = dict(channels=3, pid_blocks=2, t_o=6, settle=2, max_retunes=2,
-                  initial_gains=[(1, 2, 3), (4, 5, 6), (7, 8, 9)])
-
-    def script(t):
-        return 0b011 | (0b100 if 20 <= t < 60 else 0)
-
-    oob, rst = _episodes(130, range(1, 126), script)
-    stats = run_external(params, oob, rst, latency=9, p_improved=1.0)
-    assert stats.resets == 2 * 125
-    assert stats.loads > 0 and stats.faults > 0
-
-
-def test_reset_at_every_cycle_with_synchronisers_leaves_a_clean_chip():
-    # the synchroniser's flops are not reset: after a reset the logic sees the inputs of the
-    # two cycles before it, in the RTL and the model alike, and every invariant still holds
-    params = dict(channels=3, pid_blocks=2, t_o=6, settle=2, max_retunes=2,
-                  initial_gains=[(1, 2, 3), (4, 5, 6), (7, 8, 9)], input_sync=2)
+                  initial_gains=[(1, 2, 3), (4, 5, 6), (7, 8, 9)], input_sync=input_sync)
 
     def script(t):
         return 0b011 | (0b100 if 20 <= t < 60 else 0)

@@ -54,17 +54,23 @@ def test_sustained_disturbance_is_tuned_and_the_error_converges(sustained_online
     assert final["select"] == [0] and final["out_of_band"] & 1 == 0
 
 
-def test_replica_tune_is_bit_exact_with_the_tuner_model_on_the_replica_table(
-        sustained_replica):
-    res = sustained_replica
+def _assert_tune_is_the_models(res, ev):
+    """The bridge's first replica tune requested exactly the candidates of the tuner model run
+    on ``ev``'s table, with its fitness figures; returns ``(tune, the model's result)``."""
     tune = res.run.tunes[0]
-    ev = Evaluator("motor", window_ticks=SMALL["window"], scenario="load")
     model = PsoTunerModel(gain_bits=4, channels=3, **res.bridge.pso_params)
     want = model.run(lambda c: int(ev.lookup(c)), scenarios.SLUGGISH)
     got = [c[4] for c in res.run.candidates if c[1] == 0 and c[5]]
     assert got == list(want.requests)
-    assert tune["result_codes"] == want.codes
     assert tune["best_fitness"] == want.fitness and tune["init_fitness"] == want.init_fitness
+    return tune, want
+
+
+def test_replica_tune_is_bit_exact_with_the_tuner_model_on_the_replica_table(
+        sustained_replica):
+    tune, want = _assert_tune_is_the_models(
+        sustained_replica, Evaluator("motor", window_ticks=SMALL["window"], scenario="load"))
+    assert tune["result_codes"] == want.codes
     assert tune["evals_actual"] == want.evals_actual
 
 
@@ -76,14 +82,9 @@ def test_a_weighted_accumulator_tunes_on_the_weighted_replica_table(small_step):
     the bits the bridge played) are the chip's own."""
     res = scenarios.sustained(mode="replica", late_weights=True, beta_shift=3,
                               small_step=small_step, **SMALL)
-    tune = res.run.tunes[0]
     ev = Evaluator("motor", window_ticks=SMALL["window"], scenario="load", late_weights=True,
                    beta_shift=3, small_step=small_step)
-    model = PsoTunerModel(gain_bits=4, channels=3, **res.bridge.pso_params)
-    want = model.run(lambda c: int(ev.lookup(c)), scenarios.SLUGGISH)
-    got = [c[4] for c in res.run.candidates if c[1] == 0 and c[5]]
-    assert got == list(want.requests)
-    assert tune["best_fitness"] == want.fitness and tune["init_fitness"] == want.init_fitness
+    tune, want = _assert_tune_is_the_models(res, ev)
     plain = Evaluator("motor", window_ticks=SMALL["window"], scenario="load")
     assert want.init_fitness != int(plain.lookup(np.array(scenarios.SLUGGISH)))
     counts = res.notes["fitness"][0]
@@ -102,15 +103,11 @@ def test_synchronised_core_tunes_exactly_as_the_tuner_model_on_the_replica_table
     candidate for candidate; each answer comes 2 ticks later than without them."""
     res = scenarios.sustained(mode="replica", input_sync=2, small_step=small_step, **SMALL)
     base = scenarios.sustained(mode="replica", small_step=small_step, **SMALL)
-    tune, tune0 = res.run.tunes[0], base.run.tunes[0]
-    ev = Evaluator("motor", window_ticks=SMALL["window"], scenario="load",
-                   small_step=small_step)
-    model = PsoTunerModel(gain_bits=4, channels=3, **res.bridge.pso_params)
-    want = model.run(lambda c: int(ev.lookup(c)), scenarios.SLUGGISH)
-    got = [c[4] for c in res.run.candidates if c[1] == 0 and c[5]]
-    assert got == list(want.requests)
+    tune, want = _assert_tune_is_the_models(
+        res, Evaluator("motor", window_ticks=SMALL["window"], scenario="load",
+                       small_step=small_step))
+    tune0 = base.run.tunes[0]
     assert tune["result_codes"] == want.codes
-    assert tune["best_fitness"] == want.fitness and tune["init_fitness"] == want.init_fitness
     assert res.notes["fitness"] == base.notes["fitness"]
     # the control box saw the load 2 ticks late, and each experiment's answer came 2 late
     assert tune["start"] == tune0["start"] + 2
