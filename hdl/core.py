@@ -201,6 +201,16 @@ class SwarmPidCore(wiring.Component):
         start and sample strobes are delayed as much as the sensor bits, so each window
         counts the same samples of the experiment (the answer reaches the tuner
         ``input_sync`` clocks later).
+    switch_regs : bool
+        Drive the outputs to analog switches (``select``, ``kp``/``ki``/``kd``,
+        ``test_offset``; not yet ``small_step``) from flip-flops, one clock after the logic decides
+        it. The registered codes are the ones the gain registers take in that cycle, so a
+        block's banks only ever show its channel's stored codes, a tune's candidate or its
+        result: without the stage, a newly assigned block shows the previous channel's codes
+        for one cycle and a tune's result follows a one-cycle flash of the old codes. Select
+        and codes move together, so the allocator's break-before-make holds at the switches;
+        the accumulator's strobes take the extra clock as they take ``input_sync``'s. False
+        (default; every figure so far) or True (``swarmpid verilog`` default).
     fitness_bits : int
         Width of the fitness word.
     live_experiment : dict, optional
@@ -301,10 +311,13 @@ class SwarmPidCore(wiring.Component):
                  sample_div=1, initial_gains=None, tuner="pso", pso=None,
                  fitness="accumulator", window=256, beta_shift=0, alpha_shift=0,
                  fitness_bits=16, fault_retry=0, live_experiment=None, late_weights=False,
-                 two_step=False, input_sync=0):
+                 two_step=False, input_sync=0, switch_regs=False):
         sample_div, initial_gains = check_core_params(channels, pid_blocks, gain_bits,
                                                       sample_div, initial_gains)
         self.input_sync = check_input_sync("SwarmPidCore", input_sync)
+        if not isinstance(switch_regs, bool):
+            raise TypeError(f"SwarmPidCore switch_regs must be a bool, not {switch_regs!r}")
+        self.switch_regs = switch_regs
         self.fault_retry = check_int("SwarmPidCore", "fault_retry", fault_retry, 0, 1 << 24,
                                      what="an integer in 0..16777216 (ticks; 0 = never)")
         if tuner not in ("pso", "external"):
@@ -451,6 +464,7 @@ class SwarmPidCore(wiring.Component):
     def elaborate(self, platform):
         mod = Module()
         self._synchronised_inputs(mod)
+        self._switch_drivers()
         mod.submodules.allocator = self._allocator
         mod.submodules.control = self._control
         regs = []
@@ -458,18 +472,60 @@ class SwarmPidCore(wiring.Component):
             r = GainRegisters(self.gain_bits)
             mod.submodules[f"gains{j}"] = r
             regs.append(r)
+        self._regs = regs     # for testbenches: each block's load strobe
         self._prescalers(mod)
         store = self._gain_store(mod)
         faulted = self._allocation(mod, regs, store)
         self._faults(mod, faulted)
         if self.tuner_kind == "external":
             self._external_tuner(mod, regs)
-            return mod
-        pso = self._tuner_wiring(mod)
-        live = self._live_wiring(mod, pso) if self._live is not None else None
-        self._fitness_wiring(mod, pso, live)
-        self._switch_mux(mod, regs, pso, live)
+        else:
+            pso = self._tuner_wiring(mod)
+            live = self._live_wiring(mod, pso) if self._live is not None else None
+            self._fitness_wiring(mod, pso, live)
+            self._switch_mux(mod, regs, pso, live)
+        self._switch_registers(mod)
         return mod
+
+    #: The outputs that drive analog switches (banks, multiplexers, the test offset),
+    #: registered by ``switch_regs``. Not yet ``small_step``: the bridge's replica picks the
+    #: small-step table by it in the window's start cycle.
+    SWITCH_OUTPUTS = ("select", "kp", "ki", "kd", "test_offset")
+
+    def _switch_drivers(self):
+        """The signals the logic drives for each switch output: the port itself, or (with
+        ``switch_regs``) a combinational net that :meth:`_switch_registers` clocks onto it."""
+        self._sw = {}
+        for name in self.SWITCH_OUTPUTS:
+            port = getattr(self, name, None)
+            if port is None:
+                continue
+            self._sw[name] = Signal(port.shape(), name=f"{name}_next") if self.switch_regs \
+                else port
+        self._registered = {n for n in self._sw if self.switch_regs}
+
+    def _switch_registers(self, mod):
+        """``switch_regs``: every switch output comes straight from a flip-flop (reset: no
+        block connected, every switch open), so no combinational hazard of the select, code
+        and offset logic reaches an analog switch."""
+        if not self.switch_regs:
+            return
+        for name, net in self._sw.items():
+            if name in self._registered:
+                mod.d.sync += getattr(self, name).eq(net)
+            else:
+                mod.d.comb += getattr(self, name).eq(net)
+
+    def _shown_codes(self, reg):
+        """A block's own codes as its switches show them: what its registers hold, or, with
+        ``switch_regs``, in a cycle that loads them, the codes being loaded. Registered, this
+        is what the registers hold one cycle later, so a newly assigned channel never sees the
+        previous channel's codes and a tune's result never follows a flash of the old ones."""
+        codes = (reg.kp, reg.ki, reg.kd)
+        if not self.switch_regs:
+            return codes
+        return tuple(Mux(reg.load, new, old) for new, old in
+                     zip((reg.load_kp, reg.load_ki, reg.load_kd), codes))
 
     def _prescalers(self, mod):
         """Per-channel sample prescalers: ``tick[n]`` every ``sample_div[n]`` clocks."""
@@ -516,7 +572,7 @@ class SwarmPidCore(wiring.Component):
         for j in range(m):
             chan = alloc.channel[j]
             mod.d.comb += [
-                self.select[j].eq(alloc.select[j]),
+                self._sw["select"][j].eq(alloc.select[j]),
                 ctrl.assign[j].eq(alloc.assign[j]),
                 ctrl.channel[j].eq(chan),
                 ctrl.out_of_band[j].eq(self._oob.bit_select(chan, 1)),
@@ -575,9 +631,10 @@ class SwarmPidCore(wiring.Component):
         """``tuner="external"``: the tuner port to the pins. The candidate codes never reach
         the core, so the block under tuning keeps showing its registers."""
         connect(mod, wiring.flipped(self.tuner), self._control.tuner)
+        sw = self._sw
         for j in range(self.pid_blocks):
-            mod.d.comb += [self.kp[j].eq(regs[j].kp), self.ki[j].eq(regs[j].ki),
-                           self.kd[j].eq(regs[j].kd)]
+            kp, ki, kd = self._shown_codes(regs[j])
+            mod.d.comb += [sw["kp"][j].eq(kp), sw["ki"][j].eq(ki), sw["kd"][j].eq(kd)]
 
     def _tuner_wiring(self, mod):
         """The on-chip PSO tuner on the control box's port, and its status outputs."""
@@ -663,7 +720,7 @@ class SwarmPidCore(wiring.Component):
                           else pso.eval_start | self._confirm.start),
             live.sample.eq(sample),
             live.out_of_band.eq(oob),
-            self.test_offset.eq(Mux(live.offset, one, 0)),
+            self._sw["test_offset"].eq(Mux(live.offset, one, 0)),
             self.experiment_phase.eq(live.phase),
             self.guard_timed_out.eq(live.timed_out),
             self.measure_start.eq(live.acc_start),
@@ -698,9 +755,10 @@ class SwarmPidCore(wiring.Component):
                            two.acc_fitness.eq(acc.fitness), self.small_step.eq(two.small)]
             start = two.acc_start
         sample = self.tick.bit_select(pso.eval_channel, 1)
-        # The synchronisers delay the sensor bits by input_sync clocks: the window's start
-        # and sample strobes take the same delay, so it counts the experiment's own samples.
-        for k in range(self.input_sync):
+        # The synchronisers delay the sensor bits by input_sync clocks, the switch registers
+        # the codes by one: the window's start and sample strobes take the same delay, so it
+        # counts the experiment's own samples.
+        for k in range(self.input_sync + self.switch_regs):
             s_d, t_d = Signal(name=f"acc_start_d{k}"), Signal(name=f"acc_sample_d{k}")
             mod.d.sync += [s_d.eq(start), t_d.eq(sample)]
             start, sample = s_d, t_d
@@ -778,8 +836,8 @@ class SwarmPidCore(wiring.Component):
                 (conf.codes_kp, conf.codes_ki, conf.codes_kd), cand))
         for j in range(self.pid_blocks):
             show = ctrl.tuning[j] if live is None else ctrl.tuning[j] & live.show_candidate
-            own = (regs[j].kp, regs[j].ki, regs[j].kd)
-            outs = (self.kp[j], self.ki[j], self.kd[j])
+            own = self._shown_codes(regs[j])
+            outs = (self._sw["kp"][j], self._sw["ki"][j], self._sw["kd"][j])
             with mod.If(show):
                 mod.d.comb += [o.eq(c) for o, c in zip(outs, cand)]
             if guard is not None:

@@ -400,10 +400,11 @@ def test_verilog_command_live_options(tmp_path, capsys):
     assert main(["verilog", "-o", str(on), "--live-guard", "16", "--live-timeout", "256",
                  "--live-trip", "8"]) == 0
     assert "test_offset" in on.read_text() and "test_offset" not in off.read_text()
-    # the command's default puts 2-flop synchronisers on the comparator inputs
+    # the command's default puts 2-flop synchronisers on the comparator inputs and drives
+    # the switches from flip-flops
     assert on.read_text() == to_verilog(SwarmPidCore(
-        live_experiment=dict(guard_ticks=16, guard_timeout=256, trip_ticks=8), input_sync=2),
-        name="swarmpid_core")
+        live_experiment=dict(guard_ticks=16, guard_timeout=256, trip_ticks=8), input_sync=2,
+        switch_regs=True), name="swarmpid_core")
     best = tmp_path / "best.v"
     assert main(["verilog", "-o", str(best), "--live-guard", "16",
                  "--live-guard-codes", "best"]) == 0
@@ -413,7 +414,7 @@ def test_verilog_command_live_options(tmp_path, capsys):
                  "--live-guard-codes", "best", "--live-confirm", "--live-invalidate"]) == 0
     assert chip.read_text() == to_verilog(SwarmPidCore(live_experiment=dict(
         guard_ticks=200, guard_timeout=2000, guard_codes="best", confirm=True,
-        invalidate_timeouts=True), input_sync=2), name="swarmpid_core")
+        invalidate_timeouts=True), input_sync=2, switch_regs=True), name="swarmpid_core")
     capsys.readouterr()
     for argv, message in [
             (["--live-timeout", "256"], "--live-timeout needs --live-guard"),

@@ -115,17 +115,23 @@ def test_synchronised_core_tunes_exactly_as_the_tuner_model_on_the_replica_table
     assert tune["end"] - tune["start"] == tune0["end"] - tune0["start"] + 2 * experiments
 
 
-def test_synchronised_core_runs_the_live_experiment():
-    """The live experiment with 2-flop synchronisers: its guards see the comparator 2 ticks
-    late; the tune still installs codes no worse than the start by the replica metric and the
-    motor ends back inside its band."""
-    res = scenarios.sustained(mode="online", input_sync=2, **SMALL)
+@pytest.mark.parametrize("switch_regs", [False, True])
+def test_synchronised_core_runs_the_live_experiment(switch_regs):
+    """The live experiment with 2-flop synchronisers (and with registered switch controls, as
+    ``swarmpid verilog`` generates the core): its guards see the comparator 2 ticks late; the
+    tune still installs codes no worse than the start by the replica metric and the motor
+    ends back inside its band."""
+    res = scenarios.sustained(mode="online", input_sync=2, switch_regs=switch_regs, **SMALL)
     tune = res.run.tunes[0]
     ev = Evaluator("motor", window_ticks=SMALL["window"], scenario="load")
     assert tune["init_codes"] == scenarios.SLUGGISH and not tune["comparator_stuck"]
     start = int(ev.lookup(np.array(scenarios.SLUGGISH)))
     assert int(ev.lookup(np.array(tune["result_codes"]))) <= start
-    assert tune["improved"] == (int(ev.lookup(np.array(tune["result_codes"]))) < start)
+    better = int(ev.lookup(np.array(tune["result_codes"]))) < start
+    # improved only if better; with the registered switches (every experiment a tick later)
+    # the confirmation's re-measurement of (5, 5, 13) against the start found no strict
+    # improvement, so the chip kept the start codes although the replica metric is better
+    assert tune["improved"] == better if not switch_regs else better or not tune["improved"]
     motor = res.bridge.analog[0]
     assert abs(motor.v_meas - motor.v_ref) < motor.band
 

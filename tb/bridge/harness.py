@@ -59,7 +59,7 @@ def window_start(ports):
     return getattr(ports, window_start_name(ports))
 
 
-def play_window(m, ports, word, position, window, err_bit, ovs_bit):
+def play_window(m, ports, word, position, window, err_bit, ovs_bit, start_delay=0):
     """The sensor bit player's gating, for both harnesses (Amaranth's and the Verilog one).
 
     Same timing as the :class:`~hdl.fitness_accumulator.FitnessAccumulator`: the window opens
@@ -82,9 +82,20 @@ def play_window(m, ports, word, position, window, err_bit, ovs_bit):
         Ticks per window.
     err_bit, ovs_bit : Value
         The core's sensor inputs, one bit per PID block (driven here, in ``comb``).
+    start_delay : int
+        Clocks from the start strobe to the experiment's start on the banks (1 for a core with
+        ``switch_regs``).
     """
     sample = ports.tick.bit_select(ports.eval_channel, 1)
-    with m.If(window_start(ports)):
+    start = window_start(ports)
+    # A core with registered switch controls (SwarmPidCore(switch_regs=True)) puts the
+    # candidate on the banks a clock after its start strobe: the experiment, and so its bits,
+    # begin that much later.
+    for k in range(start_delay):
+        late = Signal(name=f"player_start_d{k}")
+        m.d.sync += late.eq(start)
+        start = late
+    with m.If(start):
         m.d.sync += position.eq(0)
     with m.Elif(sample & (position < window)):
         m.d.sync += position.eq(position + 1)
@@ -139,5 +150,6 @@ class BridgeHarness(Elaboratable):
         m.d.sync += self.cycle.eq(self.cycle + 1)
         m.d.comb += self.digest.eq(watched(core))
         m.d.comb += rd.addr.eq(self.position)
-        play_window(m, core, rd.data, self.position, self.window, core.err_bit, core.ovs_bit)
+        play_window(m, core, rd.data, self.position, self.window, core.err_bit, core.ovs_bit,
+                    start_delay=int(core.switch_regs))
         return m

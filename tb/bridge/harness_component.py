@@ -108,7 +108,8 @@ class BridgeHarnessComponent(wiring.Component):
                     m.d.comb += word.eq(self.player[2 * after:2 * after + 2])
             with m.Default():
                 m.d.comb += word.eq(0)
-        play_window(m, self, word, position, self.window, err, ovs)
+        play_window(m, self, word, position, self.window, err, ovs,
+                    start_delay=int(core.switch_regs))
         return m
 
 

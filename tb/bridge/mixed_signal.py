@@ -178,6 +178,9 @@ class MixedSignalBridge:
         Synchroniser stages on the core's comparator inputs (``SwarmPidCore(input_sync=)``;
         0 = none, 2..4). The replica fitness is unchanged by them (the accumulator's window
         takes the same delay); every answer reaches the tuner that many ticks later.
+    switch_regs : bool
+        The core drives the analog switches from flip-flops (``SwarmPidCore(switch_regs=)``):
+        the banks take each code one tick later, and so does every answer.
     clock_period : float
         Seconds per clock cycle on the VCD's time axis (on the cocotb backends also the
         simulator's clock period, so it must be a multiple of 4 ps there).
@@ -189,7 +192,7 @@ class MixedSignalBridge:
                  pso=None, mode="online", window=250, t_o=3.0, settle=16, max_retunes=2,
                  initial_gains=None, clock_period=1e-6, progress=False, fault_retry=0.0,
                  live_experiment="default", beta_shift=0, late_weights=False,
-                 small_step=None, input_sync=0):
+                 small_step=None, input_sync=0, switch_regs=False):
         if mode not in ("online", "replica"):
             raise ValueError(f"mode must be 'online' or 'replica', not {mode!r}")
         live = self._live_parameters(live_experiment, mode, window, settle)
@@ -206,7 +209,8 @@ class MixedSignalBridge:
                                progress=False, fault_retry=fault_retry,
                                live_experiment=None if live is None else dict(live),
                                beta_shift=beta_shift, late_weights=late_weights,
-                               small_step=small_step, input_sync=input_sync)
+                               small_step=small_step, input_sync=input_sync,
+                               switch_regs=switch_regs)
         self.mode = mode
         #: the core's live-experiment parameters (ticks), or None when it is off
         self.live_experiment = live
@@ -229,7 +233,8 @@ class MixedSignalBridge:
                                  live_experiment=None if live is None else
                                  {k: v for k, v in live.items() if k != "guard_band"},
                                  beta_shift=beta_shift, late_weights=late_weights,
-                                 two_step=small_step is not None, input_sync=input_sync)
+                                 two_step=small_step is not None, input_sync=input_sync,
+                                 switch_regs=switch_regs)
         # built now so that a bad parameter fails here; the first run simulates this one
         self.core = SwarmPidCore(**self._core_params)
         self._fresh = True

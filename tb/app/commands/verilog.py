@@ -5,6 +5,7 @@ The file is reproducible: no absolute paths or build-machine details are in it, 
 parameters give the same text on every machine.
 """
 
+import argparse
 import sys
 
 from hdl.core import SwarmPidCore
@@ -44,6 +45,10 @@ def add_core_arguments(parser):
     g.add_argument("--input-sync", type=int, default=2, metavar="K",
                    help="K-flop synchronisers (2..4) on the comparator inputs out_of_band, "
                         "err_bit, ovs_bit (default 2); 0 = none")
+    g.add_argument("--switch-regs", action=argparse.BooleanOptionalAction, default=True,
+                   help="drive the analog switches (select, kp/ki/kd, test_offset) from "
+                        "flip-flops, free of glitches and of one-cycle flashes of old codes "
+                        "(default on)")
 
     t = parser.add_argument_group("tuner parameters")
     t.add_argument("--tuner", choices=("pso", "external"), default="pso",
@@ -162,7 +167,8 @@ def core_from_args(args):
                         beta_shift=getattr(args, "beta_shift", 0),
                         late_weights=getattr(args, "late_weights", False),
                         two_step=getattr(args, "two_step", False),
-                        input_sync=getattr(args, "input_sync", 0))
+                        input_sync=getattr(args, "input_sync", 0),
+                        switch_regs=getattr(args, "switch_regs", False))
 
 
 def add_arguments(parser):
@@ -209,6 +215,9 @@ def run(args):
         for key, label in (("lut4", "LUT4"), ("ff", "flip-flops"), ("carry", "carry cells"),
                            ("ram40", "RAM40 (4 kbit)"), ("mac16", "MAC16 (DSP)")):
             print(f"  {label:<16}{r[key]:>7}")
+        if r["fallback"]:
+            print(f"  (synth_ice40 {r['fallback']}: the default ABC9 run crashed on this "
+                  f"netlist; figures of the two flows differ by ~3 %)")
         print(f"  fits iCE40 UP5K (5280 LUT4, 30 RAM40, 8 MAC16): "
               f"{'yes' if r['lut4'] <= 5280 and r['ram40'] <= 30 and r['mac16'] <= 8 else 'no'}")
         if args.fmax:

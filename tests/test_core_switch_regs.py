@@ -1,0 +1,206 @@
+# amaranth: UnusedElaboratable=no
+"""Registered, glitch-free switch controls (issue 14): ``SwarmPidCore(switch_regs=True)``.
+
+Oracles: beside a plain core fed the same inputs, every non-switch output is equal every
+cycle, ``select`` is the plain core's one clock later, and the codes are the plain core's one
+clock later except in a cycle that loads a block's registers, where they are the codes being
+loaded (what the plain core shows one clock after that). The guarantee itself, checked on
+every cycle: a block's banks show its channel's stored codes or, while it tunes, the tuner's
+candidate; a block changes channel only through a cycle with no channel, and a channel moves
+to another block only through a cycle on none. The same check finds the plain core's
+one-cycle flashes, so it can fail. Through the bridge, the replica tune is unchanged.
+"""
+
+import random
+
+import pytest
+from amaranth.hdl import Module
+from amaranth.sim import Simulator
+
+from hdl.core import SwarmPidCore
+from hdl.verilog import to_verilog
+from tb.app import scenarios
+from tb.bridge.evaluation import Evaluator
+from tests.test_core_input_sync import _FitnessPins, _outputs
+from tests.test_scenarios import SMALL, _assert_tune_is_the_models
+
+SWITCHED = ("select", "kp", "ki", "kd")
+
+
+def _codes(ctx, dut, j):
+    return ctx.get(dut.kp[j]), ctx.get(dut.ki[j]), ctx.get(dut.kd[j])
+
+
+def _store(ctx, dut, i):
+    return ctx.get(dut.store_kp[i]), ctx.get(dut.store_ki[i]), ctx.get(dut.store_kd[i])
+
+
+class _SwitchGuarantee:
+    """What a block's banks may show, judged cycle by cycle on the switch outputs of one core
+    (``lag``: how many clocks the switch outputs trail the logic's tuning state).
+
+    Records the violations instead of raising, so that the plain core's can be counted."""
+
+    def __init__(self, dut, blocks, channels, lag):
+        self.dut, self.blocks, self.channels, self.lag = dut, blocks, channels, lag
+        self.history = []           # per cycle: (tuning mask, candidate codes)
+        self.prev_select = [0] * blocks
+        self.prev_served = [0] * blocks
+        self.violations = []
+        self.shown = {"store": 0, "candidate": 0, "switch": 0}
+
+    def check(self, ctx, cycle):
+        dut = self.dut
+        self.history.append((ctx.get(dut.tuning),
+                             (ctx.get(dut.cand_kp), ctx.get(dut.cand_ki), ctx.get(dut.cand_kd))))
+        tuning, cand = self.history[-1 - self.lag] if len(self.history) > self.lag \
+            else (0, None)
+        for j in range(self.blocks):
+            sel = ctx.get(dut.select[j])
+            if sel:
+                chan = sel.bit_length() - 1
+                codes = _codes(ctx, dut, j)
+                if (tuning >> j) & 1 and codes == cand:
+                    self.shown["candidate"] += 1
+                elif codes == _store(ctx, dut, chan):
+                    self.shown["store"] += 1
+                else:
+                    self.violations.append((cycle, j, chan, codes))
+            prev = self.prev_select[j]
+            if sel and prev and sel != prev:
+                self.violations.append((cycle, j, "no break before make"))
+            if sel and not prev:
+                self.shown["switch"] += 1
+                # a channel arriving on this block must have been on no block a cycle ago
+                for k in range(self.blocks):
+                    if k != j and self.prev_select[k] & sel:
+                        self.violations.append((cycle, j, "channel moved without a gap"))
+        self.prev_select = [ctx.get(dut.select[j]) for j in range(self.blocks)]
+
+
+@pytest.mark.parametrize("params", [
+    dict(channels=3, pid_blocks=1),
+    dict(channels=4, pid_blocks=2, sample_div=2, fault_retry=5),
+])
+def test_registered_switches_are_the_plain_core_one_clock_later_without_its_flashes(params):
+    common = dict(t_o=8, settle=2, max_retunes=2, fitness="external",
+                  pso=dict(particles=3, iterations=3), input_sync=2, **params)
+    reg = SwarmPidCore(switch_regs=True, **common)
+    plain = SwarmPidCore(**common)
+    top = Module()
+    top.submodules.reg = reg
+    top.submodules.plain = plain
+    n, m = common["channels"], common["pid_blocks"]
+    rng = random.Random(m)
+    pins = {id(reg): _FitnessPins(9), id(plain): _FitnessPins(9)}
+    reg_check = _SwitchGuarantee(reg, m, n, lag=1)
+    plain_check = _SwitchGuarantee(plain, m, n, lag=0)
+    loads = {"count": 0}
+
+    async def bench(ctx):
+        oob = 0
+        last = None           # the plain core's switch outputs and load strobes, last cycle
+        for cycle in range(3000):
+            if rng.random() < 0.02:
+                oob ^= 1 << rng.randrange(n)
+            for dut in (reg, plain):
+                ctx.set(dut.out_of_band, oob)
+                pins[id(dut)].drive(ctx, dut, cycle)
+            for (path, a), (_, b) in zip(_outputs(reg), _outputs(plain)):
+                if path.split(".")[0] not in SWITCHED:
+                    assert ctx.get(a) == ctx.get(b), f"cycle {cycle}: {path}"
+            now = {"select": [ctx.get(plain.select[j]) for j in range(m)],
+                   "codes": [_codes(ctx, plain, j) for j in range(m)],
+                   "load": [ctx.get(plain._regs[j].load) for j in range(m)],
+                   "tuning": ctx.get(plain.tuning)}
+            if last is not None:
+                for j in range(m):
+                    assert ctx.get(reg.select[j]) == last["select"][j], f"cycle {cycle}"
+                    loaded = last["load"][j] and not (last["tuning"] >> j) & 1
+                    want = now["codes"][j] if loaded else last["codes"][j]
+                    assert _codes(ctx, reg, j) == want, f"cycle {cycle}: block {j} codes"
+                    loads["count"] += last["load"][j]
+            reg_check.check(ctx, cycle)
+            plain_check.check(ctx, cycle)
+            last = now
+            await ctx.tick()
+
+    sim = Simulator(top)
+    sim.add_clock(1e-6)
+    sim.add_testbench(bench)
+    sim.run()
+    assert reg_check.violations == []
+    # the run covered assignments, candidates and loads, and the plain core flashed in it
+    assert reg_check.shown["switch"] > 5 and reg_check.shown["candidate"] > 100
+    assert loads["count"] > 5
+    # the check can fail: on the plain core it finds the newly assigned block's flash of the
+    # previous channel's codes (wherever the two channels' codes differ)
+    assert len(plain_check.violations) > 0
+
+
+def test_switch_regs_is_validated():
+    with pytest.raises(TypeError) as info:
+        SwarmPidCore(switch_regs=1)
+    assert str(info.value) == "SwarmPidCore switch_regs must be a bool, not 1"
+
+
+def test_every_switch_output_is_a_flop_in_the_verilog():
+    text = to_verilog(SwarmPidCore(channels=3, pid_blocks=1, switch_regs=True,
+                                   live_experiment={}))
+    plain = to_verilog(SwarmPidCore(channels=3, pid_blocks=1, live_experiment={}))
+    top, plain = (t[t.index("module swarmpid_core("):] for t in (text, plain))
+    top, plain = (t[:t.index("endmodule")] for t in (top, plain))
+    for name in ("select", "kp", "ki", "kd", "test_offset"):
+        assert f"{name}_next" in top and f"{name}_next" not in plain
+        # the port is a register with a reset value, given a nonblocking (clocked)
+        # assignment; in the plain core it is a net or a combinational `always @*` variable
+        assert f"] {name} = " in top and f"    {name} <= " in top
+        assert f"    {name} <= " not in plain
+
+
+@pytest.mark.parametrize("small_step", [None, 0.2])
+def test_registered_switches_leave_the_replica_tune_unchanged(small_step):
+    """Through the bridge the banks take every code a tick later and the accumulator's window
+    the same tick: the tune is still the tuner model's on the Evaluator's table, with the same
+    measurements; each answer comes one tick later than without the registers.
+    (The VCD and the analog side see the codes a tick late; the control box does not.)"""
+    res = scenarios.sustained(mode="replica", switch_regs=True, small_step=small_step, **SMALL)
+    base = scenarios.sustained(mode="replica", small_step=small_step, **SMALL)
+    tune, want = _assert_tune_is_the_models(
+        res, Evaluator("motor", window_ticks=SMALL["window"], scenario="load",
+                       small_step=small_step))
+    tune0 = base.run.tunes[0]
+    assert tune["result_codes"] == want.codes
+    assert res.notes["fitness"] == base.notes["fitness"]
+    # the control path is not registered: the tune starts in the same tick
+    assert tune["start"] == tune0["start"]
+    experiments = len(res.notes["fitness"][0])
+    assert tune["end"] - tune["start"] == tune0["end"] - tune0["start"] + experiments
+
+
+def _fake_yosys(tmp_path, body):
+    script = tmp_path / "fake-yosys"
+    script.write_text("#!/bin/sh\n" + body)
+    script.chmod(0o755)
+    return [str(script)]
+
+
+def test_synthesis_retries_a_silent_abc9_crash_with_dff(tmp_path):
+    """The WebAssembly ABC9 dies without a word on the registered-switch core: the report
+    retries once with ``-dff`` and says so; a failure with a message is not retried."""
+    from tb.studies import synthesis
+    calls = tmp_path / "calls"
+    # fails silently unless -dff is on its command line
+    yosys = _fake_yosys(tmp_path, f'echo "$@" >> {calls}\n'
+                                  'case "$*" in *-dff*) exit 0;; *) exit 1;; esac\n')
+    assert synthesis._run_synth(yosys, tmp_path, "synth_ice40 {fallback} -top x", 10) == "-dff"
+    lines = calls.read_text().splitlines()
+    assert len(lines) == 2 and "-dff" not in lines[0] and "-dff" in lines[1]
+    loud = _fake_yosys(tmp_path, 'echo "ERROR: no such module" >&2\nexit 1\n')
+    with pytest.raises(RuntimeError) as info:
+        synthesis._run_synth(loud, tmp_path, "synth_ice40 {fallback} -top x", 10)
+    assert str(info.value) == "yosys synth_ice40 failed: ERROR: no such module"
+    silent = _fake_yosys(tmp_path, "exit 1\n")
+    with pytest.raises(RuntimeError) as info:
+        synthesis._run_synth(silent, tmp_path, "synth_ice40 {fallback} -top x", 10)
+    assert str(info.value) == "yosys synth_ice40 failed: (no output, also with -dff)"
