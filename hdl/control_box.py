@@ -203,6 +203,11 @@ class ControlBox(wiring.Component):
         Codes to install with ``load``.
     tuner : Out(tuner_port_signature(N, B))
         Control side of the tuner port (see :mod:`hdl.signatures`).
+    chan : list of Signal(range(max(N, 2)))
+        Per block, the channel latched at its assign (not a port; for observation).
+    queue : list of Signal(range(max(M, 2))), count : Signal(range(M + 1))
+        The tuner FIFO, head first, and its number of valid entries (not ports; for
+        observation by testbenches and the formal proofs).
 
     Raises
     ------
@@ -236,6 +241,14 @@ class ControlBox(wiring.Component):
             "load_kd": Out(b),
             "tuner": Out(tuner_port_signature(n, b)),
         })
+        # Observation signals (not ports): the latched channels and the FIFO, for testbenches
+        # and the formal proofs (tb/verif/formal.py), which state properties over them.
+        #: Per block, the channel latched at its assign.
+        self.chan = [Signal(chan, name=f"chan{i}") for i in range(m)]
+        #: FIFO of block indices, head first; entries at and above ``count`` are stale.
+        self.queue = [Signal(range(max(m, 2)), name=f"queue{i}") for i in range(m)]
+        #: Number of valid FIFO entries.
+        self.count = Signal(range(m + 1), name="count")
 
     channels = property(lambda self: self._channels, doc="Number of channels N.")
     pid_blocks = property(lambda self: self._pid_blocks, doc="Number of PID blocks M.")
@@ -254,17 +267,15 @@ class ControlBox(wiring.Component):
         nb = self._pid_blocks
         t_o, settle, max_retunes = self._t_o, self._settle, self._max_retunes
         tuner = self.tuner
-        chan_shape = range(max(self._channels, 2))
 
         # Per-block registers (widths at least 1 bit, so the Verilog has no zero-width nets).
-        chan = [Signal(chan_shape, name=f"chan{i}") for i in range(nb)]
+        chan = self.chan
         timer = [Signal(range(max(t_o, 2)), name=f"timer{i}") for i in range(nb)]
         quiet = [Signal(range(max(settle, 2)), name=f"quiet{i}") for i in range(nb)]
         retunes = [Signal(range(max_retunes + 1), name=f"retunes{i}") for i in range(nb)]
 
         # FIFO of block indices: queue[0] is the head, count the number of valid entries.
-        queue = [Signal(range(max(nb, 2)), name=f"queue{i}") for i in range(nb)]
-        count = Signal(range(nb + 1))
+        queue, count = self.queue, self.count
         head = queue[0]
 
         tuning_any = Signal()

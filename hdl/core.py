@@ -428,6 +428,18 @@ class SwarmPidCore(wiring.Component):
         return params
 
     @property
+    def allocator(self):
+        """The :class:`~hdl.allocator.Allocator` submodule (for observation by testbenches and
+        the formal proofs; do not drive its ports)."""
+        return self._allocator
+
+    @property
+    def control_box(self):
+        """The :class:`~hdl.control_box.ControlBox` submodule (for observation, as
+        :attr:`allocator`)."""
+        return self._control
+
+    @property
     def pso_config(self):
         """The tuner's :class:`~hdl.pso_tuner.PsoConfig` (``tuner="pso"``), else None."""
         return None if self._pso is None else self._pso.config
