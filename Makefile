@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.swarmpid-installed
 # pytest-xdist spreads the suite over the machine's cores; set JOBS=0 to run in one process.
 JOBS   ?= auto
 
-.PHONY: demo test test-slow bench venv clean
+.PHONY: demo test test-slow bench formal venv clean
 
 venv: $(STAMP)
 
@@ -27,6 +27,11 @@ test: $(STAMP)
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -n $(JOBS) -m slow
+
+# Formal proofs (SymbiYosys, k-induction) of every property set at 3x1, 4x2 and 16x4, their
+# covers and the mutants that must fail; one solver process at a time.
+formal: $(STAMP)
+	$(BIN)/swarmpid formal
 
 bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done

@@ -24,6 +24,7 @@ COMMANDS = {
     "tune": ("tune", "tune one plant with the PSO tuner; classical baselines beside it"),
     "sweep": ("sweep", "design-space studies of the PSO tuner (bits, particles, presets)"),
     "scenario": ("scenario", "run a mixed-signal scenario from a JSON or TOML file"),
+    "formal": ("formal", "prove the core's safety properties with SymbiYosys (k-induction)"),
 }
 
 
