@@ -497,6 +497,12 @@ class PsoResult:
     stopped_early : bool
         True when ``stall_iterations``, ``swarm_budget`` or ``eval_budget`` ended the swarm
         phase before I iterations.
+    swarm_stop : str
+        What ended the swarm phase: ``"iterations"`` (all I ran), ``"stall"`` or ``"budget"``
+        (``swarm_budget`` or ``eval_budget``). Reporting only (functional coverage).
+    local_stop : str
+        What ended the local phase: ``""`` (it did not run), ``"optimum"`` (no neighbour
+        better at any step size) or ``"budget"``.
     history : list of list of tuple
         Per iteration, the candidate codes of particles 0..P-1 (skipped ones included); the
         local phase's row (when it ran) holds every neighbour it tried, in order.
@@ -536,6 +542,8 @@ class PsoResult:
     cycles: int = 0
     memo_hits: int = 0
     trace: list = field(default=None, repr=False)
+    swarm_stop: str = "iterations"
+    local_stop: str = ""
 
 
 class _TuneRun:
@@ -567,6 +575,7 @@ class _TuneRun:
         self.gbf = self.init_f = 0
         self.iterations_run = 0
         self.stopped_early = False
+        self.swarm_stop, self.local_stop = "iterations", ""
 
     def fitness_of(self, cand):
         """Generator: the fitness of ``cand`` from the memo, else from one plant experiment
@@ -641,6 +650,8 @@ class _TuneRun:
         self.end_iteration(cands, evald)
         self.iterations_run = 1
         self.stopped_early = self.out_of_budget
+        if self.out_of_budget:
+            self.swarm_stop = "budget"
 
     def update_swarm(self):
         """Generator, one iteration after the first: each particle's velocity and position
@@ -715,10 +726,12 @@ class _TuneRun:
             improved = yield from self.update_swarm()
             if self.out_of_budget:
                 self.stopped_early = True
+                self.swarm_stop = "budget"
                 break
             stall = 0 if improved else stall + 1
             if stall_limit and stall == stall_limit and self.iterations_run < n_iter:
                 self.stopped_early = True
+                self.swarm_stop = "stall"
                 break
 
     def local_search(self):
@@ -736,6 +749,7 @@ class _TuneRun:
         step = 1
         cands, evald = [], []
         self.cycles += CYCLES_LOCAL_START
+        self.local_stop = "optimum"
         while True:
             vec = LOCAL_DIRECTIONS[k]
             cand = tuple(c + step * v for c, v in zip(gb, vec))
@@ -764,6 +778,7 @@ class _TuneRun:
             else:
                 break
             if self.budget_spent():
+                self.local_stop = "budget"
                 break
         self.gb, self.gbf = gb, gbf
         self.end_iteration(cands, evald)
@@ -778,7 +793,7 @@ class _TuneRun:
             stopped_early=self.stopped_early, history=self.history, evaluated=self.evaluated,
             best_history=self.best_hist, best_codes_history=self.best_codes_hist,
             requests=self.requests, cycles=self.cycles + CYCLES_DONE, memo_hits=self.hits,
-            trace=self.states)
+            trace=self.states, swarm_stop=self.swarm_stop, local_stop=self.local_stop)
 
 
 class PsoTunerModel:
