@@ -62,7 +62,8 @@ def service_bound(channels, pid_blocks, t_o, max_retunes, tuner_latency, sample_
     return waiting_bound(channels, pid_blocks, h)
 
 
-def pso_latency_bound(particles, iterations, eval_latency, memo_bits=0, eval_budget=0):
+def pso_latency_bound(particles, iterations, eval_latency, memo_bits=0, eval_budget=0,
+                      local_dirs=0, local_steps=1):
     """Longest ``start`` -> ``done`` time L (cycles) of the on-chip PSO tuner.
 
     ``10 P + 24 P (I - 1) + 1 + X E + S``: 10 cycles per particle of iteration 0, 24 per
@@ -74,11 +75,22 @@ def pso_latency_bound(particles, iterations, eval_latency, memo_bits=0, eval_bud
     budget only shorten a tune. With the fitness accumulator, ``E <= W d + 1``
     (:func:`accumulator_latency`). Measured equal on the RTL without memo and budget
     (``tests/test_invariants.py``).
+
+    The local phase (``local_dirs`` > 0, which needs a budget) adds 1 cycle to begin and 3 per
+    neighbour tried, at most ``(eval_budget + 1) (local_dirs local_steps + 1)`` of them
+    (:attr:`~hdl.pso_tuner.PsoConfig.max_slots`: every move costs an experiment), and the
+    experiments are then bounded by ``eval_budget`` alone (the swarm's share may be cut short by
+    ``swarm_budget`` and the rest spent locally). The coverage campaign's local-phase runs
+    (:mod:`tb.verif.coverage_campaign`) found the swarm-only bound one cycle short there.
     """
     p, i = particles, iterations
     experiments = p * i if not eval_budget else min(p * i, eval_budget)
     sweep = (1 << memo_bits) if memo_bits else 0
-    return 10 * p + 24 * p * (i - 1) + 1 + experiments * eval_latency + sweep
+    local = 0
+    if local_dirs:
+        experiments = eval_budget
+        local = 1 + 3 * (eval_budget + 1) * (local_dirs * local_steps + 1)
+    return 10 * p + 24 * p * (i - 1) + 1 + local + experiments * eval_latency + sweep
 
 
 def accumulator_latency(window, sample_div=1):
