@@ -218,7 +218,7 @@ def _monitor_for(params, tuner, latency, check_bounds, fitness=None):
 
 
 def run_external(params, oob, resets, *, latency=7, seed=0, p_improved=0.5,
-                 compare_model=True, check_bounds=True, tuner_resets=True):
+                 compare_model=True, check_bounds=True, tuner_resets=True, coverage=None):
     """Run :class:`SwarmPidCore` (``tuner="external"``) under :class:`CoreMonitor`.
 
     Parameters
@@ -237,6 +237,8 @@ def run_external(params, oob, resets, *, latency=7, seed=0, p_improved=0.5,
     tuner_resets : bool
         Reset the tuner with the chip (False: an off-chip tuner that keeps running through the
         chip's reset and answers a tune the chip has forgotten).
+    coverage : tb.verif.coverage.CoreCoverage, optional
+        Fed every cycle what the monitor sees (functional coverage).
 
     Returns
     -------
@@ -265,6 +267,8 @@ def run_external(params, oob, resets, *, latency=7, seed=0, p_improved=0.5,
             outs = probe.decode(ctx.get(probe.digest))
             monitor.observe(outs, seen[t], rst, ti,
                             tuner.current["channel"] if tuner.current else None)
+            if coverage is not None:
+                coverage.observe(outs, seen[t], rst, ti)
             if compare_model:
                 want = model.outputs()
                 for key, value in want.items():
@@ -293,7 +297,8 @@ def run_external(params, oob, resets, *, latency=7, seed=0, p_improved=0.5,
     return stats
 
 
-def run_model(params, oob, resets, *, latency=7, seed=0, p_improved=0.5, check_bounds=True):
+def run_model(params, oob, resets, *, latency=7, seed=0, p_improved=0.5, check_bounds=True,
+              coverage=None):
     """As :func:`run_external` on :class:`SwarmPidCoreModel` alone (for long runs)."""
     monitor, model = _monitor_for(params, "external",
                                   latency if isinstance(latency, int) else latency[1],
@@ -306,6 +311,8 @@ def run_model(params, oob, resets, *, latency=7, seed=0, p_improved=0.5, check_b
         rst = resets[t]
         monitor.observe(outs, seen[t], rst, ti,
                         tuner.current["channel"] if tuner.current else None)
+        if coverage is not None:
+            coverage.observe(outs, seen[t], rst, ti)
         if rst:
             model.reset(oob[t])
         else:
@@ -317,7 +324,7 @@ def run_model(params, oob, resets, *, latency=7, seed=0, p_improved=0.5, check_b
 
 
 def run_pso(params, pso, fitness, oob, resets, *, latency=2, noise=None, seed=0,
-            check_bounds=True):
+            check_bounds=True, coverage=None):
     """Run :class:`SwarmPidCore` with its PSO tuner and ``fitness="external"`` under
     :class:`CoreMonitor`, checking each tune against :class:`PsoTunerModel`.
 
@@ -336,6 +343,9 @@ def run_pso(params, pso, fitness, oob, resets, *, latency=2, noise=None, seed=0,
         Cycles from ``eval_start`` to ``fitness_valid``.
     check_bounds : bool
         Check D, H, Q with the tuner latency :func:`pso_latency_bound`.
+    coverage : tb.verif.coverage.CoreCoverage, optional
+        Fed every cycle what the monitor sees, and every finished tune's
+        :class:`~hdl.pso_tuner.PsoResult` (functional coverage).
 
     Every candidate the RTL requests must be the next request of a :class:`PsoTunerModel`
     fed the same measurements; the model is reset with the chip (its LFSR goes back to the
@@ -354,7 +364,7 @@ def run_pso(params, pso, fitness, oob, resets, *, latency=2, noise=None, seed=0,
     oracle = None if noise is not None else fitness
     cfg = core.pso_config
     big_l = pso_latency_bound(cfg.particles, cfg.iterations, latency, cfg.memo_bits,
-                              cfg.eval_budget)
+                              cfg.eval_budget, cfg.local_dirs, cfg.local_steps)
     monitor, _ = _monitor_for(params, "pso", big_l, check_bounds, fitness=oracle)
     fbits = (1 << 16) - 1
     model = PsoTunerModel(gain_bits=core.gain_bits, channels=core.channels, **pso)
@@ -410,9 +420,13 @@ def run_pso(params, pso, fitness, oob, resets, *, latency=2, noise=None, seed=0,
                             outs["init_fitness"] != r["init_fitness"]:
                         raise InvariantError(f"cycle {t}: RTL result {got} improved "
                                                  f"{outs['improved']} != model {r}")
+                    if coverage is not None:
+                        coverage.tune(r["model"])      # the tune the RTL just finished
             ctx.set(core.out_of_band, oob[t])
             ctx.set(probe.rst, int(rst))
             monitor.observe(outs, seen[t], rst)
+            if coverage is not None:
+                coverage.observe(outs, seen[t], rst)
             prev_busy = busy
             if rst:
                 model.reset()
