@@ -8,8 +8,8 @@
   grants, a release while others wait, the round-robin pointer wrapping, every block busy;
 * ``fault``: the fault policy's paths (raise, clear on a quiet tick, clear by ``fault_retry``, a
   masked request, a second fault of a channel, reset of a flagged channel);
-* ``tuner``: results on the tuner port (improved or not), and the PSO tuner's options that end or
-  shorten a tune: a skipped particle (``skip_unmoved``), a memo hit (``memo_bits``), the budget
+* ``tuner``: results on the tuner port (improved or not, or a ``done`` the chip must ignore),
+  and the PSO tuner's options that end or shorten a tune: a skipped particle (``skip_unmoved``), a memo hit (``memo_bits``), the budget
   stop (``eval_budget``), the stall stop (``stall_iterations``), the local phase, a full run.
 
 :class:`CoreCoverage` counts the hits. It is fed exactly what :class:`~tb.verif.invariants.
@@ -89,6 +89,8 @@ BINS = (
     _bins("tuner",
           ("result_improved", "a tune ends with improved"),
           ("result_not_improved", "a tune ends without improvement"),
+          ("done_ignored", "an off-chip tuner's done with no block TUNING (a tune the chip "
+                           "forgot in a reset) is ignored"),
           ("pso_skip", "PSO: a particle that did not move is skipped (skip_unmoved)"),
           ("pso_memo_hit", "PSO: a candidate answered by the fitness memo"),
           ("pso_budget_stop", "PSO: eval_budget ends the tune"),
@@ -199,9 +201,12 @@ class CoreCoverage:
             self.hit("ctrl.fifo_two_queued")
         if queued and _TUNING in state:
             self.hit("ctrl.fifo_wait")
-        if tuner_inputs is not None and tuner_inputs.get("done") and _TUNING in state:
-            self.hit("tuner.result_improved" if tuner_inputs.get("improved")
-                     else "tuner.result_not_improved")
+        if tuner_inputs is not None and tuner_inputs.get("done"):
+            if _TUNING not in state:
+                self.hit("tuner.done_ignored")
+            else:
+                self.hit("tuner.result_improved" if tuner_inputs.get("improved")
+                         else "tuner.result_not_improved")
         if self.prev is not None:
             self._transitions(self.prev["state"], state)
             self._allocation(self.prev, outs, request, out_of_band)

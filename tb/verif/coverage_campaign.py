@@ -10,13 +10,16 @@ CoreCoverage` attached, and returns the merged hits:
    every timing, ``fault_retry``, synchronisers; bursts, disturbances that never clear,
    chattering comparators, background bursts, reset pulses. Most run on the bit-exact
    :class:`~hdl.core.SwarmPidCoreModel` (cheap); the first few on the RTL in lockstep with it;
-2. *the PSO tuner's options* on the RTL (:func:`~tb.verif.core_runs.run_pso`, every candidate
+2. *an off-chip tuner that is not reset with the chip* (``tuner_resets=False``, on the RTL in
+   lockstep with the model), as ``tests/test_invariants.py`` does in a directed test: the
+   random stimulus with a resetting tuner never shows the chip a ``done`` for a tune it has
+   forgotten, so ``tuner.done_ignored`` needs these runs;
+3. *the PSO tuner's options* on the RTL (:func:`~tb.verif.core_runs.run_pso`, every candidate
    checked against :class:`~hdl.pso_tuner.PsoTunerModel`): a plain swarm, ``skip_unmoved`` with
    a stall stop, a memo with a budget, the local phase (:data:`PSO_VARIANTS`).
 
-The random draws reach every bin of :data:`~tb.verif.coverage.BINS` at the default size; no
-directed stimulus is needed (``make coverage`` lists any bin a change of the design leaves
-unhit).
+The draws reach every bin of :data:`~tb.verif.coverage.BINS` at the default size
+(``make coverage`` lists any bin a change of the design or of the stimulus leaves unhit).
 """
 
 import random
@@ -111,20 +114,24 @@ class Campaign:
         return sum(r.seconds for r in self.runs)
 
 
-def _external(cov, runs, rng, k, cycles, on_rtl):
+def _external(cov, runs, rng, name, cycles, on_rtl, offchip=False):
     params = random_params(rng)
     oob, rst = plan_masks(random_plan(rng, params["channels"], cycles), params["channels"],
                           cycles)
     latency, seed, p_improved = _latency(rng), rng.randrange(1000), rng.random()
     one = CoreCoverage()
     t0 = time.perf_counter()
-    if on_rtl:
+    if offchip:
+        # the tuner answers tunes across the chip's resets; the bounds assume it does not
+        run_external(params, oob, rst, latency=latency, seed=seed, p_improved=p_improved,
+                     tuner_resets=False, check_bounds=False, coverage=one)
+    elif on_rtl:
         run_external(params, oob, rst, latency=latency, seed=seed, p_improved=p_improved,
                      coverage=one)
     else:
         run_model(params, oob, rst, latency=latency, seed=seed, p_improved=p_improved,
                   coverage=one)
-    runs.append(CampaignRun(f"random {k}", "rtl+model" if on_rtl else "model", cycles,
+    runs.append(CampaignRun(name, "rtl+model" if on_rtl or offchip else "model", cycles,
                             time.perf_counter() - t0, params))
     cov.merge(one)
 
@@ -150,8 +157,8 @@ def _pso(cov, runs, rng, name, pso, cycles):
     cov.merge(one)
 
 
-def run_campaign(seed=2024, random_runs=60, rtl_runs=6, cycles=2000, pso_cycles=2500,
-                 pso_variants=None):
+def run_campaign(seed=2024, random_runs=60, rtl_runs=6, offchip_runs=3, cycles=2000,
+                 pso_cycles=2500, pso_variants=None):
     """Run the campaign (module docstring) and return its :class:`Campaign`.
 
     Parameters
@@ -161,6 +168,8 @@ def run_campaign(seed=2024, random_runs=60, rtl_runs=6, cycles=2000, pso_cycles=
     random_runs, rtl_runs : int
         Random configurations, of which the first ``rtl_runs`` on the RTL (in lockstep with
         the model), the others on the model alone.
+    offchip_runs : int
+        Random configurations with an off-chip tuner that is not reset (on the RTL).
     cycles, pso_cycles : int
         Cycles per random run and per PSO run.
     pso_variants : iterable of str, optional
@@ -173,7 +182,9 @@ def run_campaign(seed=2024, random_runs=60, rtl_runs=6, cycles=2000, pso_cycles=
     rng = random.Random(seed)
     cov, runs = CoreCoverage(), []
     for k in range(random_runs):
-        _external(cov, runs, rng, k, cycles, k < rtl_runs)
+        _external(cov, runs, rng, f"random {k}", cycles, k < rtl_runs)
+    for k in range(offchip_runs):
+        _external(cov, runs, rng, f"off-chip tuner {k}", cycles, True, offchip=True)
     for name in (PSO_VARIANTS if pso_variants is None else pso_variants):
         _pso(cov, runs, rng, name, PSO_VARIANTS[name], pso_cycles)
     return Campaign(cov, runs)
