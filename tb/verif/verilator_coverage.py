@@ -14,17 +14,22 @@ the build's Verilog ``<build>.v`` in that folder). This module
 What counts. *Line* coverage is what ``--coverage-line`` instruments: every block (``line``
 points) and both arms of every ``if``/``?:``/``case`` (``branch`` points); *toggle* coverage
 (``--coverage-toggle``) is one point per bit and direction (0->1, 1->0) of every signal. A point
-is covered when its count is above 0. Two designs with the same Verilog text (the same core
-parameters in two builds) are one design: their points are keyed by the text of their module
-(with the top's name taken out) and the counts add up; designs with other parameters are other
-Verilog, so their points count separately, and the figure is over every core configuration the
-tests simulate.
+is covered when its count is above 0. A *configuration* is the Verilog of one core (all its
+modules; the top's own name taken out): the same core parameters in two builds are one
+configuration and their counts add up, while other parameters make another configuration,
+counted on its own (even a submodule whose text it shares with another configuration counts
+again: it is another piece of the Verilog the tests simulate). The figures are over every core
+configuration of the measured runs, and per configuration.
 
 Excluded, and counted as such in the summary (:data:`GENERATOR_TRIGGER`): the first statement of
-every ``always @*`` block that Yosys writes, ``if (\\$auto$verilog_backend...) begin end``. It
-tests a register that is 0 for ever (it exists to run the block once at time 0 on event-driven
-simulators, see :mod:`tb.verif.cocotb_backend`), so on two-state Verilator its ``then`` arm can
-never be taken: no stimulus can cover it, and it is not logic of the design.
+every ``always @*`` block that Yosys writes, ``if (\\$auto$verilog_backend...) begin end``, and
+the toggles of the registers it tests. They are 0 for ever (they exist to run the block once at
+time 0 on event-driven simulators, see :mod:`tb.verif.cocotb_backend`), so on two-state
+Verilator the ``then`` arm can never be taken nor the register toggle: no stimulus can cover
+them, and they are not logic of the design.
+
+Signal names in toggle points are Verilator's (``__0XX`` for a character ``XX`` in hex, e.g.
+``__024`` for ``$``); :func:`demangle` gives back the Verilog name.
 """
 
 import hashlib
@@ -35,7 +40,7 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["Point", "read_dat", "module_spans", "CORE_TOP_RE", "GENERATOR_TRIGGER",
+__all__ = ["Point", "read_dat", "module_spans", "demangle", "CORE_TOP_RE", "GENERATOR_TRIGGER",
            "LINE_KINDS", "coverage_tool", "merge", "write_info", "annotate", "Tally",
            "Uncovered", "Summary", "summarise"]
 
@@ -49,6 +54,14 @@ GENERATOR_TRIGGER = re.compile(r"^\s*if \(\\\$auto\$verilog_backend\S*\s*\) begi
 LINE_KINDS = ("line", "branch")
 
 _MODULE_RE = re.compile(r"^module\s+\\?([^\s(]+)")
+#: Name prefix of the generator's comb-trigger registers (demangled).
+_TRIGGER_SIGNAL = "$auto$verilog_backend"
+_MANGLED = re.compile(r"__0([0-9A-Fa-f]{2})")
+
+
+def demangle(name):
+    """A Verilog name from Verilator's encoding (``__024auto`` -> ``$auto``)."""
+    return _MANGLED.sub(lambda m: chr(int(m.group(1), 16)), name)
 
 
 @dataclass(frozen=True)
@@ -202,14 +215,20 @@ class Tally:
 
 @dataclass
 class Uncovered:
-    """An uncovered line or branch point of a core module."""
+    """Uncovered line or branch points of the core with the same Verilog text.
+
+    Generated names (``\\$12``) repeat from module to module, so points are grouped by
+    submodule, point type and text, which is what a reader can act on; ``points`` says how many
+    there are and ``configurations`` in how many core configurations.
+    """
 
     group: str          # submodule (``allocator``, ``control``...; ``top`` for the core's own)
     kind: str           # line or branch
     comment: str        # block, if, else, cond_then...
     source: str         # the Verilog line, stripped
-    where: str          # ``<file name>:<line>`` of one place it is in
-    configurations: int = 1     # core configurations in which it is uncovered
+    where: str          # ``<file name>:<line>`` of the first of them
+    points: int = 0
+    configurations: int = 0
 
 
 @dataclass
@@ -222,10 +241,11 @@ class Summary:
         Over every core module of every configuration.
     groups : dict
         ``{submodule: {"line": Tally, "toggle": Tally}}``.
-    configurations : int
-        Distinct core configurations (Verilog texts) seen.
+    designs : dict
+        ``{label: {"line": Tally, "toggle": Tally}}`` per core configuration (distinct
+        Verilog of all its modules), labelled by its first top module and file.
     excluded : int
-        Points on :data:`GENERATOR_TRIGGER` lines, not counted.
+        Points of the generator's comb triggers (module docstring), not counted.
     uncovered : list of Uncovered
     untoggled : dict
         ``{submodule: sorted signal names with a bit that never toggled both ways}``.
@@ -234,10 +254,15 @@ class Summary:
     line: Tally = field(default_factory=Tally)
     toggle: Tally = field(default_factory=Tally)
     groups: dict = field(default_factory=dict)
-    configurations: int = 0
+    designs: dict = field(default_factory=dict)
     excluded: int = 0
     uncovered: list = field(default_factory=list)
     untoggled: dict = field(default_factory=dict)
+
+    @property
+    def configurations(self):
+        """Distinct core configurations seen."""
+        return len(self.designs)
 
 
 def _group(module, top):
@@ -251,18 +276,34 @@ def _group(module, top):
 
 
 class _Source:
-    """A Verilog file: its lines and modules, each module's text identity."""
+    """A Verilog file: its lines and modules, each module's and each design's text identity."""
 
     def __init__(self, path):
+        self.name = Path(path).name
         self.lines = Path(path).read_text(errors="surrogateescape").splitlines()
         self.spans = module_spans("\n".join(self.lines))
-        self.tops = {name.split(".")[0] for name in self.spans}
+        self._ids = {}
+
+    def _text(self, module, top):
+        first, last = self.spans[module]
+        return "\n".join(self.lines[first - 1:last]).replace(top, "<top>")
 
     def identity(self, module, top):
         """A digest of ``module``'s text with the design's top name taken out."""
-        first, last = self.spans[module]
-        text = "\n".join(self.lines[first - 1:last]).replace(top, "<top>")
-        return hashlib.sha256(text.encode(errors="surrogateescape")).hexdigest()[:16]
+        key = (module, top)
+        if key not in self._ids:
+            text = self._text(module, top)
+            self._ids[key] = hashlib.sha256(text.encode(errors="surrogateescape")).hexdigest()
+        return self._ids[key]
+
+    def design(self, top):
+        """A digest of every module of design ``top`` (its configuration)."""
+        key = (None, top)
+        if key not in self._ids:
+            mods = sorted(self.identity(m, top) for m in self.spans
+                          if m == top or m.startswith(top + "."))
+            self._ids[key] = hashlib.sha256(" ".join(mods).encode()).hexdigest()
+        return self._ids[key]
 
 
 def summarise(points, top_re=CORE_TOP_RE):
@@ -283,11 +324,13 @@ def summarise(points, top_re=CORE_TOP_RE):
     ------
     FileNotFoundError
         If a point's source file cannot be read (the module texts are needed).
+    ValueError
+        If a point names a module that its file does not have.
     """
     sources = {}
-    counts = defaultdict(int)        # (module id, rel line, column, kind, comment) -> count
-    info = {}                        # same key -> (group, source line, where, config id)
-    configs = defaultdict(set)       # config id (top text digest) -> module ids
+    counts = defaultdict(int)   # (config, module id, rel line, column, kind, comment) -> count
+    info = {}                   # same key -> (group, source line, where)
+    labels = {}                 # config id -> label
     excluded = set()
     for p in points:
         top = p.module.split(".")[0]
@@ -296,45 +339,44 @@ def summarise(points, top_re=CORE_TOP_RE):
         src = sources.get(p.file) or sources.setdefault(p.file, _Source(p.file))
         if p.module not in src.spans:
             raise ValueError(f"{p.file}: no module {p.module} for a point at line {p.line}")
-        mid = src.identity(p.module, top)
-        first = src.spans[p.module][0]
-        key = (mid, p.line - first, p.column, p.kind, p.comment)
+        cfg = src.design(top)
+        key = (cfg, src.identity(p.module, top), p.line - src.spans[p.module][0], p.column,
+               p.kind, p.comment)
         text = src.lines[p.line - 1] if 0 < p.line <= len(src.lines) else ""
-        if p.kind in LINE_KINDS and GENERATOR_TRIGGER.match(text):
+        if (p.kind in LINE_KINDS and GENERATOR_TRIGGER.match(text)) or \
+                (p.kind == "toggle" and demangle(p.comment).startswith(_TRIGGER_SIGNAL)):
             excluded.add(key)
             continue
         counts[key] += p.count
         if key not in info:
-            cfg = src.identity(top, top)
-            info[key] = (_group(p.module, top), text.strip(),
-                         f"{Path(p.file).name}:{p.line}", cfg)
-            configs[cfg].add(mid)
-    return _fold(counts, info, configs, len(excluded))
+            info[key] = (_group(p.module, top), text.strip(), f"{src.name}:{p.line}")
+            labels.setdefault(cfg, f"{top} in {src.name}")
+    return _fold(counts, info, labels, len(excluded))
 
 
-def _fold(counts, info, configs, excluded):
+def _fold(counts, info, labels, excluded):
     """The :class:`Summary` of the keyed counts of :func:`summarise`."""
-    s = Summary(configurations=len(configs), excluded=excluded)
-    uncovered = {}
-    untoggled = defaultdict(set)
+    s = Summary(excluded=excluded)
+    s.designs = {labels[c]: {"line": Tally(), "toggle": Tally()} for c in labels}
+    uncovered, untoggled = {}, defaultdict(set)
     for key, count in sorted(counts.items(), key=lambda kv: info[kv[0]][2]):
-        _mid, _rel, _col, kind, comment = key
-        group, text, where, cfg = info[key]
-        tallies = s.groups.setdefault(group, {"line": Tally(), "toggle": Tally()})
+        cfg, kind, comment = key[0], key[4], key[5]
+        group, text, where = info[key]
         which = "toggle" if kind == "toggle" else "line" if kind in LINE_KINDS else None
         if which is None:
-            continue
-        tallies[which].add(count)
-        getattr(s, which).add(count)
+            continue            # other point types (expr, user) are not reported
+        for tallies in (s.groups.setdefault(group, {"line": Tally(), "toggle": Tally()}),
+                        s.designs[labels[cfg]], {which: getattr(s, which)}):
+            tallies[which].add(count)
         if count:
             continue
         if which == "toggle":
-            untoggled[group].add(re.sub(r"(\[\d+\])?:[01]->[01]$", "", comment))
+            untoggled[group].add(re.sub(r"(\[\d+\])?:[01]->[01]$", "", demangle(comment)))
             continue
-        # the same statement uncovered in several configurations is listed once
         ukey = (group, kind, comment, text)
         if ukey not in uncovered:
             uncovered[ukey] = (Uncovered(group, kind, comment, text, where), set())
+        uncovered[ukey][0].points += 1
         uncovered[ukey][1].add(cfg)
     for u, cfgs in uncovered.values():
         u.configurations = len(cfgs)
