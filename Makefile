@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.swarmpid-installed
 # pytest-xdist spreads the suite over the machine's cores; set JOBS=0 to run in one process.
 JOBS   ?= auto
 
-.PHONY: demo test test-slow bench venv clean
+.PHONY: demo test test-slow bench coverage venv clean
 
 venv: $(STAMP)
 
@@ -27,6 +27,14 @@ test: $(STAMP)
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -n $(JOBS) -m slow
+
+# The coverage report of the core in build/coverage/report.md: the functional bins of the random
+# invariant runs, and Verilator line/toggle coverage under the Verilator cross-simulation tests
+# (coverage builds, cached in sim_build/xsim). COV_JOBS pytest-xdist workers for those tests
+# (default 0: one process; each coverage build is a long C++ compile).
+COV_JOBS ?= 0
+coverage: $(STAMP)
+	$(BIN)/python -m tb.app.coverage_report --jobs $(COV_JOBS)
 
 bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
