@@ -19,7 +19,7 @@ from tb.verif.core_runs import run_external, run_model
 from tb.verif.coverage import BINS, CoreCoverage
 from tb.verif.coverage_campaign import (PSO_VARIANTS, random_params, random_plan,
                                         run_campaign)
-from tb.verif.disturbances import DisturbancePlan, plan_masks
+from tb.verif.disturbances import plan_masks
 from tb.verif.simulators import build_key, collect_coverage
 
 I, A, Q, T = BlockState.IDLE, BlockState.ACTIVE, BlockState.QUEUED, BlockState.TUNING

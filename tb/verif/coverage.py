@@ -220,9 +220,7 @@ class CoreCoverage:
                 self.hit(f"ctrl.reset_{s.name}")
             if faulted:
                 self.hit("fault.reset_faulted")
-            counts = self.counts
-            self.start()
-            self.counts = counts
+            self.start()            # the chip starts afresh; the hits stay
 
     def _transitions(self, p_state, state):
         """Control-box edges of each block between the previous cycle and this one."""
