@@ -27,6 +27,7 @@ cycle, TUNING, a fault, a full FIFO, a store update).
 that must fail.
 """
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -305,6 +306,14 @@ def core_properties(p, k):
       channel's stored codes on its switches (with the external tuner the candidates never
       reach the switches);
     * ``faulted_not_served``: a channel flagged ``faulted`` is on no block;
+    * with ``switch_regs`` (the switch outputs from flip-flops), instead of
+      ``switches_show_store``: ``switch_select_is_the_grant_a_cycle_late[m]`` (the switches'
+      select is the allocator's of the cycle before), ``switches_show_store_registered[m]``
+      (whenever a block's switches connect a channel, in every cycle of it, they show that
+      channel's stored codes: no flash of another channel's or of the old codes),
+      ``switch_break_before_make[m]`` (a block's switches go from one channel to another only
+      through a cycle with none) and ``switch_channel_moves_through_a_gap[i]`` (a channel's
+      switches move to another block only through a cycle on none);
     * helpers ``inv_active_is_busy[m]`` (a block not IDLE is busy, not in its assign cycle,
       and its latched channel is the allocator's), ``inv_idle_busy_is_transient[m]`` (busy
       and IDLE only in the assign or the release cycle), ``inv_release_while_busy[m]``.
@@ -323,9 +332,11 @@ def core_properties(p, k):
     prev_rst = Signal(reset_less=True, init=1, name="prev_rst")
     p.mod.d.sync += prev_rst.eq(ResetSignal())
     prev_busy = p.past(a.busy, "core_prev_busy")
+    # the grants (the allocator's select); the switches show them a cycle late with
+    # switch_regs, as they are without
     served = Const(0, n)
     for m in range(nb):
-        served = served | k.select[m]
+        served = served | a.select[m]
     stores = [Cat(k.store_kp[i], k.store_ki[i], k.store_kd[i]) for i in range(n)]
     result = Cat(tuner.kp, tuner.ki, tuner.kd)
     good = Cat(*[tuner.done & tuner.improved & c.tuning.any() & (tuner.channel == i)
@@ -342,9 +353,12 @@ def core_properties(p, k):
                   a.assign[m] ^ c.release[m])
         p.implies(f"inv_release_while_busy[{m}]", c.release[m], a.busy[m] & idle)
         codes = Cat(k.kp[m], k.ki[m], k.kd[m])
-        p.implies(f"switches_show_store[{m}]", a.busy[m] & prev_busy[m],
-                  codes == _select(stores, a.channel[m]))
-    served_by_tuned = _select([k.select[m] for m in range(nb)], tuner.block)
+        if not k.switch_regs:
+            p.implies(f"switches_show_store[{m}]", a.busy[m] & prev_busy[m],
+                      codes == _select(stores, a.channel[m]))
+    if k.switch_regs:
+        _switch_properties(p, k, stores, prev_rst)
+    served_by_tuned = _select([a.select[m] for m in range(nb)], tuner.block)
     p.implies("tuner_channel_is_served", tuning_any,
               served_by_tuned == (Const(1, n) << tuner.channel)[:n])
     p.check("faulted_not_served", (k.faulted & served) == 0)
@@ -355,6 +369,29 @@ def core_properties(p, k):
         p.implies(f"improved_result_stored[{i}]", good2[i], stores[i] == result2)
     p.cover("store_update", good2.any())
     p.cover("faulted", k.faulted.any())
+
+
+def _switch_properties(p, k, stores, prev_rst):
+    """The registered switch outputs of a ``switch_regs`` core (see :func:`core_properties`)."""
+    n, nb, a = k.channels, k.pid_blocks, k.allocator
+    prev_sel = [p.past(k.select[m], f"prev_switch_select{m}") for m in range(nb)]
+    prev_grant = [p.past(a.select[m], f"prev_grant{m}") for m in range(nb)]
+    for m in range(nb):
+        sel = k.select[m]
+        p.implies(f"switch_select_is_the_grant_a_cycle_late[{m}]", ~prev_rst,
+                  sel == prev_grant[m])
+        chan = Const(0, range(max(n, 2)))
+        for i in range(n):
+            chan = Mux(sel[i], i, chan)
+        p.implies(f"switches_show_store_registered[{m}]", sel.any(),
+                  Cat(k.kp[m], k.ki[m], k.kd[m]) == _select(stores, chan))
+        p.implies(f"switch_break_before_make[{m}]", sel.any() & prev_sel[m].any(),
+                  sel == prev_sel[m])
+    for i in range(n):
+        now = Cat(*[k.select[m][i] for m in range(nb)])
+        before = Cat(*[prev_sel[m][i] for m in range(nb)])
+        p.implies(f"switch_channel_moves_through_a_gap[{i}]", now.any() & before.any(),
+                  now == before)
 
 
 class CoreProperties(wiring.Component):
@@ -370,15 +407,20 @@ class CoreProperties(wiring.Component):
     gain_bits, t_o, settle, max_retunes, sample_div, fault_retry, input_sync : int
         As :class:`~hdl.core.SwarmPidCore` (small timing by default, see
         :class:`ControlBoxProperties`).
+    switch_regs : bool
+        As :class:`~hdl.core.SwarmPidCore`: the registered switch properties replace
+        ``switches_show_store``.
     core : type
         The core class.
     """
 
     def __init__(self, channels, pid_blocks, gain_bits=4, t_o=3, settle=2, max_retunes=1,
-                 sample_div=1, fault_retry=0, input_sync=0, core=SwarmPidCore):
+                 sample_div=1, fault_retry=0, input_sync=0, switch_regs=False,
+                 core=SwarmPidCore):
         self.dut = core(channels=channels, pid_blocks=pid_blocks, gain_bits=gain_bits, t_o=t_o,
                         settle=settle, max_retunes=max_retunes, sample_div=sample_div,
-                        fault_retry=fault_retry, input_sync=input_sync, tuner="external")
+                        fault_retry=fault_retry, input_sync=input_sync, tuner="external",
+                        switch_regs=switch_regs)
         tuner = self.dut.signature.members["tuner"].signature
         inputs = {"out_of_band": In(channels)}
         inputs.update({f"tuner_{name}": In(member.shape)
@@ -431,6 +473,10 @@ PROPERTY_SETS = {
     "allocator": PropertySet("allocator", AllocatorProperties, 1, 8, "allocator"),
     "control_box": PropertySet("control_box", ControlBoxProperties, 1, 14, "control_box"),
     "core": PropertySet("core", CoreProperties, 2, 16, "core"),
+    # the core as `swarmpid verilog` generates it: switch outputs from flip-flops
+    "core_switch_regs": PropertySet("core_switch_regs",
+                                    functools.partial(CoreProperties, switch_regs=True), 2, 16,
+                                    "core"),
 }
 #: Sizes (channels, pid_blocks) of ``make formal``: the paper's 3 x 1, a shared 4 x 2 and the
 #: largest 16 x 4.

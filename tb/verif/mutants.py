@@ -17,7 +17,7 @@ from hdl.control_box import BlockState, ControlBox
 from hdl.core import SwarmPidCore
 
 __all__ = ["RegrantInReleaseAllocator", "MultiGrantAllocator", "SecondGrantControlBox", "caught",
-           "LoadWithoutImprovedControlBox", "LoadWithoutImprovedCore", "Mutant", "MUTANTS",
+           "LoadWithoutImprovedControlBox", "LoadWithoutImprovedCore", "FlashingSwitchCore", "Mutant", "MUTANTS",
            "run_mutant"]
 
 
@@ -108,6 +108,15 @@ class LoadWithoutImprovedCore(SwarmPidCore):
             max_retunes=c.max_retunes)
 
 
+class FlashingSwitchCore(SwarmPidCore):
+    """The core with registered switches (``switch_regs``) that register the gain registers'
+    present codes instead of the codes they take: in a block's assign cycle, and in the cycle
+    that installs a tune's result, the switches then show the codes of before."""
+
+    def _shown_codes(self, reg):
+        return (reg.kp, reg.ki, reg.kd)
+
+
 @dataclass(frozen=True)
 class Mutant:
     """A broken variant and what must catch it.
@@ -126,6 +135,8 @@ class Mutant:
         first failing cycle, and which assertion a bug breaks first depends on the trace.
     depth : int
         BMC bound in cycles, enough to reach the bug.
+    options : tuple of (str, object)
+        Further keywords of the property set's wrapper.
     """
 
     name: str
@@ -134,6 +145,7 @@ class Mutant:
     size: tuple
     must_fail: str
     depth: int
+    options: tuple = ()
 
 
 #: The mutants ``make formal`` and the tests run.
@@ -146,6 +158,8 @@ MUTANTS = (
            ("at_most_one_tuning", "tuning_from_fifo_head"), 12),
     Mutant("load_without_improved", "core", LoadWithoutImprovedCore, (3, 1),
            ("store_changes_only_on_improved", "load_only_on_improved_done"), 14),
+    Mutant("switches_flash_old_codes", "core_switch_regs", FlashingSwitchCore, (3, 1),
+           ("switches_show_store_registered",), 8),
 )
 
 
@@ -156,7 +170,8 @@ def run_mutant(mutant, root=None):
     from .formal import FORMAL_ROOT, PROPERTY_SETS, build
     from .sby import run_sby
     ps = PROPERTY_SETS[mutant.property_set]
-    design = build(mutant.property_set, *mutant.size, **{ps.mutant_option: mutant.cls})
+    design = build(mutant.property_set, *mutant.size, **{ps.mutant_option: mutant.cls},
+                   **dict(mutant.options))
     return run_sby(design, f"mutant_{mutant.name}", FORMAL_ROOT if root is None else root,
                    mode="bmc", depth=mutant.depth)
 
