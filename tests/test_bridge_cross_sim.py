@@ -48,6 +48,10 @@ SCENARIOS = {
     # issue 14: 2-flop synchronisers on the comparator inputs (reset-less flops in Verilog),
     # with the live experiment and the accumulator's aligned window
     "sustained_online_sync": (scenarios.sustained, {"mode": "online", "input_sync": 2}),
+    # the core as `swarmpid verilog` generates it: synchronisers and registered switch
+    # controls (select, codes and the test offset from flip-flops; the bit player a tick late)
+    "sustained_online_chip": (scenarios.sustained, {"mode": "online", "input_sync": 2,
+                                                    "switch_regs": True}),
     # issue 20's objective in Verilog: two experiments per evaluation, late weights, error x8
     "sustained_replica_late": (scenarios.sustained, {"mode": "replica", "late_weights": True,
                                                      "beta_shift": 3, "small_step": 0.2}),
@@ -86,8 +90,11 @@ def test_scenario_records_equal_amaranth(simulator, name, need_simulator):
     # the runs did something worth comparing
     assert len(got.run.digital) > 3 and got.run.ticks > 2000
     if name != "momentary":
-        assert got.run.tunes and got.run.tunes[0]["improved"] and got.run.candidates
-    if name in ("sustained_online", "sustained_online_sync"):
+        assert got.run.tunes and got.run.candidates
+        # (the chip's confirmation keeps the start codes in the registered-switch run: its
+        # re-measurement found no strict improvement, tests/test_scenarios.py)
+        assert got.run.tunes[0]["improved"] or name == "sustained_online_chip"
+    if name in ("sustained_online", "sustained_online_sync", "sustained_online_chip"):
         # the live experiment ran: every experiment (the tuner's and the confirmation's two)
         # a dip of the reference and a guard
         tune = got.run.tunes[0]

@@ -193,14 +193,14 @@ def test_synthesis_retries_a_silent_abc9_crash_with_dff(tmp_path):
     # fails silently unless -dff is on its command line
     yosys = _fake_yosys(tmp_path, f'echo "$@" >> {calls}\n'
                                   'case "$*" in *-dff*) exit 0;; *) exit 1;; esac\n')
-    assert synthesis._run_synth(yosys, tmp_path, "synth_ice40 {fallback} -top x", 10) == "-dff"
+    assert synthesis.run_synth(yosys, tmp_path, "synth_ice40 {fallback} -top x", 10) == "-dff"
     lines = calls.read_text().splitlines()
     assert len(lines) == 2 and "-dff" not in lines[0] and "-dff" in lines[1]
     loud = _fake_yosys(tmp_path, 'echo "ERROR: no such module" >&2\nexit 1\n')
     with pytest.raises(RuntimeError) as info:
-        synthesis._run_synth(loud, tmp_path, "synth_ice40 {fallback} -top x", 10)
+        synthesis.run_synth(loud, tmp_path, "synth_ice40 {fallback} -top x", 10)
     assert str(info.value) == "yosys synth_ice40 failed: ERROR: no such module"
     silent = _fake_yosys(tmp_path, "exit 1\n")
     with pytest.raises(RuntimeError) as info:
-        synthesis._run_synth(silent, tmp_path, "synth_ice40 {fallback} -top x", 10)
+        synthesis.run_synth(silent, tmp_path, "synth_ice40 {fallback} -top x", 10)
     assert str(info.value) == "yosys synth_ice40 failed: (no output, also with -dff)"

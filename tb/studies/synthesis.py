@@ -17,8 +17,8 @@ import tempfile
 from amaranth.hdl import Value
 from amaranth.lib import wiring
 
-__all__ = ["find_yosys", "synth_ice40_report", "find_nextpnr", "ICE40_PARTS", "ice40_fmax",
-           "core_ports"]
+__all__ = ["find_yosys", "run_synth", "synth_ice40_report", "find_nextpnr", "ICE40_PARTS",
+           "ice40_fmax", "core_ports", "ABC9_FALLBACK"]
 
 
 def find_yosys():
@@ -44,7 +44,7 @@ _CELL = re.compile(r"^\s+(\d+)\s+(\$?\w+)\s*$")
 ABC9_FALLBACK = "-dff"
 
 
-def _run_synth(yosys, work, script, timeout):
+def run_synth(yosys, work, script, timeout):
     """Run a ``synth_ice40`` script (``{fallback}`` in it: where an option may go); on a
     silent failure (the ABC9 crash) once more with :data:`ABC9_FALLBACK`. Returns the
     option the successful run took (``""`` or the fallback)."""
@@ -84,7 +84,7 @@ def synth_ice40_report(verilog_text, top="swarmpid_core", dsp=False, timeout=900
             f.write(verilog_text)
         script = (f"read_verilog core.v; synth_ice40 {'-dsp ' if dsp else ''}{{fallback}} "
                   f"-top {top}; tee -q -o stat.txt stat")
-        flow = _run_synth(yosys, work, script, timeout)
+        flow = run_synth(yosys, work, script, timeout)
         with open(os.path.join(work, "stat.txt")) as f:
             text = f.read()
     cells = {}
@@ -172,7 +172,7 @@ def ice40_fmax(verilog_text, ports, top="swarmpid_core", parts=("up5k", "hx8k"),
             f.write(verilog_text)
         with open(os.path.join(work, "top.v"), "w") as f:
             f.write(_fmax_wrapper(ports, top))
-        _run_synth(yosys, work, "read_verilog core.v top.v; "
+        run_synth(yosys, work, "read_verilog core.v top.v; "
                    "synth_ice40 {fallback} -top fmax_top -json top.json", timeout)
         for part in parts:
             proc = subprocess.run(pnr + ICE40_PARTS[part] + [
