@@ -203,7 +203,7 @@ class SwarmPidCore(wiring.Component):
         ``input_sync`` clocks later).
     switch_regs : bool
         Drive the outputs to analog switches (``select``, ``kp``/``ki``/``kd``,
-        ``test_offset``; not yet ``small_step``) from flip-flops, one clock after the logic decides
+        ``test_offset``, ``small_step``) from flip-flops, one clock after the logic decides
         it. The registered codes are the ones the gain registers take in that cycle, so a
         block's banks only ever show its channel's stored codes, a tune's candidate or its
         result: without the stage, a newly assigned block shows the previous channel's codes
@@ -499,10 +499,9 @@ class SwarmPidCore(wiring.Component):
         self._switch_registers(mod)
         return mod
 
-    #: The outputs that drive analog switches (banks, multiplexers, the test offset),
-    #: registered by ``switch_regs``. Not yet ``small_step``: the bridge's replica picks the
-    #: small-step table by it in the window's start cycle.
-    SWITCH_OUTPUTS = ("select", "kp", "ki", "kd", "test_offset")
+    #: The outputs that drive analog switches (banks, multiplexers, the test offset, the
+    #: small step), registered by ``switch_regs``.
+    SWITCH_OUTPUTS = ("select", "kp", "ki", "kd", "test_offset", "small_step")
 
     def _switch_drivers(self):
         """The signals the logic drives for each switch output: the port itself, or (with
@@ -764,7 +763,7 @@ class SwarmPidCore(wiring.Component):
         if self._two is not None:
             mod.submodules.two_step = two = self._two
             mod.d.comb += [two.start.eq(pso.eval_start), two.acc_valid.eq(acc.valid),
-                           two.acc_fitness.eq(acc.fitness), self.small_step.eq(two.small)]
+                           two.acc_fitness.eq(acc.fitness), self._sw["small_step"].eq(two.small)]
             start = two.acc_start
         sample = self.tick.bit_select(pso.eval_channel, 1)
         # The synchronisers delay the sensor bits by input_sync clocks, the switch registers

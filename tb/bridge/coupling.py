@@ -105,6 +105,11 @@ class CouplingLoop:
         self.confirm = self.live and bool(params["live_experiment"].get("confirm"))
         self.two_step = bool(params.get("two_step"))
         self.small_step = bridge.small_step
+        #: two-step core: windows opened so far, mod 2 (each evaluation is a large step's
+        #: window, then a small step's); with registered switches the core's small_step
+        #: output rises a clock after the second window's strobe, so the order tells which
+        self.window_parity = 0
+        self.switch_regs = bool(params.get("switch_regs"))
         #: the core output whose strobe opens an evaluation window (one definition, shared
         #: with the harnesses' bit player)
         self.window_start = window_start_name(bridge.core)
@@ -233,7 +238,12 @@ class CouplingLoop:
                                       direction=ch.test_direction if self.live else None)
             self.window_end[chan] = ch.tick
         else:
-            small = self.two_step and bool(self.be.get("small_step"))
+            small = self.two_step and self.window_parity == 1
+            if self.two_step:
+                self.window_parity ^= 1
+                if not self.switch_regs and bool(self.be.get("small_step")) != small:
+                    raise RuntimeError(f"tick {self.now}: the core's small_step does not "
+                                       f"follow the large/small order of its windows")
             err, ovs = self._replica_bits(chan, cand, small)
         words = (err.astype(int) | (ovs.astype(int) << 1)).tolist()
         self.analog_wall += time.perf_counter() - t_a

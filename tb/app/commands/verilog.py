@@ -46,7 +46,7 @@ def add_core_arguments(parser):
                    help="K-flop synchronisers (2..4) on the comparator inputs out_of_band, "
                         "err_bit, ovs_bit (default 2); 0 = none")
     g.add_argument("--switch-regs", action=argparse.BooleanOptionalAction, default=True,
-                   help="drive the analog switches (select, kp/ki/kd, test_offset) from "
+                   help="drive the analog switches (select, kp/ki/kd, test_offset, small_step) from "
                         "flip-flops, free of glitches and of one-cycle flashes of old codes "
                         "(default on)")
 
