@@ -3,13 +3,19 @@
 Every sub-command lives in its own module under :mod:`tb.app.commands` and provides
 ``add_arguments(parser)`` and ``run(args)``. Errors a user can cause (a bad option, a parameter
 a block rejects, a missing or malformed file) end as one line on stderr and exit status 2; no
-traceback is shown for them (set ``SWARMPID_DEBUG=1`` to see one).
+traceback is shown for them (set ``SWARMPID_DEBUG=1`` to see one). Any other exception ends
+the same way, naming its type. SIGINT, SIGTERM and SIGHUP (what ``timeout``, ``kill`` and a
+closed terminal send) unwind the run like an exception, so that partial outputs and temporary
+folders are removed, and end with status 128 + the signal's number (130, 143, 129).
 """
 
 import argparse
+import contextlib
 import importlib
 import os
+import signal
 import sys
+import threading
 
 from tb.app.errors import UsageError
 
@@ -58,6 +64,38 @@ def build_parser():
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """A termination signal received while a command runs (raised by the handler that
+    :func:`main` installs, so the run unwinds through every ``finally`` and ``with``)."""
+
+    def __init__(self, signum):
+        super().__init__(signum)
+        self.signum = signum
+
+
+#: the signals that end a run cleanly, with how the one-line message names them
+TERMINATING = {signal.SIGTERM: "terminated", signal.SIGHUP: "hung up"}
+
+
+@contextlib.contextmanager
+def _terminating_signals_raise():
+    """While a command runs: SIGTERM and SIGHUP raise :class:`Terminated` (the previous
+    handlers are restored after; only the main thread can install handlers)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise Terminated(signum)
+
+    previous = {sig: signal.signal(sig, handler) for sig in TERMINATING}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
 def main(argv=None):
     """Run the ``swarmpid`` command line (the console script's entry point).
 
@@ -69,13 +107,17 @@ def main(argv=None):
     Returns
     -------
     int
-        The exit status: the command's (0 on success), 2 for a usage error, 130 when
-        interrupted.
+        The exit status: the command's (0 on success), 2 for a usage error (or any other
+        error), 130 when interrupted, 143 on SIGTERM, 129 on SIGHUP.
     """
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        status = args._run(args)
+        with _terminating_signals_raise():
+            status = args._run(args)
+    except Terminated as exc:
+        print(f"{args._prog}: {TERMINATING[exc.signum]}", file=sys.stderr)
+        return 128 + exc.signum
     except (UsageError, ValueError, TypeError, OSError) as exc:
         if os.environ.get("SWARMPID_DEBUG"):
             raise
@@ -89,6 +131,16 @@ def main(argv=None):
     except KeyboardInterrupt:
         print(f"{args._prog}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:            # noqa: BLE001 - the last resort: one line, no traceback
+        if os.environ.get("SWARMPID_DEBUG"):
+            raise
+        text = (str(exc) or "").splitlines()
+        detail = f": {text[0]}" if text else ""
+        if isinstance(exc, AttributeError) and sys.stdout is None:
+            detail = ": standard output is closed"
+        print(f"{args._prog}: error: {exc.__class__.__name__}{detail} (SWARMPID_DEBUG=1 shows "
+              f"the traceback)", file=sys.stderr)
+        return 2
     return status or 0
 
 

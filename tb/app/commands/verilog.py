@@ -188,6 +188,9 @@ def add_arguments(parser):
 
 def run(args):
     """Write the Verilog (and with ``--report`` the iCE40 resources); return the exit status."""
+    # every check before anything is written: a run that fails must not replace a good file
+    if args.fmax and not args.report:
+        raise UsageError("--fmax needs --report")
     core = core_from_args(args)  # raises with a one-line message on a bad parameter
     text = to_verilog(core, name="swarmpid_core")
     if args.output == "-":
@@ -198,8 +201,6 @@ def run(args):
             f.write(text)
         print(f"wrote {args.output}: {len(text.splitlines())} lines, "
               f"{len(text.encode())} bytes", file=sys.stderr)
-    if args.fmax and not args.report:
-        raise UsageError("--fmax needs --report")
     if args.report:
         print("synthesizing with Yosys synth_ice40 (the first run on a machine takes ~30 s "
               "longer) ...", file=sys.stderr)

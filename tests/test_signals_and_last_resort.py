@@ -1,0 +1,104 @@
+"""Hardening (issue 16): termination signals, the last-resort handler, check before write.
+
+Each case runs ``python -m tb.app.cli`` in a subprocess, as a user or a CI runner would.
+SIGTERM and SIGHUP must end a run like SIGINT: one line on stderr, status 128 + signal, no
+``.part`` file left in ``--out`` and no temporary folder left behind (the run's ``TMPDIR`` is a
+folder of the test's, checked empty afterwards). Any exception the commands do not expect ends
+as one line naming its type, with status 2.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from tests.test_bad_input import SWARMPID, _run
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _start(argv, tmpdir):
+    env = dict(os.environ, TMPDIR=str(tmpdir))
+    env.pop("SWARMPID_DEBUG", None)
+    return subprocess.Popen(SWARMPID + argv, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _read_until(proc, text, timeout=90):
+    """Read the run's stderr until a line holds ``text``; return everything read."""
+    seen, end = [], time.monotonic() + timeout
+    while time.monotonic() < end:
+        line = proc.stderr.readline()
+        if not line:
+            break
+        seen.append(line)
+        if text in line:
+            return "".join(seen)
+    raise AssertionError("the run never printed " + repr(text) + ":\n" + "".join(seen))
+
+
+@pytest.mark.parametrize("sig, status, word", [(signal.SIGTERM, 143, "terminated"),
+                                               (signal.SIGHUP, 129, "hung up"),
+                                               (signal.SIGINT, 130, "interrupted")])
+def test_a_signal_mid_run_leaves_no_debris(tmp_path, sig, status, word):
+    out, tmpdir = tmp_path / "out", tmp_path / "tmp"
+    tmpdir.mkdir()
+    proc = _start(["scenario", os.path.join(ROOT, "examples", "overload_retry.json"),
+                   "--out", str(out)], tmpdir)
+    try:
+        head = _read_until(proc, "tick 2")        # the simulation is under way
+        # the run's VCD folder is there now: the check below can fail
+        assert os.listdir(tmpdir), "no temporary folder to clean up"
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+        err = head + err
+    finally:
+        proc.kill()
+    lines = err.strip().splitlines()
+    assert proc.returncode == status, err
+    assert lines[-1].endswith(word), err
+    assert not [p for p in os.listdir(out) if p.endswith(".part")], os.listdir(out)
+    assert os.listdir(tmpdir) == []
+
+
+def test_an_unexpected_exception_is_one_line_and_status_2(tmp_path):
+    """OverflowError is none of the expected types (the VCD writer's, issue 16): a sitecustomize
+    injects one into the command, as a bug would."""
+    hook = tmp_path / "sitecustomize.py"
+    hook.write_text("import tb.app.commands.verilog as v\n"
+                    "def boom(args):\n"
+                    "    raise OverflowError('int too large to convert to float')\n"
+                    "v.run = boom\n")
+    env = dict(os.environ, PYTHONPATH=f"{tmp_path}{os.pathsep}{ROOT}")
+    env.pop("SWARMPID_DEBUG", None)
+    proc = subprocess.run(SWARMPID + ["verilog"], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "swarmpid verilog: error: OverflowError: int too large to convert to float "
+        "(SWARMPID_DEBUG=1 shows the traceback)"]
+    env["SWARMPID_DEBUG"] = "1"
+    proc = subprocess.run(SWARMPID + ["verilog"], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 1 and "Traceback" in proc.stderr
+
+
+def test_closed_stdout_is_one_line(tmp_path):
+    proc = subprocess.run(SWARMPID + ["verilog"], cwd=ROOT, capture_output=False,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                          timeout=120, preexec_fn=lambda: os.close(1))
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "standard output is closed" in lines[0], proc.stderr
+
+
+def test_verilog_checks_every_option_before_it_writes(tmp_path):
+    good = tmp_path / "good.v"
+    assert _run(["verilog", "-o", str(good)], tmp_path).returncode == 0
+    before = good.read_bytes()
+    proc = _run(["verilog", "-o", str(good), "--channels", "2", "--fmax"], tmp_path)
+    assert proc.returncode == 2 and proc.stderr.strip().endswith("--fmax needs --report")
+    assert good.read_bytes() == before
