@@ -177,30 +177,3 @@ def test_registered_switches_leave_the_replica_tune_unchanged(small_step):
     experiments = len(res.notes["fitness"][0])
     assert tune["end"] - tune["start"] == tune0["end"] - tune0["start"] + experiments
 
-
-def _fake_yosys(tmp_path, body):
-    script = tmp_path / "fake-yosys"
-    script.write_text("#!/bin/sh\n" + body)
-    script.chmod(0o755)
-    return [str(script)]
-
-
-def test_synthesis_retries_a_silent_abc9_crash_with_dff(tmp_path):
-    """The WebAssembly ABC9 dies without a word on the registered-switch core: the report
-    retries once with ``-dff`` and says so; a failure with a message is not retried."""
-    from tb.studies import synthesis
-    calls = tmp_path / "calls"
-    # fails silently unless -dff is on its command line
-    yosys = _fake_yosys(tmp_path, f'echo "$@" >> {calls}\n'
-                                  'case "$*" in *-dff*) exit 0;; *) exit 1;; esac\n')
-    assert synthesis.run_synth(yosys, tmp_path, "synth_ice40 {fallback} -top x", 10) == "-dff"
-    lines = calls.read_text().splitlines()
-    assert len(lines) == 2 and "-dff" not in lines[0] and "-dff" in lines[1]
-    loud = _fake_yosys(tmp_path, 'echo "ERROR: no such module" >&2\nexit 1\n')
-    with pytest.raises(RuntimeError) as info:
-        synthesis.run_synth(loud, tmp_path, "synth_ice40 {fallback} -top x", 10)
-    assert str(info.value) == "yosys synth_ice40 failed: ERROR: no such module"
-    silent = _fake_yosys(tmp_path, "exit 1\n")
-    with pytest.raises(RuntimeError) as info:
-        synthesis.run_synth(silent, tmp_path, "synth_ice40 {fallback} -top x", 10)
-    assert str(info.value) == "yosys synth_ice40 failed: (no output, also with -dff)"

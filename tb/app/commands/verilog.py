@@ -224,7 +224,7 @@ def run(args):
         if args.fmax:
             print("placing and routing with nextpnr-ice40 (a few minutes) ...", file=sys.stderr)
             try:
-                fmax = ice40_fmax(text, core_ports(core))
+                fmax = ice40_fmax(text, core_ports(core), dsp=args.dsp)
             except RuntimeError as exc:
                 raise UsageError(str(exc)) from None
             for part, mhz in fmax.items():
