@@ -45,11 +45,11 @@ SCENARIOS = {
     "sustained_online": (scenarios.sustained, {"mode": "online"}),
     "sustained_online_plain": (scenarios.sustained, {"mode": "online", "live_experiment": None}),
     "sustained_replica": (scenarios.sustained, {"mode": "replica"}),
-    # issue 14: 2-flop synchronisers on the comparator inputs (reset-less flops in Verilog),
-    # with the live experiment and the accumulator's aligned window
-    "sustained_online_sync": (scenarios.sustained, {"mode": "online", "input_sync": 2}),
-    # the core as `swarmpid verilog` generates it: synchronisers and registered switch
-    # controls (select, codes and the test offset from flip-flops; the bit player a tick late)
+    # issue 14, the core as `swarmpid verilog` generates it: 2-flop synchronisers on the
+    # comparator inputs (reset-less flops in Verilog) and registered switch controls (select,
+    # codes and the test offset from flip-flops; the bit player a tick late), with the live
+    # experiment and the accumulator's aligned window. (It replaces a synchronisers-only run:
+    # tests/test_core_input_sync.py shows that one is the plain core with the latency.)
     "sustained_online_chip": (scenarios.sustained, {"mode": "online", "input_sync": 2,
                                                     "switch_regs": True}),
     # issue 20's objective in Verilog: two experiments per evaluation, late weights, error x8
@@ -94,7 +94,7 @@ def test_scenario_records_equal_amaranth(simulator, name, need_simulator):
         # (the chip's confirmation keeps the start codes in the registered-switch run: its
         # re-measurement found no strict improvement, tests/test_scenarios.py)
         assert got.run.tunes[0]["improved"] or name == "sustained_online_chip"
-    if name in ("sustained_online", "sustained_online_sync", "sustained_online_chip"):
+    if name in ("sustained_online", "sustained_online_chip"):
         # the live experiment ran: every experiment (the tuner's and the confirmation's two)
         # a dip of the reference and a guard
         tune = got.run.tunes[0]
