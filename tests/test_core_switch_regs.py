@@ -8,7 +8,8 @@ loaded (what the plain core shows one clock after that). The guarantee itself, c
 every cycle: a block's banks show its channel's stored codes or, while it tunes, the tuner's
 candidate; a block changes channel only through a cycle with no channel, and a channel moves
 to another block only through a cycle on none. The same check finds the plain core's
-one-cycle flashes, so it can fail. Through the bridge, the replica tune is unchanged.
+one-cycle flashes, so it can fail. Through the bridge, the replica tune is unchanged
+(``tests/test_scenarios.py``, with the synchronisers' latency beside it).
 """
 
 import random
@@ -19,10 +20,7 @@ from amaranth.sim import Simulator
 
 from hdl.core import SwarmPidCore
 from hdl.verilog import to_verilog
-from tb.app import scenarios
-from tb.bridge.evaluation import Evaluator
 from tests.test_core_input_sync import _FitnessPins, _outputs
-from tests.test_scenarios import SMALL, _assert_tune_is_the_models
 
 SWITCHED = ("select", "kp", "ki", "kd")
 
@@ -157,23 +155,4 @@ def test_every_switch_output_is_a_flop_in_the_verilog():
         assert f"] {name} = " in top and f"    {name} <= " in top
         assert f"    {name} <= " not in plain
 
-
-@pytest.mark.parametrize("small_step", [None, 0.2])
-def test_registered_switches_leave_the_replica_tune_unchanged(small_step):
-    """Through the bridge the banks take every code a tick later and the accumulator's window
-    the same tick: the tune is still the tuner model's on the Evaluator's table, with the same
-    measurements; each answer comes one tick later than without the registers.
-    (The VCD and the analog side see the codes a tick late; the control box does not.)"""
-    res = scenarios.sustained(mode="replica", switch_regs=True, small_step=small_step, **SMALL)
-    base = scenarios.sustained(mode="replica", small_step=small_step, **SMALL)
-    tune, want = _assert_tune_is_the_models(
-        res, Evaluator("motor", window_ticks=SMALL["window"], scenario="load",
-                       small_step=small_step))
-    tune0 = base.run.tunes[0]
-    assert tune["result_codes"] == want.codes
-    assert res.notes["fitness"] == base.notes["fitness"]
-    # the control path is not registered: the tune starts in the same tick
-    assert tune["start"] == tune0["start"]
-    experiments = len(res.notes["fitness"][0])
-    assert tune["end"] - tune["start"] == tune0["end"] - tune0["start"] + experiments
 

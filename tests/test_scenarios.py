@@ -97,11 +97,18 @@ def test_a_weighted_accumulator_tunes_on_the_weighted_replica_table(small_step):
 
 
 @pytest.mark.parametrize("small_step", [None, 0.2])
-def test_synchronised_core_tunes_exactly_as_the_tuner_model_on_the_replica_table(small_step):
-    """2-flop synchronisers on the comparator inputs (issue 14): the accumulator's window
-    takes their delay, so the replica tune is still the tuner model's on the Evaluator's table,
-    candidate for candidate; each answer comes 2 ticks later than without them."""
-    res = scenarios.sustained(mode="replica", input_sync=2, small_step=small_step, **SMALL)
+@pytest.mark.parametrize("option, start_delay, answer_delay", [
+    ({"input_sync": 2}, 2, 2), ({"switch_regs": True}, 0, 1)], ids=["input_sync", "switch_regs"])
+def test_latency_options_leave_the_replica_tune_the_tuner_models(option, start_delay,
+                                                                 answer_delay, small_step):
+    """Issue 14's latencies: 2-flop synchronisers on the comparator inputs, and registered
+    switch controls (the banks take every code a tick later, and the bridge's bit player
+    starts a tick later). The accumulator's window takes the same delay, so the replica tune
+    is still the tuner model's on the Evaluator's table, candidate for candidate, with the
+    same measurements; the synchronised control box sees the load 2 ticks late (the
+    registered switches are not in the control path), and each answer comes that many ticks
+    later."""
+    res = scenarios.sustained(mode="replica", small_step=small_step, **option, **SMALL)
     base = scenarios.sustained(mode="replica", small_step=small_step, **SMALL)
     tune, want = _assert_tune_is_the_models(
         res, Evaluator("motor", window_ticks=SMALL["window"], scenario="load",
@@ -109,10 +116,10 @@ def test_synchronised_core_tunes_exactly_as_the_tuner_model_on_the_replica_table
     tune0 = base.run.tunes[0]
     assert tune["result_codes"] == want.codes
     assert res.notes["fitness"] == base.notes["fitness"]
-    # the control box saw the load 2 ticks late, and each experiment's answer came 2 late
-    assert tune["start"] == tune0["start"] + 2
+    assert tune["start"] == tune0["start"] + start_delay
     experiments = len(res.notes["fitness"][0])
-    assert tune["end"] - tune["start"] == tune0["end"] - tune0["start"] + 2 * experiments
+    assert tune["end"] - tune["start"] == \
+        tune0["end"] - tune0["start"] + answer_delay * experiments
 
 
 @pytest.mark.parametrize("switch_regs", [False, True])

@@ -251,6 +251,21 @@ class AllocatorProperties(wiring.Component):
         return mod
 
 
+def _free_tuner_inputs(dut):
+    """The wrapper's inputs for the tuner side of ``dut``'s tuner port (``tuner_<name>``):
+    free, so the proof covers every tuner, one that breaks the port protocol included."""
+    tuner = dut.signature.members["tuner"].signature
+    return {f"tuner_{name}": In(member.shape)
+            for name, member in tuner.members.items() if member.flow == wiring.In}
+
+
+def _drive_free_tuner(mod, wrapper, dut):
+    """Connect the wrapper's ``tuner_<name>`` inputs to ``dut``'s tuner port."""
+    for name in wrapper.signature.members:
+        if name.startswith("tuner_"):
+            mod.d.comb += getattr(dut.tuner, name[len("tuner_"):]).eq(getattr(wrapper, name))
+
+
 class ControlBoxProperties(wiring.Component):
     """The :class:`~hdl.control_box.ControlBox` alone, every input free (``assign``,
     ``channel``, ``tick``, ``out_of_band``, the current codes and the tuner's side of the port,
@@ -275,18 +290,15 @@ class ControlBoxProperties(wiring.Component):
         sig = self.dut.signature
         inputs = {name: In(member.shape) for name, member in sig.members.items()
                   if member.is_port and member.flow == wiring.In}
-        tuner = sig.members["tuner"].signature
-        inputs.update({f"tuner_{name}": In(member.shape)
-                       for name, member in tuner.members.items() if member.flow == wiring.In})
+        inputs.update(_free_tuner_inputs(self.dut))
         super().__init__(inputs)
 
     def elaborate(self, platform):
         mod = Module()
         mod.submodules.dut = c = self.dut
+        _drive_free_tuner(mod, self, c)
         for name in self.signature.members:
-            if name.startswith("tuner_"):
-                mod.d.comb += getattr(c.tuner, name[len("tuner_"):]).eq(getattr(self, name))
-            else:
+            if not name.startswith("tuner_"):
                 mod.d.comb += getattr(c, name).eq(getattr(self, name))
         control_box_properties(_Props(mod), c)
         return mod
@@ -421,19 +433,15 @@ class CoreProperties(wiring.Component):
                         settle=settle, max_retunes=max_retunes, sample_div=sample_div,
                         fault_retry=fault_retry, input_sync=input_sync, tuner="external",
                         switch_regs=switch_regs)
-        tuner = self.dut.signature.members["tuner"].signature
         inputs = {"out_of_band": In(channels)}
-        inputs.update({f"tuner_{name}": In(member.shape)
-                       for name, member in tuner.members.items() if member.flow == wiring.In})
+        inputs.update(_free_tuner_inputs(self.dut))
         super().__init__(inputs)
 
     def elaborate(self, platform):
         mod = Module()
         mod.submodules.dut = k = self.dut
         mod.d.comb += k.out_of_band.eq(self.out_of_band)
-        for name in self.signature.members:
-            if name.startswith("tuner_"):
-                mod.d.comb += getattr(k.tuner, name[len("tuner_"):]).eq(getattr(self, name))
+        _drive_free_tuner(mod, self, k)
         p = _Props(mod)
         allocator_properties(p, k.allocator)
         control_box_properties(p, k.control_box)
