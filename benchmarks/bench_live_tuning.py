@@ -29,7 +29,7 @@ is the family's preset).
 
 Run: ``python benchmarks/bench_live_tuning.py [--seeds 11..30] [--plants motor,thermal,gyro]
 [--family test] [--preset fast] [--starts reset,15,random] [--config JSON] [--select]
-[--json PATH]``. One process; the three channels take about 15 minutes on one core.
+[--objective small-late3] [--budget N] [--json PATH]``. One process; the three channels take about 15 minutes on one core.
 """
 
 import argparse
@@ -45,7 +45,6 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 import numpy as np  # noqa: E402
 
 from analog_models.plant_family import plant_family  # noqa: E402
-from tb.bridge.evaluation import Evaluator  # noqa: E402
 from tb.studies.fitness_modes import make_evaluator  # noqa: E402
 from tb.studies.live_loop import DEFAULT_GUARD, LiveLoopExperiment  # noqa: E402
 from tb.studies.tuner_runs import run_tuner, tuner_kwargs  # noqa: E402
@@ -79,12 +78,12 @@ def live_kwargs(config):
     return dict(DEFAULT_GUARD, **config)
 
 
-def one_tune(ev, table, config, start, seed, preset="fast"):
+def one_tune(ev, table, config, start, seed, preset="fast", budget=None):
     """One online tune and its figures (a dict)."""
     init = start_codes(start, seed)
     t0 = time.perf_counter()
     live = LiveLoopExperiment(ev, **live_kwargs(config))
-    res = run_tuner(tuner_kwargs(preset, 4, seed), live, init)
+    res = run_tuner(tuner_kwargs(preset, 4, seed, eval_budget=budget), live, init)
     out = live_outcome(live, res, init)
     wall = time.perf_counter() - t0
     s = live.summary()
@@ -135,7 +134,7 @@ def print_table(title, per_plant):
 
 
 def run_config(config, seeds, plants, starts, evaluators, tables, progress=True,
-               preset="fast"):
+               preset="fast", budget=None):
     """Every (plant, start, seed) tune of one configuration; per-plant/per-start summaries and
     the rows."""
     out, rows_all = {}, []
@@ -143,8 +142,8 @@ def run_config(config, seeds, plants, starts, evaluators, tables, progress=True,
         out[plant] = {}
         rows_plant = []
         for start in starts:
-            rows = [one_tune(evaluators[plant], tables[plant], config, start, s, preset)
-                    for s in seeds]
+            rows = [one_tune(evaluators[plant], tables[plant], config, start, s, preset,
+                             budget) for s in seeds]
             for r in rows:
                 r["plant"] = plant
             out[plant][start] = summarise(rows)
@@ -157,12 +156,12 @@ def run_config(config, seeds, plants, starts, evaluators, tables, progress=True,
     return out, rows_all
 
 
-def family_plants(half):
+def family_plants(half, objective="paper"):
     """Evaluators and exhaustive tables of the family's ``half`` (members that can be built
     as a circuit), tables from bench_generalise's cache where it has them."""
     cache = os.path.join(tempfile.gettempdir(), "swarmpid_generalise_tables.npz")
     have = {}
-    if os.path.exists(cache):
+    if objective == "paper" and os.path.exists(cache):
         with np.load(cache) as z:
             have = {k: z[k] for k in z.files}
     evaluators, tables = {}, {}
@@ -170,7 +169,7 @@ def family_plants(half):
         if p.half != half:
             continue
         try:
-            ev = make_evaluator(p.spec)
+            ev = make_evaluator(p.spec, objective=objective)
         except ValueError:
             continue
         t = have.get(p.spec)
@@ -200,31 +199,39 @@ def main(argv=None):
     ap.add_argument("--family", choices=("fit", "test"),
                     help="the plant family's half instead of --plants")
     ap.add_argument("--preset", default="fast")
+    ap.add_argument("--objective", default="paper",
+                    help="fitness objective (tb.studies.objectives), e.g. small-late3: the "
+                         "live experiment then runs both steps per evaluation")
+    ap.add_argument("--budget", type=int, help="the tuner's eval_budget (evaluations; with "
+                                               "a two-step objective 2 plant experiments each)")
     args = ap.parse_args(argv)
     lo, hi = (int(x) for x in args.seeds.split(".."))
     seeds = range(1, 11) if args.select else range(lo, hi + 1)
     plants, starts = args.plants.split(","), args.starts.split(",")
     print(f"# bench_live_tuning: {platform.python_version()} on {platform.machine()}, seeds "
           f"{seeds.start}..{seeds.stop - 1}, preset {args.preset}, 4-bit codes"
-          + (f", family {args.family} half" if args.family else ""))
+          + (f", family {args.family} half" if args.family else "")
+          + f", objective {args.objective}"
+          + (f", eval budget {args.budget}" if args.budget else ""))
     if args.family:
-        evaluators, tables = family_plants(args.family)
+        evaluators, tables = family_plants(args.family, args.objective)
         plants = list(evaluators)
     else:
-        evaluators = {p: Evaluator(p) for p in plants}
+        evaluators = {p: make_evaluator(p, objective=args.objective) for p in plants}
         tables = {p: evaluators[p].table().reshape(16, 16, 16) for p in plants}
     configs = SELECT_GRID if args.select else [json.loads(args.config) if args.config else {}]
     report = []
     for config in configs:
         t0 = time.perf_counter()
         per_plant, rows = run_config(config, seeds, plants, starts, evaluators, tables,
-                                     preset=args.preset)
+                                     preset=args.preset, budget=args.budget)
         if args.family:
             everything = [r for r in rows]
             per_plant["FAMILY"] = {"all": summarise(everything)}
         print_table(f"config {json.dumps(dict(DEFAULT_GUARD, **config))} "
                     f"({time.perf_counter() - t0:.0f} s)", per_plant)
-        report.append({"config": config, "summary": per_plant, "rows": rows})
+        report.append({"config": config, "objective": args.objective,
+                       "budget": args.budget, "summary": per_plant, "rows": rows})
     if args.json:
         with open(args.json, "w") as f:
             json.dump(report, f, default=lambda o: o.item() if hasattr(o, "item") else str(o))

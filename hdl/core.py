@@ -190,7 +190,10 @@ class SwarmPidCore(wiring.Component):
         step), the tuner answered with the sum of the two fitness counts
         (:class:`~hdl.two_step_experiment.TwoStepExperiment`); ``eval_start`` then pulses
         once per experiment. False (default): one experiment. Needs the PSO tuner and the
-        accumulator; not yet with ``live_experiment``.
+        accumulator. With ``live_experiment`` each of the two is a guarded test step (the
+        second one while ``small_step`` is high: the analog side then applies the small test
+        step as its offset), under the same guard codes: the guard register and the
+        confirmation take the evaluation's sum, timed out if either guard was.
     input_sync : int
         Flip-flop stages of a synchroniser (:class:`amaranth.lib.cdc.FFSynchronizer`) on
         every input from the analog side (``out_of_band``, ``err_bit``, ``ovs_bit``): the
@@ -342,9 +345,9 @@ class SwarmPidCore(wiring.Component):
         if not isinstance(two_step, bool):
             raise TypeError(f"SwarmPidCore two_step must be a bool, not {two_step!r}")
         if two_step:
-            if self._acc is None or live is not None:
-                raise ValueError("SwarmPidCore two_step needs tuner='pso', "
-                                 "fitness='accumulator' and no live_experiment")
+            if self._acc is None:
+                raise ValueError("SwarmPidCore two_step needs tuner='pso' and "
+                                 "fitness='accumulator'")
             self._two = TwoStepExperiment(fitness_bits)
         if late_weights is not False and self._acc is None:
             raise ValueError(f"SwarmPidCore late_weights needs tuner='pso' and "
@@ -726,9 +729,16 @@ class SwarmPidCore(wiring.Component):
         sample = self.tick.bit_select(chan, 1)
         oob = self._oob.bit_select(chan, 1)
         one = Const(1, n) << chan
+        # an evaluation is asked for by the tuner, or by the confirmation; with two_step it
+        # is two experiments, each a guarded test step (the second one the small step)
+        request = pso.eval_start if self._confirm is None else \
+            pso.eval_start | self._confirm.start
+        if self._two is not None:
+            mod.submodules.two_step = self._two
+            mod.d.comb += self._two.start.eq(request)
+            request = self._two.acc_start
         mod.d.comb += [
-            live.start.eq(pso.eval_start if self._confirm is None
-                          else pso.eval_start | self._confirm.start),
+            live.start.eq(request),
             live.sample.eq(sample),
             live.out_of_band.eq(oob),
             self._sw["test_offset"].eq(Mux(live.offset, one, 0)),
@@ -760,10 +770,13 @@ class SwarmPidCore(wiring.Component):
         mod.submodules.fitness = acc = self._acc
         block = pso.eval_block
         start = pso.eval_start if live is None else live.acc_start
-        if self._two is not None:
-            mod.submodules.two_step = two = self._two
+        two = self._two
+        if two is not None:
+            mod.d.comb += self._sw["small_step"].eq(two.small)
+        if two is not None and live is None:
+            mod.submodules.two_step = two
             mod.d.comb += [two.start.eq(pso.eval_start), two.acc_valid.eq(acc.valid),
-                           two.acc_fitness.eq(acc.fitness), self._sw["small_step"].eq(two.small)]
+                           two.acc_fitness.eq(acc.fitness)]
             start = two.acc_start
         sample = self.tick.bit_select(pso.eval_channel, 1)
         # The synchronisers delay the sensor bits by input_sync clocks, the switch registers
@@ -779,23 +792,37 @@ class SwarmPidCore(wiring.Component):
             acc.err_bit.eq(self._err.bit_select(block, 1)),
             acc.ovs_bit.eq(self._ovs.bit_select(block, 1)),
         ]
-        if self._two is not None:
+        self._answer = None
+        if two is not None and live is None:
             mod.d.comb += [pso.fitness_valid.eq(two.valid), pso.fitness.eq(two.fitness)]
         elif live is None:
             mod.d.comb += [pso.fitness_valid.eq(acc.valid), pso.fitness.eq(acc.fitness)]
         else:
-            # a confirmation's answers are the confirmation's, not the tuner's
-            answer = live.valid if self._confirm is None else live.valid & ~self._confirm.active
-            fitness = live.fitness
+            valid, fitness, timed_out = live.valid, live.fitness, live.timed_out
             if self._invalidate_timeouts:
                 # a guard that timed out did not start the window from rest: no measurement
                 fitness = Mux(live.timed_out, (1 << self._live.fitness_bits) - 1, live.fitness)
-            mod.d.comb += [live.acc_valid.eq(acc.valid), live.acc_fitness.eq(acc.fitness),
-                           pso.fitness_valid.eq(answer), pso.fitness.eq(fitness)]
+            mod.d.comb += [live.acc_valid.eq(acc.valid), live.acc_fitness.eq(acc.fitness)]
+            if two is not None:
+                # the evaluation's answer: the two experiments' sum (a timed-out one counted
+                # as the worst when invalidated: the sum saturates); timed out if either was
+                mod.d.comb += [two.acc_valid.eq(live.valid), two.acc_fitness.eq(fitness)]
+                first_timed_out = Signal(name="two_step_first_timed_out")
+                with mod.If(two.acc_start & ~two.small):
+                    mod.d.sync += first_timed_out.eq(0)
+                with mod.Elif(live.valid & ~two.small):
+                    mod.d.sync += first_timed_out.eq(live.timed_out)
+                valid, fitness = two.valid, two.fitness
+                timed_out = first_timed_out | live.timed_out
+            #: (valid, fitness, timed_out) of each evaluation: the guard register's input
+            self._answer = (valid, fitness, timed_out)
+            # a confirmation's answers are the confirmation's, not the tuner's
+            answer = valid if self._confirm is None else valid & ~self._confirm.active
+            mod.d.comb += [pso.fitness_valid.eq(answer), pso.fitness.eq(fitness)]
             if self._confirm is not None:
                 conf = self._confirm
-                mod.d.comb += [conf.valid.eq(live.valid), conf.fitness.eq(live.fitness),
-                               conf.timed_out.eq(live.timed_out)]
+                mod.d.comb += [conf.valid.eq(valid), conf.fitness.eq(fitness),
+                               conf.timed_out.eq(timed_out)]
 
     def _guard_register(self, mod, pso, live):
         """``guard_codes="best"``: the codes that hold the loop during a guard, or None.
@@ -816,15 +843,16 @@ class SwarmPidCore(wiring.Component):
         conf = self._confirm
         # kept through a confirmation (its guards too are the register's), not loaded by it
         busy = pso.port.busy if conf is None else conf.busy
-        answer = live.valid if conf is None else live.valid & ~conf.active
+        valid, fitness, timed_out = self._answer
+        answer = valid if conf is None else valid & ~conf.active
         with mod.If(~busy):
             mod.d.sync += [gvalid.eq(0), first.eq(1)]
         with mod.Elif(answer):
             mod.d.sync += first.eq(0)
-            with mod.If(live.timed_out):
+            with mod.If(timed_out):
                 mod.d.sync += gvalid.eq(0)
-            with mod.Elif((pso.cand_ki != 0) & (~gvalid | (live.fitness < gfit))):
-                mod.d.sync += [gvalid.eq(1), gfit.eq(live.fitness), gkp.eq(pso.cand_kp),
+            with mod.Elif((pso.cand_ki != 0) & (~gvalid | (fitness < gfit))):
+                mod.d.sync += [gvalid.eq(1), gfit.eq(fitness), gkp.eq(pso.cand_kp),
                                gki.eq(pso.cand_ki), gkd.eq(pso.cand_kd)]
         return gvalid, ~gvalid & ~first, gkp, gki, gkd
 

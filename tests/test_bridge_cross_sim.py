@@ -50,8 +50,12 @@ SCENARIOS = {
     # codes and the test offset from flip-flops; the bit player a tick late), with the live
     # experiment and the accumulator's aligned window. (It replaces a synchronisers-only run:
     # tests/test_core_input_sync.py shows that one is the plain core with the latency.)
-    "sustained_online_chip": (scenarios.sustained, {"mode": "online", "input_sync": 2,
-                                                    "switch_regs": True}),
+    # With issue 20's objective run by the live experiment: every evaluation two guarded test
+    # steps (the second rising by the small step: the registered small_step output), late
+    # weights, error x8; a smaller swarm, as each evaluation takes twice the plant time.
+    "sustained_online_chip": (scenarios.sustained, {
+        "mode": "online", "input_sync": 2, "switch_regs": True, "late_weights": True,
+        "beta_shift": 3, "small_step": 0.2, "pso": dict(particles=3, iterations=2, seed=5)}),
     # issue 20's objective in Verilog: two experiments per evaluation, late weights, error x8
     "sustained_replica_late": (scenarios.sustained, {"mode": "replica", "late_weights": True,
                                                      "beta_shift": 3, "small_step": 0.2}),
@@ -91,15 +95,15 @@ def test_scenario_records_equal_amaranth(simulator, name, need_simulator):
     assert len(got.run.digital) > 3 and got.run.ticks > 2000
     if name != "momentary":
         assert got.run.tunes and got.run.candidates
-        # (the chip's confirmation keeps the start codes in the registered-switch run: its
-        # re-measurement found no strict improvement, tests/test_scenarios.py)
-        assert got.run.tunes[0]["improved"] or name == "sustained_online_chip"
+        assert got.run.tunes[0]["improved"]
     if name in ("sustained_online", "sustained_online_chip"):
-        # the live experiment ran: every experiment (the tuner's and the confirmation's two)
-        # a dip of the reference and a guard
+        # the live experiment ran: every evaluation (the tuner's and the confirmation's two)
+        # a dip of the reference and a guard per experiment; the chip's two experiments
+        # (released to the set point, then by the small step only, then back)
         tune = got.run.tunes[0]
-        assert tune["experiments"] == tune["evals_actual"] + 2 and tune["confirmation"]
-        assert len(got.run.references) == 2 * tune["experiments"]
+        per = 1 if name == "sustained_online" else 2
+        assert tune["experiments"] == per * (tune["evals_actual"] + 2) and tune["confirmation"]
+        assert len(got.run.references) == (2 if per == 1 else 5) * (tune["evals_actual"] + 2)
         assert tune["guard_ticks"] >= tune["experiments"] * got.bridge.live_experiment[
             "guard_ticks"]
     else:

@@ -126,6 +126,38 @@ def test_do_no_harm_in_replica_terms_and_what_the_plant_saw(live):
     assert live.run.digital[-1]["select"] == [0]
 
 
+def test_two_step_live_experiment_is_two_guarded_steps_per_evaluation_answered_with_the_sum():
+    """``small_step`` with the live experiment: every evaluation dips to the guard's reference
+    twice, released to the set point, then by the small step only; the tuner and the
+    confirmation hear the sums of the two windows' counts."""
+    small = dict(pso=dict(particles=3, iterations=2, seed=5), window=50)
+    res = scenarios.sustained(mode="online", small_step=0.2, late_weights=True, beta_shift=3,
+                              **small)
+    tune, = res.run.tunes
+    motor = res.bridge.analog[0]
+    sp, d = motor.set_point, motor.test_step
+    evaluations = tune["evals_actual"] + 2               # the tune's, the confirmation's two
+    assert tune["experiments"] == 2 * evaluations
+    refs = [(c, round(v, 9)) for _, c, v in res.run.references]
+    one = [(0, round(v, 9)) for v in (sp - d, sp, sp - d, sp - d + 0.2 * d, sp)]
+    assert refs == one * evaluations
+    counts, = res.notes["fitness"]
+    assert len(counts) == 2 * evaluations
+    sums = [min(a + b, 0xFFFF) for a, b in zip(counts[0::2], counts[1::2])]
+    # the windows of a timed-out guard answer the worst: the P-only start codes' first guard
+    ticks = [t for t, _, _ in res.run.references]
+    guards = [r - g for g, r in zip(ticks[0::5], ticks[1::5])] + \
+        [r - g for g, r in zip(ticks[2::5], ticks[3::5])]
+    assert tune["guard_ticks"] == sum(guards)
+    assert tune["init_fitness"] == 0xFFFF and tune["guard_timeouts"] >= 1
+    assert tune["best_fitness"] == min(sums[1:-2]) < 0xFFFF
+    conf = tune["confirmation"]
+    assert (conf["start_fitness"], conf["result_fitness"]) == (sums[-2], sums[-1])
+    assert tune["improved"] == (sums[-1] < sums[-2])
+    # a small window's counts come from a rise of 0.2 of the step: far fewer error ticks
+    assert all(b < a for a, b in zip(counts[2:-4:2], counts[3:-4:2]))
+
+
 def test_waves_show_the_dip_on_v_ref_and_the_digital_test_offset(tmp_path):
     from tb.app.demo import run_and_write_scenario
     res = run_and_write_scenario(scenarios.sustained, str(tmp_path), mode="online", **SMALL)

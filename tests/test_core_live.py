@@ -41,15 +41,16 @@ def _fitness(codes):
 
 
 def _run(comparator, *, live=LIVE, pid_blocks=1, cycles=6000, fitness=_fitness, seed=0,
-         confirm_fitness=None):
+         confirm_fitness=None, small_fitness=None):
     """Disturb channel CHANNEL until the tune is over; answer the test steps with
     ``comparator(experiment, tick_of_guard, rng) -> out_of_band`` and each window with a bit
     stream counting ``fitness(codes)`` of the codes on the switches when it opens (a
-    confirmation's windows: ``confirm_fitness(codes)``, default ``fitness``). Returns a
-    per-cycle trace and the requests."""
+    confirmation's windows: ``confirm_fitness(codes)``, default ``fitness``; with
+    ``small_fitness`` the core runs ``two_step`` and a small step's window counts
+    ``small_fitness(codes)``). Returns a per-cycle trace and the requests."""
     core = SwarmPidCore(channels=3, pid_blocks=pid_blocks, t_o=5, settle=2, max_retunes=1,
                         pso=PSO, initial_gains=[(0, 0, 0), INIT, (0, 0, 0)], window=WINDOW,
-                        live_experiment=live)
+                        live_experiment=live, two_step=small_fitness is not None)
     trace, requests = [], []
     rng = random.Random(seed)
 
@@ -79,6 +80,8 @@ def _run(comparator, *, live=LIVE, pid_blocks=1, cycles=6000, fitness=_fitness, 
                 confirming = "confirm_active" in core.signature.members and \
                     ctx.get(core.confirm_active)
                 value = (confirm_fitness or fitness)(shown) if confirming else fitness(shown)
+                if small_fitness is not None and ctx.get(core.small_step):
+                    value = small_fitness(shown)
                 bits = [1] * value + [0] * (WINDOW - value)
                 ctx.set(core.err_bit, 0)
             else:
@@ -90,6 +93,8 @@ def _run(comparator, *, live=LIVE, pid_blocks=1, cycles=6000, fitness=_fitness, 
             if "confirm_active" in core.signature.members:
                 row.update({name: ctx.get(getattr(core, name)) for name in (
                     "confirm_active", "confirm_start_fitness", "confirm_result_fitness")})
+            if small_fitness is not None:
+                row["small_step"] = ctx.get(core.small_step)
             row.update(cycle=cycle, oob=oob, state=[ctx.get(core.state[j])
                                                     for j in range(pid_blocks)],
                        select=[ctx.get(core.select[j]) for j in range(pid_blocks)],
@@ -250,6 +255,88 @@ def test_confirmation_remeasures_start_and_result_before_installing(confirm_fitn
     assert trace[-1]["store"] == (want.codes if install else INIT)
     # the guard register holds the confirmation's guards, and the tuner heard no answer
     assert end["result"] == want.codes and end["best"] == want.fitness
+
+
+def _small(codes):
+    """The small step's count: a second bowl, so the sum's optimum is not the large step's."""
+    return min(WINDOW, abs(codes[0] - 4) // 2 + abs(codes[2] - 6) // 2)
+
+
+def test_two_step_runs_each_evaluation_as_two_guarded_test_steps_answered_with_the_sum():
+    trips = [1, 3, 2, 5]
+    trace, requests = _run(_healthy(lambda e: trips[e % 4]), small_fitness=_small,
+                           live=dict(LIVE, guard_codes="best"), cycles=9000)
+
+    def total(c):
+        return min(_fitness(c) + _small(c), 0xFFFF)
+
+    want = PsoTunerModel(gain_bits=4, channels=3, **PSO).run(total, INIT)
+    # eval_start once per experiment: every candidate twice in a row, as the tuner asked
+    assert requests[0::2] == list(want.requests) == requests[1::2]
+    end = next(r for r in trace[1:] if not r["tuner_busy"] and trace[r["cycle"] - 1]["tuner_busy"])
+    assert end["result"] == want.codes and end["best"] == want.fitness
+    assert want.codes != PsoTunerModel(gain_bits=4, channels=3, **PSO).run(_fitness, INIT).codes
+    guards = _guards(trace)
+    assert len(guards) == len(requests)
+    for k, (g0, ticks, timed_out) in enumerate(guards):
+        # each experiment is a settled guard of its own trip, the second one the small step
+        assert ticks == trips[k % 4] + LIVE["guard_ticks"] and not timed_out
+        part = trace[g0:g0 + ticks + 1]
+        assert {r["small_step"] for r in part} == {k % 2}
+        # both experiments of an evaluation are guarded by the same codes
+        if k % 2:
+            prev0, prev_t, _ = guards[k - 1]
+            assert trace[g0]["switches"] == trace[prev0]["switches"]
+    # the guard register follows the best sum, not either part: the documented rule on
+    # the evaluations' answers
+    evals = requests[0::2]
+    exp = []
+    best = None
+    for k, codes in enumerate(evals):
+        exp.append(INIT if k == 0 else best[1] if best else codes)
+        f = total(codes)
+        if codes[1] > 0 and (best is None or f < best[0]):
+            best = (f, codes)
+    assert [tuple(trace[g0]["switches"][0]) for g0, _, _ in guards[0::2]] == exp
+    assert trace[-1]["store"] == (want.codes if want.improved else INIT)
+
+
+def test_two_step_time_out_in_either_experiment_answers_the_worst():
+    # evaluation 1: its first experiment never settles; evaluation 3: its second one
+    bad = {2, 7}
+    trace, requests = _run(lambda e, k, rng: e in bad or k < 2, small_fitness=_small,
+                           live=dict(LIVE, invalidate_timeouts=True), cycles=12000)
+    assert [k for k, (_, _, t) in enumerate(_guards(trace)) if t] == sorted(bad)
+    evals = requests[0::2]
+    answer = {}
+    for k, codes in enumerate(evals):
+        answer.setdefault(codes, 0xFFFF if k in (1, 3) else min(_fitness(codes) + _small(codes),
+                                                                0xFFFF))
+    model = PsoTunerModel(gain_bits=4, channels=3, **PSO)
+    assert evals == list(model.run(lambda c: answer[c] if c in answer else
+                                   _fitness(c) + _small(c), INIT).requests)
+
+
+def test_two_step_confirmation_remeasures_both_steps():
+    live = dict(LIVE, guard_codes="best", confirm=True)
+    trace, requests = _run(lambda e, k, rng: k < 2, live=live, small_fitness=_small,
+                           cycles=9000)
+
+    def total(c):
+        return _fitness(c) + _small(c)
+
+    want = PsoTunerModel(gain_bits=4, channels=3, **PSO).run(total, INIT)
+    assert want.improved
+    # the tune's experiments, then the start codes' two and the result's two
+    measured = [tuple(trace[g0 + t]["switches"][0]) for g0, t, _ in _guards(trace)]
+    assert len(measured) == len(requests) == 2 * len(want.requests) + 4
+    assert measured[:-4][0::2] == list(want.requests) == measured[:-4][1::2]
+    assert measured[-4:] == [INIT, INIT, want.codes, want.codes]
+    end = next(r for r in trace[1:] if not r["tuner_busy"] and trace[r["cycle"] - 1]["tuner_busy"])
+    last = trace[end["cycle"] - 1]
+    assert (last["confirm_start_fitness"], last["confirm_result_fitness"]) == (
+        total(INIT), total(want.codes))
+    assert last["improved"] and trace[-1]["store"] == want.codes
 
 
 def test_stuck_comparator_is_flagged_per_channel_until_a_later_step_trips_it():

@@ -327,3 +327,56 @@ def test_smaller_test_step_scales_sensors_and_dip(evaluators):
     live((5, 7, 5))
     dev = live.records[0]["max_deviation"]
     assert 0.45 * _step(ev) <= dev < 0.6 * _step(ev)
+
+
+# ----------------------------------------------------------------------------- two-step objective
+def test_two_step_evaluation_is_the_replica_pair_from_a_long_guard():
+    """With the two-step objective every evaluation is two experiments under one guard
+    policy: the test step from the guard's reference, then the same guard and a rise of the
+    small step only. From near rest (a long guard) each window is the replica's experiment:
+    the large step's and the small one's count, each exactly (measured tolerance: 1000 quiet
+    ticks end within 2e-5 of the step of rest; 400 are not enough for the small window,
+    where one late error tick weighs 4 x 8 counts)."""
+    ev = Evaluator("gyro", small_step=0.2, late_weights=True, beta_shift=3)
+    codes = [(6, 6, 6), (8, 7, 9), (3, 5, 4), (12, 3, 7)]
+    large = ev.fitness(np.array(codes)) - ev.small.fitness(np.array(codes))
+    small = ev.small.fitness(np.array(codes))
+    live = LiveLoopExperiment(ev, band=0.01 * _step(ev), guard_ticks=1000, guard_timeout=20000,
+                              guard_codes="incumbent", incumbent=(5, 7, 5))
+    for c in codes:
+        live(c)
+    recs = live.records
+    assert [[p["count"] for p in r["parts"]] for r in recs] == \
+        [[int(a), int(b)] for a, b in zip(large, small)]
+    assert [r["fitness"] for r in recs] == [int(f) for f in ev.fitness(np.array(codes))]
+    for r in recs:
+        assert r["experiments"] == 2 and r["valid"] and r["guard_codes"] == (5, 7, 5)
+        assert all(abs(p["start_error"]) < 1e-4 * _step(ev) for p in r["parts"])
+        assert r["guard_ticks"] == sum(p["guard_ticks"] for p in r["parts"])
+        assert r["plant_s"] == pytest.approx((r["guard_ticks"] + 2 * ev.window_ticks)
+                                             * ev.tick_seconds)
+    assert live.summary()["experiments"] == 2 * len(codes)
+    # the small window rises by 0.2 of the step from the guard's reference: the dip is the
+    # test step in both, so the plant's largest deviation is that of the large experiment
+    assert live.small_delta == pytest.approx(0.2 * live.delta)
+
+
+def test_two_step_time_out_in_either_experiment_answers_the_worst():
+    ev = Evaluator("gyro", small_step=0.2, late_weights=True, beta_shift=3)
+
+    class SecondGuardStuckHigh(_Recording):
+        """Healthy until the second experiment's guard, then out of band for good."""
+
+        def run(self, v_meas, v_ref, dt, *, state=None, return_state=False):
+            if live.records or len(self.bits) > 600:
+                self.constant = 1
+            return super().run(v_meas, v_ref, dt, state=state, return_state=return_state)
+
+    comp = SecondGuardStuckHigh(WindowComparator(0.01 * _step(ev)))
+    live = LiveLoopExperiment(ev, guard_ticks=200, guard_timeout=700, comparator=comp,
+                              guard_codes="incumbent", incumbent=(5, 7, 5))
+    rec = live.experiment((5, 7, 5))
+    first, second = rec["parts"]
+    assert not first["timed_out"] and second["timed_out"] and second["guard_ticks"] == 700
+    assert rec["timed_out"] and not rec["valid"] and rec["fitness"] == 0xFFFF
+    assert rec["count"] == min(first["count"] + second["count"], 0xFFFF)

@@ -94,8 +94,8 @@ def test_bad_settings_are_one_line_errors():
         Evaluator("gyro", late_weights=1)
     with pytest.raises(ValueError, match="unknown objective 'x'"):
         make_evaluator("gyro", objective="x")
-    with pytest.raises(ValueError, match="needs --mode replica"):
-        tune("gyro", mode="online", objective="small1")
+    with pytest.raises(ValueError, match="needs --mode replica or online"):
+        tune("gyro", mode="online-square", objective="small1")
 
 
 def test_tune_with_an_objective_reports_it():

@@ -123,22 +123,24 @@ def test_latency_options_leave_the_replica_tune_the_tuner_models(option, start_d
 
 
 @pytest.mark.parametrize("switch_regs", [False, True])
-def test_synchronised_core_runs_the_live_experiment(switch_regs):
+def test_synchronised_core_runs_the_live_experiment(switch_regs, sustained_online):
     """The live experiment with 2-flop synchronisers (and with registered switch controls, as
-    ``swarmpid verilog`` generates the core): its guards see the comparator 2 ticks late; the
-    tune still installs codes no worse than the start by the replica metric and the motor
-    ends back inside its band."""
+    ``swarmpid verilog`` generates the core): its guards see the comparator 2 ticks late and
+    the banks take every code a tick later, yet every window is measured as on the plain core
+    (same counts, experiment for experiment: the guards end near rest either way), so the tune
+    installs the same codes, better than the start by the replica metric, and the motor ends
+    back inside its band. (With the registered switches the bridge once ran each window at
+    its strobe, a clock before the banks and the reference were released: every window was
+    measured on the guard's codes at the guard's reference, all counts 0.)"""
     res = scenarios.sustained(mode="online", input_sync=2, switch_regs=switch_regs, **SMALL)
-    tune = res.run.tunes[0]
+    tune, base = res.run.tunes[0], sustained_online.run.tunes[0]
     ev = Evaluator("motor", window_ticks=SMALL["window"], scenario="load")
     assert tune["init_codes"] == scenarios.SLUGGISH and not tune["comparator_stuck"]
+    assert res.notes["fitness"] == sustained_online.notes["fitness"]
+    assert min(res.notes["fitness"][0]) > 0
+    assert (tune["result_codes"], tune["improved"]) == (base["result_codes"], base["improved"])
     start = int(ev.lookup(np.array(scenarios.SLUGGISH)))
-    assert int(ev.lookup(np.array(tune["result_codes"]))) <= start
-    better = int(ev.lookup(np.array(tune["result_codes"]))) < start
-    # improved only if better; with the registered switches (every experiment a tick later)
-    # the confirmation's re-measurement of (5, 5, 13) against the start found no strict
-    # improvement, so the chip kept the start codes although the replica metric is better
-    assert tune["improved"] == better if not switch_regs else better or not tune["improved"]
+    assert tune["improved"] and int(ev.lookup(np.array(tune["result_codes"]))) < start
     motor = res.bridge.analog[0]
     assert abs(motor.v_meas - motor.v_ref) < motor.band
 

@@ -97,6 +97,7 @@ class AnalogChannel:
         self.set_point = ch.v_final
         self.v_ref = self.set_point
         self.offset = False
+        self._small_released = False
         self.test_step = float(ch.v_final - ch.v_initial if test_step is None else test_step)
         self.step_size = abs(ch.v_final - ch.v_initial)
         self.band = 0.1 * self.step_size if band is None else band
@@ -178,17 +179,34 @@ class AnalogChannel:
         rest = self._rest_comparator if self.offset else None
         self.comparator = self._band_comparator if rest is None else rest
 
-    def set_offset(self, on):
+    def set_offset(self, on, small=None):
         """Lower the reference by the test step (``on``), or restore the set point.
 
-        Returns whether ``v_ref`` changed. The loop's state is kept (the reference is an input
-        of the PID circuit, not a state).
+        ``small`` (a fraction, the two-step core's small experiment: its ``small_step``
+        output high): when the offset is released the reference rises by only ``small`` of
+        the test step, to ``set_point - (1 - small) x test_step`` (a second resistor-string
+        tap), so that the small experiment starts from the same guard as the large one, as
+        the replica's small step starts from rest (:mod:`tb.studies.live_loop`). That tap is
+        held from the release until ``small`` ends (a latch set by the offset's fall while
+        ``small_step`` is high, cleared by ``small_step`` low): before its guard the small
+        experiment sees the set point. Returns whether ``v_ref`` changed. The loop's state is
+        kept (the reference is an input of the PID circuit, not a state).
         """
         on = bool(on)
-        if on == self.offset:
+        if small is None:
+            self._small_released = False
+        elif self.offset and not on:
+            self._small_released = True
+        if on:
+            v_ref = self.set_point - self.test_step
+        elif self._small_released:
+            v_ref = self.set_point - (1.0 - small) * self.test_step
+        else:
+            v_ref = self.set_point
+        if on == self.offset and v_ref == self.v_ref:
             return False
         self.offset = on
-        self.v_ref = self.set_point - self.test_step if on else self.set_point
+        self.v_ref = v_ref
         self._use_comparator()
         self._stepper = None
         self.at_rest = False

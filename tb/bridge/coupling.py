@@ -55,6 +55,8 @@ class CoreOutputs:
         The tuner is busy.
     test_offset : int
         Per channel (bit ``n``), the live experiment's test offset (0 without it).
+    small_step : int
+        The two-step core's current experiment is the small step (0 without it).
     """
 
     select: list
@@ -63,6 +65,7 @@ class CoreOutputs:
     store: list
     busy: int
     test_offset: int = 0
+    small_step: int = 0
 
     def block_of(self, channel):
         """The block serving ``channel``, or ``None``."""
@@ -110,6 +113,9 @@ class CouplingLoop:
         #: output rises a clock after the second window's strobe, so the order tells which
         self.window_parity = 0
         self.switch_regs = bool(params.get("switch_regs"))
+        #: online with registered switches: a window strobe seen, its window to run at the
+        #: next clock (:meth:`run_loop`)
+        self.window_due = False
         #: the core output whose strobe opens an evaluation window (one definition, shared
         #: with the harnesses' bit player)
         self.window_start = window_start_name(bridge.core)
@@ -142,8 +148,17 @@ class CouplingLoop:
             self.configure_channels(out)
             self.analog_wall += clock() - t_a
             self.record_candidate()
-            if self.be.get(self.window_start):
+            if self.window_due:
+                self.window_due = False
                 self.load_window()
+            elif self.be.get(self.window_start):
+                if self.mode == "online" and self.switch_regs:
+                    # the banks (and the test offset) take the window's configuration a
+                    # clock after its strobe: the live loop's window is run from then, at
+                    # the next wake-up, where the player's delayed start also is
+                    self.window_due = True
+                else:
+                    self.load_window()
             self.track_tune(out)
             oob = self.drive_comparators()
             self.record_digital(out, oob)
@@ -187,15 +202,20 @@ class CouplingLoop:
             store=[(be.get("store_kp", i), be.get("store_ki", i), be.get("store_kd", i))
                    for i in range(n)],
             busy=be.get("tuner_busy"),
-            test_offset=be.get("test_offset") if self.live else 0)
+            test_offset=be.get("test_offset") if self.live else 0,
+            small_step=be.get("small_step") if self.two_step else 0)
 
     def configure_channels(self, out):
         """Put each channel's codes on it: its block's, none when unserved, and in replica mode
         the stored ones while its block is tuning (the replica gets the candidates); with the
         live experiment, lower or restore each channel's reference as ``test_offset`` says
-        (every change in ``run.references``)."""
+        (while the two-step core's ``small_step`` is high, the evaluated channel's released
+        reference is the small step above the guard's; every change in ``run.references``)."""
+        # the two-step core's small experiment: released, the reference rises by the small step
+        small = self.small_step if out.small_step else None
         for i, ch in enumerate(self.channels):
-            if self.live and ch.set_offset(out.test_offset >> i & 1):
+            if self.live and ch.set_offset(out.test_offset >> i & 1,
+                                           small if i == self._eval_channel() else None):
                 self.run.references.append((self.now, i, ch.v_ref))
             block = out.block_of(i)
             if block is None:
@@ -206,6 +226,9 @@ class CouplingLoop:
                 ch.set_codes(out.codes[block])
 
     # -- 3. candidates, evaluation windows, tunes ----------------------------------------------
+
+    def _eval_channel(self):
+        return self.be.get("eval_channel") if self.two_step else None
 
     def _candidate(self):
         be = self.be
@@ -375,7 +398,7 @@ class CouplingLoop:
         watched = any(not ch.at_rest and self.window_end[i] is None
                       and self._comparator_matters(i, out)
                       for i, ch in enumerate(self.channels))
-        if watched:
+        if watched or self.window_due:
             await self.be.tick()
             return
         wake = self.duration

@@ -170,10 +170,12 @@ class MixedSignalBridge:
         The accumulator weighs the window's second half 2x and its last quarter 4x
         (:class:`~hdl.fitness_accumulator.FitnessAccumulator`); the evaluators count alike.
     small_step : float, optional
-        ``replica`` only: the core runs every evaluation as two experiments
-        (``SwarmPidCore(two_step=True)``), the second on a step of this fraction of the
-        channel's step (the replica bits of ``Evaluator(small_step=...)``); None (default):
-        one experiment.
+        The core runs every evaluation as two experiments (``SwarmPidCore(two_step=True)``),
+        the second on a step of this fraction of the channel's step: in replica mode the
+        replica bits of ``Evaluator(small_step=...)``; with the live experiment the test
+        offset is this fraction of the test step while the core's ``small_step`` is high
+        (:class:`tb.studies.live_loop.LiveLoopExperiment` on an evaluator with
+        ``small_step`` models it). None (default): one experiment.
     input_sync : int
         Synchroniser stages on the core's comparator inputs (``SwarmPidCore(input_sync=)``;
         0 = none, 2..4). The replica fitness is unchanged by them (the accumulator's window
@@ -196,9 +198,9 @@ class MixedSignalBridge:
         if mode not in ("online", "replica"):
             raise ValueError(f"mode must be 'online' or 'replica', not {mode!r}")
         live = self._live_parameters(live_experiment, mode, window, settle)
-        if small_step is not None and mode != "replica":
-            raise ValueError(f"MixedSignalBridge small_step needs mode='replica' (the live "
-                             f"experiment runs one step per evaluation), not mode={mode!r}")
+        if small_step is not None and mode != "replica" and live is None:
+            raise ValueError("MixedSignalBridge small_step needs mode='replica' or the live "
+                             "experiment (its test offset is the small step's)")
         #: the two-step core's small step (fraction of each channel's step), or None
         self.small_step = small_step
         # what a simulator process needs to build the same bridge (init_args)

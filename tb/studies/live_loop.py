@@ -24,6 +24,17 @@ rest state, plant at its ``v_initial`` equilibrium and integrator holding it, do
 on which codes brought the loop there as long as they integrate). How close to rest the guard
 gets is the price/accuracy trade-off of ``guard_ticks``.
 
+Two-step objective (``evaluator.small_step``, issue 20)
+------------------------------------------------------
+Each evaluation is two experiments under the same guard codes: the one above, then the same
+guard again (reference ``v_final - delta``) followed by a rise of only ``small_step x delta``
+(the window's reference ``v_final - delta + small_step x delta``), the sensors' full scales the
+large step's in both, as the replica's small experiment (from ``v_initial`` up by
+``small_step`` of the step) has them: at rest the two windows are the replica's two
+experiments, and the answer is their saturated sum. On the chip the core's ``small_step`` output
+tells the analog side which reference to apply once ``test_offset`` drops (the set point, or
+``small_step`` of the test step above the guard's reference).
+
 Guard codes (``guard_codes``)
 -----------------------------
 ``"incumbent"``
@@ -344,9 +355,6 @@ class LiveLoopExperiment:
                  band=None,
                  guard_codes="best", incumbent=None, invalidate_timeouts=True,
                  comparator=None, stepper="scalar", confirm="chip", confirm_scale=4):
-        if evaluator.small_step is not None:
-            raise ValueError("LiveLoopExperiment runs one experiment per candidate: an "
-                             "evaluator with small_step needs replica mode")
         self.guard_ticks, self.guard_timeout, self.trip_ticks, self.step_fraction = \
             check_guard_parameters(guard_ticks, guard_timeout, trip_ticks, step_fraction)
         if guard_codes not in GUARD_POLICIES:
@@ -363,6 +371,9 @@ class LiveLoopExperiment:
         full = ch.v_final - ch.v_initial
         self.v_set = float(ch.v_final)
         self.delta = full * self.step_fraction
+        #: the two-step objective's small step (V), or None: ``small_step`` x delta, taken
+        #: from the same guard as the large one (module docstring)
+        self.small_delta = None if ev.small_step is None else self.delta * ev.small_step
         self.direction = 1.0 if self.delta >= 0 else -1.0
         if band is None:
             gb = DEFAULT_GUARD["guard_band"] if guard_band is None else guard_band
@@ -488,30 +499,49 @@ class LiveLoopExperiment:
                     raise AssertionError("the guard ended before its predicted tick")
         return n, bool(p.timed_out), bool(p.stuck), dev
 
-    def _measure(self, codes):
-        """The measured window: ``(count, largest deviation, start error)``."""
+    def _measure(self, codes, rise):
+        """The measured window after the reference rises by ``rise`` from the guard's
+        (the test step, or the small step): ``(count, largest deviation, start error)``. The
+        sensors' full scales are the (large) test step's in both experiments of the two-step
+        objective, as in the replica experiment."""
         ev, d, w = self.ev, self.d, self.w
-        v, e = self._run(codes, self.v_set, w)
-        start_error = float(v[0]) - (self.v_set - self.delta)
+        base = self.v_set - self.delta
+        ref = base + rise
+        v, e = self._run(codes, ref, w)
+        start_error = float(v[0]) - base
         vm, ee = v[d - 1:d * w:d][None, :], e[d - 1:d * w:d][None, :]
         eb = self.err_sensor.run(ee)
-        ob = self.ovs_sensor.run(vm, np.full_like(vm, self.v_set), np.array([self.direction]))
-        self._compare(vm[0], self.v_set)
+        ob = self.ovs_sensor.run(vm, np.full_like(vm, ref), np.array([self.direction]))
+        self._compare(vm[0], ref)
         count = int(ev.fitness_of_bits(eb[0], ob[0]))
         self.protocol.step(acc_valid=1, acc_fitness=count)
         return count, float(np.max(np.abs(v - self.v_set))), start_error
 
     def experiment(self, codes, guard_codes=None):
-        """One experiment for ``codes``; returns its record (also appended to
-        :attr:`records`). ``guard_codes`` overrides the policy's (and leaves the guard alone)."""
+        """One evaluation of ``codes``: one experiment, or with the two-step objective
+        (``evaluator.small_step``) two back to back under the same guard codes and the same
+        guard, then the rise by the test step, then by the small step (module docstring),
+        answered with the saturated sum (a time-out in either: the worst);
+        returns its record (also appended to :attr:`records`). ``guard_codes`` overrides the
+        policy's (and leaves the guard alone)."""
         codes = tuple(int(c) for c in codes)
         if self.incumbent is None:
             self.incumbent = codes
             self.rest_at(self.v_set, codes)
         gc = self.guard_codes_for(codes) if guard_codes is None else \
             tuple(int(c) for c in guard_codes)
-        n, timed_out, stuck, dev_g = self._guard(gc)
-        count, dev_m, start_error = self._measure(codes)
+        parts = []
+        for rise in (self.delta, self.small_delta):
+            if rise is None:
+                continue
+            n, timed_out, stuck, dev_g = self._guard(gc)
+            count, dev_m, start_error = self._measure(codes, rise)
+            parts.append({"guard_ticks": n, "timed_out": timed_out, "stuck": stuck,
+                          "count": count, "max_deviation": max(dev_g, dev_m),
+                          "start_error": start_error})
+        count = min(sum(p["count"] for p in parts), self.worst)
+        timed_out = any(p["timed_out"] for p in parts)
+        n = sum(p["guard_ticks"] for p in parts)
         valid = not timed_out
         fit = count if valid or not self.invalidate_timeouts else self.worst
         if guard_codes is None:
@@ -521,9 +551,14 @@ class LiveLoopExperiment:
             elif codes[1] > 0 and (self.best is None or fit < self.best[0]):
                 self.best = (fit, codes)
         rec = {"codes": codes, "guard_codes": gc, "fitness": fit, "count": count,
-               "valid": valid, "guard_ticks": n, "timed_out": timed_out, "stuck": stuck,
-               "max_deviation": max(dev_g, dev_m), "start_error": start_error,
-               "plant_s": (n + self.w) * self.tick_seconds}
+               "valid": valid, "guard_ticks": n, "timed_out": timed_out,
+               "stuck": any(p["stuck"] for p in parts),
+               "max_deviation": max(p["max_deviation"] for p in parts),
+               "start_error": parts[0]["start_error"],
+               "plant_s": (n + self.w * len(parts)) * self.tick_seconds,
+               "experiments": len(parts)}
+        if len(parts) > 1:
+            rec["parts"] = parts
         self.records.append(rec)
         return rec
 
@@ -541,7 +576,7 @@ class LiveLoopExperiment:
         step = abs(self.ev.channel.v_final - self.ev.channel.v_initial)
         dev = max((r["max_deviation"] for r in recs), default=0.0)
         return {
-            "experiments": len(recs),
+            "experiments": sum(r.get("experiments", 1) for r in recs),
             "plant_time_s": sum(r["plant_s"] for r in recs),
             "max_deviation_v": dev, "max_deviation_rel": dev / step,
             "guard_ticks": {"total": int(sum(ticks)),

@@ -298,10 +298,9 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
     if mode != "replica" and ev.effects:
         raise ValueError("sensor ripple and noise need --mode replica (the live loop's stepper "
                          "runs the averaged sensors)")
-    if mode != "replica" and (ev.small_step is not None or
-                              (mode == "online-square" and ev.late_weights)):
-        raise ValueError(f"objective {objective!r} needs --mode replica (the live experiments "
-                         f"run one window per candidate with the accumulator's weights)")
+    if mode == "online-square" and (ev.small_step is not None or ev.late_weights):
+        raise ValueError(f"objective {objective!r} needs --mode replica or online (the "
+                         f"square-wave loop runs one unweighted window per candidate)")
     kwargs = tuner_kwargs(preset, gain_bits, seed, **(overrides or {}))
     model_cfg = PsoTunerModel(**kwargs).config       # validates (one-line messages)
     init = _check_init_codes(init_codes, gain_bits)

@@ -76,7 +76,8 @@ def add_core_arguments(parser):
     t.add_argument("--two-step", action="store_true",
                    help="every evaluation is two plant experiments, the channel's step and a "
                         "small step (output small_step), fitness summed "
-                        "(hdl/two_step_experiment.py; not with --live-guard)")
+                        "(hdl/two_step_experiment.py; with --live-guard both are guarded "
+                        "test steps, the second the small one)")
     t.add_argument("--live-guard", type=int, metavar="TICKS",
                    help="run every plant experiment as a self-applied test step whose settle "
                         "guard ends after TICKS quiet comparator ticks (the live experiment, "
