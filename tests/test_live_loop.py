@@ -277,6 +277,25 @@ def test_online_tune_record(capsys):
         rec["replica_fitness"] / rec["exhaustive"]["fitness"])
 
 
+def test_online_tune_with_the_two_step_objective():
+    """``tune --mode online --objective small-late3``: two plant experiments per measured
+    evaluation (the confirmation's too), plant time of both windows, judged by the replica
+    table of the same objective."""
+    rec = tune("gyro", mode="online", seed=2, init_codes=(15, 15, 15), exhaustive=True,
+               objective="small-late3", overrides={"particles": 4, "iterations": 3})
+    lv = rec["live"]
+    assert rec["objective"]["experiments_per_evaluation"] == 2
+    conf = lv["confirmation"]
+    evaluations = lv["tune_experiments"] + (2 * len(conf["pairs"]) if conf else 0)
+    assert lv["experiments"] == 2 * evaluations
+    assert lv["plant_time_s"] == pytest.approx(
+        (lv["guard_ticks"]["total"] + lv["experiments"] * rec["window_ticks"]) * rec["tick_s"])
+    ev = make_evaluator("gyro", objective="small-late3")
+    assert rec["replica_fitness"] == int(ev.fitness(np.array([rec["codes"]]))[0])
+    assert rec["exhaustive"]["fitness"] == int(ev.table().min())
+    assert lv["improved_replica"] == (rec["replica_fitness"] < lv["init_replica_fitness"])
+
+
 # ----------------------------------------------------------------------------- parameters
 @pytest.mark.parametrize("kwargs,message", [
     (dict(guard_ticks=0), "guard_ticks must be an integer in 1..65535, not 0"),
