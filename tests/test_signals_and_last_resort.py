@@ -2,8 +2,9 @@
 
 Each case runs ``python -m tb.app.cli`` in a subprocess, as a user or a CI runner would.
 SIGTERM and SIGHUP must end a run like SIGINT: one line on stderr, status 128 + signal, no
-``.part`` file left in ``--out`` and no temporary folder left behind (the run's ``TMPDIR`` is a
-folder of the test's, checked empty afterwards). Any exception the commands do not expect ends
+``.part`` file and no staging folder left in ``--out`` (the run's temporaries live in
+``--out/.swarmpid``) and nothing in the system temp folder (the run's ``TMPDIR`` is a folder of
+the test's, checked empty afterwards). Any exception the commands do not expect ends
 as one line naming its type, with status 2.
 """
 
@@ -50,8 +51,8 @@ def test_a_signal_mid_run_leaves_no_debris(tmp_path, sig, status, word):
                    "--out", str(out)], tmpdir)
     try:
         head = _read_until(proc, "tick 2")        # the simulation is under way
-        # the run's VCD folder is there now: the check below can fail
-        assert os.listdir(tmpdir), "no temporary folder to clean up"
+        # the run's staging folder (its temporary VCDs) is there now: the check below can fail
+        assert [p for p in os.listdir(out / ".swarmpid") if p.startswith("run-")]
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
         err = head + err
@@ -61,6 +62,8 @@ def test_a_signal_mid_run_leaves_no_debris(tmp_path, sig, status, word):
     assert proc.returncode == status, err
     assert lines[-1].endswith(word), err
     assert not [p for p in os.listdir(out) if p.endswith(".part")], os.listdir(out)
+    assert sorted(os.listdir(out)) == [".swarmpid"]          # no file of an unfinished set
+    assert sorted(os.listdir(out / ".swarmpid")) == ["lock"]
     assert os.listdir(tmpdir) == []
 
 

@@ -9,8 +9,14 @@ models of the paper's three channels), and writes into the output folder:
 * ``fig4_swarm.png``, ``fig8_momentary.png``, ``fig9_sustained.png``, ``fig10_gains.png``,
   ``contention.png``: the paper's figures, redrawn from the runs;
 * ``summary.json``: the table printed at the end, machine-readable.
+
+The files replace an earlier demo's in that folder as one set, built in the folder's hidden
+``.swarmpid`` staging folder (with every temporary file) and moved into place at the end
+(:mod:`tb.io.output_set`): an interrupted or failed run leaves the earlier set as it was, and a
+second run into the same folder is refused while one runs.
 """
 
+import contextlib
 import json
 import os
 import sys
@@ -23,6 +29,7 @@ from analog_models.opamp import OpAmp
 from tb.app import scenarios
 from tb.bridge.evaluation import Evaluator
 from tb.io.atomic import atomic_path, atomic_write
+from tb.io.output_set import OutputSet
 from tb.io.progress import Progress
 from tb.io.vcd_read import read_vcd_header
 from tb.io.vcd_write import AnalogVcdWriter, merge_vcd, write_gtkw
@@ -65,17 +72,22 @@ def _analog_nets(result):
     return nets
 
 
-def _write_waves(result, out_dir, digital_vcd):
+def _write_waves(result, where, digital_vcd):
+    """The merged VCD and the GTKWave file of ``result`` into ``where`` (a :class:`_Where`);
+    returns the merged VCD's final path and its variable count."""
     name = result.name
     end = result.run.ticks * result.bridge.clock_period
     writer = AnalogVcdWriter(timescale="1 ns")
     for net, (t, v) in _analog_nets(result).items():
         writer.add(net, t, v)
-    with tempfile.TemporaryDirectory() as tmp:
-        analog = os.path.join(tmp, "analog.vcd")
+    analog = os.path.join(where.work, f"{name}.analog.vcd")
+    try:
         writer.write(analog, end_time=end)
-        vcd_path = os.path.join(out_dir, f"{name}.vcd")
+        vcd_path = os.path.join(where.stage, f"{name}.vcd")
         merge_vcd(digital_vcd, analog, vcd_path)
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(analog)
     groups = {}
     for i, ch in enumerate(result.bridge.analog):
         groups[ch.name] = [f"analog.{ch.name}.*"]
@@ -83,9 +95,45 @@ def _write_waves(result, out_dir, digital_vcd):
                          "*core.kd*", "*core.out_of_band*", "*core.tuner_busy*",
                          "*core.evals_actual*", "*core.test_offset*", "*core.experiment_phase*",
                          "*core.measure_start*"]
-    write_gtkw(vcd_path, os.path.join(out_dir, f"{name}.gtkw"), groups, strict=False)
+    gtkw_path = os.path.join(where.stage, f"{name}.gtkw")
+    write_gtkw(vcd_path, gtkw_path, groups, strict=False)
+    final_vcd = os.path.join(where.final, f"{name}.vcd")
+    if where.stage != where.final:
+        _retarget_gtkw(gtkw_path, final_vcd, os.path.join(where.final, f"{name}.gtkw"))
     header = read_vcd_header(vcd_path)
-    return vcd_path, len(header.vars)
+    return final_vcd, len(header.vars)
+
+
+def _retarget_gtkw(path, vcd, gtkw):
+    """Point a GTKWave save file written in the staging folder at the files' final paths."""
+    with open(path) as f:
+        lines = f.read().splitlines(keepends=True)
+    for i, line in enumerate(lines):
+        if line.startswith("[dumpfile] "):
+            lines[i] = f'[dumpfile] "{os.path.abspath(vcd)}"\n'
+        elif line.startswith("[savefile] "):
+            lines[i] = f'[savefile] "{os.path.abspath(gtkw)}"\n'
+    with open(path, "w") as f:
+        f.writelines(lines)
+
+
+class _Where:
+    """Where a scenario's files go: ``stage`` (written there), ``final`` (named there),
+    ``work`` (temporaries) -- the three folders of an :class:`~tb.io.output_set.OutputSet`,
+    or one plain folder (``stage == final``; temporaries in a hidden folder inside it)."""
+
+    def __init__(self, out):
+        if isinstance(out, OutputSet):
+            self.stage, self.final, self.work = out.new, out.out, out.work
+            self._tmp = None
+        else:
+            self.stage = self.final = os.fspath(out)
+            self._tmp = tempfile.TemporaryDirectory(prefix=".swarmpid-work-", dir=self.stage)
+            self.work = self._tmp.name
+
+    def close(self):
+        if self._tmp is not None:
+            self._tmp.cleanup()
 
 
 def run_and_write_scenario(func, out_dir, **kwargs):
@@ -98,9 +146,10 @@ def run_and_write_scenario(func, out_dir, **kwargs):
         signals to the VCD ``path``, and returns a :class:`tb.app.scenarios.ScenarioResult`
         (the functions of :mod:`tb.app.scenarios`, or a closure over
         :func:`tb.app.scenario_file.run_scenario`).
-    out_dir : str
+    out_dir : str or tb.io.output_set.OutputSet
         Existing folder for the merged VCD (digital signals and analog nets) and the GTKWave
-        save file.
+        save file, or the output set of a run (the files are staged in it, and named by their
+        final paths). The temporary VCDs go to the folder's (the set's) work folder.
     **kwargs
         Passed on to ``func`` (bridge parameter overrides).
 
@@ -110,12 +159,17 @@ def run_and_write_scenario(func, out_dir, **kwargs):
         The result, its ``notes`` extended by ``wall`` (seconds of simulation), ``vcd`` (the
         merged VCD's path) and ``vcd_vars`` (its variable count).
     """
-    with tempfile.TemporaryDirectory() as tmp:
-        digital = os.path.join(tmp, "digital.vcd")
+    where = _Where(out_dir)
+    digital = os.path.join(where.work, "digital.vcd")
+    try:
         t = time.perf_counter()
         result = func(progress=True, vcd=digital, **kwargs)
         sim_wall = time.perf_counter() - t
-        vcd_path, nvars = _write_waves(result, out_dir, digital)
+        vcd_path, nvars = _write_waves(result, where, digital)
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(digital)
+        where.close()
     result.notes["wall"] = sim_wall
     result.notes["vcd"] = vcd_path
     result.notes["vcd_vars"] = nvars
@@ -338,26 +392,34 @@ def _print_table(rows):
               f"{100 * r['guard_share']:>7.0f}{pw:>20}")
 
 
-def run_demo(out_dir, mode="online", overrides=None):
-    """Run every scenario; write waves, figures and ``summary.json`` into ``out_dir``."""
-    os.makedirs(out_dir, exist_ok=True)
-    overrides = overrides or {}
+#: the demo's scenarios, in run order
+PLAN = ("momentary", "sustained", "contention")
+#: the figures it may draw (``fig4_swarm.png`` only when the sustained run tuned)
+FIGURES = ("fig4_swarm.png", "fig8_momentary.png", "fig9_sustained.png", "fig10_gains.png",
+           "contention.png")
+#: every file a demo run may write: one set (key ``demo``) of its output folder
+FILES = tuple(f"{n}.{ext}" for n in PLAN for ext in ("vcd", "gtkw")) + FIGURES + ("summary.json",)
+
+
+def _run_into(outs, mode, overrides):
+    """Run the scenarios and stage their files in ``outs``; return ``(results, summary)``."""
     start = time.perf_counter()
     progress = Progress(sys.stderr)
     results = {}
-    plan = [("momentary", scenarios.momentary, {}),
-            ("sustained", scenarios.sustained, {"mode": mode}),
-            ("contention", scenarios.contention, {"mode": "replica"})]
-    for k, (name, func, kwargs) in enumerate(plan, 1):
-        progress.note(f"[{k}/{len(plan)}] {name} ...")
-        res = run_and_write_scenario(func, out_dir, **kwargs, **overrides)
+    funcs = {"momentary": (scenarios.momentary, {}),
+             "sustained": (scenarios.sustained, {"mode": mode}),
+             "contention": (scenarios.contention, {"mode": "replica"})}
+    for k, name in enumerate(PLAN, 1):
+        func, kwargs = funcs[name]
+        progress.note(f"[{k}/{len(PLAN)}] {name} ...")
+        res = run_and_write_scenario(func, outs, **kwargs, **overrides)
         results[name] = res
         progress.note(f"      {res.run.ticks} ticks in {res.notes['wall']:.1f} s "
                       f"({res.run.ticks / res.notes['wall']:.0f} ticks/s, {res.run.wakes} "
-                      f"analog wake-ups); {len(res.run.tunes)} tune(s); wrote "
-                      f"{res.notes['vcd']}")
+                      f"analog wake-ups); {len(res.run.tunes)} tune(s); staged "
+                      f"{os.path.basename(res.notes['vcd'])}")
     progress.note("figures ...")
-    figures = _figures(results, out_dir)
+    figures = [outs.final(os.path.basename(p)) for p in _figures(results, outs.new)]
     rows = _summary(results)
     wall = time.perf_counter() - start
     summary = {"rows": rows, "wall_seconds": wall,
@@ -372,12 +434,25 @@ def run_demo(out_dir, mode="online", overrides=None):
                "contention_waiting_ticks": results["contention"].notes["waiting_ticks"],
                "files": [p for r in results.values()
                          for p in (r.notes["vcd"], r.notes["vcd"][:-4] + ".gtkw")] + figures}
-    with atomic_write(os.path.join(out_dir, "summary.json")) as f:
+    with atomic_write(outs.stage("summary.json")) as f:
         json.dump(summary, f, indent=1, default=float)
+    return results, summary
+
+
+def run_demo(out_dir, mode="online", overrides=None):
+    """Run every scenario; write waves, figures and ``summary.json`` into ``out_dir``.
+
+    The files replace an earlier demo's as one set (:class:`tb.io.output_set.OutputSet`): an
+    interrupted or failed run leaves the earlier files as they were.
+    """
+    with OutputSet(out_dir) as outs:
+        outs.prepare(FILES)
+        results, summary = _run_into(outs, mode, overrides or {})
+        outs.commit({"demo": [n for n in FILES if os.path.exists(outs.stage(n))]})
     print()
     print(f"swarmpid demo: the paper's experiment (N=3 channels, M=1 PID block, one PSO tuner; "
           f"1 time equivalent = {results['sustained'].te} ticks, t_o = 3 t.e.)")
-    _print_table(rows)
+    _print_table(summary["rows"])
     print()
     print(f"momentary pulse: tuner called: {summary['momentary_tuner_called']}")
     sus = results["sustained"]
@@ -395,5 +470,5 @@ def run_demo(out_dir, mode="online", overrides=None):
           + ", ".join(f"{k} {v / results['contention'].te:.1f} t.e." for k, v in
                       summary["contention_waiting_ticks"].items() if v is not None))
     print(f"wrote {len(summary['files']) + 1} files (VCD, GTKWave, PNG, summary.json) into "
-          f"{out_dir}/ in {wall:.1f} s")
+          f"{out_dir}/ in {summary['wall_seconds']:.1f} s")
     return 0

@@ -10,12 +10,14 @@ in time equivalents); see ``tb/app/scenario_file.py`` for every key. Example::
 
 Writes ``<name>.vcd`` (digital signals and analog nets), ``<name>.gtkw`` and ``<name>.json``
 (per channel: final error, in band or not, tunes, final codes, faulted; every tune) into
-``--out``, and prints one line per channel. The whole file is checked before anything runs;
-``--check`` stops there.
+``--out``, and prints one line per channel. The whole file is checked before anything runs,
+with a short dry run of each channel's loop under every disturbance (values that overflow fail
+here, not after the simulation); ``--check`` stops there. The three files replace an earlier
+run's of the same name as one set (:mod:`tb.io.output_set`): an interrupted or failed run
+leaves them as they were, and a second run into the same ``--out`` is refused while one runs.
 """
 
 import json
-import os
 import sys
 
 from tb.app.commands.options import add_backend_argument, require_backend
@@ -23,6 +25,7 @@ from tb.app.demo import run_and_write_scenario
 from tb.app.errors import UsageError
 from tb.app.scenario_file import ScenarioFileError, load_scenario, run_scenario
 from tb.io.atomic import atomic_write
+from tb.io.output_set import OutputSet
 
 __all__ = ["add_arguments", "run"]
 
@@ -48,22 +51,26 @@ def run(args):
               f"{len(spec.events)} events, {spec.duration:g} t.e.")
         spec.discard()
         return 0
-    require_backend(args.backend)
-    if os.path.exists(args.out) and not os.path.isdir(args.out):
-        raise UsageError(f"--out {args.out}: exists and is not a folder")
-    os.makedirs(args.out, exist_ok=True)
+    names = [f"{spec.name}.{ext}" for ext in ("vcd", "gtkw", "json")]
+    try:
+        require_backend(args.backend)
+        with OutputSet(args.out) as outs:    # the lock, and a writable --out, before the run
+            outs.prepare(names)
 
-    def func(progress, vcd):
-        return run_scenario(spec, backend=args.backend, vcd=vcd, progress=progress)
+            def func(progress, vcd):
+                return run_scenario(spec, backend=args.backend, vcd=vcd, progress=progress)
 
-    result = run_and_write_scenario(func, args.out)
-    notes = result.notes
-    summary = {k: notes[k] for k in ("time_equivalent_ticks", "ticks", "wall", "channels",
-                                     "tunes")}
-    summary["vcd"] = notes["vcd"]
-    path = os.path.join(args.out, f"{spec.name}.json")
-    with atomic_write(path) as f:
-        json.dump(summary, f, indent=1, default=_plain)
+            result = run_and_write_scenario(func, outs)
+            notes = result.notes
+            summary = {k: notes[k] for k in ("time_equivalent_ticks", "ticks", "wall",
+                                             "channels", "tunes")}
+            summary["vcd"] = notes["vcd"]
+            with atomic_write(outs.stage(f"{spec.name}.json")) as f:
+                json.dump(summary, f, indent=1, default=_plain)
+            outs.commit({spec.name: names})
+    finally:
+        spec.discard()          # a no-op once the run has started (it took the bridge)
+    path = outs.final(f"{spec.name}.json")
     for c in notes["channels"]:
         print(f"{c['channel']:8} error {c['final_error']:+.4g} V "
               f"({'in band' if c['in_band'] else 'OUT OF BAND'}), {c['tunes']} tunes "
