@@ -115,8 +115,7 @@ class OutputSet:
             fd = os.open(os.path.join(self.hidden, _LOCK), os.O_RDWR | os.O_CREAT | os.O_CLOEXEC,
                          0o666)
         except OSError as exc:
-            raise OutputSetError(f"{self.label}: cannot write there "
-                                 f"({exc.strerror or exc})") from None
+            raise self._unwritable(exc) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -138,12 +137,19 @@ class OutputSet:
             os.mkdir(self.work)
         except OSError as exc:
             self._close()
-            raise OutputSetError(f"{self.label}: cannot write there "
-                                 f"({exc.strerror or exc})") from None
+            raise self._unwritable(exc) from None
         except BaseException:
             self._close()
             raise
         return self
+
+    def _unwritable(self, exc):
+        """The one-line error for an ``OSError`` on the way in, naming the deepest folder of
+        the path that exists (where the write was refused)."""
+        probe = os.path.abspath(self.out)
+        while not os.path.isdir(probe) and os.path.dirname(probe) != probe:
+            probe = os.path.dirname(probe)
+        return OutputSetError(f"{self.label}: cannot write in {probe} ({exc.strerror or exc})")
 
     def __exit__(self, *exc):
         self._close()

@@ -20,7 +20,7 @@ def execute(fn, tasks, *, jobs=None, scheduler=None, progress=None, label=""):
     tasks : iterable
     jobs : int, optional
         ``1``: in this process; else a ProcessPoolExecutor with ``jobs`` workers (default the
-        number of cores).
+        number of cores), never more than there are tasks.
     scheduler : str or distributed.Client, optional
         A Dask distributed scheduler address (``tcp://host:8786``) or a client.
     progress : Progress, optional
@@ -51,7 +51,8 @@ def execute(fn, tasks, *, jobs=None, scheduler=None, progress=None, label=""):
             results[i] = fn(t)
             _tick(progress, i + 1, len(tasks), label)
         return results
-    with cf.ProcessPoolExecutor(max_workers=jobs or os.cpu_count()) as ex:
+    # never more workers than tasks: each one costs a process start and its imports
+    with cf.ProcessPoolExecutor(max_workers=min(jobs or os.cpu_count() or 1, len(tasks))) as ex:
         futs = {ex.submit(fn, t): i for i, t in enumerate(tasks)}
         for done, fut in enumerate(cf.as_completed(futs), 1):
             results[futs[fut]] = fut.result()

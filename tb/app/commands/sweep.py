@@ -21,11 +21,11 @@ Dask distributed cluster; the results are identical either way.
 
 import os
 import sys
-import tempfile
 
 from tb.app.commands.options import (add_preset_argument, code_triple, int_list, plant_list,
                                      require_at_least_one)
 from tb.app.errors import UsageError
+from tb.io.output_set import OutputSet
 from tb.io.progress import Progress
 from tb.studies.sweep import (DEFAULT_BITS, DEFAULT_FAMILY_PRESETS, DEFAULT_ITERATIONS,
                               DEFAULT_MEMO_BITS, DEFAULT_PARTICLES, FAMILY_HALVES, STUDIES,
@@ -40,22 +40,36 @@ def _names(text):
     return tuple(p.strip() for p in text.split(",") if p.strip())
 
 
-def _check_out_dir(out):
-    """Fail before any work (one line) if ``out`` cannot be created or written."""
-    path = os.path.abspath(out)
-    if os.path.exists(path) and not os.path.isdir(path):
-        raise UsageError(f"--out {out} exists and is not a folder")
-    probe = path
-    while not os.path.exists(probe):
-        probe = os.path.dirname(probe)
-    if not os.path.isdir(probe) or not os.access(probe, os.W_OK | os.X_OK):
-        raise UsageError(f"--out {out}: cannot write in {probe}")
-    try:        # the permission bits do not tell everything (root, /proc, read-only mounts)
-        with tempfile.TemporaryFile(dir=probe):
-            pass
-    except OSError as exc:
-        raise UsageError(f"--out {out}: cannot write in {probe} ({exc.strerror or exc})") \
-            from None
+#: most local worker processes per core: each imports numpy, Amaranth and the models (~100 MB)
+#: and more than a few per core only adds memory and start-up time
+MAX_JOBS_PER_CORE = 4
+
+
+def _max_jobs():
+    return MAX_JOBS_PER_CORE * (os.cpu_count() or 1)
+
+
+def _files(studies, plots):
+    """The names the studies may write: one output set per study (key ``sweep_<study>``)."""
+    sets = {}
+    for study in studies:
+        names = [f"sweep_{study}.csv", f"sweep_{study}_runs.csv"]
+        if plots:
+            names.append(f"sweep_{study}.png")
+        if study == "family":
+            names.append("sweep_family_kinds.csv")
+        sets[f"sweep_{study}"] = names
+    return sets
+
+
+def _by_study(paths, sets):
+    """The written ``paths`` (staged) as ``{set key: [names]}``."""
+    key_of = {name: key for key, names in sets.items() for name in names}
+    out = {}
+    for p in paths:
+        name = os.path.basename(p)
+        out.setdefault(key_of[name], []).append(name)
+    return out
 
 
 def _connect(address):
@@ -136,12 +150,14 @@ def run(args):
     studies = STUDIES if args.study == ("all",) else args.study
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs must be >= 1, not {args.jobs}")
+    if args.jobs is not None and args.jobs > _max_jobs():
+        raise UsageError(f"--jobs must be at most {_max_jobs()} ({MAX_JOBS_PER_CORE} per core "
+                         f"of {os.cpu_count() or 1}), not {args.jobs}")
     if args.jobs is not None and args.scheduler:
         raise UsageError("give either --jobs or --scheduler, not both")
     require_at_least_one(args, ("particles", "iterations"))
     for p in args.plants:
         parse_plant(p)          # one-line error for an unknown or malformed plant
-    _check_out_dir(args.out)
     cfg = SweepConfig(studies=studies, plants=args.plants, seeds=args.seeds,
                       seed_start=args.seed_start, preset=args.preset,
                       particles=args.particles, iterations=args.iterations, bits=args.bits,
@@ -151,14 +167,21 @@ def run(args):
                       controller=args.controller, synth=not args.no_synth,
                       init_codes=args.init, family_seed=args.family_seed,
                       family_size=args.family_size, half=args.half, presets=args.presets)
+    sets = _files(cfg.studies, not args.no_plots)
+    # the lock and a writable --out before any work; the files replace the studies' earlier
+    # ones as one set (tb/io/output_set.py)
     client = _connect(args.scheduler) if args.scheduler else None
     try:
-        progress = Progress(None if args.quiet else sys.stderr, label="sweep: ")
-        result = run_sweep(cfg, jobs=args.jobs, scheduler=client, progress=progress)
+        with OutputSet(args.out) as outs:
+            outs.prepare(name for names in sets.values() for name in names)
+            progress = Progress(None if args.quiet else sys.stderr, label="sweep: ")
+            result = run_sweep(cfg, jobs=args.jobs, scheduler=client, progress=progress)
+            staged = write_outputs(result, outs.new, plots=not args.no_plots)
+            outs.commit(_by_study(staged, sets))
     finally:
         if client is not None:
             client.close()
-    paths = write_outputs(result, args.out, plots=not args.no_plots)
+    paths = [outs.final(os.path.basename(p)) for p in staged]
     print(summary_text(result))
     if not args.quiet:
         for p in paths:
