@@ -407,11 +407,11 @@ def _complete(path):
     ("fig10_gains.png", KeyboardInterrupt(), 130),
     ("summary.json", OSError(errno.EIO, "Input/output error"), 2),
 ])
-def test_demo_failing_mid_run_leaves_whole_files_only(where, exc, status, tmp_path,
-                                                      monkeypatch, capsys, cached_scenarios):
+def test_demo_failing_mid_run_leaves_the_old_set(where, exc, status, tmp_path,
+                                                 monkeypatch, capsys, cached_scenarios):
     # Earlier outputs ("GOOD ..." stand-ins) are in the folder; the new run fails half-way
-    # through writing `where`. Every file must then be either the old one, byte for byte, or a
-    # complete new one; `where` itself must be the old one; no temporary is left.
+    # through writing `where`. Every file must then be the old one, byte for byte (the set is
+    # replaced as a whole or not at all); no temporary is left.
     _fake_scenarios(monkeypatch, cached_scenarios)
     out = tmp_path / "waves"
     out.mkdir()
@@ -446,11 +446,12 @@ def test_demo_failing_mid_run_leaves_whole_files_only(where, exc, status, tmp_pa
     if status == 2:
         assert err[-1].startswith("swarmpid demo: error:")
     assert _no_temporaries(out) == []
-    assert sorted(os.listdir(out)) == sorted(DEMO_FILES)
-    assert (out / where).read_bytes() == old[where]
+    # the files are replaced as one set (tb/io/output_set.py): a failed run leaves every old
+    # file as it was, and no staging folder behind
+    assert sorted(os.listdir(out)) == sorted(DEMO_FILES + [".swarmpid"])
+    assert os.listdir(out / ".swarmpid") == ["lock"]
     for name in DEMO_FILES:
-        data = (out / name).read_bytes()
-        assert data == old[name] or _complete(str(out / name)), name
+        assert (out / name).read_bytes() == old[name], name
 
 
 def test_demo_that_succeeds_replaces_every_file_whole(tmp_path, monkeypatch, capsys,
@@ -461,7 +462,8 @@ def test_demo_that_succeeds_replaces_every_file_whole(tmp_path, monkeypatch, cap
     for name in DEMO_FILES:
         (out / name).write_bytes(b"GOOD\n")
     assert tb.app.cli.main(["demo", "--out", str(out)]) == 0
-    assert sorted(os.listdir(out)) == sorted(DEMO_FILES)
+    assert sorted(os.listdir(out)) == sorted(DEMO_FILES + [".swarmpid"])
+    assert sorted(os.listdir(out / ".swarmpid")) == ["lock", "sets.json"]
     for name in DEMO_FILES:
         assert _complete(str(out / name)), name
 

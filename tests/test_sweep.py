@@ -195,7 +195,9 @@ def test_sweep_command(tmp_path, capsys):
                           "--out", str(out), "--jobs", "1", "--no-plots"])
     stdout, err = capsys.readouterr()
     assert status == 0 and "== presets" in stdout
-    assert sorted(os.listdir(out)) == ["sweep_presets.csv", "sweep_presets_runs.csv"]
+    # the output set's lock and manifest live in the hidden .swarmpid (tb/io/output_set.py)
+    assert sorted(os.listdir(out)) == [".swarmpid", "sweep_presets.csv",
+                                       "sweep_presets_runs.csv"]
     assert "wrote" in err and "sweep:" in err         # progress and the files, on stderr
     status = tb.app.cli.main(["sweep", "--study", "presets", "--plants", "gyro", "--seeds", "2",
                           "--out", str(out), "--jobs", "1", "--no-plots", "--quiet"])
@@ -231,7 +233,7 @@ def family_run(tmp_path_factory):
 
 def test_family_study_writes_one_row_per_plant_and_preset(family_run):
     names = sorted(os.listdir(family_run))
-    assert names == ["sweep_family.csv", "sweep_family.png", "sweep_family_kinds.csv",
+    assert names == [".swarmpid", "sweep_family.csv", "sweep_family.png", "sweep_family_kinds.csv",
                      "sweep_family_runs.csv"]
     rows = _read_csv(family_run / "sweep_family.csv")
     family = {p.name: p for p in plant_family(seed=2026, size=16)}
