@@ -30,16 +30,21 @@ Every mistake is reported before anything runs, as one :class:`ScenarioFileError
 the file and the key (``events[2].channel``), so a long run never dies half-way on a typo.
 """
 
+import contextlib
 import inspect
 import json
 import math
 import os
 import re
 import tomllib
+import warnings
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from hdl.pso_tuner import PSO_PRESETS, PsoConfig, pso_preset
 from tb.app import scenarios
+from tb.bridge.analog_channel import AnalogChannel
 from tb.bridge.evaluation import Evaluator
 from tb.bridge.mixed_signal import Event, MixedSignalBridge
 
@@ -50,6 +55,16 @@ _KEYS = {"name", "channels", "pid_blocks", "mode", "preset", "pso", "window", "t
 _CHANNELS = ("motor", "thermal", "gyro")
 #: longest run accepted, in t.e. (a typo of 1e6 would otherwise run for days)
 MAX_DURATION = 1000.0
+#: most events in a file: one per t.e. of the longest run (a tune alone takes several t.e.,
+#: so more could not each be seen), and each distinct disturbance costs a loop model and a
+#: dry run (~15 ms) when the file is checked
+MAX_EVENTS = 1000
+#: deepest nesting of tables and lists: a scenario needs 4 (the top, ``events``, an event,
+#: its disturbance table); far deeper ones would exhaust Python's recursion on reading
+MAX_NESTING = 8
+#: ticks of each channel's dry run under each distinct disturbance (values that overflow do
+#: so within the first few ticks; ~10 ms each)
+DRY_TICKS = 20
 
 
 class ScenarioFileError(ValueError):
@@ -82,10 +97,10 @@ def _number(path, where, v, lo, hi=None, *, integer=False):
     kind = "an integer" if integer else "a number"
     ok_type = isinstance(v, int) if integer else isinstance(v, (int, float))
     if isinstance(v, bool) or not ok_type or (not integer and not math.isfinite(v)):
-        _fail(path, where, f"must be {kind}, not {v!r}")
+        _fail(path, where, f"must be {kind}, not {_show(v)}")
     if v < lo or (hi is not None and v > hi):
         rng = f">= {lo}" if hi is None else f"in {lo}..{hi}"
-        _fail(path, where, f"must be {kind} {rng}, not {v!r}")
+        _fail(path, where, f"must be {kind} {rng}, not {_show(v)}")
     return v
 
 
@@ -103,16 +118,75 @@ def _read(path):
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
         raise ScenarioFileError(f"{path}: not UTF-8 text") from None
-    if path.endswith(".toml"):
+    try:
+        data = _parse(path, text)
+    except RecursionError:
+        raise ScenarioFileError(f"{path}: nested too deeply to read (tables or lists inside "
+                                f"each other; a scenario needs at most {MAX_NESTING} levels)") \
+            from None
+    _check_nesting(path, data)
+    return data
+
+
+def _parse(path, text):
+    """The JSON or TOML (by the name's suffix, any case) of ``text``."""
+    if path.lower().endswith(".toml"):
         try:
             return tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ScenarioFileError(f"{path}: not valid TOML: {exc}") from None
+        except ValueError as exc:       # an integer beyond Python's int-string limit
+            raise ScenarioFileError(f"{path}: not valid TOML: {_first(exc)}") from None
     try:
-        return json.loads(text)
+        return json.loads(text, object_pairs_hook=lambda pairs: _unique(path, pairs))
     except json.JSONDecodeError as exc:
         raise ScenarioFileError(f"{path}: not valid JSON: {exc.msg} at line {exc.lineno}, "
                                 f"column {exc.colno}") from None
+    except ScenarioFileError:
+        raise
+    except ValueError as exc:           # an integer beyond Python's int-string limit
+        raise ScenarioFileError(f"{path}: not valid JSON: {_first(exc)}") from None
+
+
+def _first(exc):
+    """The first line of an exception's message, without the advice of Python's int-string
+    limit message (``sys.set_int_max_str_digits``: not an option of this tool)."""
+    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return text.split("; use sys.set_int_max_str_digits")[0]
+
+
+def _unique(path, pairs):
+    """A JSON object's dict; a key given twice is refused (JSON would keep only the last)."""
+    out = {}
+    for key, value in pairs:
+        if key in out:
+            raise ScenarioFileError(f"{path}: key {_show(key)} given twice in one table "
+                                    f"(JSON would silently keep the last)")
+        out[key] = value
+    return out
+
+
+def _check_nesting(path, data):
+    """Refuse tables and lists nested deeper than :data:`MAX_NESTING` (without recursion)."""
+    stack = [(data, 1)]
+    while stack:
+        value, depth = stack.pop()
+        if isinstance(value, dict):
+            children = value.values()
+        elif isinstance(value, list):
+            children = value
+        else:
+            continue
+        if depth > MAX_NESTING:
+            raise ScenarioFileError(f"{path}: tables and lists nested deeper than "
+                                    f"{MAX_NESTING} levels")
+        stack.extend((c, depth + 1) for c in children)
+
+
+def _show(v, limit=60):
+    """``repr(v)`` cut to ``limit`` characters, for one-line messages."""
+    text = repr(v)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def load_scenario(path):
@@ -120,7 +194,8 @@ def load_scenario(path):
 
     The keys are checked in a fixed order (the top level, ``name``, ``channels``, the bridge
     and tuner parameters, ``initial_gains``, ``duration``, ``events``, then the combination
-    as the bridge builds it), and the first mistake is the one reported.
+    as the bridge builds it, then a dry run of each channel's loop under each distinct
+    disturbance, :func:`_dry_run`), and the first mistake is the one reported.
 
     Raises
     ------
@@ -136,10 +211,16 @@ def load_scenario(path):
     bridge["initial_gains"] = _initial_gains(path, data, len(channels))
     duration = _number(path, "duration", data["duration"], 0, MAX_DURATION)
     if duration <= 0:
-        _fail(path, "duration", f"must be > 0 t.e., not {duration!r}")
-    events = _events(path, data["events"], channels, duration)
+        _fail(path, "duration", f"must be > 0 t.e., not {_show(duration)}")
+    events, firsts = _events(path, data["events"], channels, duration)
+    built = _build(path, bridge)
+    try:
+        _dry_run(path, built, bridge["initial_gains"], firsts)
+    except BaseException:
+        built.discard()
+        raise
     return ScenarioSpec(name=name, bridge=bridge, events=events, duration=float(duration),
-                        built=_build(path, bridge))
+                        built=built)
 
 
 def _check_keys(path, data):
@@ -157,7 +238,7 @@ def _name(path, data):
     stem = os.path.splitext(os.path.basename(path))[0]
     name = data.get("name", stem)
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_-]{1,64}", name):
-        _fail(path, "name", f"must be 1..64 letters, digits, '_' or '-', not {name!r}")
+        _fail(path, "name", f"must be 1..64 letters, digits, '_' or '-', not {_show(name)}")
     return name
 
 
@@ -165,14 +246,15 @@ def _channels(path, data):
     channels = data.get("channels", list(_CHANNELS))
     if (not isinstance(channels, list) or not channels
             or not all(isinstance(c, str) for c in channels)):
-        _fail(path, "channels", f"must be a non-empty list of channel names, not {channels!r}")
+        _fail(path, "channels", f"must be a non-empty list of channel names, not {_show(channels)}")
     for i, c in enumerate(channels):
         if c not in _CHANNELS:
-            _fail(path, f"channels[{i}]", f"unknown channel {c!r} (one of {', '.join(_CHANNELS)})")
+            _fail(path, f"channels[{i}]",
+                  f"unknown channel {_show(c)} (one of {', '.join(_CHANNELS)})")
     dup = next((c for c in channels if channels.count(c) > 1), None)
     if dup is not None:
         # the waves name a channel's analog nets by its preset: two would collide
-        _fail(path, "channels", f"{dup!r} appears twice; each channel at most once")
+        _fail(path, "channels", f"{_show(dup)} appears twice; each channel at most once")
     if len(channels) > 16:
         _fail(path, "channels", f"at most 16 channels, not {len(channels)}")
     return channels
@@ -185,7 +267,7 @@ def _bridge_params(path, data, n):
                                     integer=True)}
     mode = data.get("mode", "online")
     if mode not in ("online", "replica"):
-        _fail(path, "mode", f"must be 'online' or 'replica', not {mode!r}")
+        _fail(path, "mode", f"must be 'online' or 'replica', not {_show(mode)}")
     bridge["mode"] = mode
     bridge["preset"], bridge["pso"] = _tuner(path, data)
     bridge["window"] = _number(path, "window", data.get("window", d["window"]), 1, 1 << 20,
@@ -205,11 +287,11 @@ def _tuner(path, data):
     d = scenarios.DEFAULTS
     preset = data.get("preset", d["preset"])
     if not isinstance(preset, str) or preset not in PSO_PRESETS:
-        _fail(path, "preset", f"unknown preset {preset!r} (one of "
+        _fail(path, "preset", f"unknown preset {_show(preset)} (one of "
                               f"{', '.join(sorted(PSO_PRESETS))})")
     pso = data.get("pso", d["pso"])
     if not isinstance(pso, dict):
-        _fail(path, "pso", f"must be a table of tuner parameters, not {pso!r}")
+        _fail(path, "pso", f"must be a table of tuner parameters, not {_show(pso)}")
     for key in ("gain_bits", "channels", "fitness_bits"):
         if key in pso:
             _fail(path, f"pso.{key}", "is set by the bridge, not the scenario")
@@ -233,7 +315,7 @@ def _initial_gains(path, data, n):
     if (not isinstance(triples, list) or len(triples) != n
             or not all(isinstance(g, list) and len(g) == 3 for g in triples)):
         _fail(path, "initial_gains", f"must be one [kp, ki, kd] or one per channel ({n}), "
-                                     f"not {gains!r}")
+                                     f"not {_show(gains)}")
     for i, g in enumerate(triples):
         for j, c in enumerate(g):
             _number(path, f"initial_gains[{i}][{j}]", c, 0, 15, integer=True)
@@ -241,15 +323,21 @@ def _initial_gains(path, data, n):
 
 
 def _events(path, events, channels, duration):
-    """``[(at_te, channel_index, disturbance), ...]`` sorted by time."""
+    """``([(at_te, channel_index, disturbance), ...] sorted by time, firsts)``; ``firsts``
+    lists ``(k, channel_index, disturbance)`` for the first event ``k`` of each distinct
+    (channel, disturbance) pair (for the dry run). Each distinct pair is checked once, so the
+    check is linear in the number of events (at most :data:`MAX_EVENTS`)."""
     if not isinstance(events, list):
-        _fail(path, "events", f"must be a list, not {events!r}")
+        _fail(path, "events", f"must be a list, not {_show(events)}")
+    if len(events) > MAX_EVENTS:
+        _fail(path, "events", f"at most {MAX_EVENTS} events, not {len(events)}")
     parsed = []
     evaluators = {}         # one per channel preset: building its loop models takes a while
+    firsts = {}             # (channel index, repr of the disturbance) -> (k, disturbance)
     for k, ev in enumerate(events):
         where = f"events[{k}]"
         if not isinstance(ev, dict):
-            _fail(path, where, f"must be a table with at, channel, disturbance, not {ev!r}")
+            _fail(path, where, f"must be a table with at, channel, disturbance, not {_show(ev)}")
         extra = sorted(set(ev) - {"at", "channel", "disturbance"})
         if extra:
             _fail(path, f"{where}.{extra[0]}", "unknown key (known: at, channel, disturbance)")
@@ -260,20 +348,64 @@ def _events(path, events, channels, duration):
         idx = _event_channel(path, where, ev["channel"], channels)
         dist = ev.get("disturbance")
         cname = channels[idx]
-        if cname not in evaluators:
-            evaluators[cname] = Evaluator(cname)
-        _check_disturbance(path, f"{where}.disturbance", dist, cname,
-                           evaluators[cname].channel)
+        key = (idx, repr(dist))
+        if key not in firsts:
+            if cname not in evaluators:
+                evaluators[cname] = Evaluator(cname)
+            _check_disturbance(path, f"{where}.disturbance", dist, cname,
+                               evaluators[cname].channel)
+            firsts[key] = (k, dist)
         parsed.append((float(at), idx, dist))
     parsed.sort(key=lambda e: e[0])
-    return parsed
+    return parsed, [(k, idx, dist) for (idx, _), (k, dist) in firsts.items()
+                    if dist is not None]
+
+
+@contextlib.contextmanager
+def _strict_floats():
+    """numpy's overflow, invalid-value and division warnings (and any RuntimeWarning) raise."""
+    with np.errstate(over="raise", invalid="raise", divide="raise"), \
+            warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        yield
+
+
+def _dry_run(path, bridge, gains, firsts):
+    """Step each channel's live loop (the run's own stepper, with the initial gains connected)
+    :data:`DRY_TICKS` ticks from its operating point under each distinct disturbance, with
+    numpy's overflow, invalid-value and division warnings as errors: values the loop cannot
+    take fail here, naming the event, not as NaN after the whole simulation."""
+    for k, idx, dist in firsts:
+        ev = bridge.evaluators[idx]
+        why = None
+        try:
+            with _strict_floats():
+                ch = AnalogChannel(ev)
+                ch.set_codes(gains[idx])
+                ch.set_scenario(dist)
+                vm, _, u, _ = ch.advance(DRY_TICKS)
+                # what the waves (the net's value at rest) and a replica tune (its step
+                # experiment's end points) ask of the disturbed plant
+                ch.loop.plant.operating_point(output=ch.set_point)
+                ev.channel.disturbed(dist).operating_points()
+                if not (np.all(np.isfinite(vm)) and np.all(np.isfinite(u))
+                        and np.all(np.isfinite(ch.x))):
+                    why = "a value is not finite"
+        except (ArithmeticError, RuntimeWarning) as exc:
+            why = _first(exc)
+        except ValueError as exc:
+            _fail(path, f"events[{k}].disturbance", f"{_show(dist)}: {_first(exc)}")
+        if why is not None:
+            _fail(path, f"events[{k}].disturbance",
+                  f"the {ev.channel.name} loop does not stay finite under {_show(dist)} in a "
+                  f"{DRY_TICKS}-tick dry run ({why}); give physical values")
 
 
 def _event_channel(path, where, ch, channels):
     """The index of an event's channel, given by preset name or by index."""
     if isinstance(ch, str):
         if ch not in channels:
-            _fail(path, f"{where}.channel", f"{ch!r} is not one of the scenario's "
+            _fail(path, f"{where}.channel", f"{_show(ch)} is not one of the scenario's "
                                             f"channels ({', '.join(channels)})")
         return channels.index(ch)
     return _number(path, f"{where}.channel", ch, 0, len(channels) - 1, integer=True)
@@ -282,11 +414,15 @@ def _event_channel(path, where, ch, channels):
 def _check_disturbance(path, where, dist, cname, chan):
     if isinstance(dist, str):
         if dist not in chan.scenarios:
-            _fail(path, where, f"{cname} has no scenario {dist!r} (one "
+            _fail(path, where, f"{cname} has no scenario {_show(dist)} (one "
                                f"of {', '.join(sorted(chan.scenarios))})")
     elif isinstance(dist, dict):
         try:
-            changed = chan.disturbed(dist).closed_loop().model.n_states
+            with _strict_floats():
+                changed = chan.disturbed(dist).closed_loop().model.n_states
+        except (ArithmeticError, RuntimeWarning) as exc:
+            _fail(path, where, f"the {cname} loop's model does not stay finite under "
+                               f"{_show(dist)} ({_first(exc)}); give physical values")
         except (TypeError, ValueError, AttributeError) as exc:
             _fail(path, where, str(exc).splitlines()[0])
         nominal = chan.closed_loop().model.n_states
@@ -296,7 +432,7 @@ def _check_disturbance(path, where, dist, cname, chan):
                                f"{changed} states); change values only")
     elif dist is not None:
         _fail(path, where, f"must be a scenario name, a table of plant "
-                           f"parameters or null, not {dist!r}")
+                           f"parameters or null, not {_show(dist)}")
 
 
 def _build(path, bridge):
