@@ -48,10 +48,21 @@ from tb.bridge.evaluation import CHANNEL_NAMES, channel_preset
 from tb.studies.baselines import (loop_plant, reaction_curve, ultimate_gain, zn_step_rule,
                                   zn_ultimate_rule)
 
-__all__ = ["parse_plant", "parse_tf", "tf_channel", "TF_STEPS"]
+__all__ = ["parse_plant", "parse_tf", "tf_channel", "MAX_TF_ORDER", "MAX_WINDOW_FACTOR",
+           "MAX_WINDOW_SAMPLES", "TF_STEPS"]
 
 #: Samples per step experiment of a ``tf:`` plant.
 TF_STEPS = 2000
+#: Highest denominator degree of a ``tf:`` plant: the roots of a polynomial lose accuracy as
+#: eps^(1/n) for a root of multiplicity n (those of (s+1)^10 are already 5 % off, of
+#: (s+1)^40 on the wrong side of the axis), and a tuner's three gains cannot shape more.
+MAX_TF_ORDER = 10
+#: Longest ``--window`` of a ``tf:`` plant, as a multiple of its default window (4 T_sum):
+#: beyond it the whole response falls into the first of the window's TF_STEPS samples.
+MAX_WINDOW_FACTOR = 100
+#: Most samples in a channel preset's ``--window`` (its dt is fixed): 10x the presets' 2000
+#: (a 20000-sample tune takes ~20 s and ~0.8 GB; the fitness experiments hold every sample).
+MAX_WINDOW_SAMPLES = 20000
 
 
 def _parse_coeffs(text, what, spec):
@@ -108,6 +119,9 @@ def parse_tf(spec):
     if len(den) == 1:
         raise ValueError(f"malformed plant {spec!r}: a static gain has no dynamics to tune; "
                          f"give a denominator of degree >= 1")
+    if len(den) - 1 > MAX_TF_ORDER:
+        raise ValueError(f"plant tf: of order {len(den) - 1}: at most order {MAX_TF_ORDER} (the "
+                         f"roots of higher-order polynomials are not computed accurately)")
     return num, den, delay
 
 
@@ -196,8 +210,13 @@ def tf_channel(num, den, delay=0.0, *, window=None, ranges=None, name=None):
     t_sum = _time_sum(poles, delay)
     step, step_rule = _step_target(list(num), list(den), k_dc, finite, t_sum)
     window_rule = "given" if window is not None else ("4 T_sum" if t_sum > 0 else "default")
+    default_window = 4.0 * t_sum if t_sum > 0 else 1.0
     if window is None:
-        window = 4.0 * t_sum if t_sum > 0 else 1.0
+        window = default_window
+    elif window > MAX_WINDOW_FACTOR * default_window:
+        raise ValueError(f"--window must be at most {MAX_WINDOW_FACTOR} x the plant's default "
+                         f"window ({MAX_WINDOW_FACTOR * default_window:.4g} s) for {label}, "
+                         f"not {window:g}")
     dt = window / TF_STEPS
     notes = [f"step 0 -> {step:.4g} ({step_rule})",
              f"window {window:.4g} s ({window_rule}), "
@@ -287,6 +306,9 @@ def parse_plant(spec, *, kp_max=None, ki_max=None, kd_max=None, window=None):
             r.kp if kp_max is None else kp_max / top, r.ki if ki_max is None else ki_max / top,
             r.kd if kd_max is None else kd_max / top, bits=r.bits))
     if window is not None:
+        if window / ch.dt > MAX_WINDOW_SAMPLES:
+            raise ValueError(f"--window must be at most {MAX_WINDOW_SAMPLES} samples "
+                             f"({MAX_WINDOW_SAMPLES * ch.dt:g} s) for {spec}, not {window:g}")
         n = int(round(window / ch.dt))
         if n < 10:
             raise ValueError(f"--window must be at least 10 samples ({10 * ch.dt:g} s) for "
