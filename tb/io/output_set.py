@@ -125,16 +125,19 @@ class OutputSet:
                              f"folder; wait for it to end or give another folder") from None
         self._fd = fd
         try:
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-            _roll_forward(self.out, self.hidden)
-            self._remove_stale()
-            self.run_dir = tempfile.mkdtemp(prefix=f"{_RUN_PREFIX}{os.getpid()}-",
-                                            dir=self.hidden)
-            self.new = os.path.join(self.run_dir, "new")
-            self.work = os.path.join(self.run_dir, "work")
-            os.mkdir(self.new)
-            os.mkdir(self.work)
+            # a signal arriving here waits for the end of the set-up, then unwinds through
+            # the clean-up below (else a staging folder made by mkdtemp could be left)
+            with _signals_deferred():
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+                _roll_forward(self.out, self.hidden)
+                self._remove_stale()
+                self.run_dir = tempfile.mkdtemp(prefix=f"{_RUN_PREFIX}{os.getpid()}-",
+                                                dir=self.hidden)
+                self.new = os.path.join(self.run_dir, "new")
+                self.work = os.path.join(self.run_dir, "work")
+                os.mkdir(self.new)
+                os.mkdir(self.work)
         except OSError as exc:
             self._close()
             raise self._unwritable(exc) from None
@@ -156,12 +159,13 @@ class OutputSet:
         return False
 
     def _close(self):
-        if self.run_dir is not None:
-            shutil.rmtree(self.run_dir, ignore_errors=True)
-            self.run_dir = None
-        if self._fd is not None:
-            os.close(self._fd)          # releases the lock
-            self._fd = None
+        """Remove the staging folder and release the lock (signals wait until it is done)."""
+        with _signals_deferred():
+            if self._fd is not None:
+                self._remove_stale()    # ours, and any a signal kept us from naming
+                self.run_dir = None
+                os.close(self._fd)      # releases the lock
+                self._fd = None
 
     def _remove_stale(self):
         """Staging folders of dead runs (only the lock holder creates one, and we hold it)."""
