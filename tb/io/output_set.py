@@ -20,8 +20,9 @@ What this takes lives in the hidden folder ``OUT/.swarmpid``:
     Present only while a set is moved into place: the commit journal (below).
 ``sets.json``
     The last commit's plan (below), whose ``sets`` are, for each set key (``demo``, a
-    scenario's name, ``sweep_<study>``), the names that key's last commit wrote, so that a file the new set no longer has (a figure not drawn this time) goes
-    with the old set instead of staying beside the new one.
+    scenario's name, ``sweep_<study>``), the names that key's last commit wrote, so that a
+    file the new set no longer has (a figure not drawn this time) goes with the old set
+    instead of staying beside the new one.
 
 The commit (:meth:`OutputSet.commit`):
 
