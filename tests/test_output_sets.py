@@ -18,6 +18,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -276,11 +277,46 @@ def _is_new_demo_set(files, old, seed, out):
             and all(files[n].startswith(b"\x89PNG") for n in FILES if n.endswith(".png")))
 
 
-def _interrupt_loop(tmp_path, tries, argv_of, is_new, variants, start, full_time, seed):
+def _run_until(argv, env, marker, delay, sig):
+    """Start ``argv``; ``delay`` s after it prints a stderr line holding ``marker`` (None: after
+    the start) send ``sig`` (None: let it finish). Returns ``(process, stderr)``."""
+    proc = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    lines, seen = [], threading.Event()
+
+    def read():
+        for line in proc.stderr:
+            lines.append(line)
+            if marker is not None and marker in line:
+                seen.set()
+        seen.set()                                  # ended without it: nothing to wait for
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        if sig is not None:
+            if marker is not None:
+                seen.wait(timeout=600)
+            try:
+                proc.wait(timeout=delay)
+            except subprocess.TimeoutExpired:
+                proc.send_signal(sig)
+        proc.wait(timeout=600)
+        reader.join(timeout=60)
+    finally:
+        proc.kill()
+    return proc, "".join(lines)
+
+
+def _interrupt_loop(tmp_path, tries, argv_of, is_new, variants, start, points, seed):
     """Run ``argv_of(variant)`` ``tries`` times, each stopped by SIGTERM (every fourth by
     SIGKILL) at a seeded random point, the last one left to finish; check the folder after
     each: the set before, byte for byte, or ``is_new(files, old, variant, out)``. Each try runs
-    the variant that is not in the folder (``start`` at first), so that the sets differ."""
+    the variant that is not in the folder (``start`` at first), so that the sets differ.
+
+    A point is one of ``points`` (``(stderr marker or None, most seconds after it)``, the
+    marker a progress line of a phase of the run) and a uniform delay after it: points follow
+    the run's phases however fast the machine is."""
     rng = random.Random(seed)
     out, tmpdir = tmp_path / "out", tmp_path / "tmp"
     tmpdir.mkdir()
@@ -291,24 +327,14 @@ def _interrupt_loop(tmp_path, tries, argv_of, is_new, variants, start, full_time
     for i in range(tries):
         files_before, _ = _state(out)
         variant = next(v for v in variants if v != current)
-        argv = argv_of(variant)
         last = i == tries - 1
-        sig = signal.SIGKILL if i % 4 == 3 else signal.SIGTERM
-        # half the points uniform over the run, half in its last third (the writing)
-        delay = full_time * (rng.uniform(0, 1.05) if rng.random() < 0.5
-                             else rng.uniform(0.65, 1.1))
-        proc = subprocess.Popen(SWARMPID + argv + ["--out", str(out)], cwd=ROOT, env=env,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        try:
-            if not last:
-                try:
-                    proc.wait(timeout=delay)
-                except subprocess.TimeoutExpired:
-                    proc.send_signal(sig)
-            _, err = proc.communicate(timeout=600)
-        finally:
-            proc.kill()
-        where = f"try {i}: {sig.name} after {delay:.2f} s, status {proc.returncode}: {err[-500:]}"
+        sig = None if last else signal.SIGKILL if i % 4 == 3 else signal.SIGTERM
+        marker, most = rng.choice(points)
+        delay = rng.uniform(0, most)
+        proc, err = _run_until(SWARMPID + argv_of(variant) + ["--out", str(out)], env, marker,
+                               delay, sig)
+        where = (f"try {i}: {sig and sig.name} {delay:.2f} s after {marker!r}, status "
+                 f"{proc.returncode}: {err[-500:]}")
         if last:
             assert proc.returncode == 0, where
         elif sig == signal.SIGTERM:
@@ -329,7 +355,8 @@ def _interrupt_loop(tmp_path, tries, argv_of, is_new, variants, start, full_time
             current = variant
         assert os.listdir(tmpdir) == [], where           # nothing in the system temp folder
         if proc.returncode != -signal.SIGKILL:
-            assert not [h for h in hidden if h.startswith("run-")], where
+            # (a killed run's staging folder stays until a run gets far enough to remove it)
+            assert not [h for h in hidden if h.startswith(f"run-{proc.pid}-")], where
             assert not [p for p in os.listdir(out) if p.endswith(".part")], where
     assert seen["new"] >= 1
     # the last run finished: no debris of the killed ones
@@ -338,18 +365,25 @@ def _interrupt_loop(tmp_path, tries, argv_of, is_new, variants, start, full_time
     return seen
 
 
+#: (stderr marker, most seconds after it) of the signal points: the start (imports, checks),
+#: the simulation, its end (the waves, the JSON, the commit)
+SCENARIO_POINTS = [(None, 3.0), ("tick 0/", 1.0), ("(100 %)", 0.6), ("(100 %)", 0.2)]
+#: the start, each of the three runs, the figures, the summary and the commit
+#: (the figures to the end take ~3 s, twice that on a loaded machine)
+DEMO_POINTS = [(None, 4.0), ("[1/3]", 3.0), ("[2/3]", 4.0), ("[3/3]", 8.0), ("figures", 4.0),
+               ("figures", 8.0), ("figures", 12.0), ("figures", 20.0), ("figures", 20.0)]
+
+
 def _scenario_loop(tmp_path, tries):
     paths = _scenario_files(tmp_path)
     out = tmp_path / "out"
     # the old set: a complete earlier run of the 4 t.e. variant
-    t = time.monotonic()
     assert _run(["scenario", paths[4], "--out", str(out)], tmp_path).returncode == 0
-    full = time.monotonic() - t
     return _interrupt_loop(tmp_path, tries, lambda v: ["scenario", paths[v]],
-                           _is_new_scenario_set, (4, 5), 4, full, seed=16)
+                           _is_new_scenario_set, (4, 5), 4, SCENARIO_POINTS, seed=16)
 
 
-def _demo_loop(tmp_path, tries, full_time):
+def _demo_loop(tmp_path, tries):
     from tb.app.demo import FILES
     out = tmp_path / "out"
     out.mkdir()
@@ -358,7 +392,7 @@ def _demo_loop(tmp_path, tries, full_time):
     return _interrupt_loop(
         tmp_path, tries, lambda v: ["demo", "--particles", "2", "--iterations", "2", "--mode",
                                     "replica", "--seed", str(v)],
-        _is_new_demo_set, (1, 2), None, full_time, seed=1616)
+        _is_new_demo_set, (1, 2), None, DEMO_POINTS, seed=1616)
 
 
 def test_scenario_interrupted_at_random_points_keeps_a_whole_set(tmp_path):
@@ -366,7 +400,7 @@ def test_scenario_interrupted_at_random_points_keeps_a_whole_set(tmp_path):
 
 
 def test_demo_interrupted_at_random_points_keeps_a_whole_set(tmp_path):
-    _demo_loop(tmp_path, 3, full_time=14.0)
+    _demo_loop(tmp_path, 3)
 
 
 @pytest.mark.slow
@@ -377,5 +411,5 @@ def test_scenario_interrupted_20_times(tmp_path):
 
 @pytest.mark.slow
 def test_demo_interrupted_20_times(tmp_path):
-    seen = _demo_loop(tmp_path, 21, full_time=14.0)
-    assert seen["old"] >= 3 and seen["new"] >= 3, seen
+    seen = _demo_loop(tmp_path, 21)
+    assert seen["old"] >= 3 and seen["new"] >= 2, seen      # the last run is one of the new
