@@ -8,7 +8,7 @@ meets it, in subprocesses: two runs into one folder, an unwritable ``--out``, an
 SIGKILL sent at seeded random points of ``scenario`` and ``demo`` runs, after each of which
 ``--out`` must hold the previous complete set byte for byte or a complete new one, with nothing
 in the system temp folder; the next run leaves no debris. The default run tries 3 times per
-command; ``-m slow`` 20 times.
+scenario and twice per demo; ``-m slow`` 21 times each.
 """
 
 import json
@@ -400,7 +400,9 @@ def test_scenario_interrupted_at_random_points_keeps_a_whole_set(tmp_path):
 
 
 def test_demo_interrupted_at_random_points_keeps_a_whole_set(tmp_path):
-    _demo_loop(tmp_path, 3)
+    # one interrupted demo and one that finishes (each demo is ~20-50 s of the default run);
+    # the 21-try loop is under -m slow
+    _demo_loop(tmp_path, 2)
 
 
 @pytest.mark.slow
