@@ -142,8 +142,18 @@ def run_config(config, seeds, plants, starts, evaluators, tables, progress=True,
         out[plant] = {}
         rows_plant = []
         for start in starts:
-            rows = [one_tune(evaluators[plant], tables[plant], config, start, s, preset,
-                             budget) for s in seeds]
+            rows = []
+            for s in seeds:
+                rows.append(one_tune(evaluators[plant], tables[plant], config, start, s,
+                                     preset, budget))
+                if progress:
+                    r = rows[-1]
+                    # one line per tune, so that a long run interrupted still says something
+                    print(f"      {plant[:24]} {start} seed {s}: F/F_opt {r['q']:.3f} "
+                          f"{'hit' if r['hit'] else '   '} worse {int(r['worse'])} flag "
+                          f"{int(r['flag_ok'])} plant {r['plant_s']:.1f} s wall "
+                          f"{r['wall_s']:.1f} s exp {r['experiments']}",
+                          file=sys.stderr, flush=True)
             for r in rows:
                 r["plant"] = plant
             out[plant][start] = summarise(rows)
