@@ -379,7 +379,8 @@ _HDR = "$timescale 1ns $end\n$scope module a $end\n$var wire 4 ! v $end\n$upscop
     ("$upscope $end\n", "1: $upscope without an open $scope"),
     ("$scope module a $end\n$enddefinitions $end\n", "2: $scope a is never closed"),
     ("$timescale 1ns $end\nwire\n", "2: unexpected 'wire' in the header"),
-    (_HDR + "$enddefinitions $end\n#0\nb0 !\n#x5\n", "8: bad timestamp '#x5'"),
+    (_HDR + "$enddefinitions $end\n#0\nb0 !\n#x5\n", "8: bad timestamp '#x5' (VCD times are "
+                                                     "decimal digits 0-9)"),
     (_HDR + "$enddefinitions $end\n#10\nb0 !\n#5\n", "8: time goes backwards (#5 after #10)"),
     (_HDR + "$enddefinitions $end\n#0\nb012 !\n", "7: bad vector value 'b012'"),
     (_HDR + "$enddefinitions $end\n#0\nrabc !\n", "7: bad real value 'rabc'"),

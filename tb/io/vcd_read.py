@@ -6,8 +6,15 @@ extension. It reads what Amaranth, pyvcd, Icarus Verilog, Verilator and GTKWave 
 of any type, vectors with a separate bit-select (``data [7:0]``), aliases (several names for one
 identifier), ``b``/``r``/``s`` value changes, ``x``/``z``/other 9-state characters,
 ``$dumpvars``/``$dumpall``/``$dumpon``/``$dumpoff`` blocks and ``$comment`` anywhere,
-gzip-compressed files. Malformed input raises :class:`VcdError` (a :class:`ValueError`) with a
-one-line message ``"<file>:<line>: <what>"``.
+gzip-compressed files, and pipes (``cat f.vcd | swarmpid waves /dev/stdin``). Malformed input
+raises :class:`VcdError` (a :class:`ValueError`) with a one-line message
+``"<file>:<line>: <what>"``, its control characters escaped (:func:`printable`).
+
+Hostile files end in bounded memory and time: every line, header block, scope depth, vector
+width, timestamp, the header as a whole and the value changes a caller keeps have a stated limit
+(the ``MAX_*`` constants below, each generous for what simulators write); past one the reader
+raises :class:`VcdError` naming the file, the line and the limit. Only the time to stream a
+huge but well-formed file grows with its size (memory does not).
 
 Why not vcdvcd (which the tests use as an independent check of what is written): it drops
 ``string`` value changes (Amaranth's FSM states and enums), cannot open gzip files, accepts most
@@ -20,22 +27,71 @@ import gzip
 import io
 import os
 import re
+import sys
 import zlib
 from bisect import bisect_right
 from dataclasses import dataclass
 
-from tb.io.vcd_time import Timescale
+from tb.io.vcd_time import MAX_TIME_DIGITS, Timescale, _int_text
 
 __all__ = ["VcdError", "VcdVar", "VcdFile", "VcdReader", "DEFAULT_SCOPE_TYPE",
-           "read_vcd", "read_vcd_header", "format_value"]
+           "MAX_LINE_CHARS", "MAX_BLOCK_CHARS", "MAX_SCOPE_DEPTH", "MAX_VAR_WIDTH",
+           "MAX_HEADER_BYTES", "MAX_KEPT_BYTES", "MAX_TIME_DIGITS",
+           "read_vcd", "read_vcd_header", "format_value", "printable"]
+
+#: at most this many characters in one line. Writers put one declaration or value change on a
+#: line: the widest vector (:data:`MAX_VAR_WIDTH` bits) takes 64 Ki; a line holds 16 times that.
+#: Bounds the text and the token list of one line (/dev/zero, a sparse file or a gzip bomb is
+#: one endless line).
+MAX_LINE_CHARS = 1 << 20
+#: at most this many characters in one header block (``$comment`` ... ``$end``, ``$var``, ...);
+#: a ``$comment`` after ``$enddefinitions`` is skipped, not kept, so it has no limit
+MAX_BLOCK_CHARS = 1 << 20
+#: at most this many nested ``$scope``; real designs nest a few dozen deep
+MAX_SCOPE_DEPTH = 1000
+#: at most this many bits in a ``$var`` and in a vector value: the width every Verilog tool must
+#: support (IEEE 1364: "at least 65536 bits"); Amaranth, Icarus and Verilator stay within it
+MAX_VAR_WIDTH = 1 << 16
+#: at most this much memory (an estimate, bytes) for the header's signals and scopes: some
+#: 150 000 signals, so a few MB of declarations cannot take gigabytes (each scope keeps its
+#: whole path, a hundred thousand nested ones would take a tuple each of up to that depth)
+MAX_HEADER_BYTES = 96 << 20
+#: at most this much memory (an estimate, bytes) for the value changes :func:`read_vcd` keeps
+#: (the selected signals' in the selected time window): a million or more changes; streaming
+#: (:meth:`VcdReader.changes`, the signal listing) keeps none and has no such limit
+MAX_KEPT_BYTES = 96 << 20
+# the memory estimates: per signal (its VcdVar, names, declaration entry, change counter),
+# per scope (its path tuple: plus a pointer per level) and per kept change (two list slots and
+# the value text, which single-character values share)
+_VAR_COST = 400
+_SCOPE_COST = 200
+_CHANGE_COST = 24
+_STR_COST = 56
 
 
 class VcdError(ValueError):
-    """A VCD file that cannot be read or combined; the message is one line."""
+    """A VCD file that cannot be read or combined; the message is one line (control and other
+    non-printable characters escaped)."""
+
+    def __init__(self, message):
+        super().__init__(printable(" ".join(str(message).splitlines())))
 
 
+def printable(text):
+    """``text`` with its non-printable characters (terminal escape sequences, other control
+    characters, bidirectional overrides, ...) written as ``\\x1b``, ``\\u202e``: what a VCD puts in
+    names and values is shown, never obeyed by the terminal."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else _escape_char(c) for c in text)
 
-@dataclass(frozen=True)
+
+def _escape_char(c):
+    o = ord(c)
+    return f"\\x{o:02x}" if o < 0x100 else f"\\u{o:04x}" if o < 0x10000 else f"\\U{o:08x}"
+
+
+@dataclass(frozen=True, slots=True)
 class VcdVar:
     """One ``$var`` declaration.
 
@@ -144,6 +200,7 @@ class VcdFile:
         self.end_time = None
         self.change_counts = {}
         self._changes = {}     # ident -> ([times], [value tokens])
+        self._loaded = None    # the identifiers whose changes were loaded (None: all)
 
     @property
     def idents(self):
@@ -183,7 +240,8 @@ class VcdFile:
         ident = var.ident if isinstance(var, VcdVar) else var
         entry = self._changes.get(ident)
         if entry is None:
-            if self.change_counts.get(ident):
+            if self.change_counts.get(ident) and self._loaded is not None \
+                    and ident not in self._loaded:
                 raise KeyError(f"changes of {ident!r} were not loaded (see read_vcd's signals)")
             return [], []
         return entry
@@ -191,7 +249,8 @@ class VcdFile:
     def changes(self, var):
         """``[(time, value token), ...]`` of a var (or identifier); ``[]`` if it never changes.
         Tokens are as in the file: ``"0"``, ``"b1010"``, ``"r1.5"``, ``"sIDLE"``.
-        :class:`KeyError` if its changes were not loaded."""
+        :class:`KeyError` if its changes were not loaded; only those kept if they were read
+        with a ``window`` (see :func:`read_vcd`)."""
         times, values = self._entry(var)
         return list(zip(times, values))
 
@@ -204,15 +263,66 @@ class VcdFile:
         return values[i - 1] if i else None
 
 
-class VcdReader:
-    """One streaming pass over a VCD (plain or gzip): first :meth:`read_header`, then
-    :meth:`changes`; use as a context manager (it closes the file).
+class _Rewound(io.RawIOBase):
+    """A stream that cannot seek (a pipe, a FIFO) with the bytes already read from it put back
+    in front, so that probing for gzip's magic number consumes nothing."""
 
-    Memory stays bounded: the file is read line by line and nothing is kept but the header.
+    def __init__(self, head, stream):
+        self._head, self._stream = head, stream
+
+    def readable(self):
+        return True
+
+    def readinto(self, buffer):
+        if self._head:
+            n = min(len(buffer), len(self._head))
+            buffer[:n] = self._head[:n]
+            self._head = self._head[n:]
+            return n
+        data = self._stream.read1(len(buffer))
+        buffer[:len(data)] = data
+        return len(data)
+
+    def close(self):
+        try:
+            self._stream.close()
+        finally:
+            super().close()
+
+
+def _open_text(path):
+    """Open ``path`` once (a pipe or FIFO cannot be opened twice) as text, gunzipping it when it
+    starts with gzip's magic number."""
+    raw = open(path, "rb")     # noqa: SIM115 - closed by the reader
+    try:
+        head = raw.read(2)
+        if raw.seekable():
+            raw.seek(0)
+            binary = raw
+        else:
+            binary = io.BufferedReader(_Rewound(head, raw))
+        if head == b"\x1f\x8b":
+            inner = binary
+            binary = gzip.GzipFile(fileobj=inner, mode="rb")
+            binary.myfileobj = inner        # so that closing the GzipFile closes the file
+        return io.TextIOWrapper(binary, encoding="utf-8", errors="replace")
+    except BaseException:
+        raw.close()
+        raise
+
+
+class VcdReader:
+    """One streaming pass over a VCD (plain or gzip, a file or a pipe): first
+    :meth:`read_header`, then :meth:`changes`; use as a context manager (it closes the file).
+
+    Memory stays bounded: the file is read line by line (each at most :data:`MAX_LINE_CHARS`)
+    and nothing is kept but the header (at most :data:`MAX_HEADER_BYTES`).
 
     Parameters
     ----------
     path : str or os.PathLike
+        A file, or a pipe or FIFO (read once, as it comes: a FIFO waits for its writer as
+        ``cat`` does; SIGINT/SIGTERM end the wait).
 
     Attributes
     ----------
@@ -231,13 +341,7 @@ class VcdReader:
     def __init__(self, path):
         self.path = os.fspath(path)
         self.lineno = 0
-        with open(self.path, "rb") as probe:
-            magic = probe.read(2)
-        if magic == b"\x1f\x8b":
-            self._file = io.TextIOWrapper(gzip.open(self.path, "rb"), encoding="utf-8",
-                                          errors="replace")
-        else:
-            self._file = open(self.path, encoding="utf-8", errors="replace")
+        self._file = _open_text(self.path)
         self._tokens = self._gen_tokens()
         self.header = VcdFile(self.path)
         self.end_time = None
@@ -249,25 +353,48 @@ class VcdReader:
         self._file.close()
 
     def _gen_tokens(self):
+        readline = self._file.readline
+        limit = MAX_LINE_CHARS + 1          # the line and its newline
         try:
-            for self.lineno, line in enumerate(self._file, 1):
+            while True:
+                line = readline(limit)
+                if not line:
+                    return
+                self.lineno += 1
+                if len(line) == limit and line[-1] != "\n":
+                    self.error(f"a line longer than {MAX_LINE_CHARS} characters (the limit; "
+                               f"not a VCD file, or a damaged one)")
                 yield from line.split()
-        except (EOFError, OSError, zlib.error) as exc:   # a damaged .gz
+        except (EOFError, OSError, zlib.error) as exc:   # a damaged .gz, an unreadable file
             raise VcdError(f"{self.path}: cannot read: {exc}") from None
 
     def error(self, what):
         """Raise :class:`VcdError` ``"<file>:<line>: <what>"`` at the current line."""
         raise VcdError(f"{self.path}:{self.lineno}: {what}")
 
-    def _until_end(self, keyword):
+    def _until_end(self, keyword, keep=True):
         parts = []
+        size = 0
         for tok in self._tokens:
             if tok == "$end":
                 return parts
             if tok in _KEYWORDS and keyword not in ("$comment", "$date", "$version"):
                 break          # e.g. "$var wire 1 ! a" with the next "$var" on the next line
-            parts.append(tok)
+            if keep:
+                size += len(tok) + 1
+                if size > MAX_BLOCK_CHARS:
+                    self.error(f"{keyword} longer than {MAX_BLOCK_CHARS} characters (the "
+                               f"limit), or without $end")
+                parts.append(tok)
         self.error(f"{keyword} without $end")
+
+    def _charge(self, cost):
+        self._header_cost += cost
+        if self._header_cost > MAX_HEADER_BYTES:
+            h = self.header
+            self.error(f"the header declares more than the reader's limit of "
+                       f"{MAX_HEADER_BYTES >> 20} MiB of signals and scopes ({len(h.vars)} "
+                       f"signals, {len(self._interned)} scopes so far)")
 
     def read_header(self):
         """Parse the declarations up to ``$enddefinitions``.
@@ -280,10 +407,12 @@ class VcdReader:
         Raises
         ------
         VcdError
-            For a malformed or cut-off header, or a file that is not a VCD.
+            For a malformed or cut-off header, a file that is not a VCD, or one past a limit.
         """
         h = self.header
-        scope = []
+        paths = [()]               # the open scopes' paths: each var shares its scope's tuple
+        self._interned = {}        # path -> the one tuple of that path
+        self._header_cost = 0
         seen_any = False
         for tok in self._tokens:
             if not seen_any and not tok.startswith("$"):
@@ -294,6 +423,7 @@ class VcdReader:
                 break
             elif tok in ("$date", "$version", "$comment"):
                 text = " ".join(self._until_end(tok))
+                self._charge(len(text) + _STR_COST)
                 if tok == "$date":
                     h.date = text
                 elif tok == "$version":
@@ -305,7 +435,7 @@ class VcdReader:
                 try:
                     h.timescale = Timescale.parse(text)
                 except ValueError:
-                    self.error(f"bad $timescale {text!r}")
+                    self.error(f"bad $timescale {_short(text)}")
             elif tok == "$scope":
                 parts = self._until_end(tok)
                 if len(parts) == 2:
@@ -313,37 +443,51 @@ class VcdReader:
                 elif len(parts) == 1:
                     kind, name = DEFAULT_SCOPE_TYPE, parts[0]
                 else:
-                    self.error(f"bad $scope {' '.join(parts)!r}")
-                scope.append(name)
-                path = tuple(scope)
-                h.scope_types.setdefault(path, kind)
-                h.declarations.append(("scope", path))
+                    self.error(f"bad $scope {_short(' '.join(parts))}")
+                if len(paths) > MAX_SCOPE_DEPTH:
+                    self.error(f"$scope {_short(name)} nested more than {MAX_SCOPE_DEPTH} deep "
+                               f"(the limit)")
+                path = paths[-1] + (name,)
+                shared = self._interned.get(path)
+                self._charge(72)            # the declaration entry
+                if shared is None:
+                    self._charge(_SCOPE_COST + 8 * len(path) + len(name) + len(kind))
+                    shared = self._interned[path] = path
+                    h.scope_types[path] = kind
+                paths.append(shared)
+                h.declarations.append(("scope", shared))
             elif tok == "$upscope":
                 self._until_end(tok)
-                if not scope:
+                if len(paths) == 1:
                     self.error("$upscope without an open $scope")
-                scope.pop()
+                paths.pop()
             elif tok == "$var":
                 parts = self._until_end(tok)
                 if len(parts) < 4:
-                    self.error(f"bad $var {' '.join(parts)!r}: needs type, size, identifier "
-                               f"and name")
+                    self.error(f"bad $var {_short(' '.join(parts))}: needs type, size, "
+                               f"identifier and name")
                 kind, size, ident, name = parts[:4]
-                if not size.isdigit():
-                    self.error(f"bad $var size {size!r} for {name!r}")
-                var = VcdVar(tuple(scope), name, kind, int(size), ident, "".join(parts[4:]))
+                if not (size.isascii() and size.isdigit()):
+                    self.error(f"bad $var size {_short(size)} for {_short(name)}")
+                if len(size) > 9 or int(size) > MAX_VAR_WIDTH:
+                    self.error(f"$var {_short(name)} is {_clip(size, 20)} bits wide; the limit "
+                               f"is {MAX_VAR_WIDTH}")
+                select = "".join(parts[4:])
+                self._charge(_VAR_COST + len(kind) + len(ident) + len(name) + len(select))
+                var = VcdVar(paths[-1], name, sys.intern(kind), int(size), ident, select)
                 h.vars.append(var)
                 h.declarations.append(("var", var))
             elif tok.startswith("$"):
-                self._until_end(tok)   # $attrbegin, $timezero, ...: not needed here
+                self._until_end(tok, keep=False)   # $attrbegin, $timezero, ...: not needed
             else:
                 self.error(f"unexpected {_short(tok)} in the header")
         else:
             if not seen_any:
                 raise VcdError(f"{self.path}: empty file, not a VCD")
             self.error("no $enddefinitions (not a VCD file, or its header is cut off)")
-        if scope:
-            self.error(f"$scope {'.'.join(scope)} is never closed")
+        if len(paths) > 1:
+            self.error(f"$scope {_clip('.'.join(paths[-1]), 200)} is never closed")
+        del self._interned
         return h
 
     def changes(self, wanted=None):
@@ -358,7 +502,9 @@ class VcdReader:
         Raises
         ------
         VcdError
-            For a malformed value change, a bad or backward timestamp, an undeclared identifier.
+            For a malformed value change, a bad or backward timestamp (times are ASCII decimal
+            digits, at most :data:`MAX_TIME_DIGITS`), an undeclared identifier, a vector wider
+            than :data:`MAX_VAR_WIDTH` bits.
         """
         known = {v.ident for v in self.header.vars}
         counts = self.header.change_counts
@@ -367,20 +513,26 @@ class VcdReader:
         t = 0
         self.end_time = 0
         tokens = self._tokens
+        max_vector = MAX_VAR_WIDTH + 1
         for tok in tokens:
             c = tok[0]
             if c == "#":
-                try:
-                    nt = int(tok[1:])
-                except ValueError:
-                    self.error(f"bad timestamp {_short(tok)}")
+                digits = tok[1:]
+                # int() would take "1_000", " 12", "+5" and Arabic-Indic or other digits
+                if not (digits.isascii() and digits.isdigit()):
+                    self.error(f"bad timestamp {_short(tok)} (VCD times are decimal digits "
+                               f"0-9)")
+                if len(digits) > MAX_TIME_DIGITS:
+                    self.error(f"timestamp {_short(tok)} has more than {MAX_TIME_DIGITS} "
+                               f"digits (the limit)")
+                nt = int(digits)
                 if nt < t:
                     self.error(f"time goes backwards ({tok} after #{t})")
                 t = self.end_time = nt
                 continue
             if c == "$":
                 if tok == "$comment":
-                    self._until_end(tok)
+                    self._until_end(tok, keep=False)
                 elif tok not in ("$dumpvars", "$dumpall", "$dumpon", "$dumpoff", "$end"):
                     self.error(f"unexpected {_short(tok)} after $enddefinitions")
                 continue
@@ -393,6 +545,9 @@ class VcdReader:
                 if c in "bB":
                     if not _VECTOR_RE.match(tok):
                         self.error(f"bad vector value {_short(tok)}")
+                    if len(tok) > max_vector:
+                        self.error(f"vector value of {len(tok) - 1} bits for {_short(ident)}; "
+                                   f"the limit is {MAX_VAR_WIDTH}")
                 elif c in "rR":
                     try:
                         float(tok[1:])
@@ -402,7 +557,7 @@ class VcdReader:
             else:
                 self.error(f"bad value change {_short(tok)}")
             if ident not in known:
-                self.error(f"value change for undeclared identifier {ident!r}")
+                self.error(f"value change for undeclared identifier {_short(ident)}")
             counts[ident] += 1
             if wanted is None or ident in wanted:
                 yield t, ident, value
@@ -410,7 +565,11 @@ class VcdReader:
 
 
 def _short(tok, n=40):
-    return repr(tok if len(tok) <= n else tok[:n] + "...")
+    return repr(_clip(tok, n))
+
+
+def _clip(text, n):
+    return text if len(text) <= n else text[:n] + "..."
 
 
 def read_vcd_header(path):
@@ -430,7 +589,7 @@ def read_vcd_header(path):
         return r.read_header()
 
 
-def read_vcd(path, signals=None):
+def read_vcd(path, signals=None, *, window=None):
     """Read a VCD: its declarations and the value changes of ``signals``.
 
     Parameters
@@ -439,12 +598,18 @@ def read_vcd(path, signals=None):
     signals : iterable of str or VcdVar, optional
         Globs/names (as :meth:`VcdFile.select`) or vars whose changes to keep; all by default.
         The whole file is checked either way, and every identifier's change count is recorded.
+    window : (lo, hi) or callable, optional
+        Keep only what :meth:`VcdFile.value_at` needs for times from ``lo`` to ``hi`` (VCD
+        units; ``hi`` ``None`` for the end): of the changes before ``lo`` only each signal's
+        last one, none after ``hi``. A callable is given the header (:class:`VcdFile`) and
+        returns the pair, for windows given in units that need the file's timescale.
 
     Raises
     ------
     VcdError
-        For malformed content (one line: file, line number, what is wrong); ValueError when a
-        glob matches nothing; OSError when the file cannot be opened.
+        For malformed content (one line: file, line number, what is wrong), or when the kept
+        changes would pass :data:`MAX_KEPT_BYTES`; ValueError when a glob matches nothing;
+        OSError when the file cannot be opened.
     """
     with VcdReader(path) as r:
         vcd = r.read_header()
@@ -456,13 +621,29 @@ def read_vcd(path, signals=None):
             if patterns:
                 chosen += vcd.select(patterns)
             wanted = {v.ident for v in chosen}
+        vcd._loaded = wanted
+        lo, hi = (window(vcd) if callable(window) else window) if window else (None, None)
         store = vcd._changes
+        kept = 0
         for t, ident, value in r.changes(wanted):
+            if hi is not None and t > hi:
+                continue
             entry = store.get(ident)
             if entry is None:
                 entry = store[ident] = ([], [])
-            entry[0].append(t)
-            entry[1].append(value)
+            times, values = entry
+            if lo is not None and t < lo and times:
+                kept += max(0, len(value) - len(values[-1]))
+                times[-1], values[-1] = t, value       # only the last change before lo
+            else:
+                kept += _CHANGE_COST + (len(value) + _STR_COST if len(value) > 1 else 0)
+                times.append(t)
+                values.append(value)
+            if kept > MAX_KEPT_BYTES:
+                r.error(f"the value changes to keep pass the reader's limit of "
+                        f"{MAX_KEPT_BYTES >> 20} MiB (over {sum(len(e[0]) for e in store.values())}"
+                        f" changes of {len(store)} signals so far): select fewer signals or a "
+                        f"shorter time range")
     return vcd
 
 

@@ -5,18 +5,30 @@ those and text (:func:`parse_time`, :func:`to_vcd_units`, :func:`format_time`), 
 :class:`~fractions.Fraction`), so a time given in ``us`` lands on the right VCD tick.
 """
 
+import decimal
 import re
 from fractions import Fraction
 from typing import NamedTuple
 
-__all__ = ["TIME_UNITS", "Timescale", "parse_time", "to_vcd_units", "format_time", "best_unit"]
+__all__ = ["TIME_UNITS", "MAX_TIME_DIGITS", "MAX_TIME_EXPONENT", "Timescale", "parse_time",
+           "to_vcd_units", "format_time", "best_unit"]
+
+#: at most this many digits in a time: a VCD timestamp (64-bit simulators write at most 20
+#: digits; merging scales by at most 10^17, 1 s to 1 fs) or the number of a time given as text
+#: (``--at``). More is a hostile or broken file; it also keeps the exact arithmetic fast.
+MAX_TIME_DIGITS = 40
+#: at most this exponent (either sign) in a time given as text (``1e-3s``, ``5e20fs``): with
+#: :data:`MAX_TIME_DIGITS` it bounds every number this module computes (``1e999999999`` would
+#: take for ever as an exact fraction)
+MAX_TIME_EXPONENT = 40
 
 #: unit -> power of ten of one unit in seconds
 _UNIT_EXP = {"s": 0, "ms": -3, "us": -6, "ns": -9, "ps": -12, "fs": -15}
 #: the time units, largest first
 TIME_UNITS = tuple(_UNIT_EXP)
 _UNIT_ALIASES = {"µs": "us", "μs": "us", "sec": "s"}
-_TIMESCALE_RE = re.compile(r"\s*(\d+)\s*([a-zA-Zµμ]+)\s*\Z")
+# ASCII digits only (\d would take Arabic-Indic and other digits too); magnitude 1, 10 or 100
+_TIMESCALE_RE = re.compile(r"\s*(1|10|100)\s*([a-zA-Zµμ]+)\s*\Z", re.ASCII)
 
 
 class Timescale(NamedTuple):
@@ -30,9 +42,9 @@ class Timescale(NamedTuple):
         """``"1 ns"``, ``"10ps"``, ``"1fs"`` -> :class:`Timescale`; else :class:`ValueError`."""
         m = _TIMESCALE_RE.match(str(text))
         unit = m and _UNIT_ALIASES.get(m.group(2), m.group(2).lower())
-        if not m or unit not in _UNIT_EXP or not _is_power_of_ten(int(m.group(1))):
-            raise ValueError(f"Timescale must be a power of ten and a unit (s, ms, us, ns, ps, "
-                             f"fs) such as '1 ns', not {str(text)!r}")
+        if not m or unit not in _UNIT_EXP:
+            raise ValueError(f"Timescale must be 1, 10 or 100 and a unit (s, ms, us, ns, ps, "
+                             f"fs) such as '1 ns', not {_short(text)}")
         return cls(int(m.group(1)), unit)
 
     @property
@@ -49,12 +61,14 @@ class Timescale(NamedTuple):
         return f"{self.magnitude} {self.unit}"
 
 
-def _is_power_of_ten(n):
-    text = str(n)
-    return text[0] == "1" and set(text[1:]) <= {"0"}
+def _short(text, n=40):
+    text = str(text)
+    return repr(text if len(text) <= n else text[:n] + "...")
 
 
-_TIME_RE = re.compile(r"\s*((?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?)\s*([a-zA-Zµμ]*)\s*\Z")
+# ASCII digits only, no "_" (Fraction("1_000") and int("١٢") would accept them)
+_TIME_RE = re.compile(r"\s*((\d+(?:\.\d*)?|\.\d+)(?:[eE]([+-]?\d+))?)\s*([a-zA-Zµμ]*)\s*\Z",
+                      re.ASCII)
 
 
 def parse_time(text):
@@ -73,12 +87,18 @@ def parse_time(text):
     """
     m = _TIME_RE.match(str(text))
     unit = None
-    if m and m.group(2):
-        unit = _UNIT_ALIASES.get(m.group(2), m.group(2).lower())
+    if m and m.group(4):
+        unit = _UNIT_ALIASES.get(m.group(4), m.group(4).lower())
     if not m or (unit is not None and unit not in _UNIT_EXP):
-        raise ValueError(f"bad time {str(text)!r}: use a non-negative number with an optional "
+        raise ValueError(f"bad time {_short(text)}: use a non-negative number with an optional "
                          f"unit s, ms, us, ns, ps or fs (e.g. 12us, 3.5ms, 100ns); a plain "
                          f"number is in VCD time units")
+    digits = len(m.group(2)) - ("." in m.group(2))
+    exponent = m.group(3)
+    if digits > MAX_TIME_DIGITS or (exponent is not None and (
+            len(exponent.lstrip("+-")) > 6 or abs(int(exponent)) > MAX_TIME_EXPONENT)):
+        raise ValueError(f"bad time {_short(text)}: at most {MAX_TIME_DIGITS} digits and an "
+                         f"exponent of at most {MAX_TIME_EXPONENT} either way")
     return Fraction(m.group(1)), unit
 
 
@@ -99,15 +119,34 @@ def to_vcd_units(time, timescale):
 
 
 def _fmt_number(value, digits=12):
-    """An exact decimal (Fraction or int) in short text: 3.5, 12, 0.000125."""
+    """An exact decimal (Fraction or int) in short text: 3.5, 12, 0.000125; others rounded to
+    ``digits`` significant digits. In decimal arithmetic, not float, so that no time overflows
+    (a float ends at 1.8e308)."""
     value = Fraction(value)
     if value.denominator == 1:
-        return str(value.numerator)
-    # every time here is a decimal fraction; fall back to rounding for others
-    text = f"{float(value):.{digits}g}"
-    if "e" in text:
-        text = format(float(value), f".{digits}f").rstrip("0").rstrip(".")
-    return text
+        return _int_text(value.numerator)
+    with decimal.localcontext() as ctx:
+        ctx.prec = digits
+        ctx.Emax, ctx.Emin = decimal.MAX_EMAX, decimal.MIN_EMIN
+        d = (decimal.Decimal(value.numerator) / decimal.Decimal(value.denominator)).normalize()
+    return format(d, "f")
+
+
+_INT_CHUNK = 10 ** 4000
+
+
+def _int_text(n):
+    """``str(n)`` for an int of any size (Python refuses more than 4300 digits by default;
+    this converts 4000 digits at a time, so time stays bounded for the sizes read here)."""
+    base = _INT_CHUNK
+    if -base < n < base:
+        return str(n)
+    sign, n = ("-", -n) if n < 0 else ("", n)
+    parts = []
+    while n >= base:
+        n, r = divmod(n, base)
+        parts.append(f"{r:04000d}")
+    return sign + str(n) + "".join(reversed(parts))
 
 
 def format_time(units, timescale, unit=None):
