@@ -674,28 +674,44 @@ def format_value(var, token, radix="dec"):
     if c in "rR":
         return f"{float(token[1:]):.6g}"
     if c in "sS":
-        # pyvcd escapes \t \n \r, space (\x20) and backslash in string values
-        return _STRING_ESCAPE_RE.sub(_unescape, token[1:]) or '""'
+        # pyvcd escapes \t \n \r, space (\x20) and backslash in string values; any raw
+        # control character left is escaped for the terminal
+        return printable(_STRING_ESCAPE_RE.sub(_unescape, token[1:])) or '""'
     bits = (token[1:] if c in "bB" else token).lower()
     width = max(var.size if isinstance(var, VcdVar) else 1, len(bits))
-    pad = bits[0] if bits[0] in "xz" else "0"
-    bits = pad * (width - len(bits)) + bits
-    if set(bits) <= {"0", "1"}:
+    used = set(bits)
+    if used <= _BITS01:
         if width == 1 or radix == "bin":
-            return bits
-        return format(int(bits, 2), "x" if radix == "hex" else "d")
+            return bits.rjust(width, "0")
+        # any width (Python's str(int) stops at 4300 digits; a 65536-bit vector has 19729)
+        return format(int(bits, 2), "x") if radix == "hex" else _int_text(int(bits, 2))
+    pad = bits[0] if bits[0] in "xz" else "0"
+    if len(used) == 1 and pad == bits[0]:
+        return pad                   # all x or all z (without padding a wide vector first)
+    bits = bits.rjust(width, pad)
     if len(set(bits)) == 1:
         return bits[0]
     if radix == "hex":
-        bits = "0" * (-len(bits) % 4) + bits
-        out = []
-        for i in range(0, len(bits), 4):
-            nib = bits[i:i + 4]
-            if set(nib) <= {"0", "1"}:
-                out.append(format(int(nib, 2), "x"))
-            elif len(set(nib)) == 1:
-                out.append(nib[0])
-            else:
-                out.append("Z" if "z" in nib and "x" not in nib else "X")
-        return "".join(out)
+        bits = bits.rjust(-(-len(bits) // 4) * 4, "0")
+        return "".join(map(_hex_nibble, _NIBBLE_RE.findall(bits)))
     return bits
+
+
+_BITS01 = frozenset("01")
+_NIBBLE_RE = re.compile(r"....", re.DOTALL)
+_NIBBLES = {}
+
+
+def _hex_nibble(nib):
+    """One hex digit of four bits: ``0``-``f``, ``x``/``z`` when all four are, else ``X``
+    (``Z`` for z mixed with 0/1)."""
+    out = _NIBBLES.get(nib)
+    if out is None:
+        if set(nib) <= _BITS01:
+            out = format(int(nib, 2), "x")
+        elif len(set(nib)) == 1:
+            out = nib[0]
+        else:
+            out = "Z" if "z" in nib and "x" not in nib else "X"
+        _NIBBLES[nib] = out          # at most 9^4 nibbles of the 9 value characters
+    return out

@@ -13,6 +13,13 @@ Examples::
 Times take a unit (``s``, ``ms``, ``us``, ``ns``, ``ps``, ``fs``: ``12us``, ``3.5ms``); a plain
 number is in the file's VCD time units. A value is the last change at or before the time; ``-``
 means the signal has no value yet.
+
+FILE may be a pipe (``zcat f.vcd.gz | swarmpid waves /dev/stdin``) or a FIFO, read once as it
+comes. Hostile or broken files end with one line and exit status 2, in bounded memory: the
+reader's limits (:mod:`tb.io.vcd_read`: line length, header block, scope depth, vector width,
+timestamp digits, header and kept-changes memory) and, here, :data:`MAX_STEP_ROWS` and
+:data:`MAX_TABLE_CHARS`. Control characters in names and values are shown escaped
+(``\\x1b``), never sent to the terminal.
 """
 
 import argparse
@@ -21,11 +28,15 @@ import sys
 from fractions import Fraction
 
 from tb.app.errors import UsageError
-from tb.io.vcd_read import format_value, read_vcd
+from tb.io.vcd_read import format_value, printable, read_vcd
 from tb.io.vcd_time import TIME_UNITS, format_time, parse_time, to_vcd_units
 
 #: at most this many rows from --step (a typo such as --step 1fs would print for ever)
 MAX_STEP_ROWS = 100_000
+#: at most this many characters of output (a table is checked whole before anything is
+#: printed): a million rows of a few signals; more is not for reading, and a few MB of VCD can
+#: ask for gigabytes (thousands of 65536-bit vectors in binary)
+MAX_TABLE_CHARS = 64 << 20
 
 
 def add_arguments(parser):
@@ -75,11 +86,44 @@ def _to_units(option, parsed, vcd):
         raise UsageError(f"{option} {text}: {exc}") from None
 
 
-def _table(rows):
-    """Left-aligned columns separated by two spaces; trailing spaces trimmed."""
-    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
-    return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip()
-                     for row in rows) + "\n"
+def _table(path, make_rows, head=""):
+    """The lines of a table: left-aligned columns separated by two spaces, trailing spaces
+    trimmed, after ``head``. ``make_rows()`` gives the rows (lists of str) and is called twice:
+    once to measure the columns (and refuse a table over :data:`MAX_TABLE_CHARS` before
+    anything is printed), once to print, so that memory stays that of one row."""
+    widths = []
+    line = 0           # the widest line so far
+    size = len(head)
+    for n, row in enumerate(make_rows(), 1):
+        if not widths:
+            widths = [0] * len(row)
+        for i, cell in enumerate(row):
+            if len(cell) > widths[i]:
+                line += len(cell) - widths[i]
+                widths[i] = len(cell)
+        if n * (line + 2 * len(widths) - 1) + size > MAX_TABLE_CHARS:
+            raise UsageError(f"{printable(path)}: the output would pass the limit of "
+                             f"{MAX_TABLE_CHARS >> 20} MiB ({n} rows of {len(widths)} columns "
+                             f"so far): select fewer signals (--signals) or times")
+
+    def lines():
+        if head:
+            yield head
+        for row in make_rows():
+            yield "  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() + "\n"
+    return lines()
+
+
+def _write(lines):
+    out, chunk, size = sys.stdout, [], 0
+    for text in lines:
+        chunk.append(text)
+        size += len(text)
+        if size > 1 << 16:
+            out.write("".join(chunk))
+            chunk, size = [], 0
+    out.write("".join(chunk))
+    out.flush()
 
 
 def run(args):
@@ -101,17 +145,26 @@ def run(args):
             raise UsageError(f"{option} takes one time, not a list")
 
     if not os.path.exists(args.file):
-        raise UsageError(f"no such file: {args.file}")
+        raise UsageError(f"no such file: {printable(args.file)}")
     if at is None and not ranged:
-        text = _listing(args.file, patterns)
+        lines = _listing(args.file, patterns)
     else:
-        vcd = read_vcd(args.file, patterns or None)     # one pass; keeps only what is shown
+        def window(header):
+            # what to keep while reading: only the changes the table can show
+            if at is not None:
+                times = [_to_units("--at", p, header) for p in at]
+                return min(times), max(times)
+            return (_to_units("--from", t_from[0], header) if t_from else 0,
+                    _to_units("--to", t_to[0], header) if t_to else None)
+
+        # one pass; keeps only what is shown
+        vcd = read_vcd(args.file, patterns or None, window=window)
         chosen = vcd.select(patterns) if patterns else list(vcd.vars)
         if not chosen:
-            raise UsageError(f"{args.file} declares no signals")
+            raise UsageError(f"{printable(args.file)} declares no signals")
         if at is not None:
-            text = _values_at(vcd, chosen, [_to_units("--at", p, vcd) for p in at], radix,
-                              opt["unit"])
+            lines = _values_at(vcd, chosen, [_to_units("--at", p, vcd) for p in at], radix,
+                               opt["unit"])
         else:
             start = _to_units("--from", t_from[0], vcd) if t_from else Fraction(0)
             end = _to_units("--to", t_to[0], vcd) if t_to else Fraction(vcd.end_time)
@@ -121,10 +174,9 @@ def run(args):
                                  f"{format_time(start, vcd.timescale)}")
             if dt is not None and dt <= 0:
                 raise UsageError(f"--step must be a positive time, not {step[0][0]!r}")
-            text = _range_table(vcd, chosen, start, end, dt, radix, opt["unit"])
+            lines = _range_table(vcd, chosen, start, end, dt, radix, opt["unit"])
     try:
-        sys.stdout.write(text)
-        sys.stdout.flush()
+        _write(lines)
     except BrokenPipeError:
         # `swarmpid waves ... | head`: the reader has all it wants; not an error
         devnull = os.open(os.devnull, os.O_WRONLY)
@@ -141,20 +193,22 @@ def _listing(path, patterns):
     chosen = vcd.select(patterns) if patterns else vcd.vars
     ts = vcd.timescale
     end = format_time(vcd.end_time, ts)
-    summary = (f"{path}: timescale {ts if ts else 'none (plain VCD time units)'}, "
+    summary = (f"{printable(path)}: timescale {ts if ts else 'none (plain VCD time units)'}, "
                f"end {end}, {len(vcd.vars)} signals")
     if patterns:
         summary += f", {len(chosen)} selected"
     first = {}
-    rows = [("SIGNAL", "TYPE", "WIDTH", "CHANGES", "")]
     for var in vcd.vars:
         first.setdefault(var.ident, var)
-    for var in chosen:
-        alias = first[var.ident]
-        note = f"alias of {alias.full_name}" if alias is not var else ""
-        rows.append((var.full_name, var.var_type, _width(var),
-                     str(vcd.change_counts.get(var.ident, 0)), note))
-    return summary + "\n" + _table(rows)
+
+    def rows():
+        yield ("SIGNAL", "TYPE", "WIDTH", "CHANGES", "")
+        for var in chosen:
+            alias = first[var.ident]
+            note = f"alias of {printable(alias.full_name)}" if alias is not var else ""
+            yield (printable(var.full_name), printable(var.var_type), _width(var),
+                   str(vcd.change_counts.get(var.ident, 0)), note)
+    return _table(path, rows, summary + "\n")
 
 
 def _time(t, vcd, unit):
@@ -162,11 +216,12 @@ def _time(t, vcd, unit):
 
 
 def _values_at(vcd, chosen, times, radix, unit=None):
-    rows = [["SIGNAL"] + ["@" + _time(t, vcd, unit) for t in times]]
-    for var in chosen:
-        rows.append([var.full_name] + [format_value(var, vcd.value_at(var, t), radix)
-                                       for t in times])
-    return _table(rows)
+    def rows():
+        yield ["SIGNAL"] + ["@" + _time(t, vcd, unit) for t in times]
+        for var in chosen:
+            yield [printable(var.full_name)] + [format_value(var, vcd.value_at(var, t), radix)
+                                                for t in times]
+    return _table(vcd.path, rows)
 
 
 def _range_table(vcd, chosen, start, end, dt, radix, unit=None):
@@ -184,12 +239,13 @@ def _range_table(vcd, chosen, start, end, dt, radix, unit=None):
                              f"{format_time(start, vcd.timescale)} to "
                              f"{format_time(end, vcd.timescale)}; at most {MAX_STEP_ROWS}")
         times = [start + k * dt for k in range(count)]
-    rows = [["TIME"] + [v.full_name for v in chosen]]
-    previous = None
-    for t in times:
-        cells = [format_value(var, vcd.value_at(var, t), radix) for var in chosen]
-        if dt is None and cells == previous:
-            continue  # a change that changed nothing shown (e.g. a re-dumped value)
-        previous = cells
-        rows.append([_time(t, vcd, unit)] + cells)
-    return _table(rows)
+    def rows():
+        yield ["TIME"] + [printable(v.full_name) for v in chosen]
+        previous = None
+        for t in times:
+            cells = [format_value(var, vcd.value_at(var, t), radix) for var in chosen]
+            if dt is None and cells == previous:
+                continue  # a change that changed nothing shown (e.g. a re-dumped value)
+            previous = cells
+            yield [_time(t, vcd, unit)] + cells
+    return _table(vcd.path, rows)
