@@ -3,16 +3,32 @@
 The command is run in-process through :func:`tb.app.cli.main` with ``waves`` added to
 ``tb.app.cli.COMMANDS`` for the test (so it works before and after the command is registered),
 which exercises the real option parsing and the one-line error reporting.
+
+The hostile files of issue 16 (huge times and widths, /dev/zero, sparse files, deep scopes, gzip
+bombs, pipes and FIFOs, control characters, non-ASCII digits, oversized tables) run in child
+processes under an address-space cap and a timeout (:mod:`tests.capped_run`), and each asserts
+its exact one-line message, exit status 2, an empty stdout and the child's peak memory.
 """
 
 import argparse
+import gzip
+import os
+import re
+import signal
+import sys
+import threading
+import zlib
 
 import numpy as np
 import pytest
 
 import tb.app.cli
+import tb.io.vcd_read as vcd_read
 from tb.app.commands import waves
+from tb.io.vcd_read import MAX_LINE_CHARS, MAX_SCOPE_DEPTH, MAX_VAR_WIDTH
+from tb.io.vcd_time import MAX_TIME_DIGITS, MAX_TIME_EXPONENT
 from tb.io.vcd_write import merge_vcd, write_analog_vcd
+from tests.capped_run import cli_in_fork, run_cli
 from tests.vcd_samples import ICARUS
 
 
@@ -260,3 +276,322 @@ def test_help_shows_no_placeholder_defaults(monkeypatch, capsys):
     out = capsys.readouterr().out
     assert out.startswith("usage: swarmpid waves")
     assert "--signals" in out and "--step" in out and "None" not in out
+
+
+# --------------------------------------------------------------------------------------------
+# hostile files (issue 16): each ends with one line on stderr naming the file and the limit,
+# exit status 2, nothing on stdout, in bounded memory and time. Most run the CLI's main() in a
+# forked child (milliseconds: the imports are done) under an address-space cap; a few run the
+# real `python -m tb.app.cli` (2 s of start-up each), with the cap set by preexec_fn.
+
+#: what the CLI may add to its ~110 MB of imports while reading a hostile file (the forked
+#: runs report the growth over the test process; the real ones the whole process)
+GROWTH_MB = 190
+TOTAL_MB = 300
+PREFIX = "swarmpid waves: error: "
+
+H1FS = ("$timescale 1 fs $end\n$scope module top $end\n$var wire 1 ! clk $end\n"
+        "$upscope $end\n$enddefinitions $end\n")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _imports_done():
+    tb.app.cli.build_parser()     # import every command once, before the forks
+
+
+def _one_line_error(result, message=None, *, match=None, seconds=10, forked=True):
+    """Exit 2, nothing on stdout, exactly ``PREFIX + message`` on stderr, bounded memory."""
+    assert result.status == 2, (result.status, result.err[-2000:])
+    assert result.out == ""
+    assert result.err.count("\n") == 1 and result.err.endswith("\n"), result.err[-2000:]
+    line = result.err[:-1]
+    if message is not None:
+        assert line == PREFIX + message
+    if match is not None:
+        assert re.fullmatch(match, line), line
+    assert result.peak_mb < (GROWTH_MB if forked else TOTAL_MB), result.peak_mb
+    assert result.seconds < seconds, result.seconds
+    assert line.isprintable()
+
+
+def _cells(text):
+    return [re.split(r"  +", line) for line in text.splitlines()]
+
+
+def _long_line_message(path, line=1):
+    return (f"{path}:{line}: a line longer than {MAX_LINE_CHARS} characters (the limit; not a "
+            f"VCD file, or a damaged one)")
+
+
+
+def test_a_time_of_400_digits_in_the_file(tmp_path):
+    for last in ("0", "7"):       # 10^400 fs, and one that is no whole number of seconds
+        p = tmp_path / f"t{last}.vcd"
+        big = "1" + "0" * 399 + last
+        p.write_text(H1FS + f"#0\n0!\n#{big}\n1!\n")
+        _one_line_error(cli_in_fork(["waves", p]),
+                        f"{p}:8: timestamp '#{big[:39]}...' has more than {MAX_TIME_DIGITS} "
+                        f"digits (the limit)")
+    # the longest time allowed, in a 1 fs file, and shown in s
+    p = tmp_path / "t40.vcd"
+    p.write_text(H1FS + f"#0\n0!\n#{'9' * MAX_TIME_DIGITS}\n1!\n")
+    r = cli_in_fork(["waves", p, "--at", "1e24s,1e25s"])
+    assert (r.status, r.err) == (0, "")
+    assert _cells(r.out) == [["SIGNAL", "@1000000000000000000000000s",
+                              "@10000000000000000000000000s"], ["top.clk", "0", "1"]]
+
+
+@pytest.mark.parametrize("at", ["1" + "0" * 400, "1e999999999", "1e-41us", "0." + "0" * 40 + "1"])
+def test_a_time_option_of_many_digits_or_a_huge_exponent(tmp_path, at):
+    p = tmp_path / "good.vcd"
+    p.write_text(H1FS + "#0\n0!\n#10\n1!\n")
+    shown = at if len(at) <= 40 else at[:40] + "..."
+    _one_line_error(cli_in_fork(["waves", p, "--at", at]),
+                    f"--at: bad time {shown!r}: at most {MAX_TIME_DIGITS} digits and an "
+                    f"exponent of at most {MAX_TIME_EXPONENT} either way", seconds=3)
+
+
+@pytest.mark.parametrize("size", ["99999999999999999999", "4000000000", str(MAX_VAR_WIDTH + 1)])
+def test_a_var_wider_than_the_limit(tmp_path, size):
+    p = tmp_path / "wide.vcd"
+    p.write_text(H1FS.replace("wire 1 !", f"wire {size} !") + "#0\nb1x !\n")
+    for argv in ([p], [p, "--at", "0"]):
+        _one_line_error(cli_in_fork(["waves", *argv]),
+                        f"{p}:3: $var 'clk' is {size} bits wide; the limit is {MAX_VAR_WIDTH}")
+
+
+def test_a_vector_value_wider_than_the_limit_names_file_and_line(tmp_path):
+    p = tmp_path / "wide.vcd"
+    p.write_text(H1FS + "#0\n0!\n#5\nb" + "1" * (MAX_VAR_WIDTH + 1) + " !\n")
+    _one_line_error(cli_in_fork(["waves", p]),
+                    f"{p}:9: vector value of {MAX_VAR_WIDTH + 1} bits for '!'; the limit is "
+                    f"{MAX_VAR_WIDTH}")
+
+
+def test_a_20000_bit_vector_in_decimal_is_shown_whole(tmp_path):
+    # Python's str(int) stops at 4300 digits; the value has 6021
+    value = (1 << 20000) - 12345
+    p = tmp_path / "wide.vcd"
+    p.write_text(H1FS.replace("wire 1 !", "wire 20000 !") + f"#0\nb{value:b} !\n")
+    r = cli_in_fork(["waves", p, "--at", "0"])
+    assert (r.status, r.err) == (0, "")
+    old = sys.get_int_max_str_digits()
+    sys.set_int_max_str_digits(0)
+    try:
+        expected = str(value)
+    finally:
+        sys.set_int_max_str_digits(old)
+    assert _lines(r.out) == ["SIGNAL   @0", f"top.clk  {expected}"]
+    r = cli_in_fork(["waves", p, "--at", "0", "--radix", "hex"])
+    assert _lines(r.out)[1] == f"top.clk  {value:x}"
+
+
+def test_dev_zero_through_the_real_command():
+    _one_line_error(run_cli(["waves", "/dev/zero"]), _long_line_message("/dev/zero"),
+                    forked=False, seconds=30)
+
+
+def test_a_2gb_sparse_file(tmp_path):
+    p = tmp_path / "sparse.vcd"
+    with open(p, "wb") as f:
+        f.truncate(2 << 30)                  # no disk used: zeros, one endless line
+    _one_line_error(cli_in_fork(["waves", p]), _long_line_message(p))
+
+
+def test_100000_nested_scopes_in_a_3_5_mb_file(tmp_path):
+    p = tmp_path / "nested.vcd"
+    p.write_text("$timescale 1 ns $end\n" + "$scope module a $end\n" * 100_000
+                 + "$var wire 1 ! v $end\n" + "$upscope $end\n" * 100_000
+                 + "$enddefinitions $end\n#0\n0!\n")
+    assert p.stat().st_size > 3_500_000
+    _one_line_error(cli_in_fork(["waves", p]),
+                    f"{p}:{MAX_SCOPE_DEPTH + 2}: $scope 'a' nested more than {MAX_SCOPE_DEPTH} "
+                    f"deep (the limit)")
+
+
+def test_many_distinct_deep_scopes_hit_the_header_memory_limit(tmp_path):
+    # 1000 deep (allowed), then sibling after sibling at that depth: each keeps its 1000-name
+    # path, so 0.6 MB of file asked for ~200 MB before the header limit
+    p = tmp_path / "deep.vcd"
+    with open(p, "w") as f:
+        f.write("$timescale 1 ns $end\n" + "$scope module a $end\n" * (MAX_SCOPE_DEPTH - 1))
+        f.write("".join(f"$scope module s{i} $end $var wire 1 ! v $end $upscope $end\n"
+                        for i in range(25_000)))
+        f.write("$upscope $end\n" * (MAX_SCOPE_DEPTH - 1) + "$enddefinitions $end\n")
+    _one_line_error(cli_in_fork(["waves", p]),
+                    match=re.escape(f"{PREFIX}{p}:") + r"\d+: the header declares more than the "
+                    r"reader's limit of 96 MiB of signals and scopes \(\d+ signals, \d+ scopes "
+                    r"so far\)")
+
+
+def _gzip_of_one_long_line(path, chars):
+    """A gzip file of ``$comment xxx...`` (``chars`` x, no newline), streamed."""
+    z = zlib.compressobj(9, zlib.DEFLATED, 31)          # 31: the gzip container
+    block = b"x" * (1 << 20)
+    with open(path, "wb") as f:
+        f.write(z.compress(b"$comment "))
+        for _ in range(chars >> 20):
+            f.write(z.compress(block))
+        f.write(z.flush())
+
+
+def test_a_long_line_inside_a_small_gzip(tmp_path):
+    p = tmp_path / "bomb.vcd.gz"
+    _gzip_of_one_long_line(p, 64 << 20)                  # 64 MB of text in 64 KB
+    assert p.stat().st_size < 100_000
+    _one_line_error(cli_in_fork(["waves", p]), _long_line_message(p))
+
+
+@pytest.mark.slow
+def test_a_1gb_line_inside_a_1mb_gzip(tmp_path):
+    p = tmp_path / "bomb.vcd.gz"
+    _gzip_of_one_long_line(p, 1 << 30)
+    assert p.stat().st_size < 1_100_000
+    _one_line_error(run_cli(["waves", p]), _long_line_message(p), forked=False, seconds=30)
+
+
+def test_a_pipe_through_the_real_command(tmp_path):
+    data = AMARANTH.encode()
+    r = run_cli(["waves", "/dev/stdin", "--signals", "*.cnt", "--at", "1.5us"], stdin=data)
+    assert (r.status, r.err) == (0, "")
+    assert _lines(r.out) == ["SIGNAL         @1.5us", "bench.top.cnt  2"]
+    assert r.peak_mb < TOTAL_MB
+    # (gzip through a pipe, and pipes fed slowly: test_a_pipe_in_a_fork_of_every_kind)
+
+
+def test_a_pipe_in_a_fork_of_every_kind(tmp_path):
+    for data in (AMARANTH.encode(), gzip.compress(AMARANTH.encode()), b"", b"\x1f", b"\x1f\x8b"):
+        rfd, wfd = os.pipe()
+
+        def feed():
+            with os.fdopen(wfd, "wb") as w:
+                for i in range(0, len(data), 7):       # in small pieces, slowly
+                    w.write(data[i:i + 7])
+                    w.flush()
+        threading.Thread(target=feed, daemon=True).start()
+        r = cli_in_fork(["waves", "/dev/stdin"], stdin_fd=rfd, close_fds=[wfd])
+        os.close(rfd)
+        if data.startswith(b"$comment"):
+            assert r.status == 0 and _lines(r.out)[0].endswith("end 2us, 4 signals")
+        elif len(data) > 2:
+            assert r.status == 0 and _lines(r.out)[0].endswith("end 2us, 4 signals")
+        elif data == b"":
+            _one_line_error(r, "/dev/stdin: empty file, not a VCD")
+        else:
+            _one_line_error(r, match=re.escape(PREFIX + "/dev/stdin") + r"(:1)?: .*")
+
+
+def test_a_named_fifo_is_read_once_as_it_comes(tmp_path):
+    fifo = tmp_path / "wave.fifo"
+    os.mkfifo(fifo)
+
+    def writer():
+        with open(fifo, "w") as f:                 # blocks until the reader opens it
+            f.write(AMARANTH)
+    t = threading.Thread(target=writer, daemon=True)
+    t.start()
+    r = cli_in_fork(["waves", fifo, "--signals", "*fsm*", "--at", "2us"])
+    t.join(5)
+    assert (r.status, r.err) == (0, "")
+    assert _lines(r.out) == ["SIGNAL               @2us", "bench.top.fsm_state  RUN"]
+
+
+def test_a_named_fifo_without_a_writer_waits_like_cat_and_ends_on_sigterm(tmp_path):
+    # documented choice: a FIFO is read as it comes; with no writer the command waits (as
+    # `cat FIFO` does) and SIGTERM/SIGINT end that wait with the usual status and one line
+    fifo = tmp_path / "idle.fifo"
+    os.mkfifo(fifo)
+    r = cli_in_fork(["waves", fifo], signal_after=(1.0, signal.SIGTERM))
+    assert (r.status, r.out, r.err) == (143, "", "swarmpid waves: terminated\n")
+    r = cli_in_fork(["waves", fifo], signal_after=(0.5, signal.SIGINT))
+    assert (r.status, r.out, r.err) == (130, "", "swarmpid waves: interrupted\n")
+
+
+def test_control_characters_are_escaped_on_output(tmp_path):
+    p = tmp_path / "ctrl.vcd"
+    p.write_text("$timescale 1 ns $end\n$scope module t\x1b[31mop $end\n"
+                 "$var wire 1 ! cl\x1b]0;pwned\x07k $end\n$var string 1 \" st\u202e $end\n"
+                 "$upscope $end\n$enddefinitions $end\n#0\n0!\ns\x1b[2Jx\x9b \"\n")
+    r = cli_in_fork(["waves", p])
+    assert (r.status, r.err) == (0, "")
+    assert "\x1b" not in r.out and "\x07" not in r.out and "\u202e" not in r.out
+    assert _cells(r.out)[2:] == [["t\\x1b[31mop.cl\\x1b]0;pwned\\x07k", "wire", "1", "1"],
+                                 ["t\\x1b[31mop.st\\u202e", "string", "-", "1"]]
+    r = cli_in_fork(["waves", p, "--at", "0"])
+    assert _cells(r.out)[1:] == [["t\\x1b[31mop.cl\\x1b]0;pwned\\x07k", "0"],
+                                 ["t\\x1b[31mop.st\\u202e", "\\x1b[2Jx\\x9b"]]
+    r = cli_in_fork(["waves", p, "--from", "0"])
+    assert _cells(r.out)[0] == ["TIME", "t\\x1b[31mop.cl\\x1b]0;pwned\\x07k",
+                                "t\\x1b[31mop.st\\u202e"]
+    # and in error messages (a scope never closed is named in full)
+    bad = tmp_path / "bad\x1b[2J.vcd"
+    bad.write_text("$scope module t\x1b[2Jop $end\n$enddefinitions $end\n")
+    _one_line_error(cli_in_fork(["waves", bad]),
+                    f"{tmp_path}/bad\\x1b[2J.vcd:2: $scope t\\x1b[2Jop is never closed")
+
+
+@pytest.mark.parametrize("stamp", ["#1_000", "#\u0661\u0662", "#+5", "#-5", "# 5", "#12\u00b2",
+                                   "#"])
+def test_times_in_the_file_are_ascii_decimal(tmp_path, stamp):
+    p = tmp_path / "t.vcd"
+    p.write_text(H1FS + f"#0\n0!\n{stamp}\n1!\n")
+    tok = stamp.split()[0]
+    line = 8
+    r = cli_in_fork(["waves", p])
+    _one_line_error(r, f"{p}:{line}: bad timestamp {tok!r} (VCD times are decimal digits 0-9)")
+
+
+@pytest.mark.parametrize("option", ["12\u0663us", "1_000", "\u0661\u0662"])
+def test_times_on_the_command_line_are_ascii_decimal(tmp_path, option):
+    p = tmp_path / "good.vcd"
+    p.write_text(H1FS + "#0\n0!\n#10\n1!\n")
+    _one_line_error(cli_in_fork(["waves", p, "--at", option]),
+                    f"--at: bad time {option!r}: use a non-negative number with an optional unit "
+                    f"s, ms, us, ns, ps or fs (e.g. 12us, 3.5ms, 100ns); a plain number is in "
+                    f"VCD time units")
+
+
+def test_var_sizes_and_timescales_are_ascii_decimal(tmp_path):
+    p = tmp_path / "s.vcd"
+    p.write_text(H1FS.replace("wire 1 !", "wire \u0668 !"))
+    _one_line_error(cli_in_fork(["waves", p]), f"{p}:3: bad $var size '\u0668' for 'clk'")
+    p.write_text(H1FS.replace("1 fs", "\u0661 fs"))
+    _one_line_error(cli_in_fork(["waves", p]), f"{p}:1: bad $timescale '\u0661 fs'")
+
+
+def test_a_table_over_the_output_limit_is_refused_before_printing(tmp_path):
+    # 2000 signals of 65536 bits with a mixed value, shown in binary: 131 MB asked of a 0.1 MB file
+    p = tmp_path / "many.vcd"
+    n = 2000
+    p.write_text("$timescale 1 ns $end\n$scope module t $end\n"
+                 + "".join(f"$var wire {MAX_VAR_WIDTH} v{i} s{i} $end\n" for i in range(n))
+                 + "$upscope $end\n$enddefinitions $end\n#0\n"
+                 + "".join(f"b1x v{i}\n" for i in range(n)))
+    _one_line_error(cli_in_fork(["waves", p, "--at", "0", "--radix", "bin"]),
+                    match=re.escape(f"{PREFIX}{p}: the output would pass the limit of 64 MiB (")
+                    + r"\d+ rows of 2 columns so far\): select fewer signals \(--signals\) or "
+                    r"times")
+    r = cli_in_fork(["waves", p, "--at", "0"])     # in decimal x-mixed is binary too
+    assert r.status == 2
+    r = cli_in_fork(["waves", p, "--at", "0", "--signals", "t.s1??"])   # 100 of them: 7 MB
+    assert r.status == 0 and len(_lines(r.out)) == 101
+
+
+def test_kept_changes_over_the_limit(tmp_path):
+    # the limit lowered in the child only, so that a small file reaches it
+    p = tmp_path / "long.vcd"
+    p.write_text(H1FS + "".join(f"#{t}\n{t % 2}!\n" for t in range(20_000)))
+
+    def lower():
+        vcd_read.MAX_KEPT_BYTES = 100_000
+    _one_line_error(cli_in_fork(["waves", p, "--from", "0"], setup=lower),
+                    match=re.escape(f"{PREFIX}{p}:") + r"\d+: the value changes to keep pass the "
+                    r"reader's limit of 0 MiB \(over \d+ changes of 1 signals so far\): select "
+                    r"fewer signals or a shorter time range")
+    # a window keeps only what the table shows: one value before it, none after
+    r = cli_in_fork(["waves", p, "--at", "19000,19001"], setup=lower)
+    assert (r.status, _cells(r.out)) == (0, [["SIGNAL", "@19ps", "@19.001ps"],
+                                             ["top.clk", "0", "1"]])
+    r = cli_in_fork(["waves", p, "--from", "19990", "--to", "19992"], setup=lower)
+    assert _cells(r.out) == [["TIME", "top.clk"], ["19.99ps", "0"], ["19.991ps", "1"],
+                             ["19.992ps", "0"]]

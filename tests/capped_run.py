@@ -1,0 +1,176 @@
+"""Run the CLI, or a function, in a child process with a memory cap and a timeout.
+
+For the hostile-input tests: a regression that reads a whole 2 GB file into memory must fail
+the test (a ``MemoryError`` under the cap, or a timeout), not eat the machine. The child's peak
+resident memory comes from ``wait4``'s resource usage, so each test can assert it too.
+
+* :func:`run_cli` starts ``python -m tb.app.cli ...`` (the real entry point and interpreter
+  start-up: about 2 s of imports and 110 MB).
+* :func:`run_forked` forks the test process and runs a function there (milliseconds: the
+  imports are done); the peak it reports is the growth over the parent's resident size.
+"""
+
+import io
+import os
+import resource
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SWARMPID = [sys.executable, "-m", "tb.app.cli"]
+
+
+@dataclass
+class Result:
+    status: int            # exit status; -N for a signal; None after a timeout (killed)
+    out: str
+    err: str
+    peak_mb: float         # peak resident memory (run_forked: growth over the parent's)
+    seconds: float
+
+
+def _status(wait_status):
+    if os.WIFSIGNALED(wait_status):
+        return -os.WTERMSIG(wait_status)
+    return os.WEXITSTATUS(wait_status)
+
+
+def _wait(pid, timeout):
+    """Wait for ``pid`` at most ``timeout`` s (then SIGKILL): (status or None, rusage)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        done, wait_status, usage = os.wait4(pid, os.WNOHANG)
+        if done:
+            return _status(wait_status), usage
+        if time.monotonic() > deadline:
+            os.kill(pid, signal.SIGKILL)
+            _, _, usage = os.wait4(pid, 0)
+            return None, usage
+        time.sleep(0.01)
+
+
+def _read(f):
+    f.seek(0)
+    return f.read().decode("utf-8", "replace")
+
+
+def run_cli(argv, *, stdin=None, timeout=60, mem_mb=1024, cwd=None, signal_after=None):
+    """``python -m tb.app.cli ARGV`` with ``RLIMIT_AS`` of ``mem_mb`` (the interpreter with
+    numpy and scipy loaded maps some 350 MB before it reads anything).
+
+    ``stdin``: bytes fed through a pipe (so ``/dev/stdin`` is a pipe), or None (no input).
+    ``signal_after``: (seconds, signal) to send to the child once, e.g. to end a wait.
+    """
+    env = {k: v for k, v in os.environ.items() if k != "SWARMPID_DEBUG"}
+    env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
+    cap = mem_mb << 20
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        start = time.monotonic()
+        proc = subprocess.Popen(SWARMPID + [str(a) for a in argv], cwd=cwd or ROOT, env=env,
+                                stdin=subprocess.PIPE if stdin is not None else
+                                subprocess.DEVNULL, stdout=out, stderr=err,
+                                preexec_fn=limit)
+        if stdin is not None:
+            try:
+                proc.stdin.write(stdin)
+            except BrokenPipeError:
+                pass                 # the child stopped reading (an error): fine
+            proc.stdin.close()
+        if signal_after is not None:
+            time.sleep(signal_after[0])
+            proc.send_signal(signal_after[1])
+        status, usage = _wait(proc.pid, timeout)
+        proc.returncode = status if status is not None else -9     # Popen must not wait again
+        return Result(status, _read(out), _read(err), usage.ru_maxrss / 1024,
+                      time.monotonic() - start)
+
+
+def _rss_kb():
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    return 0
+
+
+def _vm_bytes():
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmSize:"):
+                return int(line.split()[1]) << 10
+    return 0
+
+
+def run_forked(fn, *, timeout=30, mem_mb=512, stdin_fd=None, close_fds=(), signal_after=None):
+    """Fork; in the child set ``RLIMIT_AS`` to the parent's size plus ``mem_mb``, point fds
+    1/2 (and ``sys.stdout``/``sys.stderr``) at files, run ``fn()`` and exit with what it
+    returns (an exception that escapes it: status 99 and its traceback on stderr).
+
+    ``stdin_fd`` becomes the child's fd 0; ``close_fds`` are closed in the child (the write
+    end of a pipe the parent feeds, which the child would otherwise hold open for ever);
+    ``signal_after``: (seconds, signal) to send to the child once."""
+    base_kb = _rss_kb()
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        start = time.monotonic()
+        pid = os.fork()
+        if pid == 0:                                   # the child: never returns
+            status = 98
+            try:
+                cap = _vm_bytes() + (mem_mb << 20)
+                resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+                os.dup2(out.fileno(), 1)
+                os.dup2(err.fileno(), 2)
+                if stdin_fd is not None:
+                    os.dup2(stdin_fd, 0)
+                for fd in close_fds:
+                    os.close(fd)
+                sys.stdout = io.TextIOWrapper(io.FileIO(1, "w", closefd=False),
+                                              encoding="utf-8", line_buffering=False)
+                sys.stderr = io.TextIOWrapper(io.FileIO(2, "w", closefd=False),
+                                              encoding="utf-8", line_buffering=True)
+                status = fn()
+                status = 0 if status is None else int(status)
+            except SystemExit as exc:
+                status = exc.code if isinstance(exc.code, int) else 1
+            except BaseException:                      # noqa: BLE001 - reported to the parent
+                import traceback
+                try:
+                    traceback.print_exc()
+                except BaseException:                  # noqa: BLE001
+                    pass
+                status = 99
+            finally:
+                try:
+                    sys.stdout.flush()
+                    sys.stderr.flush()
+                finally:
+                    os._exit(status)
+        if signal_after is not None:
+            time.sleep(signal_after[0])
+            os.kill(pid, signal_after[1])
+        status, usage = _wait(pid, timeout)
+        return Result(status, _read(out), _read(err),
+                      max(0.0, (usage.ru_maxrss - base_kb) / 1024),
+                      time.monotonic() - start)
+
+
+def cli_in_fork(argv, *, setup=None, **kwargs):
+    """:func:`tb.app.cli.main` on ``["waves", *argv]`` as :func:`run_forked` runs functions;
+    ``setup()`` runs in the child first (e.g. to lower a limit there only)."""
+    import tb.app.cli
+
+    def child():
+        if setup is not None:
+            setup()
+        return tb.app.cli.main([str(a) for a in argv])
+    return run_forked(child, **kwargs)
