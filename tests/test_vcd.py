@@ -1,8 +1,11 @@
 """tb.io.vcd_write, vcd_read, vcd_time: analog nets as VCD reals, joining them with Amaranth's
-VCD, GTKWave save files, the reader (also on VCDs in other tools' styles) and its errors."""
+VCD, GTKWave save files, the reader (also on VCDs in other tools' styles) and its errors, and
+the reader on random and mutated files (issue 16: only VcdError, in bounded memory)."""
 
 import gzip
+import json
 import os
+import random
 
 import numpy as np
 import pytest
@@ -12,9 +15,11 @@ from amaranth.lib import enum
 from amaranth.sim import Simulator
 
 from tb.io.vcd_read import VcdError, VcdVar, format_value, read_vcd, read_vcd_header
-from tb.io.vcd_time import Timescale, format_time, parse_time, to_vcd_units
+from tb.io.vcd_time import MAX_TIME_DIGITS, Timescale, format_time, parse_time, to_vcd_units
 from tb.io.vcd_write import (AnalogVcdWriter, merge_vcd, merge_vcd_files, write_analog_vcd,
                              write_gtkw)
+from tests import vcd_samples
+from tests.capped_run import cli_in_fork, run_forked
 
 CLOCK_S = 1e-6
 CYCLES = 30
@@ -508,3 +513,161 @@ def test_names_match_with_or_without_bit_select_range_suffix_and_escape():
     assert sel.gtkw_name == "tb.data[7:0]"
     assert esc.matches("bench.top.s.a") and esc.matches("bench.top.\\s.a")
     assert not vec.matches("TOP.CNT")                 # case-sensitive, like VCD names
+
+
+# ---------------------------------------------------------------------------- hostile input
+# A property of the reader (issue 16): on random bytes and on random mutations of real VCDs
+# (Amaranth's, the project's own analog writer and merge, Icarus's, Verilator's, GTKWave's
+# fst2vcd) it either reads the file or raises VcdError with a one-line printable message
+# naming the file, and stays within a memory cap. The cases run in a forked child under an
+# address-space cap (tests.capped_run), so a regression fails instead of eating the machine.
+# Seeded: the default run takes 300 cases, `-m slow` 5000.
+
+_SPLICES = [b"9" * 25, b"9" * 45, b"9" * 5000, b"99999999999999999999", b"4000000000", b"-1",
+            b"1e999999999", b"\xd9\xa1\xd9\xa2", b"1_000", b"\x1b[2J", b"\x00", b"\xff\xfe",
+            b"$scope module x $end\n" * 50, b"$upscope $end\n", b"$end", b"$var wire 3 ",
+            b"$comment ", b"#", b"b", b"r", b"s", b"\n", b" ", b"$enddefinitions $end\n",
+            b"b" + b"1" * 70000 + b" !\n", b"1" * 20000, b"\n#" + b"9" * 5000 + b"\n",
+            b"\n#1" + b"0" * 400 + b"7\n", b"x" * 300_000, b"\t\r\x0b\x0c"]
+
+
+def _mutate(rng, data):
+    """1 to 4 random edits: byte flips, truncation, duplicated/deleted/swapped lines, huge
+    numbers and keywords spliced in; sometimes gzip-compressed (whole or cut)."""
+    for _ in range(rng.randint(1, 4)):
+        op = rng.randrange(8)
+        lines = data.split(b"\n")
+        if op == 0 and data:
+            b = bytearray(data)
+            for _ in range(rng.randint(1, 8)):
+                b[rng.randrange(len(b))] = rng.randrange(256)
+            data = bytes(b)
+        elif op == 1:
+            data = data[:rng.randrange(len(data) + 1)]
+        elif op == 2:
+            i = rng.randrange(len(lines))
+            lines[i:i] = [lines[i]] * rng.choice([1, 2, 1000])
+            data = b"\n".join(lines)
+        elif op == 3 and len(lines) > 1:
+            del lines[rng.randrange(len(lines))]
+            data = b"\n".join(lines)
+        elif op == 4 and len(lines) > 1:
+            i, j = rng.randrange(len(lines)), rng.randrange(len(lines))
+            lines[i], lines[j] = lines[j], lines[i]
+            data = b"\n".join(lines)
+        else:
+            i = rng.randrange(len(data) + 1)
+            data = data[:i] + rng.choice(_SPLICES) + data[i:]
+    if rng.random() < 0.1:
+        data = gzip.compress(data)
+        if rng.random() < 0.5:
+            data = data[:rng.randrange(len(data) + 1)]
+    return data
+
+
+def _hostile_cases(seed, count, sources):
+    rng = random.Random(seed)
+    names = sorted(sources)
+    for k in range(count):
+        if k % 10 == 0:
+            n = rng.choice([0, 1, 2, 100, 5000])
+            yield f"random{k}", bytes(rng.randrange(256) for _ in range(n))
+        else:
+            name = rng.choice(names)
+            yield f"{name}{k}", _mutate(rng, sources[name])
+
+
+def _exercise(path):
+    """Everything a caller does with a file: read it, select, values at times, formatting."""
+    vcd = read_vcd(path)
+    end = vcd.end_time or 0
+    for var in vcd.vars[:200]:
+        tokens = [vcd.value_at(var, t) for t in (0, end // 2, end)]
+        tokens += [value for _, value in vcd.changes(var)[:500]]
+        for token in tokens:
+            for radix in ("dec", "hex", "bin"):
+                shown = format_value(var, token, radix)
+                assert shown.isprintable() or shown == "", shown[:80]
+        var.matches("*")
+    format_time(end, vcd.timescale)
+    read_vcd(path, signals=[v.full_name for v in vcd.vars[:3]], window=(end // 3, end // 2))
+    read_vcd_header(path)
+
+
+def _sources(files):
+    s = {name: getattr(vcd_samples, name).encode() for name in
+         ("ICARUS", "ICARUS_REAL", "VERILATOR", "GTKWAVE_FST2VCD")}
+    for key in ("digital", "analog", "merged"):
+        s[f"project_{key}" if key != "digital" else "amaranth"] = files[key].read_bytes()
+    return s
+
+
+def _property_child(cases, tmp_dir):
+    """In the capped child: every case read; anything but VcdError (or a message that is not
+    one printable line naming the file) is a failure, written as JSON on stdout."""
+    failures, outcome = [], {"ok": 0, "error": 0}
+    path = os.path.join(tmp_dir, "case.vcd")
+    for name, data in cases:
+        with open(path, "wb") as f:
+            f.write(data)
+        try:
+            _exercise(path)
+            outcome["ok"] += 1
+        except VcdError as exc:
+            text = str(exc)
+            if not (text.startswith(path) and text.isprintable() and "\n" not in text):
+                failures.append([name, "bad message", text[:300]])
+            outcome["error"] += 1
+        except Exception as exc:               # noqa: BLE001 - what the test looks for
+            failures.append([name, type(exc).__name__, str(exc)[:300]])
+    print(json.dumps({"failures": failures, "outcome": outcome}))
+    return 0
+
+
+def _run_property(files, tmp_path, count, seed=16):
+    cases = list(_hostile_cases(seed, count, _sources(files)))
+    r = run_forked(lambda: _property_child(cases, str(tmp_path)), mem_mb=400,
+                   timeout=30 + count // 10)
+    assert r.status == 0, (r.status, r.err[-3000:])
+    report = json.loads(r.out)
+    assert report["failures"] == []
+    # the mutations are not all fatal: both outcomes occur
+    assert report["outcome"]["ok"] > count // 20 and report["outcome"]["error"] > count // 4
+    assert r.peak_mb < 250, r.peak_mb
+    return cases
+
+
+def test_reader_on_random_and_mutated_vcds_raises_only_vcd_error(files, tmp_path):
+    cases = _run_property(files, tmp_path, 300)
+    # a handful through the CLI: status 0, or 2 with the reader's own one-line message (not
+    # the last-resort handler's "<ExceptionType>: ... (SWARMPID_DEBUG=1 ...)")
+    import tb.app.cli
+    tb.app.cli.build_parser()
+    p = tmp_path / "cli.vcd"
+    for name, data in cases[1:300:50]:
+        p.write_bytes(data)
+        for extra in ([], ["--at", "0,5ns"], ["--from", "0", "--radix", "hex"]):
+            r = cli_in_fork(["waves", p, *extra])
+            assert r.status in (0, 2), (name, r.status, r.err[-2000:])
+            if r.status == 2:
+                assert r.out == "" and r.err.count("\n") == 1, (name, r.err[-2000:])
+                assert r.err.startswith("swarmpid waves: error: "), (name, r.err)
+                assert "SWARMPID_DEBUG" not in r.err, (name, r.err)
+            assert r.peak_mb < 190
+
+
+@pytest.mark.slow
+def test_reader_on_many_random_and_mutated_vcds(files, tmp_path):
+    _run_property(files, tmp_path, 5000, seed=1616)
+
+
+def test_mutations_reach_the_limits(files):
+    # the property test above exercises the limits, not only the parser's plain errors
+    seen = set()
+    for name, data in _hostile_cases(16, 300, _sources(files)):
+        for needle, what in ((b"9" * (MAX_TIME_DIGITS + 1), "digits"), (b"1" * 70000, "width"),
+                             (b"x" * 300_000, "long"), (b"\x1f\x8b", "gzip"),
+                             (b"\xd9\xa1", "arabic")):
+            if needle in data:
+                seen.add(what)
+    assert seen == {"digits", "width", "long", "gzip", "arabic"}
