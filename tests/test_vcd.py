@@ -671,3 +671,29 @@ def test_mutations_reach_the_limits(files):
             if needle in data:
                 seen.add(what)
     assert seen == {"digits", "width", "long", "gzip", "arabic"}
+
+
+def test_read_vcd_keeps_only_what_the_times_or_the_window_need(tmp_path):
+    rng = random.Random(5)
+    p = tmp_path / "long.vcd"
+    with open(p, "w") as f:
+        f.write("$timescale 1 ns $end\n$scope module t $end\n"
+                + "".join(f"$var wire 4 {c} s{c} $end\n" for c in "abcde")
+                + "$upscope $end\n$enddefinitions $end\n")
+        for t in range(0, 5000, 5):
+            f.write(f"#{t}\n" + "".join(f"b{rng.randrange(16):b} {c}\n" for c in "abcde"
+                                        if rng.random() < 0.5))
+    full = read_vcd(p)
+    for _ in range(20):
+        times = sorted(rng.randrange(-3, 5010) for _ in range(rng.randint(1, 5)))
+        times = [max(0, t) for t in times]
+        sampled = read_vcd(p, at=times)
+        lo, hi = times[0], times[-1]
+        windowed = read_vcd(p, window=lambda h: (lo, hi))
+        for var in full.vars:
+            assert len(sampled.changes(var)) <= len(times)
+            assert all(lo <= t <= hi for t, _ in windowed.changes(var)[1:])
+            for t in times + [lo, hi]:
+                assert sampled.value_at(var, t) == full.value_at(var, t)
+                assert windowed.value_at(var, t) == full.value_at(var, t)
+        assert sampled.change_counts == full.change_counts

@@ -29,7 +29,7 @@ import os
 import re
 import sys
 import zlib
-from bisect import bisect_right
+from bisect import bisect_left, bisect_right
 from dataclasses import dataclass
 
 from tb.io.vcd_time import MAX_TIME_DIGITS, Timescale, _int_text
@@ -589,7 +589,7 @@ def read_vcd_header(path):
         return r.read_header()
 
 
-def read_vcd(path, signals=None, *, window=None):
+def read_vcd(path, signals=None, *, window=None, at=None):
     """Read a VCD: its declarations and the value changes of ``signals``.
 
     Parameters
@@ -603,6 +603,9 @@ def read_vcd(path, signals=None, *, window=None):
         units; ``hi`` ``None`` for the end): of the changes before ``lo`` only each signal's
         last one, none after ``hi``. A callable is given the header (:class:`VcdFile`) and
         returns the pair, for windows given in units that need the file's timescale.
+    at : iterable of times, or callable, optional
+        Keep only what :meth:`VcdFile.value_at` needs at these times (VCD units): per signal
+        at most one change per time. A callable is given the header, as for ``window``.
 
     Raises
     ------
@@ -623,6 +626,10 @@ def read_vcd(path, signals=None, *, window=None):
             wanted = {v.ident for v in chosen}
         vcd._loaded = wanted
         lo, hi = (window(vcd) if callable(window) else window) if window else (None, None)
+        samples = None
+        if at is not None:
+            samples = sorted(at(vcd) if callable(at) else at)
+            hi = samples[-1] if samples and (hi is None or samples[-1] < hi) else hi
         store = vcd._changes
         kept = 0
         for t, ident, value in r.changes(wanted):
@@ -632,7 +639,12 @@ def read_vcd(path, signals=None, *, window=None):
             if entry is None:
                 entry = store[ident] = ([], [])
             times, values = entry
-            if lo is not None and t < lo and times:
+            if samples is not None and times and (
+                    bisect_left(samples, times[-1]) == bisect_left(samples, t)):
+                # no sample time from the last kept change up to this one: it is not needed
+                kept += max(0, len(value) - len(values[-1]))
+                times[-1], values[-1] = t, value
+            elif lo is not None and t < lo and times:
                 kept += max(0, len(value) - len(values[-1]))
                 times[-1], values[-1] = t, value       # only the last change before lo
             else:

@@ -149,16 +149,19 @@ def run(args):
     if at is None and not ranged:
         lines = _listing(args.file, patterns)
     else:
+        # what to keep while reading: only the changes the table can show
+        def at_times(header):
+            return [_to_units("--at", p, header) for p in at]
+
         def window(header):
-            # what to keep while reading: only the changes the table can show
-            if at is not None:
-                times = [_to_units("--at", p, header) for p in at]
-                return min(times), max(times)
             return (_to_units("--from", t_from[0], header) if t_from else 0,
                     _to_units("--to", t_to[0], header) if t_to else None)
 
         # one pass; keeps only what is shown
-        vcd = read_vcd(args.file, patterns or None, window=window)
+        if at is not None:
+            vcd = read_vcd(args.file, patterns or None, at=at_times)
+        else:
+            vcd = read_vcd(args.file, patterns or None, window=window)
         chosen = vcd.select(patterns) if patterns else list(vcd.vars)
         if not chosen:
             raise UsageError(f"{printable(args.file)} declares no signals")
