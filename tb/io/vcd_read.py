@@ -25,6 +25,7 @@ The measurement is in docs/architecture.md, section "VCD reading".
 import fnmatch
 import gzip
 import io
+import math
 import os
 import re
 import sys
@@ -53,7 +54,7 @@ MAX_SCOPE_DEPTH = 1000
 #: support (IEEE 1364: "at least 65536 bits"); Amaranth, Icarus and Verilator stay within it
 MAX_VAR_WIDTH = 1 << 16
 #: at most this much memory (an estimate, bytes) for the header's signals and scopes: some
-#: 150 000 signals, so a few MB of declarations cannot take gigabytes (each scope keeps its
+#: 200 000 signals, so a few MB of declarations cannot take gigabytes (each scope keeps its
 #: whole path, a hundred thousand nested ones would take a tuple each of up to that depth)
 MAX_HEADER_BYTES = 96 << 20
 #: at most this much memory (an estimate, bytes) for the value changes :func:`read_vcd` keeps
@@ -626,9 +627,13 @@ def read_vcd(path, signals=None, *, window=None, at=None):
             wanted = {v.ident for v in chosen}
         vcd._loaded = wanted
         lo, hi = (window(vcd) if callable(window) else window) if window else (None, None)
+        # times in the file are ints: compare with ints (a Fraction compares a hundred times
+        # slower); the last change at or before s is the last one at or before floor(s)
+        lo = None if lo is None else math.ceil(lo)
+        hi = None if hi is None else math.floor(hi)
         samples = None
         if at is not None:
-            samples = sorted(at(vcd) if callable(at) else at)
+            samples = sorted(math.floor(s) for s in (at(vcd) if callable(at) else at))
             hi = samples[-1] if samples and (hi is None or samples[-1] < hi) else hi
         store = vcd._changes
         kept = 0
