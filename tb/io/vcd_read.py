@@ -1,4 +1,5 @@
-"""Reading VCD files: the declarations and value changes of any VCD, and display text of values.
+"""Reading VCD files: the declarations and value changes of any VCD (display text of values:
+:mod:`tb.io.vcd_text`, whose :func:`format_value` and :func:`printable` are re-exported here).
 
 :func:`read_vcd` and :func:`read_vcd_header` stream one pass over the file with
 :class:`VcdReader`, a small parser of the IEEE 1364 VCD format plus the GTKWave ``string``
@@ -23,8 +24,6 @@ The measurement is in docs/architecture.md, section "VCD reading".
 """
 
 import fnmatch
-import gzip
-import io
 import math
 import os
 import re
@@ -33,17 +32,18 @@ import zlib
 from bisect import bisect_left, bisect_right
 from dataclasses import dataclass
 
-from tb.io.vcd_time import MAX_TIME_DIGITS, Timescale, _int_text
+from tb.io.stream import open_text
+from tb.io.vcd_text import format_value, printable
+from tb.io.vcd_time import MAX_TIME_DIGITS, Timescale
 
 __all__ = ["VcdError", "VcdVar", "VcdFile", "VcdReader", "DEFAULT_SCOPE_TYPE",
            "MAX_LINE_CHARS", "MAX_BLOCK_CHARS", "MAX_SCOPE_DEPTH", "MAX_VAR_WIDTH",
            "MAX_HEADER_BYTES", "MAX_KEPT_BYTES", "MAX_TIME_DIGITS",
            "read_vcd", "read_vcd_header", "format_value", "printable"]
 
-#: at most this many characters in one line. Writers put one declaration or value change on a
-#: line: the widest vector (:data:`MAX_VAR_WIDTH` bits) takes 64 Ki; a line holds 16 times that.
-#: Bounds the text and the token list of one line (/dev/zero, a sparse file or a gzip bomb is
-#: one endless line).
+#: at most this many characters in one line: writers put a declaration or a value change on a
+#: line (the widest vector takes 64 Ki); bounds one line's text and tokens (/dev/zero, a sparse
+#: file or a gzip bomb is one endless line)
 MAX_LINE_CHARS = 1 << 20
 #: at most this many characters in one header block (``$comment`` ... ``$end``, ``$var``, ...);
 #: a ``$comment`` after ``$enddefinitions`` is skipped, not kept, so it has no limit
@@ -61,9 +61,8 @@ MAX_HEADER_BYTES = 96 << 20
 #: (the selected signals' in the selected time window): a million or more changes; streaming
 #: (:meth:`VcdReader.changes`, the signal listing) keeps none and has no such limit
 MAX_KEPT_BYTES = 96 << 20
-# the memory estimates: per signal (its VcdVar, names, declaration entry, change counter),
-# per scope (its path tuple: plus a pointer per level) and per kept change (two list slots and
-# the value text, which single-character values share)
+# memory estimates: per signal (VcdVar, names, declaration, change counter), per scope (plus
+# a pointer per level of its path), per kept change (two list slots; the value's text)
 _VAR_COST = 400
 _SCOPE_COST = 200
 _CHANGE_COST = 24
@@ -76,20 +75,6 @@ class VcdError(ValueError):
 
     def __init__(self, message):
         super().__init__(printable(" ".join(str(message).splitlines())))
-
-
-def printable(text):
-    """``text`` with its non-printable characters (terminal escape sequences, other control
-    characters, bidirectional overrides, ...) written as ``\\x1b``, ``\\u202e``: what a VCD puts in
-    names and values is shown, never obeyed by the terminal."""
-    if text.isprintable():
-        return text
-    return "".join(c if c.isprintable() else _escape_char(c) for c in text)
-
-
-def _escape_char(c):
-    o = ord(c)
-    return f"\\x{o:02x}" if o < 0x100 else f"\\u{o:04x}" if o < 0x10000 else f"\\U{o:08x}"
 
 
 @dataclass(frozen=True, slots=True)
@@ -224,7 +209,7 @@ class VcdFile:
         for pattern in patterns:
             hits = [v for v in self.vars if v.matches(pattern)]
             if not hits:
-                raise ValueError(f"no signal in {self.path} matches {pattern!r}")
+                raise ValueError(f"no signal in {printable(self.path)} matches {pattern!r}")
             chosen.extend(hits)
         seen = set(chosen)
         return [v for v in self.vars if v in seen]
@@ -264,54 +249,6 @@ class VcdFile:
         return values[i - 1] if i else None
 
 
-class _Rewound(io.RawIOBase):
-    """A stream that cannot seek (a pipe, a FIFO) with the bytes already read from it put back
-    in front, so that probing for gzip's magic number consumes nothing."""
-
-    def __init__(self, head, stream):
-        self._head, self._stream = head, stream
-
-    def readable(self):
-        return True
-
-    def readinto(self, buffer):
-        if self._head:
-            n = min(len(buffer), len(self._head))
-            buffer[:n] = self._head[:n]
-            self._head = self._head[n:]
-            return n
-        data = self._stream.read1(len(buffer))
-        buffer[:len(data)] = data
-        return len(data)
-
-    def close(self):
-        try:
-            self._stream.close()
-        finally:
-            super().close()
-
-
-def _open_text(path):
-    """Open ``path`` once (a pipe or FIFO cannot be opened twice) as text, gunzipping it when it
-    starts with gzip's magic number."""
-    raw = open(path, "rb")     # noqa: SIM115 - closed by the reader
-    try:
-        head = raw.read(2)
-        if raw.seekable():
-            raw.seek(0)
-            binary = raw
-        else:
-            binary = io.BufferedReader(_Rewound(head, raw))
-        if head == b"\x1f\x8b":
-            inner = binary
-            binary = gzip.GzipFile(fileobj=inner, mode="rb")
-            binary.myfileobj = inner        # so that closing the GzipFile closes the file
-        return io.TextIOWrapper(binary, encoding="utf-8", errors="replace")
-    except BaseException:
-        raw.close()
-        raise
-
-
 class VcdReader:
     """One streaming pass over a VCD (plain or gzip, a file or a pipe): first
     :meth:`read_header`, then :meth:`changes`; use as a context manager (it closes the file).
@@ -342,7 +279,7 @@ class VcdReader:
     def __init__(self, path):
         self.path = os.fspath(path)
         self.lineno = 0
-        self._file = _open_text(self.path)
+        self._file = open_text(self.path)
         self._tokens = self._gen_tokens()
         self.header = VcdFile(self.path)
         self.end_time = None
@@ -662,73 +599,3 @@ def read_vcd(path, signals=None, *, window=None, at=None):
                         f" changes of {len(store)} signals so far): select fewer signals or a "
                         f"shorter time range")
     return vcd
-
-
-_STRING_ESCAPE_RE = re.compile(r"\\(x[0-9a-fA-F]{2}|[tnr\\])")
-
-
-def _unescape(m):
-    """Undo pyvcd's ``\\x20`` and ``\\\\``; control characters stay escaped (one line per row)."""
-    code = m.group(1)
-    if code[0] == "x":
-        ch = chr(int(code[1:], 16))
-        return ch if ch.isprintable() else m.group(0)
-    return "\\" if code == "\\" else m.group(0)
-
-
-def format_value(var, token, radix="dec"):
-    """Display text of a value token of ``var``.
-
-    Reals: 6 significant digits; strings: as stored, with pyvcd's ``\\x20`` (space) and
-    ``\\\\`` escapes undone; bit vectors: ``radix`` ``dec`` (unsigned),
-    ``hex`` or ``bin``; a value with x/z bits is shown as ``x``/``z`` when all bits are, else in
-    binary (``hex``: per nibble, mixed nibbles as ``X``/``Z``). ``None`` (before the first
-    change) -> ``"-"``.
-    """
-    if token is None:
-        return "-"
-    c = token[0]
-    if c in "rR":
-        return f"{float(token[1:]):.6g}"
-    if c in "sS":
-        # pyvcd escapes \t \n \r, space (\x20) and backslash in string values; any raw
-        # control character left is escaped for the terminal
-        return printable(_STRING_ESCAPE_RE.sub(_unescape, token[1:])) or '""'
-    bits = (token[1:] if c in "bB" else token).lower()
-    width = max(var.size if isinstance(var, VcdVar) else 1, len(bits))
-    used = set(bits)
-    if used <= _BITS01:
-        if width == 1 or radix == "bin":
-            return bits.rjust(width, "0")
-        # any width (Python's str(int) stops at 4300 digits; a 65536-bit vector has 19729)
-        return format(int(bits, 2), "x") if radix == "hex" else _int_text(int(bits, 2))
-    pad = bits[0] if bits[0] in "xz" else "0"
-    if len(used) == 1 and pad == bits[0]:
-        return pad                   # all x or all z (without padding a wide vector first)
-    bits = bits.rjust(width, pad)
-    if len(set(bits)) == 1:
-        return bits[0]
-    if radix == "hex":
-        bits = bits.rjust(-(-len(bits) // 4) * 4, "0")
-        return "".join(map(_hex_nibble, _NIBBLE_RE.findall(bits)))
-    return bits
-
-
-_BITS01 = frozenset("01")
-_NIBBLE_RE = re.compile(r"....", re.DOTALL)
-_NIBBLES = {}
-
-
-def _hex_nibble(nib):
-    """One hex digit of four bits: ``0``-``f``, ``x``/``z`` when all four are, else ``X``
-    (``Z`` for z mixed with 0/1)."""
-    out = _NIBBLES.get(nib)
-    if out is None:
-        if set(nib) <= _BITS01:
-            out = format(int(nib, 2), "x")
-        elif len(set(nib)) == 1:
-            out = nib[0]
-        else:
-            out = "Z" if "z" in nib and "x" not in nib else "X"
-        _NIBBLES[nib] = out          # at most 9^4 nibbles of the 9 value characters
-    return out

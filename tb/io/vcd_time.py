@@ -10,6 +10,8 @@ import re
 from fractions import Fraction
 from typing import NamedTuple
 
+from tb.io.vcd_text import int_to_decimal
+
 __all__ = ["TIME_UNITS", "MAX_TIME_DIGITS", "MAX_TIME_EXPONENT", "Timescale", "parse_time",
            "to_vcd_units", "format_time", "best_unit"]
 
@@ -124,29 +126,12 @@ def _fmt_number(value, digits=12):
     (a float ends at 1.8e308)."""
     value = Fraction(value)
     if value.denominator == 1:
-        return _int_text(value.numerator)
+        return int_to_decimal(value.numerator)
     with decimal.localcontext() as ctx:
         ctx.prec = digits
         ctx.Emax, ctx.Emin = decimal.MAX_EMAX, decimal.MIN_EMIN
         d = (decimal.Decimal(value.numerator) / decimal.Decimal(value.denominator)).normalize()
     return format(d, "f")
-
-
-_INT_CHUNK = 10 ** 4000
-
-
-def _int_text(n):
-    """``str(n)`` for an int of any size (Python refuses more than 4300 digits by default;
-    this converts 4000 digits at a time, so time stays bounded for the sizes read here)."""
-    base = _INT_CHUNK
-    if -base < n < base:
-        return str(n)
-    sign, n = ("-", -n) if n < 0 else ("", n)
-    parts = []
-    while n >= base:
-        n, r = divmod(n, base)
-        parts.append(f"{r:04000d}")
-    return sign + str(n) + "".join(reversed(parts))
 
 
 def format_time(units, timescale, unit=None):
