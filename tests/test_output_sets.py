@@ -102,6 +102,21 @@ def test_a_commit_cut_short_is_finished_by_the_next_run(tmp_path, monkeypatch):
     assert sorted(os.listdir(out / ".swarmpid")) == ["lock", "sets.json"]
 
 
+def _lock_holder(out):
+    """Another process holding ``out``'s output set (the lock) until it is killed; returned
+    once it holds it."""
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import time; from tb.io.output_set import OutputSet\n"
+         f"with OutputSet({str(out)!r}):\n    print('held', flush=True); time.sleep(60)"],
+        cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+    except BaseException:
+        holder.kill()
+        raise
+    return holder
+
+
 def test_stale_staging_and_old_part_files_are_removed_at_the_start(tmp_path):
     out = tmp_path / "out"
     (out / ".swarmpid" / "run-99999-dead" / "work").mkdir(parents=True)
@@ -116,12 +131,8 @@ def test_stale_staging_and_old_part_files_are_removed_at_the_start(tmp_path):
 
 def test_one_run_at_a_time_and_the_lock_dies_with_its_process(tmp_path):
     out = tmp_path / "out"
-    holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from tb.io.output_set import OutputSet\n"
-         f"with OutputSet({str(out)!r}):\n    print('held', flush=True); time.sleep(60)"],
-        cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    holder = _lock_holder(out)
     try:
-        assert holder.stdout.readline().strip() == "held"
         with pytest.raises(OutputBusy, match=rf"another swarmpid run \(pid {holder.pid}\)"):
             with OutputSet(out):
                 pass
@@ -201,12 +212,8 @@ def _scenario_files(tmp_path):
 
 def test_a_second_run_into_the_same_out_is_refused(tmp_path):
     out = tmp_path / "out"
-    holder = subprocess.Popen(
-        [sys.executable, "-c", "import time; from tb.io.output_set import OutputSet\n"
-         f"with OutputSet({str(out)!r}):\n    print('held', flush=True); time.sleep(60)"],
-        cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    holder = _lock_holder(out)
     try:
-        assert holder.stdout.readline().strip() == "held"
         proc = _run(["scenario", _scenario_files(tmp_path)[4], "--out", str(out)], tmp_path)
     finally:
         holder.kill()
