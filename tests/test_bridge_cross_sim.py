@@ -13,8 +13,10 @@ The scenarios use the small parameters of ``tests/test_scenarios.py``; one Veril
 simulator and core serves them (cached in ``sim_build/xsim``): the online scenarios run the core
 with the live experiment (the bridge's online default: test offsets, guards woken tick by tick,
 windows from ``measure_start``), ``sustained_online_plain`` the older online mode without it
-(the same core as the replica runs). A simulator is skipped only when it
-is absent (the ``need_simulator`` fixture of ``conftest.py``).
+(the same core as the replica runs). The default run takes each scenario on one of the two
+simulators and the chip's configuration on both (:data:`DEFAULT_PAIRS`); ``-m slow`` every pair.
+A simulator is skipped only when it is absent (the ``need_simulator`` fixture of
+``conftest.py``).
 """
 
 import copy
@@ -78,8 +80,23 @@ def _reference(name):
     return _amaranth[name]
 
 
-@pytest.mark.parametrize("name", list(SCENARIOS))
-@pytest.mark.parametrize("simulator", SIMULATORS)
+#: The default run compares each scenario on one simulator, alternating, and the chip's own
+#: configuration on both; ``-m slow`` runs every scenario on every simulator (each pair is a
+#: 5-25 s simulation, and the two simulators run the same generated Verilog).
+DEFAULT_PAIRS = {("icarus", "momentary"), ("verilator", "sustained_online"),
+                 ("icarus", "sustained_online_plain"), ("verilator", "sustained_replica"),
+                 ("icarus", "sustained_online_chip"), ("verilator", "sustained_online_chip"),
+                 ("icarus", "sustained_replica_late"), ("verilator", "sustained_replica_memo")}
+
+
+def _pairs():
+    assert {n for _, n in DEFAULT_PAIRS} == set(SCENARIOS)
+    return [pytest.param(sim, name, id=f"{sim}-{name}",
+                         marks=() if (sim, name) in DEFAULT_PAIRS else pytest.mark.slow)
+            for sim in SIMULATORS for name in SCENARIOS]
+
+
+@pytest.mark.parametrize("simulator, name", _pairs())
 def test_scenario_records_equal_amaranth(simulator, name, need_simulator):
     need_simulator(simulator)
     ref = _reference(name)
