@@ -22,7 +22,16 @@ from .tune_confirmation import TuneConfirmation
 from .two_step_experiment import TwoStepExperiment
 from .validation import check_int
 
-__all__ = ["SwarmPidCore", "check_core_params", "LIVE_EXPERIMENT_KEYS"]
+__all__ = ["SwarmPidCore", "check_core_params", "resolve_fault_retry", "FAULT_RETRY_T_O",
+           "LIVE_EXPERIMENT_KEYS"]
+
+#: The default ``fault_retry`` in units of ``t_o``: a channel given up may request again after
+#: this many times the PID's own budget. A retried channel requests like any other, so the
+#: others' waiting bound D is unchanged (``tests/test_faults.py``); the multiple only sets how
+#: much of the shared blocks' time a plant that stays broken can take (one give-up cycle, about
+#: ``max_retunes`` tunes, per ``FAULT_RETRY_T_O * t_o`` ticks of quiet), against how soon a
+#: plant that recovered while its driver sat on a rail is served again.
+FAULT_RETRY_T_O = 4
 
 #: The :class:`~hdl.live_experiment.LiveExperiment` parameters ``live_experiment`` may set,
 #: and the core's own ``guard_codes`` (who holds the loop during a guard).
@@ -77,6 +86,22 @@ def check_input_sync(owner, input_sync):
                          f"stages), not 1: one flop does not give a metastable state time to "
                          f"resolve")
     return v
+
+
+def resolve_fault_retry(owner, fault_retry, t_o):
+    """The core's ``fault_retry`` in ticks: ``fault_retry`` checked, or the default for ``None``.
+
+    >>> resolve_fault_retry("SwarmPidCore", None, 64)
+    256
+    >>> resolve_fault_retry("SwarmPidCore", 0, 64)
+    0
+    """
+    if fault_retry is None:
+        if isinstance(t_o, bool) or not isinstance(t_o, int) or t_o < 1:
+            return 0    # the control box rejects t_o with its own message
+        return min(FAULT_RETRY_T_O * t_o, 1 << 24)
+    return check_int(owner, "fault_retry", fault_retry, 0, 1 << 24,
+                     what="an integer in 0..16777216 (ticks; 0 = never)")
 
 
 def check_core_params(channels, pid_blocks, gain_bits, sample_div, initial_gains,
@@ -154,9 +179,11 @@ class SwarmPidCore(wiring.Component):
         Bits per gain code B, 2..8 (default 4, the paper's).
     t_o, settle, max_retunes : int
         Control-box timing in ticks of the served channel; see :class:`ControlBox`.
-    fault_retry : int
+    fault_retry : int, optional
         Ticks of a given-up channel after which it is unmasked even if its comparator is not
-        quiet, 0..16777216; 0 (default) = never (only a quiet tick unmasks it).
+        quiet, 0..16777216; 0 = never (only a quiet tick unmasks it: the paper's policy, under
+        which a channel whose driver was left on a rail may never be served again). Default
+        (None): :data:`FAULT_RETRY_T_O` x ``t_o``, see :func:`resolve_fault_retry`.
     sample_div : int or sequence of int
         Clock cycles per sample tick, one value for all channels or one per channel.
     initial_gains : (int, int, int) or sequence of them, optional
@@ -313,7 +340,7 @@ class SwarmPidCore(wiring.Component):
     def __init__(self, channels=3, pid_blocks=1, gain_bits=4, t_o=64, settle=8, max_retunes=3,
                  sample_div=1, initial_gains=None, tuner="pso", pso=None,
                  fitness="accumulator", window=256, beta_shift=0, alpha_shift=0,
-                 fitness_bits=16, fault_retry=0, live_experiment=None, late_weights=False,
+                 fitness_bits=16, fault_retry=None, live_experiment=None, late_weights=False,
                  two_step=False, input_sync=0, switch_regs=False):
         sample_div, initial_gains = check_core_params(channels, pid_blocks, gain_bits,
                                                       sample_div, initial_gains)
@@ -321,8 +348,7 @@ class SwarmPidCore(wiring.Component):
         if not isinstance(switch_regs, bool):
             raise TypeError(f"SwarmPidCore switch_regs must be a bool, not {switch_regs!r}")
         self.switch_regs = switch_regs
-        self.fault_retry = check_int("SwarmPidCore", "fault_retry", fault_retry, 0, 1 << 24,
-                                     what="an integer in 0..16777216 (ticks; 0 = never)")
+        self.fault_retry = resolve_fault_retry("SwarmPidCore", fault_retry, t_o)
         if tuner not in ("pso", "external"):
             raise ValueError(f"SwarmPidCore tuner must be 'pso' or 'external', not {tuner!r}")
         if fitness not in ("accumulator", "external"):
@@ -905,14 +931,13 @@ class SwarmPidCoreModel:
     """
 
     def __init__(self, channels=3, pid_blocks=1, gain_bits=4, t_o=64, settle=8, max_retunes=3,
-                 sample_div=1, initial_gains=None, fault_retry=0, input_sync=0):
+                 sample_div=1, initial_gains=None, fault_retry=None, input_sync=0):
         from .allocator import AllocatorModel
         from .control_box import ControlBoxModel
         self.sample_div, self.initial_gains = check_core_params(
             channels, pid_blocks, gain_bits, sample_div, initial_gains,
             owner="SwarmPidCoreModel")
-        self.fault_retry = check_int("SwarmPidCoreModel", "fault_retry", fault_retry, 0, 1 << 24,
-                                     what="an integer in 0..16777216 (ticks; 0 = never)")
+        self.fault_retry = resolve_fault_retry("SwarmPidCoreModel", fault_retry, t_o)
         self.input_sync = check_input_sync("SwarmPidCoreModel", input_sync)
         self.channels, self.pid_blocks, self.gain_bits = channels, pid_blocks, gain_bits
         self.alloc = AllocatorModel(channels, pid_blocks)

@@ -183,7 +183,8 @@ def test_sustained_disturbance_is_tuned_and_improved_gains_are_stored():
 
 
 def test_disturbance_that_never_clears_is_flagged_and_does_not_starve_others():
-    params = dict(channels=3, pid_blocks=1, t_o=5, settle=2, max_retunes=2)
+    # the mask without a retry (fault_retry=0; the default retry: tests/test_faults.py)
+    params = dict(channels=3, pid_blocks=1, t_o=5, settle=2, max_retunes=2, fault_retry=0)
     # channel 0 is stuck out of band from the start; channel 1 is disturbed from cycle 10 to 90
     trace, tuner = _directed(params, lambda c: 0b001 | (0b010 if 10 <= c < 90 else 0), 200)
     first_fault = next(c for c, o in enumerate(trace) if o["faulted"] & 1)

@@ -41,6 +41,9 @@ SHORT_GUARD = {"guard_ticks": 16, "guard_timeout": WINDOW, "guard_codes": "incum
 
 
 def _bridge(channels=NAMES, mode="online", pso=PSO, gains=None, **extra):
+    # The mask policy itself is under test: no retry unless a test asks for one (or passes
+    # fault_retry=None, the core's default retry after 4 x t_o).
+    extra.setdefault("fault_retry", 0.0)
     params = dict(scenarios.DEFAULTS)
     if mode == "online":
         params["live_experiment"] = SHORT_GUARD
@@ -395,6 +398,39 @@ def test_a_disturbance_that_never_clears_is_given_up_and_does_not_starve_the_oth
     assert m.v_meas < m.v_ref - m.band and m.u == pytest.approx(b.evaluators[0].circuit.rails[1])
 
 
+def test_the_default_retry_serves_a_broken_channel_again_and_never_starves_the_others():
+    # The core's default retry (4 x t_o) on a channel that stays broken: the motor's comparator
+    # stuck high. It is given up, retried 4 t_o later, tuned max_retunes times and given up
+    # again, cycle after cycle: that is what a retry costs the shared block. A retried channel
+    # requests like any other, so the thermal channel (disturbed in the motor's first cycle)
+    # and the gyro (in its second, after the retry) are each served within D.
+    b = _bridge(live_experiment=None, fault_retry=None)
+    te = b.time_equivalent
+    latency, hold, wait = _bounds(b)
+    retry = b.core.fault_retry
+    assert retry == 4 * b.t_o_ticks
+    events = [Event(2 * te, 0, Fault("comparator_high")), Event(3 * te, 1, "draught"),
+              Event(35 * te, 2, "drag")]
+    run = run_with_channels(b, FaultyChannel, events=events, duration=75 * te)
+    _analog_ok(run, b)
+    rises = [d["tick"] for prev, d in zip(run.digital, run.digital[1:])
+             if d["faulted"] & 1 and not prev["faulted"] & 1]
+    assert len(rises) >= 2, rises
+    for fault, next_fault in zip(rises, rises[1:]):
+        again = _first_served_after(run, 0, fault + 1)
+        # unmasked on the retry-th tick, then served as soon as the allocator can
+        assert retry <= again - fault <= retry + wait
+        assert next_fault - again <= hold
+    assert len([t for t in run.tunes if t["channel"] == 0]) >= 2 * len(rises)
+    for ch, when in ((1, 3 * te), (2, 35 * te)):
+        fired = _first_out_of_band(run, ch, when)
+        served = _first_served_after(run, ch, fired)
+        assert served is not None and served - fired <= wait
+    # the gyro's request fell while the retried motor held the block: it had to wait
+    assert _first_served_after(run, 0, rises[0] + 1) < 35 * te < rises[1]
+    assert any(t["channel"] == 1 and t["improved"] for t in run.tunes)
+
+
 @pytest.mark.xfail(strict=True, reason="without fault_retry a channel given up is masked until "
                    "its comparator is quiet, but the PWM driver holds the control voltage the "
                    "failed attempt left (the +rail for the overloaded motor): when the overload "
@@ -408,6 +444,11 @@ def test_with_fault_retry_a_channel_given_up_is_served_again_once_its_plant_reco
     _given_up_then_recovers(5.0)
 
 
+def test_by_default_a_channel_given_up_is_served_again_once_its_plant_recovers():
+    b = _given_up_then_recovers(None)
+    assert b.core.fault_retry == 4 * b.t_o_ticks
+
+
 def _given_up_then_recovers(retry):
     b = _bridge(mode="replica", fault_retry=retry)
     te = b.time_equivalent
@@ -418,6 +459,7 @@ def _given_up_then_recovers(retry):
     assert [t for t in _served(run, 0) if t > 30 * te], "never served again"
     m = b.analog[0]
     assert abs(m.v_meas - m.v_ref) < m.band
+    return b
 
 
 def test_a_fault_retry_below_one_tick_is_one_tick_not_never():

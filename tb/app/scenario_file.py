@@ -15,7 +15,9 @@ key                 meaning
 ``preset``          tuner preset (a key of :data:`hdl.pso_tuner.PSO_PRESETS`)
 ``pso``             tuner parameter overrides, e.g. ``{"particles": 10, "iterations": 10}``
 ``window``          ticks per evaluation window W
-``t_o``, ``fault_retry``  in time equivalents (t.e. = one PSO iteration = P x W ticks)
+``t_o``, ``fault_retry``  in time equivalents (t.e. = one PSO iteration = P x W ticks);
+                    ``fault_retry`` 0 = a channel given up is served again only after a
+                    quiet comparator tick; default 4 x ``t_o``
 ``settle``, ``max_retunes``  control-box parameters
 ``initial_gains``   one ``[kp, ki, kd]`` for all channels or one per channel (default
                     ``[2, 0, 0]``: the demo's sluggish P-only codes)
@@ -273,7 +275,8 @@ def _bridge_params(path, data, n):
     bridge["window"] = _number(path, "window", data.get("window", d["window"]), 1, 1 << 20,
                                integer=True)
     bridge["t_o"] = _number(path, "t_o", data.get("t_o", d["t_o"]), 0, 1000)
-    bridge["fault_retry"] = _number(path, "fault_retry", data.get("fault_retry", 0), 0, 1000)
+    if "fault_retry" in data:   # absent: the core's default retry (4 x t_o)
+        bridge["fault_retry"] = _number(path, "fault_retry", data["fault_retry"], 0, 1000)
     bridge["settle"] = _number(path, "settle", data.get("settle", d["settle"]), 1, None,
                                integer=True)
     bridge["max_retunes"] = _number(path, "max_retunes",

@@ -152,9 +152,10 @@ class MixedSignalBridge:
         Quiet comparator ticks that release a block.
     max_retunes : int
         Tunes in a row without settling before a channel is flagged faulty.
-    fault_retry : float
+    fault_retry : float, optional
         Time equivalents after which a channel given up may request again although its
         comparator never went quiet (the core's ``fault_retry``, converted to ticks); 0 = never.
+        Default (None): the core's, :data:`hdl.core.FAULT_RETRY_T_O` x ``t_o``.
     initial_gains : sequence of (kp, ki, kd), optional
         The channels' codes at reset.
     live_experiment : "default", dict or None
@@ -192,7 +193,7 @@ class MixedSignalBridge:
 
     def __init__(self, channels=("motor", "thermal", "gyro"), pid_blocks=1, preset="paper-skip",
                  pso=None, mode="online", window=250, t_o=3.0, settle=16, max_retunes=2,
-                 initial_gains=None, clock_period=1e-6, progress=False, fault_retry=0.0,
+                 initial_gains=None, clock_period=1e-6, progress=False, fault_retry=None,
                  live_experiment="default", beta_shift=0, late_weights=False,
                  small_step=None, input_sync=0, switch_regs=False):
         if mode not in ("online", "replica"):
@@ -229,7 +230,8 @@ class MixedSignalBridge:
                                  t_o=self.t_o_ticks, settle=settle, max_retunes=max_retunes,
                                  sample_div=1, initial_gains=initial_gains, tuner="pso",
                                  pso=params, fitness="accumulator", window=window,
-                                 fault_retry=(max(1, int(round(fault_retry
+                                 fault_retry=(None if fault_retry is None else
+                                              max(1, int(round(fault_retry
                                                                * self.time_equivalent)))
                                               if fault_retry > 0 else 0),
                                  live_experiment=None if live is None else

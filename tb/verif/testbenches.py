@@ -63,8 +63,10 @@ DUT_PARAMS = {
 }
 
 
-#: Design parameters added after the first testbenches, with the design's default value.
-OPTIONAL_PARAMS = {"core": {"fault_retry": 0}}
+#: Design parameters added after the first testbenches, with the value that leaves them out
+#: (the design's default). The testbenches pass ``fault_retry`` (0 unless they test the retry)
+#: explicitly, as the core's default is a retry after 4 x t_o.
+OPTIONAL_PARAMS = {"core": {"fault_retry": None}}
 
 
 def _core_external(**params):

@@ -37,9 +37,10 @@ def add_core_arguments(parser):
                    help="quiet comparator ticks that count as 'error back in the band'")
     g.add_argument("--max-retunes", type=int, default=3, metavar="K",
                    help="tunings in a row without settling before a channel is flagged faulty")
-    g.add_argument("--fault-retry", type=int, default=0, metavar="TICKS",
+    g.add_argument("--fault-retry", type=int, default=None, metavar="TICKS",
                    help="ticks after which a faulted channel may request again although its "
-                        "comparator never went quiet (0 = never)")
+                        "comparator never went quiet (default 4 x t_o; 0 = never, the paper's "
+                        "policy: a channel whose driver was left on a rail may stay unserved)")
     g.add_argument("--sample-div", type=int_or_int_list, default=1, metavar="D[,D...]",
                    help="clock cycles per sample tick, one for all channels or one per channel")
     g.add_argument("--input-sync", type=int, default=2, metavar="K",
