@@ -2,14 +2,16 @@
 
 Everything the tool writes (Verilog, VCD, PNG, CSV, JSON) goes to a temporary file in the target's
 own folder and is moved over the target with :func:`os.replace` only once it is complete, so a good
-earlier file is either kept whole or replaced whole.
+earlier file is either kept whole or replaced whole. The temporary's name carries the writer's
+process id (``.NAME.PID.XXXX.part``): a run killed with SIGKILL cannot remove its own, so the next
+write of ``NAME`` removes those of processes that no longer exist.
 """
 
 import contextlib
 import os
 import tempfile
 
-__all__ = ["atomic_write", "atomic_path"]
+__all__ = ["atomic_write", "atomic_path", "remove_stale_parts"]
 
 
 @contextlib.contextmanager
@@ -28,8 +30,9 @@ def atomic_path(path):
         return
     folder = os.path.dirname(os.path.abspath(path))
     base = os.path.basename(path)
+    remove_stale_parts(folder, base)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{base}.", suffix=".part", dir=folder)
+        fd, tmp = tempfile.mkstemp(prefix=f".{base}.{os.getpid()}.", suffix=".part", dir=folder)
     except OSError as exc:
         raise _naming(exc, path) from None
     os.close(fd)
@@ -46,6 +49,41 @@ def atomic_path(path):
         if isinstance(exc, OSError) and exc.filename == tmp:
             raise _naming(exc, path) from None
         raise
+
+
+def remove_stale_parts(folder, base):
+    """Remove ``folder``'s ``.BASE.PID.*.part`` temporaries whose process ``PID`` is gone.
+
+    Returns the names removed. A temporary of a live process (a concurrent writer) is kept, and
+    so is any file that does not follow the pattern.
+    """
+    prefix, removed = f".{base}.", []
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return removed
+    for name in names:
+        if not (name.startswith(prefix) and name.endswith(".part")):
+            continue
+        pid = name[len(prefix):].split(".", 1)[0]
+        if not pid.isdigit() or _alive(int(pid)):
+            continue
+        with contextlib.suppress(OSError):
+            os.unlink(os.path.join(folder, name))
+            removed.append(name)
+    return removed
+
+
+def _alive(pid):
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, ValueError):
+        return True     # another user's process, or not a pid: leave the file alone
+    return True
 
 
 def _naming(exc, path):
