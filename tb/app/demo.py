@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from analog_models.opamp import OpAmp
-from tb.app import scenarios
+from tb.app import figures, scenarios
 from tb.bridge.evaluation import Evaluator
 from tb.io.atomic import atomic_path, atomic_write
 from tb.io.output_set import OutputSet
@@ -178,148 +178,9 @@ def run_and_write_scenario(func, out_dir, **kwargs):
 
 # -- figures -------------------------------------------------------------------------------
 
-def _te_axis(result, ticks):
-    return np.asarray(ticks, float) / result.te
-
-
-def _series(result, i):
-    """Ticks, v_meas, e of channel ``i``: the stepped samples, with the value held from the
-    start (at rest on the reference) and to the end of the run (a channel at rest is not
-    stepped, so its last sample holds)."""
-    samples = result.run.analog[i]
-    ch = result.bridge.analog[i]
-    if samples:
-        ticks, vm, e, _ = (np.array(x, float) for x in zip(*samples))
-    else:
-        ticks = vm = e = np.zeros(0)
-    end = float(result.run.ticks)
-    ticks = np.concatenate([[0.0], ticks, [end]])
-    vm = np.concatenate([[ch.v_ref], vm, [vm[-1] if len(vm) else ch.v_ref]])
-    e = np.concatenate([[0.0], e, [e[-1] if len(e) else 0.0]])
-    return ticks, vm, e
-
-
-def _digital(result, key, pick):
-    """Times and values of a digital record field, held to the end of the run."""
-    dig = result.run.digital
-    t = [d["tick"] for d in dig] + [result.run.ticks]
-    v = [pick(d[key]) for d in dig]
-    return _te_axis(result, t), v + [v[-1]]
-
-
 def _figures(results, out_dir):
-    import matplotlib    # heavy (~0.5 s) and only for the figures
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    written = []
-
-    def save(fig, name):
-        path = os.path.join(out_dir, name)
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=110, format="png")
-        plt.close(fig)
-        written.append(path)
-
-    mom = results["momentary"]
-    ticks, vm, e = _series(mom, 0)
-    ch = mom.bridge.analog[0]
-    fig, ax = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    ax[0].plot(_te_axis(mom, ticks), vm, drawstyle="steps-post", lw=1, label="motor v_meas")
-    ax[0].axhline(ch.v_ref, color="k", lw=0.8, label="reference")
-    ax[0].axhspan(ch.v_ref - ch.band, ch.v_ref + ch.band, color="g", alpha=0.15,
-                  label="comparator band")
-    ax[0].axvspan(6, 8, color="r", alpha=0.1, label="load pulse")
-    ax[0].set_ylabel("V")
-    ax[0].legend(fontsize=7)
-    ax[0].set_title("Fig. 8: momentary pulse t = 6..8, t_o = 3: handled by the PID alone")
-    ax[1].step(*_digital(mom, "select", lambda s: s[0] & 1), where="post",
-               label="PID block on motor")
-    ax[1].step(*_digital(mom, "tuner_busy", lambda b: 0.5 * b), where="post",
-               label="tuner busy (x0.5)")
-    ax[1].set_xlabel("time equivalents (PSO iterations)")
-    ax[1].legend(fontsize=7)
-    save(fig, "fig8_momentary.png")
-
-    sus = results["sustained"]
-    ticks, vm, e = _series(sus, 0)
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.plot(_te_axis(sus, ticks), e, drawstyle="steps-post", lw=1)
-    for tn in sus.run.tunes:
-        ax.axvspan(tn["start"] / sus.te, tn["end"] / sus.te, color="orange", alpha=0.2,
-                   label="PSO tuning")
-    ax.axhline(0, color="k", lw=0.8)
-    ax.set_xlabel("time equivalents (PSO iterations)")
-    ax.set_ylabel("motor error e (V)")
-    live = sus.bridge.live_experiment is not None
-    ax.set_title("Fig. 9: sustained load, tuned by the PSO (online evaluation"
-                 + (", live experiment: test-step dips" if live else "") + ")")
-    ax.legend(fontsize=7)
-    save(fig, "fig9_sustained.png")
-
-    fig, ax = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
-    for k, label in enumerate(("Kp code", "Ki code", "Kd code")):
-        ax[0].step(*_digital(sus, "codes", lambda c, k=k: c[0][k]), where="post", label=label)
-    ax[0].set_ylabel("code on the switches")
-    ax[0].legend(fontsize=7)
-    ax[0].set_title("Fig. 10: Kp, Ki, Kd, the error and the measured fitness during the tune")
-    ax[1].plot(_te_axis(sus, ticks), np.abs(e), drawstyle="steps-post", lw=1)
-    ax[1].set_ylabel("|e| (V)")
-    # what the chip measured of each plant experiment, at the start of its window
-    starts = [tick for tick, _, words in sus.run.stimulus if words is not None]
-    fits = [f for per_tune in sus.notes.get("fitness", []) for f in per_tune]
-    if fits and len(starts) == len(fits):
-        _fitness_panel(ax[2], sus, starts)
-    ax[2].set_ylabel("measured fitness\n(counts, lower is better)")
-    ax[2].set_xlabel("time equivalents (PSO iterations)")
-    save(fig, "fig10_gains.png")
-
-    cands = [c for c in sus.run.candidates if c[1] == 0]
-    if cands:
-        iters = np.array([c[2] for c in cands])
-        codes = np.array([c[4] for c in cands])
-        fig, ax = plt.subplots(1, 3, figsize=(10, 3.3), sharey=True)
-        for k, label in enumerate(("Kp", "Ki", "Kd")):
-            ax[k].plot(iters, codes[:, k], ".", alpha=0.5)
-            ax[k].set_xlabel("iteration")
-            ax[k].set_title(f"{label} code of every particle")
-        ax[0].set_ylabel("code")
-        fig.suptitle("Fig. 4: convergence of the swarm (sustained-disturbance tune)")
-        fig.tight_layout()
-        save(fig, "fig4_swarm.png")
-
-    con = results["contention"]
-    fig, ax = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
-    for i, axis in enumerate(ax):
-        ticks, vm, e = _series(con, i)
-        axis.plot(_te_axis(con, ticks), e, drawstyle="steps-post", lw=1)
-        for tn in con.run.tunes:
-            if tn["channel"] == i:
-                axis.axvspan(tn["start"] / con.te, tn["end"] / con.te, color="orange",
-                             alpha=0.2)
-        axis.set_ylabel(f"{con.bridge.names[i]} e (V)")
-    ax[-1].set_xlabel("time equivalents (PSO iterations)")
-    ax[0].set_title("Contention: three channels, one PID block, one tuner (orange: tuning)")
-    save(fig, "contention.png")
-    return written
-
-
-def _fitness_panel(axis, sus, starts):
-    """Each plant experiment's measured fitness, the tuner's best so far (how the tune
-    converges) and the confirmation's two re-measurements (start codes, result)."""
-    k = 0
-    for tune, per_tune in zip(sus.run.tunes, sus.notes["fitness"]):
-        n_conf = 2 if tune.get("confirmation") else 0
-        t = _te_axis(sus, starts[k:k + len(per_tune)])
-        n = len(per_tune) - n_conf
-        axis.plot(t[:n], per_tune[:n], "o", ms=3, color="C0",
-                  label="experiment" if k == 0 else None)
-        axis.step(t[:n], np.minimum.accumulate(per_tune[:n]), where="post", color="C1",
-                  label="best so far" if k == 0 else None)
-        if n_conf:
-            axis.plot(t[n:], per_tune[n:], "s", ms=5, color="C3",
-                      label="confirmation (start, result)" if k == 0 else None)
-        k += len(per_tune)
-    axis.legend(fontsize=7)
+    """The demo's figures (:mod:`tb.app.figures`) into ``out_dir``; returns their paths."""
+    return figures.draw_demo_figures(results, out_dir)
 
 
 # -- summary -------------------------------------------------------------------------------
