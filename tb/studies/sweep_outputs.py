@@ -10,7 +10,7 @@ import numpy as np
 
 from tb.io.atomic import atomic_path, atomic_write
 
-__all__ = ["csv_texts", "write_outputs"]
+__all__ = ["csv_texts", "write_outputs", "study_figure", "seeds_text"]
 
 
 def _csv_text(rows):
@@ -92,12 +92,31 @@ def _per_plant_lines(plt, rows, plants, x_key, xlabel, panels, extra=0):
         x = [r[x_key] for r in rs]
         for ax, (key, _) in zip(axes, panels):
             ax.plot(x, [r[key] for r in rs], "o-", label=plant)
-    for ax, (_, label) in zip(axes, panels):
+    for ax, (key, label) in zip(axes, panels):
         ax.set_xlabel(xlabel)
         ax.set_ylabel(label)
+        if key == "hit_rate":
+            _rate_axis(ax)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     return fig, axes
+
+
+def _rate_axis(ax):
+    """A rate's axis: 0 to 1 whatever the data (a constant 1.0 is not a range of its own)."""
+    ax.set_ylim(0, 1.05)
+    ax.set_yticks(np.linspace(0, 1, 6))
+
+
+def seeds_text(rows, runs=None):
+    """How many seeds (tuner runs) each point of a plot stands for: ``"20 seeds per
+    configuration"``, ``"10-20 seeds ..."``, or for one run ``"seed 1"``."""
+    counts = sorted({int(r["seeds"]) for r in rows if r.get("seeds")})
+    if counts:
+        n = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
+        return f"{n} seed{'s' if counts[-1] != 1 else ''} per configuration"
+    seeds = sorted({r["seed"] for r in (runs or rows) if "seed" in r})
+    return f"seed {', '.join(str(x) for x in seeds)}" if seeds else "seeds: unknown"
 
 
 def _plot_convergence(plt, rows, plants, result):
@@ -114,10 +133,18 @@ def _plot_convergence(plt, rows, plants, result):
             ax.plot(its, [gb[t] for t in its], "r-", lw=1.5, label="global best")
             ax.set_title(f"{plant}: {k} code")
             ax.set_xlabel("iteration (time equivalents)")
+            _integer_axes(ax)
             if i == 0 and j == 0:
                 ax.legend(fontsize=7)
-    fig.suptitle("Swarm convergence (paper Fig. 4): candidate codes per iteration")
+    fig.suptitle("Swarm convergence (paper Fig. 4): candidate codes per iteration, "
+                 f"one tuner run per plant ({seeds_text([], runs)})")
     return fig
+
+
+def _integer_axes(ax):
+    from matplotlib.ticker import MaxNLocator
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
 
 
 def _plot_particles(plt, rows, plants, result):
@@ -125,7 +152,7 @@ def _plot_particles(plt, rows, plants, result):
         ("convergence_iteration_median", "iterations to final best (median)"),
         ("evals_to_best_median", "evaluations to final best (median)"),
         ("hit_rate", "exact-optimum hit rate")])
-    fig.suptitle("Convergence time vs number of particles (paper Fig. 5)")
+    fig.suptitle(f"Convergence time vs number of particles (paper Fig. 5; {seeds_text(rows)})")
     return fig
 
 
@@ -134,6 +161,7 @@ def _plot_iterations(plt, rows, plants, result):
         ("hit_rate", "exact-optimum hit rate"),
         ("quality_p95", "F/F_opt, 95th percentile"),
         ("evals_distinct_median", "distinct evaluations (median)")])
+    fig.suptitle(f"Hit rate, quality and tuning cost vs PSO iterations ({seeds_text(rows)})")
     return fig
 
 
@@ -170,7 +198,7 @@ def _plot_bits(plt, rows, plants, result):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.suptitle("Best fitness, tuning cost" + (" and LUT count" if has_lut else "")
-                 + " vs gain bits")
+                 + f" vs gain bits (tuner: {seeds_text(rows)})")
     return fig
 
 
@@ -184,31 +212,49 @@ def _plot_memo(plt, rows, plants, result):
     for plant in plants:
         last = max((r for r in rows if r["plant"] == plant), key=lambda r: r["memo_bits"])
         axes[0].axhline(last["evals_distinct_median"], color="gray", lw=0.8, ls=":")
+    axes[0].set_ylim(bottom=0)          # from zero: the saving is a share of the whole
     if ram:
         ks = sorted(ram)
         axes[2].plot(ks, [ram[k] for k in ks], "o-", label="RAM40 (4 kbit)")
         axes[2].set_ylabel("iCE40 RAM blocks of the digital core")
+        axes[2].set_ylim(bottom=0)
         axes[2].set_xlabel("memo index bits")
         axes[2].grid(alpha=0.3)
         axes[2].legend(fontsize=8)
-    fig.suptitle("Tuning cost vs fitness-memo size (dotted: distinct codes)")
+    fig.suptitle(f"Tuning cost vs fitness-memo size (dotted: distinct codes; "
+                 f"{seeds_text(rows)})")
     return fig
 
 
 def _plot_presets(plt, rows, plants, result):
+    """Hit rate (0-1), distinct codes measured and plant experiments per tune (log axis: the
+    ``paper`` preset's 2500 beside the others' tens), a bar per preset, values written on
+    the bars."""
     presets = list(dict.fromkeys(r["preset"] for r in rows))
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.3))
     width = 0.8 / len(presets)
+    keys = ("hit_rate", "evals_distinct_median", "evals_actual_median")
     for k, name in enumerate(presets):
         rs = {r["plant"]: r for r in rows if r["preset"] == name}
         x = np.arange(len(plants)) + k * width
-        axes[0].bar(x, [rs[p]["hit_rate"] for p in plants], width, label=name)
-        axes[1].bar(x, [rs[p]["evals_distinct_median"] for p in plants], width, label=name)
-    for ax, lab in zip(axes, ("exact-optimum hit rate", "distinct evaluations (median)")):
+        for ax, key in zip(axes, keys):
+            vals = [rs[p][key] if p in rs else np.nan for p in plants]
+            bars = ax.bar(x, vals, width, label=name, color=f"C{k}")
+            if key != "hit_rate":
+                ax.bar_label(bars, labels=[f"{v:.0f}" if v == v else "" for v in vals],
+                             fontsize=7, padding=1)
+    labels = ("exact-optimum hit rate", "distinct codes measured (median)",
+              "plant experiments per tune (median, log)")
+    for ax, lab in zip(axes, labels):
         ax.set_xticks(np.arange(len(plants)) + 0.4 - width / 2)
         ax.set_xticklabels(plants)
         ax.set_ylabel(lab)
-        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3, axis="y")
+    axes[1].legend(fontsize=8, loc="upper left")
+    _rate_axis(axes[0])
+    axes[2].set_yscale("log")
+    axes[2].set_ylim(10, axes[2].get_ylim()[1] * 2)     # room for the bars' labels
+    fig.suptitle(f"Tuner presets: hit rate and tuning cost ({seeds_text(rows)})")
     return fig
 
 
@@ -252,7 +298,7 @@ def _plot_family(plt, rows, plants, result):
             axes[1].plot([xi, xi], [min(q), max(q)], "-", color=color, lw=1.2)
             axes[1].plot(xi, np.median(q), "o", color=color, ms=3.5)
     axes[0].set_ylabel("exact-optimum hit rate")
-    axes[0].set_ylim(0, 1.05)
+    _rate_axis(axes[0])
     axes[1].set_ylabel("F / F_opt (seeds: min..max, median)")
     axes[1].axhline(1.0, color="gray", lw=0.8, ls=":")
     for ax in axes:
@@ -269,13 +315,22 @@ def _plot_family(plt, rows, plants, result):
     fc = result.get("family_config", {})
     halves = "both halves, hatched = fit" if both else f"{fc.get('half')} half"
     fig.suptitle(f"Plant family (seed {fc.get('seed')}, size {fc.get('size')}, {halves}): "
-                 f"tuner vs the exhaustive optimum", y=0.995)
+                 f"tuner vs the exhaustive optimum ({seeds_text(rows)})", y=0.995)
     return fig
 
 
 _PLOTS = {"family": _plot_family, "convergence": _plot_convergence, "particles": _plot_particles,
           "iterations": _plot_iterations, "bits": _plot_bits, "memo": _plot_memo,
           "presets": _plot_presets}
+
+
+def study_figure(study, result):
+    """The matplotlib ``Figure`` of ``study`` in a :func:`tb.studies.sweep.run_sweep` result
+    (Agg backend), or None (no rows, or a study without a plot)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return _plot(plt, study, result)
 
 
 def _plot(plt, study, result):
