@@ -401,7 +401,8 @@ def _mark_run(axis, result, i, *, labels=True):
     for e in result.events:
         if e.channel == i:
             what = describe_disturbance(result, i, e.scenario)
-            axis.axvline(e.tick / te, color="r", ls="--", lw=1, gid="onset",
+            axis.axvline(e.tick / te, color="r" if e.scenario is not None else "grey",
+                         ls="--", lw=1, gid="onset" if e.scenario is not None else "removed",
                          label=(f"disturbance ({what})" if e.scenario is not None else
                                 "disturbance removed") if labels else None)
     for k, tn in enumerate(t for t in result.run.tunes if t["channel"] == i):

@@ -8,11 +8,13 @@ in time equivalents); see ``tb/app/scenario_file.py`` for every key. Example::
                 {"at": 30, "channel": "motor", "disturbance": null}],
      "duration": 40}
 
-Writes ``<name>.vcd`` (digital signals and analog nets), ``<name>.gtkw`` and ``<name>.json``
-(per channel: final error, in band or not, tunes, final codes, faulted; every tune) into
-``--out``, and prints one line per channel. The whole file is checked before anything runs,
+Writes ``<name>.vcd`` (digital signals and analog nets), ``<name>.gtkw``, ``<name>.json``
+(per channel: final error, in band or not, tunes, final codes, faulted; every tune) and
+``<name>.png`` (per channel the error with its comparator band, the events, tunes, codes
+installed and faults; which channel holds each PID block when:
+:func:`tb.app.figures.channels_figure`) into ``--out``, and prints one line per channel. The whole file is checked before anything runs,
 with a short dry run of each channel's loop under every disturbance (values that overflow fail
-here, not after the simulation); ``--check`` stops there. The three files replace an earlier
+here, not after the simulation); ``--check`` stops there. The four files replace an earlier
 run's of the same name as one set (:mod:`tb.io.output_set`): an interrupted or failed run
 leaves them as they were, and a second run into the same ``--out`` is refused while one runs.
 """
@@ -20,6 +22,7 @@ leaves them as they were, and a second run into the same ``--out`` is refused wh
 import json
 import sys
 
+from tb.app import figures
 from tb.app.commands.options import add_backend_argument, require_backend
 from tb.app.demo import run_and_write_scenario
 from tb.app.errors import UsageError
@@ -51,7 +54,7 @@ def run(args):
               f"{len(spec.events)} events, {spec.duration:g} t.e.")
         spec.discard()
         return 0
-    names = [f"{spec.name}.{ext}" for ext in ("vcd", "gtkw", "json")]
+    names = [f"{spec.name}.{ext}" for ext in ("vcd", "gtkw", "json", "png")]
     try:
         require_backend(args.backend)
         with OutputSet(args.out) as outs:    # the lock, and a writable --out, before the run
@@ -67,6 +70,8 @@ def run(args):
             summary["vcd"] = notes["vcd"]
             with atomic_write(outs.stage(f"{spec.name}.json")) as f:
                 json.dump(summary, f, indent=1, default=_plain)
+            figures.write_figure(figures.channels_figure(result),
+                                 outs.stage(f"{spec.name}.png"))
             outs.commit({spec.name: names})
     finally:
         spec.discard()          # a no-op once the run has started (it took the bridge)
@@ -76,7 +81,7 @@ def run(args):
               f"({'in band' if c['in_band'] else 'OUT OF BAND'}), {c['tunes']} tunes "
               f"({c['improved_tunes']} improved), codes {c['final_codes']}"
               + (", FAULTED" if c["faulted"] else ""))
-    print(f"wrote {notes['vcd']}, {path}", file=sys.stderr)
+    print(f"wrote {notes['vcd']}, {path}, {outs.final(f'{spec.name}.png')}", file=sys.stderr)
     return 0
 
 
