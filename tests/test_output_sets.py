@@ -261,8 +261,8 @@ def _vcd_end_us(data):
 
 
 def _is_new_scenario_set(files, old, duration, out):
-    """All three files of the ``duration`` variant, each newer than the old set's."""
-    if sorted(files) != ["short.gtkw", "short.json", "short.vcd"]:
+    """All four files of the ``duration`` variant, each newer than the old set's."""
+    if sorted(files) != ["short.gtkw", "short.json", "short.png", "short.vcd"]:
         return False
     summary = json.loads(files["short.json"])
     te = summary["time_equivalent_ticks"]
@@ -270,6 +270,7 @@ def _is_new_scenario_set(files, old, duration, out):
             and summary["vcd"] == os.path.join(out, "short.vcd")
             and _vcd_end_us(files["short.vcd"]) == duration * te       # 1 us ticks
             and f'[dumpfile] "{os.path.join(out, "short.vcd")}"'.encode() in files["short.gtkw"]
+            and files["short.png"].startswith(b"\x89PNG")
             and all(files[n] != old.get(n) for n in ("short.json", "short.vcd")))
 
 

@@ -53,6 +53,8 @@ def test_overload_scenario_runs_and_writes_waves_and_summary(tmp_path, retry, re
     names = set(vcd.references_to_ids)
     assert {"analog.motor.v_meas", "analog.gyro.pid_out"} <= {n.split("[")[0] for n in names}
     assert (out / f"overload{retry}.gtkw").exists()
+    assert (out / f"overload{retry}.png").read_bytes().startswith(b"\x89PNG")
+    assert f"overload{retry}.png" in res.stderr
 
 
 def test_toml_and_json_give_the_same_scenario(tmp_path):

@@ -230,7 +230,7 @@ def swarm_history(result, tune=0):
 
 def _integer_ticks(axis, which="y"):
     from matplotlib.ticker import MaxNLocator
-    loc = MaxNLocator(integer=True, min_n_ticks=3)
+    loc = MaxNLocator(integer=True, min_n_ticks=1)
     (axis.yaxis if which == "y" else axis.xaxis).set_major_locator(loc)
 
 

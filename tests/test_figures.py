@@ -1,0 +1,164 @@
+# amaranth: UnusedElaboratable=no
+"""The demo's, the scenario runs' and the sweep's figures show what their runs did
+(tb/app/figures.py, tb/studies/sweep_outputs.py), checked on the figures' artists (Agg)."""
+
+import numpy as np
+import pytest
+
+from tb.app import figures, scenarios
+from tb.studies.sweep_outputs import seeds_text, study_figure
+
+SMALL = dict(pso=dict(particles=3, iterations=2, seed=5), window=30)
+
+
+@pytest.fixture(scope="module")
+def momentary():
+    return scenarios.momentary(**SMALL)
+
+
+@pytest.fixture(scope="module")
+def sustained():
+    """The live experiment (online) on a 3 x 2 swarm: ~3 s."""
+    return scenarios.sustained(**SMALL)
+
+
+def _by_gid(fig, gid):
+    return [a for ax in fig.axes for a in ax.get_children() if a.get_gid() == gid]
+
+
+def _yspan(patch):
+    """The data y range of an ``axhspan`` rectangle."""
+    return patch.get_y(), patch.get_y() + patch.get_height()
+
+
+def _all_integers(values):
+    return all(float(v).is_integer() for v in values)
+
+
+def test_the_demo_figures_are_written_and_deterministic(tmp_path, momentary, sustained):
+    results = {"momentary": momentary, "sustained": sustained, "contention": momentary}
+    paths = figures.draw_demo_figures(results, str(tmp_path))
+    assert sorted(p.rsplit("/", 1)[1] for p in paths) == sorted(figures.DEMO_FIGURES)
+    for p in paths:
+        with open(p, "rb") as f:
+            assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+    a = figures.write_figure(figures.momentary_figure(momentary), str(tmp_path / "m1.png"))
+    b = figures.write_figure(figures.momentary_figure(momentary), str(tmp_path / "m2.png"))
+    assert open(a, "rb").read() == open(b, "rb").read()
+
+
+def test_fig4_global_best_is_the_running_minimum_of_the_measured_fitness(sustained):
+    tune = sustained.run.tunes[0]
+    # independently: the experiments in order are the evaluated candidates (then the
+    # confirmation's two); the global best after an iteration is the lowest so far
+    cands = [c for c in sustained.run.candidates if c[1] == 0]
+    fits = sustained.notes["fitness"][0]
+    evaluated = [c for c in cands if c[5]]
+    assert len(fits) == len(evaluated) + (2 if tune.get("confirmation") else 0)
+    best, want = None, []
+    for k in sorted({c[2] for c in cands}):
+        for c, f in zip(evaluated, fits):
+            if c[2] == k:
+                best = f if best is None else min(best, f)
+        want.append(best)
+    fig = figures.swarm_figure(sustained)
+    line, = _by_gid(fig, "gbest-fitness")
+    assert list(line.get_ydata()) == want
+    assert want[-1] == tune["best_fitness"]
+    # the codes' global-best track ends on the tune's result; codes on integer ticks
+    for k, key in enumerate(("kp", "ki", "kd")):
+        track, = _by_gid(fig, f"gbest-{key}")
+        assert track.get_ydata()[-1] == tune["result_codes"][k]
+        assert _all_integers(track.axes.get_yticks()) and _all_integers(track.axes.get_xticks())
+    assert "iteration-best" in {a.get_gid() for ax in fig.axes for a in ax.get_lines()}
+
+
+def test_fig8_says_what_the_run_did_and_labels_every_panel(momentary):
+    fig = figures.momentary_figure(momentary)
+    title = fig.get_suptitle()
+    assert "connected at t = 6.0" in title and "tuner was not called" in title
+    assert "back in band at t = 8.0 after the pulse" in title and "before t_o" in title
+    assert "handled by the PID alone" not in title
+    ch = momentary.bridge.analog[0]
+    band, = _by_gid(fig, "band")
+    assert _yspan(band) == pytest.approx((ch.set_point - ch.band, ch.set_point + ch.band))
+    legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert any("load torque 2 mN m" in t for t in legend)
+    assert all(ax.get_ylabel() for ax in fig.axes)
+
+
+def test_fig9_marks_onset_band_install_and_the_tunes_fitness(sustained):
+    fig = figures.sustained_figure(sustained)
+    te = sustained.te
+    onset = _by_gid(fig, "onset")
+    assert onset and all(line.get_xdata()[0] == pytest.approx(2.0) for line in onset)
+    installed = _by_gid(fig, "installed")
+    store = next(d["tick"] for d in sustained.run.digital
+                 if tuple(d["store"][0]) != scenarios.SLUGGISH)
+    assert installed and installed[0].get_xdata()[0] == pytest.approx(store / te)
+    assert _by_gid(fig, "band") and _by_gid(fig, "tuning")
+    best, = _by_gid(fig, "best-so-far")
+    fits = sustained.notes["fitness"][0]
+    assert list(best.get_ydata()) == list(np.minimum.accumulate(fits[:len(fits) - 2]))
+    # nothing clipped: every axis label inside the figure
+    fig.canvas.draw()
+    box = fig.bbox
+    for ax in fig.axes:
+        for label in (ax.xaxis.label, ax.yaxis.label):
+            if label.get_text():
+                ext = label.get_window_extent()
+                assert box.x0 <= ext.x0 and ext.x1 <= box.x1 and box.y0 <= ext.y0, label
+
+
+def test_fig10_has_one_panel_per_code_and_the_tuning_span(sustained):
+    fig = figures.gains_figure(sustained)
+    for k in range(3):
+        line, = _by_gid(fig, f"code-{k}")
+        ax = line.axes
+        assert _all_integers(ax.get_yticks())
+        assert [a for a in ax.patches if a.get_gid() == "tuning"]
+        assert ax.get_ylabel() == f"{figures.CODE_NAMES[k]} code"
+    assert len({line.axes for k in range(3) for line in _by_gid(fig, f"code-{k}")}) == 3
+
+
+def test_channels_figure_draws_each_band_and_who_holds_the_block(momentary):
+    fig = figures.channels_figure(momentary, "test")
+    bands = _by_gid(fig, "band")
+    assert len(bands) == 3
+    for band, ch in zip(bands, momentary.bridge.analog):
+        assert _yspan(band) == pytest.approx((-ch.band, ch.band))
+    holder, = _by_gid(fig, "holder-0")
+    want = [d["select"][0].bit_length() - 1 for d in momentary.run.digital]
+    assert list(holder.get_ydata()) == want + want[-1:]
+    assert 0 in want and -1 in want           # the motor held it, and nobody did
+    assert _by_gid(fig, "holds-block")
+
+
+# -- the sweep's plots ------------------------------------------------------------------
+
+def _row(plant, **kw):
+    return {"plant": plant, "seeds": 5, "hit_rate": 1.0, "evals_distinct_median": 120.0,
+            "evals_actual_median": 150.0, **kw}
+
+
+def test_sweep_plots_state_seeds_and_keep_rates_on_0_1():
+    rows = [_row(p, preset=pr, evals_actual_median=2500.0 if pr == "paper" else 150.0)
+            for p in ("gyro", "motor") for pr in ("fast", "paper")]
+    fig = study_figure("presets", {"summary": {"presets": rows}, "runs": {"presets": []}})
+    assert "5 seeds per configuration" in fig.get_suptitle()
+    rate, distinct, experiments = fig.axes
+    assert rate.get_ylim()[0] == 0 and 1 <= rate.get_ylim()[1] <= 1.05
+    assert experiments.get_yscale() == "log"
+    assert max(p.get_height() for p in experiments.patches) == 2500
+    assert any(t.get_text() == "2500" for t in experiments.texts)      # written on the bar
+    memo = [_row("gyro", memo_bits=b, evals_actual_median=100.0 - b) for b in (0, 4, 8)]
+    fig = study_figure("memo", {"summary": {"memo": memo}, "runs": {"memo": []}})
+    assert fig.axes[0].get_ylim()[0] == 0 and "5 seeds" in fig.get_suptitle()
+    assert fig.axes[1].get_ylim() == (0, 1.05)
+    part = [_row("gyro", particles=p, convergence_iteration_median=3.0,
+                 evals_to_best_median=40.0) for p in (4, 8)]
+    fig = study_figure("particles", {"summary": {"particles": part},
+                                     "runs": {"particles": []}})
+    assert fig.axes[2].get_ylim() == (0, 1.05) and "seeds" in fig.get_suptitle()
+    assert seeds_text([{"seeds": 10}, {"seeds": 20}]) == "10-20 seeds per configuration"
+    assert seeds_text([], [{"seed": 3}]) == "seed 3"
