@@ -28,7 +28,7 @@ import numpy as np
 from analog_models.opamp import OpAmp
 from tb.app import figures, scenarios
 from tb.bridge.evaluation import Evaluator
-from tb.io.atomic import atomic_path, atomic_write
+from tb.io.atomic import atomic_write
 from tb.io.output_set import OutputSet
 from tb.io.progress import Progress
 from tb.io.vcd_read import read_vcd_header
