@@ -348,7 +348,7 @@ def momentary_figure(result, i=0):
     t = _te(result, ticks)
     fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True,
                            gridspec_kw={"height_ratios": [2, 1.3, 1]})
-    fig.subplots_adjust(left=0.12, right=0.97, top=0.87, bottom=0.08, hspace=0.1)
+    fig.subplots_adjust(left=0.12, right=0.97, top=0.86, bottom=0.08, hspace=0.1)
     pulse = _pulse(result, i)
     grants = _spans(result, lambda d: any(s >> i & 1 for s in d["select"]))
     ax[0].plot(t, vm, drawstyle="steps-post", lw=1, label=f"{ch.name} v_meas")
@@ -387,9 +387,13 @@ def momentary_figure(result, i=0):
         end = pulse[1]
         head += (f" t = {pulse[0] / result.te:g}.." + (f"{end / result.te:g}" if end else "end")
                  + f", t_o = {result.bridge.t_o_ticks / result.te:g} t.e.")
-    half = (len(story) + 1) // 2
-    fig.suptitle(head + ":\n" + ", ".join(story[:half]) + ",\n" + ", ".join(story[half:]),
-                 fontsize=10)
+    lines = [""]                # the story's phrases, whole, packed into lines
+    for k, phrase in enumerate(story):
+        phrase += "," if k < len(story) - 1 else ""
+        if lines[-1] and len(lines[-1]) + len(phrase) > 90:
+            lines.append("")
+        lines[-1] += (" " if lines[-1] else "") + phrase
+    fig.suptitle(head + ":\n" + "\n".join(lines), fontsize=10)
     return fig
 
 
