@@ -35,16 +35,22 @@ def _all_integers(values):
     return all(float(v).is_integer() for v in values)
 
 
-def test_the_demo_figures_are_written_and_deterministic(tmp_path, momentary, sustained):
+def test_a_figure_is_written_and_the_same_run_gives_the_same_bytes(tmp_path, momentary):
+    a = figures.write_figure(figures.momentary_figure(momentary), str(tmp_path / "m1.png"))
+    b = figures.write_figure(figures.momentary_figure(momentary), str(tmp_path / "m2.png"))
+    data = open(a, "rb").read()
+    assert data.startswith(b"\x89PNG\r\n\x1a\n") and data == open(b, "rb").read()
+
+
+@pytest.mark.slow
+def test_the_demo_writes_its_five_figures(tmp_path, momentary, sustained):
+    # ~5 s of savefig (the demo's own runs write them too: tests/test_bad_input.py)
     results = {"momentary": momentary, "sustained": sustained, "contention": momentary}
     paths = figures.draw_demo_figures(results, str(tmp_path))
     assert sorted(p.rsplit("/", 1)[1] for p in paths) == sorted(figures.DEMO_FIGURES)
     for p in paths:
         with open(p, "rb") as f:
             assert f.read(8) == b"\x89PNG\r\n\x1a\n"
-    a = figures.write_figure(figures.momentary_figure(momentary), str(tmp_path / "m1.png"))
-    b = figures.write_figure(figures.momentary_figure(momentary), str(tmp_path / "m2.png"))
-    assert open(a, "rb").read() == open(b, "rb").read()
 
 
 def test_fig4_global_best_is_the_running_minimum_of_the_measured_fitness(sustained):
