@@ -31,6 +31,7 @@ COMMANDS = {
     "sweep": ("sweep", "design-space studies of the PSO tuner (bits, particles, presets)"),
     "scenario": ("scenario", "run a mixed-signal scenario from a JSON or TOML file"),
     "formal": ("formal", "prove the core's safety properties with SymbiYosys (k-induction)"),
+    "build": ("build", "build an FPGA prototype: bitstream, pin map and report for a board"),
 }
 
 

@@ -1,0 +1,152 @@
+"""``BoardTop``: the digital core with its analog-side ports flattened into bit vectors for pins.
+
+An FPGA board has a handful of connector pins, not the core's dozens of ports: this wrapper
+keeps only what the analog side needs (comparator inputs in, switch controls out) and a status
+LED per channel, and names every bit so that a pin map can say which pin carries which signal.
+The pins themselves are attached by :class:`hdl.board_pins.BoardPins`; this component stays
+free of any platform, so it elaborates and converts to Verilog on its own.
+"""
+
+from amaranth.hdl import Cat, Module, Signal, Value
+from amaranth.lib import wiring
+from amaranth.lib.wiring import In, Out
+
+__all__ = ["BoardTop", "COMPARATOR_PORTS", "SWITCH_PORTS", "DEFAULT_BLINK_BIT"]
+
+#: Core inputs that come from comparators on the analog side, in pin order.
+COMPARATOR_PORTS = ("out_of_band", "err_bit", "ovs_bit")
+#: Core outputs that drive analog switches, in pin order (the core's ``SWITCH_OUTPUTS``).
+SWITCH_PORTS = ("select", "kp", "ki", "kd", "test_offset", "small_step")
+#: Bit of the free-running counter that blinks a faulted channel's LED: 2**23 clocks is 0.7 s
+#: at 12 MHz, slow enough to tell from "on" at a glance.
+DEFAULT_BLINK_BIT = 23
+
+
+def _bit_meaning(core, port, index):
+    """(element, bit, text) of bit ``index`` of the flattened core port ``port``."""
+    n, b = core.channels, core.gain_bits
+    if port == "out_of_band":
+        return index, 0, f"channel {index} window comparator: 1 = error outside the band"
+    if port == "err_bit":
+        return index, 0, f"block {index} 1-bit |e| stream (err comparator)"
+    if port == "ovs_bit":
+        return index, 0, f"block {index} 1-bit overshoot stream (ovs comparator)"
+    if port == "select":
+        m, ch = divmod(index, n)
+        return m, ch, f"block {m} multiplexer: connect channel {ch}"
+    if port in ("kp", "ki", "kd"):
+        m, bit = divmod(index, b)
+        return m, bit, (f"block {m} {port.upper()[0]}{port[1]} bank switch, code bit {bit} "
+                        f"(weight {1 << bit})")
+    if port == "test_offset":
+        return index, 0, f"channel {index} reference lowered by its test step"
+    return 0, 0, "small reference step of a two-step experiment"
+
+
+class BoardTop(wiring.Component):
+    """The core behind flat pin vectors: comparators in, switch controls and LEDs out.
+
+    Parameters
+    ----------
+    core : hdl.core.SwarmPidCore
+        The core to wrap. It must run its on-chip tuner and fitness accumulator
+        (``tuner="pso"``, ``fitness="accumulator"``: a board has nothing else to drive them)
+        and synchronise its comparator inputs (``input_sync`` >= 2: the comparators are
+        asynchronous to the board clock, and a metastable input could give the allocator two
+        grants).
+    leds : int
+        Board LEDs to drive, 0..N+1. LED ``n`` < N shows channel ``n``: off = in band, on =
+        served by a PID block (held or being tuned), blinking = given up (faulted). LED N, if
+        there is one, is on while the tuner runs.
+    blink_bit : int
+        The faulted-LED blink toggles every ``2**blink_bit`` clocks, 1..31.
+
+    Attributes
+    ----------
+    comparators : In(C)
+        Every comparator input of the core, in the order of :attr:`input_names`.
+    switches : Out(S)
+        Every switch control of the core, in the order of :attr:`output_names`.
+    leds : Out(L)
+        The status LEDs (present only when ``leds`` > 0).
+    input_names, output_names : list of tuple
+        Per bit, ``(port, element, bit, meaning)``: the core port it comes from or goes to,
+        the element (channel or block) and bit inside that port, and a sentence for the pin
+        map.
+    led_names : list of str
+        Per LED, what it shows.
+
+    Raises
+    ------
+    TypeError, ValueError
+        For a core that a board cannot drive, or ``leds``/``blink_bit`` out of range.
+    """
+
+    def __init__(self, core, leds=0, blink_bit=DEFAULT_BLINK_BIT):
+        if getattr(core, "tuner_kind", None) != "pso" or \
+                getattr(core, "fitness_kind", None) != "accumulator":
+            raise ValueError("BoardTop needs a core with tuner='pso' and fitness='accumulator' "
+                             "(a board has no pins for an external tuner or fitness)")
+        if core.input_sync < 2:
+            raise ValueError(f"BoardTop needs a core with input_sync >= 2 (synchronisers on the "
+                             f"asynchronous comparator inputs), not {core.input_sync}")
+        if not isinstance(leds, int) or isinstance(leds, bool) or \
+                not 0 <= leds <= core.channels + 1:
+            raise ValueError(f"BoardTop leds must be an integer in 0..{core.channels + 1}, "
+                             f"not {leds!r}")
+        if not isinstance(blink_bit, int) or isinstance(blink_bit, bool) or \
+                not 1 <= blink_bit <= 31:
+            raise ValueError(f"BoardTop blink_bit must be an integer in 1..31, not {blink_bit!r}")
+        self.core, self.blink_bit = core, blink_bit
+        self.input_names = self._names(COMPARATOR_PORTS)
+        self.output_names = self._names(SWITCH_PORTS)
+        self.led_names = [f"channel {n}: off = in band, on = served, blinking = faulted"
+                          for n in range(min(leds, core.channels))]
+        if leds > core.channels:
+            self.led_names.append("tuner running")
+        members = {"comparators": In(len(self.input_names)),
+                   "switches": Out(len(self.output_names))}
+        if leds:
+            members["leds"] = Out(leds)
+        super().__init__(members)
+
+    def _names(self, ports):
+        names = []
+        for port in ports:
+            value = getattr(self.core, port, None)
+            if value is None:       # e.g. test_offset without the live experiment
+                continue
+            for i in range(len(Value.cast(value))):
+                names.append((port, *_bit_meaning(self.core, port, i)))
+        return names
+
+    def _flat(self, names):
+        """The core's bits in the order of ``names`` (one ``Value`` per entry)."""
+        bits, seen = [], {}
+        for port, *_ in names:
+            i = seen.get(port, 0)
+            bits.append(Value.cast(getattr(self.core, port))[i])
+            seen[port] = i + 1
+        return bits
+
+    def elaborate(self, platform):
+        m = Module()
+        m.submodules.core = core = self.core
+        for i, bit in enumerate(self._flat(self.input_names)):
+            m.d.comb += bit.eq(self.comparators[i])
+        for i, bit in enumerate(self._flat(self.output_names)):
+            m.d.comb += self.switches[i].eq(bit)
+        if hasattr(self, "leds"):
+            # free-running: the blink needs no reset and costs blink_bit + 1 flops
+            blink = Signal(self.blink_bit + 1)
+            m.d.sync += blink.eq(blink + 1)
+            select = Value.cast(core.select)
+            n = core.channels
+            for ch in range(min(len(self.leds), n)):
+                served = Signal(name=f"served_{ch}")
+                m.d.comb += served.eq(
+                    Cat(select[blk * n + ch] for blk in range(core.pid_blocks)).any())
+                m.d.comb += self.leds[ch].eq(served | (core.faulted[ch] & blink[-1]))
+            if len(self.leds) > n:
+                m.d.comb += self.leds[n].eq(core.tuner_busy)
+        return m
