@@ -1,3 +1,4 @@
+# amaranth: UnusedElaboratable=no
 """FPGA boards for the prototype build, and the plan of which connector pin carries which bit.
 
 A board is a platform from ``amaranth-boards`` plus the connectors the prototype may use, in the
