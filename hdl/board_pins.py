@@ -10,14 +10,14 @@ bit vectors to the resources that the build added to the platform, one pin per b
 from amaranth.hdl import Elaboratable, Module
 from amaranth.lib import io
 
-__all__ = ["BoardPins", "IN_RESOURCE", "OUT_RESOURCE", "CLOCK_RESOURCE", "LED_RESOURCE"]
+__all__ = ["BoardPins", "IN_RESOURCE", "OUT_RESOURCE", "STROBE_RESOURCE", "LED_RESOURCE"]
 
 #: Platform resource names, one resource number per bit: ``comparator`` i carries
 #: ``BoardTop.comparators[i]``, ``switch`` j ``BoardTop.switches[j]``, ``sample_clock`` m
-#: ``BoardTop.sample_clocks[m]``, ``led`` k the board's k-th LED (the board's own resource).
+#: ``BoardTop.strobes[m]``, ``led`` k the board's k-th LED (the board's own resource).
 IN_RESOURCE = "comparator"
 OUT_RESOURCE = "switch"
-CLOCK_RESOURCE = "sample_clock"
+STROBE_RESOURCE = "strobe"
 LED_RESOURCE = "led"
 
 
@@ -29,7 +29,7 @@ class BoardPins(Elaboratable):
     top : hdl.board_top.BoardTop
         The wrapper; its ``comparators``, ``switches`` and ``leds`` bits go to resources
         ``IN_RESOURCE`` 0.., ``OUT_RESOURCE`` 0.. and ``LED_RESOURCE`` 0.. of the platform,
-        its ``sample_clocks`` to ``CLOCK_RESOURCE`` 0...
+        its ``strobes`` to ``STROBE_RESOURCE`` 0...
 
     Notes
     -----
@@ -54,10 +54,10 @@ class BoardPins(Elaboratable):
             buf = io.Buffer("o", platform.request(OUT_RESOURCE, i, dir="-"))
             m.submodules[f"switch_{i}"] = buf
             m.d.comb += buf.o.eq(top.switches[i])
-        for i in range(len(top.sample_clocks)):
-            buf = io.Buffer("o", platform.request(CLOCK_RESOURCE, i, dir="-"))
-            m.submodules[f"sample_clock_{i}"] = buf
-            m.d.comb += buf.o.eq(top.sample_clocks[i])
+        for i in range(len(top.strobes)):
+            buf = io.Buffer("o", platform.request(STROBE_RESOURCE, i, dir="-"))
+            m.submodules[f"strobe_{i}"] = buf
+            m.d.comb += buf.o.eq(top.strobes[i])
         for i in range(len(getattr(top, "leds", ()))):
             # the board's LED resources carry their polarity (PinsN for active-low LEDs)
             buf = io.Buffer("o", platform.request(LED_RESOURCE, i, dir="-"))

@@ -67,19 +67,23 @@ class BoardTop(wiring.Component):
         Every comparator input of the core, in the order of :attr:`input_names`.
     switches : Out(S)
         Every switch control of the core, in the order of :attr:`output_names`.
-    sample_clocks : Out(M)
-        Per PID block, a one-clock pulse from a flip-flop on every tick of the channel the
-        block serves (none while it is free): the clock of the block's delta-sigma
-        modulators, whose bits ``err_bit``/``ovs_bit`` the core samples on those ticks.
+    strobes : Out(M + 1)
+        Timing for the analog side, each from a flip-flop (a clock must not carry the
+        glitches of the logic in front of it). Bit ``m`` < M: a one-clock pulse on every tick
+        of the channel block ``m`` serves (none while it is free), the clock of the block's
+        delta-sigma modulators, whose bits ``err_bit``/``ovs_bit`` the core samples on those
+        ticks. Bit M: a one-clock pulse when an evaluation window opens (the core's
+        ``measure_start`` with the live experiment, else ``eval_start``), which resets the
+        overshoot sensor's peak hold.
     leds : Out(L)
         The status LEDs (present only when ``leds`` > 0).
     input_names, output_names : list of tuple
         Per bit, ``(port, element, bit, meaning)``: the core port it comes from or goes to,
         the element (channel or block) and bit inside that port, and a sentence for the pin
         map.
-    clock_names : list of tuple
-        Per bit of :attr:`sample_clocks`, as :attr:`output_names` (port ``"sample_clock"``,
-        not a core port).
+    strobe_names : list of tuple
+        Per bit of :attr:`strobes`, as :attr:`output_names` (port ``"strobe"``, not a core
+        port).
     led_names : list of str
         Per LED, what it shows.
 
@@ -107,16 +111,19 @@ class BoardTop(wiring.Component):
         self.core, self.blink_bit = core, blink_bit
         self.input_names = self._names(COMPARATOR_PORTS)
         self.output_names = self._names(SWITCH_PORTS)
-        self.clock_names = [("sample_clock", m, 0, f"block {m} modulator clock: a 1-clock "
-                             f"pulse on each tick of the channel it serves")
-                            for m in range(core.pid_blocks)]
+        self.strobe_names = [("strobe", m, 0, f"block {m} modulator clock: a 1-clock pulse "
+                              f"on each tick of the channel it serves")
+                             for m in range(core.pid_blocks)]
+        self.strobe_names.append(("strobe", core.pid_blocks, 0, "window start: a 1-clock "
+                                  "pulse as an evaluation window opens (resets the "
+                                  "overshoot peak hold)"))
         self.led_names = [f"channel {n}: off = in band, on = served, blinking = faulted"
                           for n in range(min(leds, core.channels))]
         if leds > core.channels:
             self.led_names.append("tuner running")
         members = {"comparators": In(len(self.input_names)),
                    "switches": Out(len(self.output_names)),
-                   "sample_clocks": Out(core.pid_blocks)}
+                   "strobes": Out(core.pid_blocks + 1)}
         if leds:
             members["leds"] = Out(leds)
         super().__init__(members)
@@ -150,10 +157,9 @@ class BoardTop(wiring.Component):
         select = Value.cast(core.select)
         n = core.channels
         for blk in range(core.pid_blocks):
-            # from a flip-flop: a clock for the analog side must not carry the glitches of
-            # the AND-OR in front of it
-            m.d.sync += self.sample_clocks[blk].eq(
-                (select[blk * n:(blk + 1) * n] & core.tick).any())
+            m.d.sync += self.strobes[blk].eq((select[blk * n:(blk + 1) * n] & core.tick).any())
+        start = core.measure_start if hasattr(core, "measure_start") else core.eval_start
+        m.d.sync += self.strobes[core.pid_blocks].eq(start)
         if hasattr(self, "leds"):
             # free-running: the blink needs no reset and costs blink_bit + 1 flops
             blink = Signal(self.blink_bit + 1)

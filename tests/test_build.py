@@ -65,9 +65,9 @@ def test_pin_map_covers_every_core_port_once_on_distinct_free_pins(board, core_k
     # no FPGA pin twice (clock, reset and LEDs included) ...
     pins = [r.fpga_pin for r in plan.rows]
     assert len(set(pins)) == len(pins)
-    # one modulator clock per block
-    clocks = [r for r in plan.rows if r.kind == "sample_clock"]
-    assert [r.element for r in clocks] == list(range(core.pid_blocks))
+    # a modulator clock per block, then the window start
+    clocks = [r for r in plan.rows if r.kind == "strobe"]
+    assert [r.element for r in clocks] == list(range(core.pid_blocks + 1))
     # ... and the comparator/switch/clock pins are connector pins no board resource uses
     fresh = BOARDS[board].platform()
     free = {p[3] for p in free_pins(fresh, BOARDS[board].connectors)}
@@ -77,7 +77,7 @@ def test_pin_map_covers_every_core_port_once_on_distinct_free_pins(board, core_k
     by_row = {(r.kind, r.index): r.fpga_pin for r in plan.rows if r.kind != "clock"
               and r.kind != "reset"}
     assert {k: v for k, v in pcf.items()
-            if k[0] in ("comparator", "switch", "sample_clock", "led")} == by_row
+            if k[0] in ("comparator", "switch", "strobe", "led")} == by_row
     assert len(rows) == len(plan.top.input_names) + len(plan.top.output_names)
 
 
@@ -87,7 +87,7 @@ def test_wrapper_verilog_generates_with_flat_ports():
     assert re.search(r"input \[4:0\] comparators", text)
     assert re.search(r"output \[14:0\] switches", text)
     assert re.search(r"output \[3:0\] leds", text)
-    assert re.search(r"output sample_clocks", text)
+    assert re.search(r"output \[1:0\] strobes", text)
     assert top.led_names[-1] == "tuner running"
 
 
@@ -116,7 +116,7 @@ def test_wrapper_pins_drive_the_core_in_pin_order():
             await ctx.tick()
         seen["switches"] = ctx.get(top.switches)
         seen["leds"] = ctx.get(top.leds)
-        seen["clock"] = ctx.get(top.sample_clocks)
+        seen["clock"] = ctx.get(top.strobes)
 
     sim = Simulator(top)
     sim.add_clock(1e-6)
@@ -125,7 +125,7 @@ def test_wrapper_pins_drive_the_core_in_pin_order():
     assert [(seen["switches"] >> i) & 1 for i in sel] == [0, 1, 0]
     assert seen["leds"] & 0b111 == 0b010
     # sample_div=1: a tick every clock, so the served block's modulator clock is high
-    assert seen["clock"] == 1
+    assert seen["clock"] & 1 == 1
 
 
 ARGS = [
@@ -135,12 +135,12 @@ ARGS = [
      "1..16, not 0"),
     (["--pid-blocks", "4"], "swarmpid build: error: SwarmPidCore pid_blocks must be an "
      "integer in 1..channels (1..3), not 4"),
-    (["--channels", "8", "--pid-blocks", "2"], "swarmpid build: error: 8x2 needs 54 I/O pins "
-     "(12 comparator inputs, 40 switch outputs, 2 modulator clocks); board icebreaker has 24 "
-     "free connector pins"),
+    (["--channels", "8", "--pid-blocks", "2"], "swarmpid build: error: 8x2 needs 55 I/O pins "
+     "(12 comparator inputs, 40 switch outputs, 3 strobes); board icebreaker has 24 free "
+     "connector pins"),
     (["--board", "hx8k-breakout", "--channels", "16", "--pid-blocks", "4"],
-     "swarmpid build: error: 16x4 needs 140 I/O pins (24 comparator inputs, 112 switch "
-     "outputs, 4 modulator clocks); board hx8k-breakout has 96 free connector pins"),
+     "swarmpid build: error: 16x4 needs 141 I/O pins (24 comparator inputs, 112 switch "
+     "outputs, 5 strobes); board hx8k-breakout has 96 free connector pins"),
     (["--input-sync", "0"], "swarmpid build: error: build needs --input-sync 2..4 (the "
      "comparator inputs are asynchronous to the board clock), not 0"),
     (["--tuner", "external"], "swarmpid build: error: build needs --tuner pso and --fitness "
@@ -171,8 +171,8 @@ def test_pins_only_writes_the_pin_map_and_constraints(tmp_path, capsys):
     assert sorted(os.listdir(out)) == [".swarmpid", "pinmap.csv", "pinmap.md", "swarmpid.pcf"]
     csv_lines = (out / "pinmap.csv").read_text().splitlines()
     assert csv_lines[0].startswith("kind,index,direction,core_port")
-    # clock, reset button, 2 LEDs, 5 comparators, 15 switches, 1 modulator clock
-    assert len(csv_lines) == 1 + 1 + 1 + 2 + 5 + 15 + 1
+    # clock, reset button, 2 LEDs, 5 comparators, 15 switches, modulator clock, window start
+    assert len(csv_lines) == 1 + 1 + 1 + 2 + 5 + 15 + 2
     assert "| comparator 0 | in | out_of_band | 0 | 0 | pmod 0 pin 1 | 4 |" in \
         (out / "pinmap.md").read_text()
     assert capsys.readouterr().err == ""

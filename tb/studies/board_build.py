@@ -200,7 +200,7 @@ def pin_map_markdown(plan, config):
         lines.append(f"| {r.kind} {r.index} | {r.direction} | {r.port or '-'} | "
                      f"{'' if r.port == '' else r.element} | {'' if r.port == '' else r.bit} | "
                      f"{r.connector} | {r.fpga_pin} | {r.meaning} |")
-    free = len([r for r in plan.rows if r.kind in ("comparator", "switch", "sample_clock")])
+    free = len([r for r in plan.rows if r.kind in ("comparator", "switch", "strobe")])
     lines += ["", f"{free} connector pins used. Comparator inputs are 3.3 V LVCMOS: drive them "
               "from comparators with push-pull outputs at 3.3 V (or open drain with a pull-up "
               "to 3.3 V); every one goes through the core's 2-flop synchroniser."]

@@ -13,7 +13,7 @@ import dataclasses
 
 from amaranth.build import Attrs, Pins, Resource
 
-from hdl.board_pins import CLOCK_RESOURCE, IN_RESOURCE, LED_RESOURCE, OUT_RESOURCE, BoardPins
+from hdl.board_pins import STROBE_RESOURCE, IN_RESOURCE, LED_RESOURCE, OUT_RESOURCE, BoardPins
 from hdl.board_top import BoardTop
 
 __all__ = ["BOARDS", "Board", "BoardPlan", "PinRow", "board_names", "free_pins", "plan_board"]
@@ -114,7 +114,7 @@ def free_pins(platform, connectors):
 class PinRow:
     """One line of the pin map: a signal on a pin.
 
-    ``kind`` is ``"comparator"``, ``"switch"``, ``"sample_clock"``, ``"led"``, ``"clock"`` or
+    ``kind`` is ``"comparator"``, ``"switch"``, ``"strobe"``, ``"led"``, ``"clock"`` or
     ``"reset"``;
     ``index`` its bit (resource number); ``port``/``element``/``bit`` where it is on the core
     (empty for clock, reset and LEDs); ``connector`` e.g. ``pmod 0 pin 3`` (empty for on-board
@@ -193,18 +193,18 @@ def plan_board(core, board_name):
     n_leds = sum(1 for name, _ in platform.resources if name == LED_RESOURCE)
     top = BoardTop(core, leds=min(n_leds, core.channels + 1))
     pins = free_pins(platform, board.connectors)
-    need = len(top.input_names) + len(top.output_names) + len(top.clock_names)
+    need = len(top.input_names) + len(top.output_names) + len(top.strobe_names)
     if need > len(pins):
         raise ValueError(
             f"{core.channels}x{core.pid_blocks} needs {need} I/O pins "
             f"({len(top.input_names)} comparator inputs, {len(top.output_names)} switch "
-            f"outputs, {len(top.clock_names)} modulator clocks); board {board.name} has "
+            f"outputs, {len(top.strobe_names)} strobes); board {board.name} has "
             f"{len(pins)} free connector pins")
     rows = _board_rows(platform, board, top)
     resources = []
     signals = [(IN_RESOURCE, "i", "in", i, name) for i, name in enumerate(top.input_names)] + \
               [(OUT_RESOURCE, "o", "out", i, name) for i, name in enumerate(top.output_names)] + \
-              [(CLOCK_RESOURCE, "o", "out", i, name) for i, name in enumerate(top.clock_names)]
+              [(STROBE_RESOURCE, "o", "out", i, name) for i, name in enumerate(top.strobe_names)]
     attrs = Attrs(IO_STANDARD=board.io_standard)
     for (kind, d, direction, i, (port, element, bit, meaning)), pin in zip(signals, pins):
         conn, number, conn_pin, fpga = pin
