@@ -35,9 +35,12 @@ def _bit_meaning(core, port, index):
         m, ch = divmod(index, n)
         return m, ch, f"block {m} multiplexer: connect channel {ch}"
     if port in ("kp", "ki", "kd"):
+        # what a high pin means follows the bank topologies of analog_models/banks.py
         m, bit = divmod(index, b)
-        return m, bit, (f"block {m} {port.upper()[0]}{port[1]} bank switch, code bit {bit} "
-                        f"(weight {1 << bit})")
+        effect = {"kp": "R2 segment in the feedback path (its bypass switch open)",
+                  "ki": "Ri cells connected", "kd": "Cd capacitors connected"}[port]
+        return m, bit, (f"block {m} {port.upper()[0]}{port[1]} bank, code bit {bit} "
+                        f"({1 << bit} units): high = {effect}")
     if port == "test_offset":
         return index, 0, f"channel {index} reference lowered by its test step"
     return 0, 0, "small reference step of a two-step experiment"
