@@ -198,6 +198,10 @@ _PACK = 'head -c 104090 /dev/zero > "$2"\n'
 
 
 def _stand_ins(tmp_path, monkeypatch, lut=1300, fmax=18.5, pnr=None):
+    # the design files are the platform's (checked above); the stand-in tools do not read
+    # them, so skip the second of RTLIL generation per build
+    monkeypatch.setattr(board_build, "design_files",
+                        lambda plan, name="swarmpid": {f"{name}.il": "", f"{name}.pcf": ""})
     monkeypatch.setattr(board_build, "find_yosys",
                         lambda: _tool(tmp_path, "yosys", _YOSYS.replace("NLUTS", str(lut))))
     monkeypatch.setattr(board_build, "find_nextpnr", lambda: _tool(
