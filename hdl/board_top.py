@@ -92,7 +92,7 @@ class BoardTop(wiring.Component):
 
     Raises
     ------
-    TypeError, ValueError
+    ValueError
         For a core that a board cannot drive, or ``leds``/``blink_bit`` out of range.
     """
 
