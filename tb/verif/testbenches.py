@@ -362,7 +362,7 @@ async def core_bench(be, dut, episodes, cycles, latency=6, seed=0, results=None,
 @testbench("core")
 async def core_momentary(be, channels=3, pid_blocks=1, gain_bits=4, t_o=12, settle=3,
                          max_retunes=2, sample_div=1, initial_gains=CORE_PARAMS["initial_gains"],
-                         channel=1, start=6, stop=8, cycles=40):
+                         fault_retry=0, channel=1, start=6, stop=8, cycles=40):
     """Paper Fig. 8: a pulse on one channel in cycles ``start <= c < stop``; the PID with its
     current gains brings the error back, the tuner is not called."""
     return await core_bench(be, dut_params_from("core", locals()),
@@ -372,7 +372,7 @@ async def core_momentary(be, channels=3, pid_blocks=1, gain_bits=4, t_o=12, sett
 @testbench("core")
 async def core_sustained(be, channels=3, pid_blocks=1, gain_bits=4, t_o=12, settle=3,
                          max_retunes=2, sample_div=1, initial_gains=CORE_PARAMS["initial_gains"],
-                         channel=2, start=4, after_tune=5, results=((9, 3, 2, 1),),
+                         fault_retry=0, channel=2, start=4, after_tune=5, results=((9, 3, 2, 1),),
                          latency=6, cycles=80):
     """Paper Figs. 9-10: a lasting disturbance that the old gains cannot handle; the channel
     times out, is tuned, and ``after_tune`` cycles after the improved codes are installed it
@@ -385,7 +385,7 @@ async def core_sustained(be, channels=3, pid_blocks=1, gain_bits=4, t_o=12, sett
 @testbench("core")
 async def core_contention(be, channels=3, pid_blocks=1, gain_bits=4, t_o=12, settle=3,
                           max_retunes=2, sample_div=1, initial_gains=CORE_PARAMS["initial_gains"],
-                          start=5, service=(4, None, 2), after_tune=3,
+                          fault_retry=0, start=5, service=(4, None, 2), after_tune=3,
                           results=((9, 3, 2, 1),), latency=6, cycles=70):
     """All channels disturbed in the same cycle with one PID block: each is served in
     round-robin order; channel ``k`` needs ``service[k]`` cycles on the block (``None``:
@@ -439,7 +439,7 @@ async def core_random(be, channels=3, pid_blocks=2, gain_bits=4, t_o=9, settle=2
 @testbench("core")
 async def core_throughput(be, channels=3, pid_blocks=1, gain_bits=4, t_o=12, settle=3,
                           max_retunes=2, sample_div=1, initial_gains=CORE_PARAMS["initial_gains"],
-                          period=40, width=2, cycles=20000, sample=True):
+                          fault_retry=0, period=40, width=2, cycles=20000, sample=True):
     """Long run with sparse stimuli for throughput: a train of momentary pulses (tier 1 only,
     so the tuner port stays idle), and the loop jumping from one pulse edge to the next
     (``per_cycle=False``: one ``tick(n)`` per edge). Monitors sample only at those cycles, so
