@@ -75,11 +75,68 @@ def test_bad_parameters_give_one_line_and_status_2(argv, message, capsys):
 
 
 def test_unknown_option_and_command_are_one_line_status_2():
-    for argv in (["verilog", "--no-such-option"], ["no-such-command"], []):
+    for argv in (["verilog", "--no-such-option"], ["no-such-command"]):
         proc = _run(*argv)
         assert proc.returncode == 2, argv
         assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
         assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_help_shows_only_real_defaults_and_no_rest_markup(command, capsys):
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    out = capsys.readouterr().out
+    assert "(default: None)" not in out and "(default: False)" not in out
+    for markup in ("``", ":class:", ":mod:", ":func:", ":data:", ":meth:"):
+        assert markup not in out, markup
+
+
+def test_help_keeps_the_defaults_that_are_values(capsys):
+    with pytest.raises(SystemExit):
+        main(["tune", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "--preset {fast,field,paper,paper-skip} tuner parameter set (hdl/pso_tuner.py " \
+           "PSO_PRESETS) (default: fast)" in out
+    assert "--kp-max X Kp at the top code (V/V) --ki-max" in out
+    assert "--json print one JSON object --quiet" in out
+
+
+def test_tune_help_explains_tf_plants(capsys):
+    with pytest.raises(SystemExit):
+        main(["tune", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "NUM and DEN are comma-separated coefficients in descending powers of s, the two " \
+           "lists separated by a semicolon, and the optional third field an input dead time " \
+           "in seconds. tf:1;1,3,3,1 is 1 / (s^3 + 3 s^2 + 3 s + 1) = 1 / (s + 1)^3;" in out
+    assert "tf:2;10,1;delay=0.5 is 2 e^(-0.5 s) / (10 s + 1)." in out
+    assert "(--json)" in out
+
+
+def test_plain_text_unwraps_rest_markup():
+    from tb.app.help_format import plain_text
+    assert plain_text("top module ``swarmpid_core``; :class:`~tb.io.vcd_read.VcdFile`, "
+                      ":mod:`tb.io.vcd_read`, :func:`the reader <tb.io.vcd_read.read_vcd>`, "
+                      ":py:data:`MAX`") == \
+        "top module swarmpid_core; VcdFile, tb.io.vcd_read, the reader, MAX"
+
+
+def test_bare_swarmpid_prints_the_help_on_stderr_with_status_2():
+    proc = _run()
+    assert proc.returncode == 2
+    assert proc.stdout == ""
+    assert proc.stderr.startswith("usage: swarmpid [-h] [--version] COMMAND ...\n")
+    for name in COMMANDS:
+        assert f"\n    {name} " in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_version_is_the_installed_package_version(capsys):
+    import importlib.metadata
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out == f"swarmpid {importlib.metadata.version('swarmpid')}\n"
 
 
 def test_unwritable_output_is_one_line_status_2(tmp_path):

@@ -12,12 +12,14 @@ folders are removed, and end with status 128 + the signal's number (130, 143, 12
 import argparse
 import contextlib
 import importlib
+import importlib.metadata
 import os
 import signal
 import sys
 import threading
 
 from tb.app.errors import UsageError
+from tb.app.help_format import HelpFormatter
 
 __all__ = ["COMMANDS", "UsageError", "build_parser", "main"]
 
@@ -53,15 +55,25 @@ def build_parser():
         prog="swarmpid",
         description="Register-transfer model of a self-tuning N-input N-output analog PID chip "
                     "with a particle-swarm tuner, and its mixed-signal verification.")
+    parser.add_argument("--version", action="version", version=f"swarmpid {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name, (module, help_text) in COMMANDS.items():
         mod = importlib.import_module(f"tb.app.commands.{module}")
         p = sub.add_parser(name, help=help_text, description=mod.__doc__.strip().splitlines()[0],
-                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                           formatter_class=HelpFormatter)
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run, _prog=p.prog)
     return parser
+
+
+def version():
+    """The installed package's version (``importlib.metadata``), or ``"unknown (not
+    installed)"`` when the package is run from a folder without being installed."""
+    try:
+        return importlib.metadata.version("swarmpid")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown (not installed)"
 
 
 class Terminated(KeyboardInterrupt):
@@ -108,9 +120,14 @@ def main(argv=None):
     -------
     int
         The exit status: the command's (0 on success), 2 for a usage error (or any other
-        error), 130 when interrupted, 143 on SIGTERM, 129 on SIGHUP.
+        error; no arguments at all print the help on stderr and return 2), 130 when interrupted, 143 on SIGTERM, 129 on SIGHUP.
     """
     parser = build_parser()
+    if not (sys.argv[1:] if argv is None else argv):
+        # bare `swarmpid`: a usage error like any missing argument (status 2), but with the
+        # whole help, which lists the commands, instead of one line
+        parser.print_help(sys.stderr)
+        return 2
     args = parser.parse_args(argv)
     try:
         with _terminating_signals_raise():

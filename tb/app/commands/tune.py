@@ -1,8 +1,13 @@
 """Tune one plant with the chip's PSO tuner and report gains, fitness, step response and cost.
 
 PLANT is ``motor``, ``thermal``, ``gyro`` (the channel presets) or a transfer function
-``tf:NUM;DEN[;delay=SECONDS]`` with comma-separated coefficients in descending powers of s
-(e.g. ``tf:0.01;0.005,0.06,0.1001``). For a ``tf:`` plant the chip's ``u`` drives the plant
+``tf:NUM;DEN[;delay=SECONDS]``: NUM and DEN are comma-separated coefficients in descending
+powers of s, the two lists separated by a semicolon, and the optional third field an input dead
+time in seconds. ``tf:1;1,3,3,1`` is 1 / (s^3 + 3 s^2 + 3 s + 1) = 1 / (s + 1)^3;
+``tf:0.01;0.005,0.06,0.1001`` is 0.01 / (0.005 s^2 + 0.06 s + 0.1001) (a DC motor's speed);
+``tf:2;10,1;delay=0.5`` is 2 e^(-0.5 s) / (10 s + 1). Quote it in the shell (a semicolon ends
+a command there): ``--plant 'tf:1;1,3,3,1'``. Order at most 10, proper (NUM no longer than
+DEN). For a ``tf:`` plant the chip's ``u`` drives the plant
 input directly, the step goes from 0 to 0.4 x 2.5 V x |DC gain| (1.0 for an integrating plant),
 the window is 4x the sum of the plant's time constants and dead time (sample period = window /
 2000), and each gain's top code is twice its Ziegler-Nichols value unless ``--kp-max``,
@@ -94,7 +99,6 @@ then the candidate answers the step back up; tb/studies/live_loop.py); ``online-
 previous one left).
 """
 
-import argparse
 import json
 import os
 import sys
@@ -102,6 +106,7 @@ import sys
 from tb.app.commands.options import (add_memo_budget_arguments, add_preset_argument,
                                      code_triple, require_at_least_one)
 from tb.app.errors import UsageError
+from tb.app.help_format import RawEpilogHelpFormatter
 from tb.io.progress import Progress
 from tb.studies.baselines import BASELINE_GROUPS
 from tb.bridge.evaluation import CHANNEL_NAMES
@@ -115,18 +120,14 @@ from tb.studies.tuning import MODES, result_text, tune
 __all__ = ["add_arguments", "run"]
 
 
-class _HelpFormatter(argparse.RawDescriptionHelpFormatter,
-                     argparse.ArgumentDefaultsHelpFormatter):
-    """Defaults shown, and the epilog (the JSON keys) kept as written."""
-
-
 def add_arguments(parser):
     """The ``tune`` command's options (the JSON keys in the epilog of its ``--help``)."""
-    parser.formatter_class = _HelpFormatter
+    parser.formatter_class = RawEpilogHelpFormatter  # the JSON keys as written
     doc = __doc__.strip()
-    parser.epilog = doc[doc.index("Progress goes to stderr"):]
+    parser.epilog = doc[doc.index("PLANT is"):]
     parser.add_argument("--plant", required=True, metavar="PLANT",
-                        help="motor, thermal, gyro or tf:NUM;DEN[;delay=SECONDS]")
+                        help="motor, thermal, gyro or tf:NUM;DEN[;delay=SECONDS] (coefficients in "
+                             "descending powers of s; below)")
     parser.add_argument("--mode", choices=MODES, default="replica",
                         help="replica: every candidate from the same state (repeatable); "
                              "online: the chip's live experiment (guard, then a test step) "
