@@ -138,7 +138,8 @@ def _rejects(converter, text):
 
 
 def _generic_cases():
-    cases = [([], "no command"), (["no-such-command"], "unknown command"),
+    # (no arguments at all print the whole help, status 2: tests/test_cli.py)
+    cases = [(["no-such-command"], "unknown command"),
              (["--no-such-option"], "unknown top-level option")]
     for name, sub in sorted(_subparsers().items()):
         if name not in COMMANDS:
