@@ -433,8 +433,8 @@ def test_parse_time_rejects(text):
     with pytest.raises(ValueError) as info:
         parse_time(text)
     assert str(info.value) == (f"bad time {text!r}: use a non-negative number with an optional "
-                               f"unit s, ms, us, ns, ps or fs (e.g. 12us, 3.5ms, 100ns); a "
-                               f"plain number is in VCD time units")
+                               f"unit s, ms, us, ns, ps, fs, ticks or te (e.g. 12us, 3.5ms, "
+                               f"2500ticks, 6te); a plain number is in VCD time units")
 
 
 def test_time_conversion_and_formatting():
@@ -455,9 +455,9 @@ def test_time_conversion_and_formatting():
 
 
 @pytest.mark.parametrize("token, size, radix, shown", [
-    ("b1010", 8, "dec", "10"), ("b1010", 8, "hex", "a"), ("b1010", 8, "bin", "00001010"),
+    ("b1010", 8, "dec", "10"), ("b1010", 8, "hex", "0xa"), ("b1010", 8, "bin", "00001010"),
     ("bx", 8, "dec", "x"), ("bz", 4, "hex", "z"), ("b1x", 4, "dec", "001x"),
-    ("b1x0z0000", 8, "hex", "X0"), ("bzzzz0001", 8, "hex", "z1"),
+    ("b1x0z0000", 8, "hex", "0xX0"), ("bzzzz0001", 8, "hex", "0xz1"),
     ("1", 1, "dec", "1"), ("x", 1, "hex", "x"), ("r-2.25e-3", 64, "dec", "-0.00225"),
     ("r2.562790519529313", 64, "dec", "2.56279"), ("sWAIT/0", 1, "dec", "WAIT/0"),
     ("s", 1, "dec", '""'), (None, 8, "dec", "-"), ("sa\\x20b\\\\c\\td", 1, "dec", "a b\\c\\td"),

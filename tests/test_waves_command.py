@@ -146,17 +146,17 @@ def test_values_at_times_with_units_and_plain_vcd_units(swarmpid, icarus):
     assert _lines(out) == [
         "SIGNAL             @0  @7ns  @12.5ns   @20ns",
         "tb.data[7:0]       x   10    255       z",
-        "tb.vin             0   1.5   -0.00225  -0.00225",
         "tb.dut.state[3:0]  z   001x  5         5",
         "tb.dut.en          x   1     1         z",
         "tb.dut.bus[7:0]    x   10    255       z",
+        "tb.vin             0   1.5   -0.00225  -0.00225",
     ]
 
 
 def test_values_at_in_hex(swarmpid, icarus):
     status, out, _ = swarmpid(icarus, "--signals", "tb.data[7:0]", "--at", "7ns,12ns",
                               "--radix", "hex")
-    assert _lines(out) == ["SIGNAL        @7ns  @12ns", "tb.data[7:0]  a     ff"]
+    assert _lines(out) == ["SIGNAL        @7ns  @12ns", "tb.data[7:0]  0xa   0xff"]
 
 
 def test_range_table_one_row_per_change(swarmpid, mixed):
@@ -180,12 +180,12 @@ def test_range_table_per_step_and_default_bounds(swarmpid, mixed):
                               "--step", "500ns")
     assert status == 0
     assert _lines(out) == [
-        "TIME   bench.top.clk  analog.motor.v_meas",
-        "0      0              2.5",
-        "500ns  1              2.75",
-        "1us    0              3",
-        "1.5us  1              3.25",
-        "2us    0              3.5",
+        "TIME   analog.motor.v_meas  bench.top.clk",   # in the order of --signals
+        "0      2.5                  0",
+        "500ns  2.75                 1",
+        "1us    3                    0",
+        "1.5us  3.25                 1",
+        "2us    3.5                  0",
     ]
 
 
@@ -205,12 +205,14 @@ def test_range_on_a_file_from_another_tool(swarmpid, icarus):
     (["--signals", "tb.clk,zz", "--at", "1ns"], "no signal in {file} matches 'zz'"),
     (["--signals", ","], "--signals needs at least one glob"),
     (["--at", "12xs"], "--at: bad time '12xs': use a non-negative number with an optional unit "
-                       "s, ms, us, ns, ps or fs (e.g. 12us, 3.5ms, 100ns); a plain number is in "
+                       "s, ms, us, ns, ps, fs, ticks or te (e.g. 12us, 3.5ms, 2500ticks, 6te); "
+                       "a plain number is in "
                        "VCD time units"),
     (["--at", "1ns,,2ns"], "--at needs a time or a comma-separated list of times, not "
                            "'1ns,,2ns'"),
     (["--from=-1us"], "--from: bad time '-1us': use a non-negative number with an optional "
-                         "unit s, ms, us, ns, ps or fs (e.g. 12us, 3.5ms, 100ns); a plain "
+                         "unit s, ms, us, ns, ps, fs, ticks or te (e.g. 12us, 3.5ms, 2500ticks, "
+                         "6te); a plain "
                          "number is in VCD time units"),
     (["--from", "1ns,2ns"], "--from takes one time, not a list"),
     (["--at", "1ns", "--from", "0"], "--at cannot be combined with --from/--to/--step"),
@@ -383,7 +385,7 @@ def test_a_20000_bit_vector_in_decimal_is_shown_whole(tmp_path):
         sys.set_int_max_str_digits(old)
     assert _lines(r.out) == ["SIGNAL   @0", f"top.clk  {expected}"]
     r = cli_in_fork(["waves", p, "--at", "0", "--radix", "hex"])
-    assert _lines(r.out)[1] == f"top.clk  {value:x}"
+    assert _lines(r.out)[1] == f"top.clk  0x{value:x}"
 
 
 def test_dev_zero_through_the_real_command():
@@ -547,7 +549,8 @@ def test_times_on_the_command_line_are_ascii_decimal(tmp_path, option):
     p.write_text(H1FS + "#0\n0!\n#10\n1!\n")
     _one_line_error(cli_in_fork(["waves", p, "--at", option]),
                     f"--at: bad time {option!r}: use a non-negative number with an optional unit "
-                    f"s, ms, us, ns, ps or fs (e.g. 12us, 3.5ms, 100ns); a plain number is in "
+                    f"s, ms, us, ns, ps, fs, ticks or te (e.g. 12us, 3.5ms, 2500ticks, 6te); a "
+                    f"plain number is in "
                     f"VCD time units")
 
 
@@ -595,3 +598,82 @@ def test_kept_changes_over_the_limit(tmp_path):
     r = cli_in_fork(["waves", p, "--from", "19990", "--to", "19992"], setup=lower)
     assert _cells(r.out) == [["TIME", "top.clk"], ["19.99ps", "0"], ["19.991ps", "1"],
                              ["19.992ps", "0"]]
+
+
+# --------------------------------------------------------------------------------------------
+# issue 17: the run's time bases (ticks, te) from the header, plain numbers below one unit,
+# the order of --signals
+
+@pytest.fixture
+def timed(tmp_path):
+    """The ``mixed`` file with the header comment of a swarmpid run: 1 tick = 100 ns on the
+    axis, 1 te = 4 ticks, a motor tick standing for 0.8 ms of analog time."""
+    from fractions import Fraction
+    from tb.io.vcd_time import TimeBase
+    d, a, m = tmp_path / "d.vcd", tmp_path / "a.vcd", tmp_path / "timed.vcd"
+    d.write_text(AMARANTH)
+    t = np.array([0.0, 0.4e-6, 0.8e-6, 1.2e-6, 1.6e-6])
+    write_analog_vcd(a, {"analog.motor.v_meas": (t, [2.5, 2.75, 3.0, 3.25, 3.5])})
+    base = TimeBase(Fraction(1, 10 ** 7), 4, (("motor", 0.0008), ("thermal", 0.4)))
+    merge_vcd(d, a, m, comments=[base.comment()])
+    return m
+
+
+def test_time_bases_in_the_header_are_listed(swarmpid, timed):
+    status, out, err = swarmpid(timed, "--signals", "analog.*")
+    assert (status, err) == (0, "")
+    assert _lines(out)[:2] == [
+        f"{timed}: timescale 1 fs, end 2us, 5 signals, 1 selected",
+        "time bases: 1 tick (clock cycle) = 100ns, 1 te (time equivalent) = 4 ticks; one tick "
+        "stands for motor 800us, thermal 400ms of analog time"]
+    assert "$comment swarmpid time bases: 1 tick (clock cycle) = 1e-07 s on the time axis; " \
+           "1 te (time equivalent) = 4 ticks; analog seconds per tick: motor 0.0008, " \
+           "thermal 0.4 $end\n" in timed.read_text()
+
+
+def test_times_in_ticks_and_time_equivalents(swarmpid, timed):
+    status, out, err = swarmpid(timed, "--signals", "analog.motor.v_meas,*.cnt",
+                                "--at", "3ticks,1te,1tick,2.5te")
+    assert (status, err) == (0, "")
+    assert _lines(out) == [
+        "SIGNAL               @300ns  @400ns  @100ns  @1us",
+        "analog.motor.v_meas  2.5     2.75    2.5     3",
+        "bench.top.cnt        0       0       0       1",
+    ]
+    status, out, _ = swarmpid(timed, "--signals", "*.cnt", "--from", "1te", "--to", "15ticks",
+                              "--step", "0.5te")
+    assert _lines(out) == ["TIME   bench.top.cnt", "400ns  0", "600ns  1", "800ns  1", "1us    1",
+                           "1.2us  1", "1.4us  1"]
+
+
+def test_ticks_and_te_need_the_time_base(swarmpid, mixed):
+    status, out, err = swarmpid(mixed, "--at", "3te")
+    assert (status, out) == (2, "")
+    assert err == ("swarmpid waves: error: --at 3te: the file's header has no swarmpid time base "
+                   "(the $comment that swarmpid demo and scenario write): te cannot be converted; "
+                   "give s, ms, us, ns, ps or fs\n")
+
+
+@pytest.mark.parametrize("option, text", [("--at", "1.5e-3"), ("--from", "0.5"),
+                                          ("--to", ".25")])
+def test_a_plain_number_below_one_vcd_unit_is_refused(swarmpid, mixed, option, text):
+    status, out, err = swarmpid(mixed, option, text)
+    assert (status, out) == (2, "")
+    shown = {"1.5e-3": "0.0015", "0.5": "0.5", ".25": "0.25"}[text]
+    assert err == (f"swarmpid waves: error: {option} {text}: a plain number counts VCD time "
+                   f"units (1 fs here) and {shown} is less than one: give a unit (s, ms, us, ns, "
+                   f"ps, fs, ticks, te)\n")
+
+
+def test_columns_and_rows_follow_the_order_of_signals(swarmpid, mixed):
+    status, out, _ = swarmpid(mixed, "--signals", "analog.motor.u", "--signals",
+                              "*fsm_state,bench.top.cnt", "--from", "0.3us", "--to", "0.5us")
+    assert _lines(out) == [
+        "TIME   analog.motor.u  bench.top.fsm_state  bench.top.cnt",
+        "300ns  0               IDLE                 0",
+        "500ns  0               IDLE                 1",
+    ]
+    status, out, _ = swarmpid(mixed, "--signals", "analog.motor.u,bench.*", "--at", "1us")
+    assert [line.split()[0] for line in _lines(out)[1:]] == [
+        "analog.motor.u", "bench.top.clk", "bench.top.cnt", "bench.top.fsm_state",
+        "bench.top.sub.clk"]

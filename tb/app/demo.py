@@ -22,6 +22,7 @@ import os
 import sys
 import tempfile
 import time
+from fractions import Fraction
 
 import numpy as np
 
@@ -32,6 +33,7 @@ from tb.io.atomic import atomic_path, atomic_write
 from tb.io.output_set import OutputSet
 from tb.io.progress import Progress
 from tb.io.vcd_read import read_vcd_header
+from tb.io.vcd_time import TimeBase
 from tb.io.vcd_write import AnalogVcdWriter, merge_vcd, write_gtkw
 
 __all__ = ["run_and_write_scenario", "run_demo"]
@@ -84,7 +86,7 @@ def _write_waves(result, where, digital_vcd):
     try:
         writer.write(analog, end_time=end)
         vcd_path = os.path.join(where.stage, f"{name}.vcd")
-        merge_vcd(digital_vcd, analog, vcd_path)
+        merge_vcd(digital_vcd, analog, vcd_path, comments=[_time_base(result).comment()])
     finally:
         with contextlib.suppress(OSError):
             os.unlink(analog)
@@ -102,6 +104,13 @@ def _write_waves(result, where, digital_vcd):
         _retarget_gtkw(gtkw_path, final_vcd, os.path.join(where.final, f"{name}.gtkw"))
     header = read_vcd_header(vcd_path)
     return final_vcd, len(header.vars)
+
+
+def _time_base(result):
+    """The run's three time bases (:class:`tb.io.vcd_time.TimeBase`) for the VCD header."""
+    b = result.bridge
+    return TimeBase(Fraction(repr(float(b.clock_period))), int(result.te),
+                    tuple((ch.name, float(ch.tick_seconds)) for ch in b.analog))
 
 
 def _retarget_gtkw(path, vcd, gtkw):

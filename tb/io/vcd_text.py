@@ -59,8 +59,9 @@ def format_value(var, token, radix="dec"):
 
     Reals: 6 significant digits; strings: as stored, with pyvcd's ``\\x20`` (space) and
     ``\\\\`` escapes undone; bit vectors: ``radix`` ``dec`` (unsigned),
-    ``hex`` or ``bin``; a value with x/z bits is shown as ``x``/``z`` when all bits are, else in
-    binary (``hex``: per nibble, mixed nibbles as ``X``/``Z``). ``None`` (before the first
+    ``hex`` (with a ``0x`` prefix: ``0x1f``) or ``bin``; a value with x/z bits is shown as
+    ``x``/``z`` when all bits are, else in binary (``hex``: per nibble, mixed nibbles as
+    ``X``/``Z``, ``0x1X``). ``None`` (before the first
     change) -> ``"-"``.
     """
     if token is None:
@@ -79,7 +80,8 @@ def format_value(var, token, radix="dec"):
         if width == 1 or radix == "bin":
             return bits.rjust(width, "0")
         # any width (Python's str(int) stops at 4300 digits; a 65536-bit vector has 19729)
-        return format(int(bits, 2), "x") if radix == "hex" else int_to_decimal(int(bits, 2))
+        return "0x" + format(int(bits, 2), "x") if radix == "hex" else \
+            int_to_decimal(int(bits, 2))
     pad = bits[0] if bits[0] in "xz" else "0"
     if len(used) == 1 and pad == bits[0]:
         return pad                   # all x or all z (without padding a wide vector first)
@@ -88,7 +90,7 @@ def format_value(var, token, radix="dec"):
         return bits[0]
     if radix == "hex":
         bits = bits.rjust(-(-len(bits) // 4) * 4, "0")
-        return "".join(map(_hex_nibble, _NIBBLE_RE.findall(bits)))
+        return "0x" + "".join(map(_hex_nibble, _NIBBLE_RE.findall(bits)))
     return bits
 
 

@@ -230,15 +230,16 @@ def _encode_ident(n):
     return out
 
 
-def merge_vcd(digital_path, analog_path, out_path, *, timescale=None):
+def merge_vcd(digital_path, analog_path, out_path, *, timescale=None, comments=()):
     """Join Amaranth's VCD (``Simulator.write_vcd``) and an analog VCD into one file.
 
     See :func:`merge_vcd_files`; this is the two-input form the simulation runs use.
     """
-    return merge_vcd_files([digital_path, analog_path], out_path, timescale=timescale)
+    return merge_vcd_files([digital_path, analog_path], out_path, timescale=timescale,
+                           comments=comments)
 
 
-def merge_vcd_files(in_paths, out_path, *, timescale=None):
+def merge_vcd_files(in_paths, out_path, *, timescale=None, comments=()):
     """Join several VCD files into one with all their variables.
 
     - Identifiers are reassigned so they cannot collide; aliases inside one input stay aliases.
@@ -251,6 +252,8 @@ def merge_vcd_files(in_paths, out_path, *, timescale=None):
     - Scopes of the same path are combined (``bench`` from one input and ``analog`` from
       another become two top scopes; two ``bench`` scopes become one).
     - The output is written atomically; it may be one of the inputs.
+    - ``comments`` (one-line texts) are written as extra header ``$comment`` blocks after the
+      one naming the inputs (the demo's time bases: :class:`tb.io.vcd_time.TimeBase`).
 
     Returns
     -------
@@ -286,6 +289,11 @@ def merge_vcd_files(in_paths, out_path, *, timescale=None):
             out.write(f"$date {datetime.datetime.now().isoformat(' ', 'seconds')} $end\n")
             out.write("$version swarmpid tb.io.vcd_write.merge_vcd $end\n")
             out.write(f"$comment merged from {sources} $end\n")
+            for text in comments:
+                text = " ".join(str(text).split())
+                if "$end" in text:
+                    raise VcdError(f"a $comment cannot contain '$end': {text[:40]!r}")
+                out.write(f"$comment {text} $end\n")
             out.write(f"$timescale {out_ts} $end\n")
             out.write("\n".join(_header_lines(root)))
             out.write("\n$enddefinitions $end\n")

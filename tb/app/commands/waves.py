@@ -11,8 +11,15 @@ Examples::
     swarmpid waves waves/run.vcd --signals 'analog.*' --from 0 --to 3ms --step 100us
 
 Times take a unit (``s``, ``ms``, ``us``, ``ns``, ``ps``, ``fs``: ``12us``, ``3.5ms``); a plain
-number is in the file's VCD time units. A value is the last change at or before the time; ``-``
-means the signal has no value yet.
+number is in the file's VCD time units (and must be at least one of them: ``1.5e-3`` is
+refused, not read as a fraction of a femtosecond). In a VCD of ``swarmpid demo`` or ``swarmpid
+scenario``, whose header records the run's time bases (the listing shows them), times may also
+be given in clock cycles (``2500ticks``; one tick is 1 us on the time axis by default) and in
+the paper's time equivalents (``6te``, one PSO iteration: particles x window ticks); the analog
+nets are drawn on the clock's axis, each tick standing for a channel's own analog time (motor
+0.8 ms, thermal 0.4 s, gyro 0.4 ms by default). A value is the last change at or before the
+time; ``-`` means the signal has no value yet. Rows and columns follow the order of
+``--signals`` (the listing keeps the file's order); ``--radix hex`` shows ``0x1f``.
 
 FILE may be a pipe (``zcat f.vcd.gz | swarmpid waves /dev/stdin``) or a FIFO, read once as it
 comes. Hostile or broken files end with one line and exit status 2, in bounded memory: the
@@ -29,7 +36,8 @@ from fractions import Fraction
 
 from tb.app.errors import UsageError
 from tb.io.vcd_read import format_value, printable, read_vcd
-from tb.io.vcd_time import TIME_UNITS, format_time, parse_time, to_vcd_units
+from tb.io.vcd_time import (TIME_BASE_UNITS, TIME_UNITS, TimeBase, format_time, parse_time,
+                            to_vcd_units)
 
 #: at most this many rows from --step (a typo such as --step 1fs would print for ever)
 MAX_STEP_ROWS = 100_000
@@ -81,9 +89,23 @@ def _parse_times(option, text):
 def _to_units(option, parsed, vcd):
     text, value = parsed
     try:
-        return to_vcd_units(value, vcd.timescale)
+        base = _time_base(vcd) if value[1] in TIME_BASE_UNITS else None
+        return to_vcd_units(value, vcd.timescale, base)
     except ValueError as exc:
         raise UsageError(f"{option} {text}: {exc}") from None
+
+
+def _time_base(vcd):
+    """The time base in ``vcd``'s header comments (:class:`TimeBase`), or ``None``; looked up
+    once per header (a time list can be long, a header's comments large)."""
+    key = id(vcd.comments)
+    if _BASES.get(key, (None,))[0] is not vcd.comments:
+        _BASES.clear()
+        _BASES[key] = (vcd.comments, TimeBase.from_comments(vcd.comments))
+    return _BASES[key][1]
+
+
+_BASES = {}
 
 
 def _table(path, make_rows, head=""):
@@ -162,7 +184,7 @@ def run(args):
             vcd = read_vcd(args.file, patterns or None, at=at_times)
         else:
             vcd = read_vcd(args.file, patterns or None, window=window)
-        chosen = vcd.select(patterns) if patterns else list(vcd.vars)
+        chosen = _in_pattern_order(vcd, patterns) if patterns else list(vcd.vars)
         if not chosen:
             raise UsageError(f"{printable(args.file)} declares no signals")
         if at is not None:
@@ -187,6 +209,19 @@ def run(args):
     return 0
 
 
+def _in_pattern_order(vcd, patterns):
+    """The vars ``patterns`` select, in the order of the patterns (each pattern's in file
+    order), each once."""
+    vcd.select(patterns)                 # one-line error for a pattern that matches nothing
+    chosen, seen = [], set()
+    for pattern in patterns:
+        for var in vcd.vars:
+            if var not in seen and var.matches(pattern):
+                seen.add(var)
+                chosen.append(var)
+    return chosen
+
+
 def _width(var):
     return "-" if var.is_string else str(var.size)
 
@@ -200,6 +235,15 @@ def _listing(path, patterns):
                f"end {end}, {len(vcd.vars)} signals")
     if patterns:
         summary += f", {len(chosen)} selected"
+    base = TimeBase.from_comments(vcd.comments)
+    if base is not None and ts is not None:
+        tick = format_time(to_vcd_units((1, "ticks"), ts, base), ts)
+        summary += (f"\ntime bases: 1 tick (clock cycle) = {tick}, 1 te (time equivalent) = "
+                    f"{base.te_ticks} ticks")
+        if base.channels:
+            summary += "; one tick stands for " + ", ".join(
+                f"{printable(name)} {format_time(seconds / ts.seconds, ts)}"
+                for name, seconds in base.channels) + " of analog time"
     first = {}
     for var in vcd.vars:
         first.setdefault(var.ident, var)
