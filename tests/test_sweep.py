@@ -212,6 +212,28 @@ def test_plant_lists_keep_the_commas_of_tf_specs():
         "tf:0.01;0.005,0.06,0.1001;delay=0.1", "tf:1;1,1")
 
 
+def test_a_word_after_a_tf_spec_that_is_no_plant_is_refused():
+    import argparse
+    from tb.app.commands.options import plant_list
+    with pytest.raises(argparse.ArgumentTypeError) as info:
+        plant_list("motor,tf:1;1,3,3,1,gyr0")
+    assert str(info.value) == (
+        "'gyr0' after 'tf:1;1,3,3,1' is neither a coefficient nor a plant (motor, thermal, gyro "
+        "or tf:NUM;DEN[;delay=SECONDS]); plants are separated by commas, and a tf: plant's "
+        "coefficients run up to the next plant name or tf:")
+    assert plant_list("tf:2;10,1;delay=0.5,thermal") == ("tf:2;10,1;delay=0.5", "thermal")
+
+
+def test_summary_tables_never_cut_plant_names():
+    row = {"plant": "tf:0.01;0.005,0.06,0.1001", "bits": 4, "preset": "fast", "particles": 10,
+           "iterations": 10, "memo_bits": 0, "optimum_fitness": None,
+           "optimum_method": "no optimum"}
+    lines = summary_text({"summary": {"particles": [row, dict(row, plant="motor")]}}).splitlines()
+    assert lines[1].startswith("  plant                     bits     preset   P   I memo")
+    assert lines[2] == "  tf:0.01;0.005,0.06,0.1001    4       fast  10  10    0  no optimum"
+    assert lines[3] == "  motor                        4       fast  10  10    0  no optimum"
+
+
 # -- the family study (issue 13) ----------------------------------------------------------
 
 def _read_csv(path):

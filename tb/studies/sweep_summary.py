@@ -228,10 +228,11 @@ def _family_text(result):
         f"{'both halves' if fc['half'] == 'both' else fc['half'] + ' half'}: {fc['plants']} "
         f"plants; presets {', '.join(fc['presets'])}; {fc['seeds']} seed(s) from init "
         f"{_codes_text(fc['init'])}; replica fitness, 4 bits, hit = the exhaustive optimum"]
-    lines += [f"  {'plant':11} {'kind':7} {'half':4} {'preset':>10} {'hits':>5} "
+    pw = max([11] + [len(r["plant"]) for r in rows])       # plant names are never cut
+    lines += [f"  {'plant':{pw}} {'kind':7} {'half':4} {'preset':>10} {'hits':>5} "
              f"{'F/Fopt50':>8} {'F/Fopt95':>8} {'F/Fmax':>7} {'exps50':>6} {'F_opt':>5}"]
     for r in rows:
-        head = f"  {r['plant']:11} {r['kind']:7} {r['half']:4} {r['preset']:>10} "
+        head = f"  {r['plant']:{pw}} {r['kind']:7} {r['half']:4} {r['preset']:>10} "
         if r["status"] != "ok":
             lines.append(head + r["status"])
             continue
@@ -274,17 +275,18 @@ def summary_text(result):
                              f"swarm spread {rs[0]['swarm_spread_codes']:.2f} -> "
                              f"{rs[-1]['swarm_spread_codes']:.2f} codes")
             continue
-        lines.append(f"  {'plant':10} {'bits':>4} {'preset':>10} {'P':>3} {'I':>3} {'memo':>4} "
+        pw = max([10] + [len(r["plant"]) for r in rows])   # plant names are never cut
+        lines.append(f"  {'plant':{pw}} {'bits':>4} {'preset':>10} {'P':>3} {'I':>3} {'memo':>4} "
                      f"{'hit':>5} "
                      f"{'F/Fopt50':>8} {'F/Fopt95':>8} {'distinct':>8} {'actual':>7} "
                      f"{'nominal':>7} {'conv.it':>7} {'F_opt':>6}")
         for r in rows:
             if r["optimum_fitness"] is None:
-                lines.append(f"  {r['plant'][:10]:10} {r['bits']:>4} {r['preset']:>10} "
+                lines.append(f"  {r['plant']:{pw}} {r['bits']:>4} {r['preset']:>10} "
                              f"{r['particles']:>3} {r['iterations']:>3} {r['memo_bits']:>4}  "
                              f"{r['optimum_method']}")
                 continue
-            lines.append(f"  {r['plant'][:10]:10} {r['bits']:>4} {r['preset']:>10} "
+            lines.append(f"  {r['plant']:{pw}} {r['bits']:>4} {r['preset']:>10} "
                          f"{r['particles']:>3} {r['iterations']:>3} {r['memo_bits']:>4} "
                          f"{r['hit_rate']:>5.2f} "
                          f"{r['quality_median']:>8.3f} {r['quality_p95']:>8.3f} "

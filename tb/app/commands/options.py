@@ -94,21 +94,49 @@ def code_triple(text):
     return values
 
 
+def _continues_tf(token):
+    """Whether ``token`` (between commas) can be more of a ``tf:`` spec: numbers, the
+    ``;`` between NUM and DEN, ``delay=SECONDS``."""
+    for piece in token.split(";"):
+        piece = piece.strip()
+        if piece.startswith("delay="):
+            piece = piece[len("delay="):]
+        try:
+            float(piece)
+        except ValueError:
+            return False
+    return True
+
+
 def plant_list(text):
     """argparse type: comma-separated plant specs as a tuple of strings.
 
-    The commas inside a ``tf:`` spec's coefficient lists stay with it: a new plant starts at a
-    channel preset name or at ``tf:``. The specs themselves are checked later
-    (:func:`tb.studies.tuning.parse_plant`).
+    The commas inside a ``tf:`` spec's coefficient lists stay with it: after ``tf:`` every
+    token that is a number (or ``;`` and ``delay=SECONDS``) belongs to that spec, and the next
+    plant starts at a channel preset name or at ``tf:``. Anything else after a ``tf:`` spec is
+    refused (a misspelt name would otherwise read as a coefficient). The specs themselves are
+    checked later (:func:`tb.studies.tuning.parse_plant`).
 
     >>> plant_list("motor,tf:1;1,3,3,1,gyro")
     ('motor', 'tf:1;1,3,3,1', 'gyro')
+
+    Raises
+    ------
+    argparse.ArgumentTypeError
+        ``"'<token>' after '<tf spec>' is neither a coefficient nor a plant (motor, thermal,
+        gyro or tf:...)"``.
     """
     out = []
     for part in text.split(","):
         tok = part.strip()
         if out and out[-1].startswith("tf:") and not (tok in CHANNEL_NAMES or
                                                       tok.startswith("tf:")):
+            if not _continues_tf(tok):
+                raise argparse.ArgumentTypeError(
+                    f"{tok!r} after {out[-1]!r} is neither a coefficient nor a plant "
+                    f"({', '.join(CHANNEL_NAMES)} or tf:NUM;DEN[;delay=SECONDS]); plants are "
+                    f"separated by commas, and a tf: plant's coefficients run up to the next "
+                    f"plant name or tf:")
             out[-1] += "," + tok
         elif tok:
             out.append(tok)

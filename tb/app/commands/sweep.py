@@ -94,7 +94,10 @@ def add_arguments(parser):
                              "convergence, memo, family, or all")
     parser.add_argument("--plants", type=plant_list, default=("motor", "thermal", "gyro"),
                         metavar="PLANTS",
-                        help="comma-separated plant specs, e.g. motor,tf:1;1,3,3,1,gyro")
+                        help="comma-separated plant specs, e.g. 'motor,tf:1;1,3,3,1,gyro' "
+                             "(quoted: a semicolon ends a shell command); a tf: plant's "
+                             "coefficients run up to the next plant name or tf: (see tune "
+                             "--help for tf:)")
     parser.add_argument("--seeds", type=int, default=20, metavar="N",
                         help="seeds per configuration")
     parser.add_argument("--seed-start", type=int, default=1, metavar="S",
