@@ -52,6 +52,7 @@ fastest plant/sensor time constant that matters). Every state is also clipped to
 produces an overflow or a NaN: an unstable candidate just saturates at the rails.
 """
 
+import difflib
 import math
 from typing import NamedTuple
 
@@ -395,7 +396,12 @@ class Plant:
         params = dict(self.parameters)
         unknown = set(changes) - set(params)
         if unknown:
-            raise TypeError(f"{type(self).__name__} has no parameter {sorted(unknown)[0]!r}")
+            bad = sorted(unknown)[0]
+            close = sorted(p for p in params if bad in p) or \
+                difflib.get_close_matches(bad, params, n=1, cutoff=0.6)
+            hint = f" (did you mean {' or '.join(map(repr, close))}?)" if close else ""
+            raise TypeError(f"{type(self).__name__} has no parameter {bad!r}{hint}; valid: "
+                            f"{', '.join(sorted(params))}")
         params.update(changes)
         return type(self)(**params)
 

@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+from fractions import Fraction
 
 import pytest
 import vcdvcd
@@ -49,10 +50,27 @@ def test_overload_scenario_runs_and_writes_waves_and_summary(tmp_path, retry, re
     assert thermal["tunes"] == 0 and thermal["in_band"]
     assert gyro["in_band"]                         # the drag is the PID's job (tier 1)
     assert ("in band" if recovers else "OUT OF BAND") in res.stdout.splitlines()[0]
+    # faults, retries and tune times in the text (issue 17)
+    assert res.stdout.splitlines()[0].split(", codes ")[0].endswith(
+        "3 tunes (1 improved; 4.0, 4.2, 4.2 t.e.)" if recovers else
+        "2 tunes (0 improved; 4.0, 4.2 t.e.)")
+    assert res.stdout.splitlines()[0].endswith(
+        "flagged faulty 1x, 1 retry" if recovers else "flagged faulty 1x, no retry, FAULTED")
+    assert (motor["faults_raised"], motor["faults_cleared"], motor["retries"]) == (
+        (1, 1, 1) if recovers else (1, 0, 0))
+    assert res.stdout.splitlines()[1] == ("thermal  error +0 V (in band), 0 tunes (0 improved), "
+                                          "codes [2, 0, 0]")
     vcd = vcdvcd.VCDVCD(str(out / f"overload{retry}.vcd"))
     names = set(vcd.references_to_ids)
     assert {"analog.motor.v_meas", "analog.gyro.pid_out"} <= {n.split("[")[0] for n in names}
     assert (out / f"overload{retry}.gtkw").exists()
+    # the header records the run's time bases (tb.io.vcd_time.TimeBase): 1 tick = 1 us on the
+    # axis, 1 te = particles x window = 200 ticks
+    from tb.io.vcd_read import read_vcd_header
+    from tb.io.vcd_time import TimeBase
+    base = TimeBase.from_comments(read_vcd_header(out / f"overload{retry}.vcd").comments)
+    assert (base.tick_seconds, base.te_ticks) == (Fraction(1, 10 ** 6), 200)
+    assert [name for name, _ in base.channels] == ["motor", "thermal", "gyro"]
 
 
 def test_toml_and_json_give_the_same_scenario(tmp_path):
@@ -116,7 +134,13 @@ BAD = [
     ('{"events": [{"at": 1, "channel": "thermal", "disturbance": "load"}], "duration": 5}',
      "events[0].disturbance: thermal has no scenario 'load'"),
     ('{"events": [{"at": 1, "channel": 0, "disturbance": {"no_such": 1}}], "duration": 5}',
-     "events[0].disturbance: DcMotor has no parameter 'no_such'"),
+     "events[0].disturbance: DcMotor has no parameter 'no_such'; valid: back_emf_constant, "
+     "inductance, load_inertia, load_torque, nominal_voltage, resistance, rotor_inertia, "
+     "torque_constant, viscous_friction"),
+    ('{"events": [{"at": 1, "channel": "gyro", "disturbance": {"torque": 1e-4}}], "duration": 5}',
+     "events[0].disturbance: GyroAxis has no parameter 'torque' (did you mean "
+     "'disturbance_torque'?); valid: axis_friction, axis_inertia, disturbance_torque, "
+     "gear_ratio, motor"),
     # a change of the plant's order would meet the live loop's state mid-run
     ('{"events": [{"at": 1, "channel": 0, "disturbance": {"inductance": 0}}], "duration": 5}',
      "events[0].disturbance: changes the plant's order (3 -> 2 states)"),

@@ -447,7 +447,9 @@ def _build(path, bridge):
 def run_scenario(spec, *, backend="amaranth", vcd=None, progress=False):
     """Run a :class:`ScenarioSpec` on the bridge; return a :class:`tb.app.scenarios.ScenarioResult`
     whose ``notes`` hold per-channel outcomes (``final_error``, ``in_band``, ``tunes``,
-    ``faulted``)."""
+    ``faulted``; ``faults_raised`` and ``faults_cleared``, the times the channel was flagged
+    faulty and cleared again; ``retries``, the tunes after it was first flagged; ``tune_te``,
+    each finished tune's length in time equivalents)."""
     b = spec.built if spec.built is not None else MixedSignalBridge(**spec.bridge)
     spec.built = None                   # a bridge runs once from its fresh core
     b.progress = progress
@@ -457,12 +459,21 @@ def run_scenario(spec, *, backend="amaranth", vcd=None, progress=False):
     per = []
     for i, ch in enumerate(b.analog):
         tunes = [t for t in run.tunes if t["channel"] == i]
+        flags = [r["faulted"] >> i & 1 for r in run.digital]
+        edges = list(zip([0] + flags, flags))
+        raised = [r["tick"] for r, (a, f) in zip(run.digital, edges) if f and not a]
         per.append({
             "channel": ch.name, "final_v_meas": ch.v_meas, "v_ref": ch.v_ref,
             "final_error": ch.v_ref - ch.v_meas, "in_band": abs(ch.v_ref - ch.v_meas) < ch.band,
             "tunes": len(tunes), "improved_tunes": sum(bool(t["improved"]) for t in tunes),
             "final_codes": list(run.digital[-1]["store"][i]) if run.digital else None,
             "faulted": bool(run.digital and (run.digital[-1]["faulted"] >> i) & 1),
+            # the fault policy: flagged after max_retunes tunes without settling, cleared by a
+            # quiet comparator or the fault_retry time-out (which lets it request again)
+            "faults_raised": len(raised),
+            "faults_cleared": sum(1 for a, f in edges if a and not f),
+            "retries": sum(1 for t in tunes if raised and raised[0] <= t["start"]),
+            "tune_te": [(t["end"] - t["start"]) / te for t in tunes if "end" in t],
         })
     notes = {"time_equivalent_ticks": te, "ticks": run.ticks, "wall": run.wall,
              "channels": per, "tunes": run.tunes}

@@ -68,8 +68,15 @@ def test_with_params_is_a_disturbance_scenario():
     m2 = m.with_params(load_torque=2e-3)
     assert m2.load_torque == 2e-3 and m.load_torque == 0.0
     assert m2.operating_point(actuator=6.0).y < m.operating_point(actuator=6.0).y
-    with pytest.raises(TypeError, match="^DcMotor has no parameter 'mass'$"):
+    with pytest.raises(TypeError) as info:
         m.with_params(mass=1.0)
+    assert str(info.value) == ("DcMotor has no parameter 'mass'; valid: back_emf_constant, "
+                               "inductance, load_inertia, load_torque, nominal_voltage, "
+                               "resistance, rotor_inertia, torque_constant, viscous_friction")
+    with pytest.raises(TypeError) as info:
+        m.with_params(resistence=1.0)
+    assert str(info.value).startswith("DcMotor has no parameter 'resistence' (did you mean "
+                                      "'resistance'?); valid: back_emf_constant, ")
 
 
 def test_validation_messages():

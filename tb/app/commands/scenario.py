@@ -9,8 +9,9 @@ in time equivalents); see ``tb/app/scenario_file.py`` for every key. Example::
      "duration": 40}
 
 Writes ``<name>.vcd`` (digital signals and analog nets), ``<name>.gtkw`` and ``<name>.json``
-(per channel: final error, in band or not, tunes, final codes, faulted; every tune) into
-``--out``, and prints one line per channel. The whole file is checked before anything runs,
+(per channel: final error, in band or not, tunes and their lengths in t.e., final codes, how
+often it was flagged faulty, cleared and retried, faulted at the end; every tune) into ``--out``, and
+prints one line per channel with the same. The whole file is checked before anything runs,
 with a short dry run of each channel's loop under every disturbance (values that overflow fail
 here, not after the simulation); ``--check`` stops there. The three files replace an earlier
 run's of the same name as one set (:mod:`tb.io.output_set`): an interrupted or failed run
@@ -72,12 +73,28 @@ def run(args):
         spec.discard()          # a no-op once the run has started (it took the bridge)
     path = outs.final(f"{spec.name}.json")
     for c in notes["channels"]:
-        print(f"{c['channel']:8} error {c['final_error']:+.4g} V "
-              f"({'in band' if c['in_band'] else 'OUT OF BAND'}), {c['tunes']} tunes "
-              f"({c['improved_tunes']} improved), codes {c['final_codes']}"
-              + (", FAULTED" if c["faulted"] else ""))
+        print(channel_line(c))
     print(f"wrote {notes['vcd']}, {path}", file=sys.stderr)
     return 0
+
+
+def channel_line(c):
+    """One channel's outcome (an entry of the run's ``notes["channels"]``) as a line of text:
+    its final error, whether in band, its tunes with their lengths in time equivalents, its
+    final codes, how often the fault policy flagged it and the tunes after that (retries: the
+    core's ``fault_retry``), and whether it ends faulted."""
+    line = (f"{c['channel']:8} error {c['final_error']:+.4g} V "
+            f"({'in band' if c['in_band'] else 'OUT OF BAND'}), {c['tunes']} tunes "
+            f"({c['improved_tunes']} improved")
+    times = c.get("tune_te") or []
+    if times:
+        line += f"; {', '.join(f'{t:.1f}' for t in times)} t.e."
+    line += f"), codes {c['final_codes']}"
+    if c.get("faults_raised"):
+        retries = c.get("retries", 0)
+        line += (f", flagged faulty {c['faults_raised']}x, "
+                 + (f"{retries} retr{'y' if retries == 1 else 'ies'}" if retries else "no retry"))
+    return line + (", FAULTED" if c["faulted"] else "")
 
 
 def _plain(v):
