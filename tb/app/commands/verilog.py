@@ -2,14 +2,16 @@
 """Write Verilog of the digital core (top module ``swarmpid_core``).
 
 The file is reproducible: no absolute paths or build-machine details are in it, so the same
-parameters give the same text on every machine.
+parameters give the same text on every machine with the same tools. Its header comment lists
+the parameter set (every core option, the preset and the fitness memo's size) and the versions
+of Amaranth and Yosys; the ports are tabled in docs/ports.md.
 """
 
 import argparse
 import sys
 
 from hdl.core import SwarmPidCore
-from hdl.pso_tuner import pso_preset
+from hdl.pso_tuner import AUTO_MEMO_BITS, pso_preset
 from hdl.verilog import to_verilog
 from tb.app.commands.options import (add_memo_budget_arguments, add_preset_argument,
                                      int_or_int_list)
@@ -17,8 +19,8 @@ from tb.app.errors import UsageError
 from tb.io.atomic import atomic_write
 from tb.studies.synthesis import core_ports, ice40_fmax, synth_ice40_report
 
-__all__ = ["add_arguments", "add_core_arguments", "core_from_args", "live_from_args",
-           "pso_from_args", "run"]
+__all__ = ["add_arguments", "add_core_arguments", "core_from_args", "core_parameters",
+           "live_from_args", "pso_from_args", "run"]
 
 
 def add_core_arguments(parser):
@@ -187,16 +189,50 @@ def add_arguments(parser):
     add_core_arguments(parser)
 
 
+#: the options of add_arguments that are not core parameters
+_NOT_CORE = ("output", "report", "dsp", "fmax", "command")
+
+
+def core_parameters(args):
+    """The parameter set of the core ``args`` describe, for the Verilog header: every core
+    option as given or defaulted; with the PSO tuner the preset and the tuner's parameters it
+    resolves to (the fitness memo's ``auto`` as its bits, ``min(3 B, AUTO_MEMO_BITS)``); the
+    live experiment's parameters or ``off``."""
+    pso_keys = ("preset", "particles", "iterations", "seed", "skip_unmoved",
+                "stall_iterations", "memo_bits", "eval_budget")
+    params = {k: v for k, v in vars(args).items() if not k.startswith("_")
+              and k not in _NOT_CORE and k not in pso_keys and not k.startswith("live_")}
+    live = live_from_args(args)
+    params["live_experiment"] = "off" if live is None else ", ".join(
+        f"{k}={v}" for k, v in live.items())
+    if params.get("tuner") == "pso":
+        params["preset"] = args.preset
+        pso = {"memo_bits": 0, **pso_from_args(args)}      # a preset without one has no memo
+        for key, value in pso.items():
+            if key == "memo_bits" and value == "auto":
+                value = min(3 * args.gain_bits, AUTO_MEMO_BITS)
+            params[key] = value
+    return params
+
+
+def _memo_text(bits):
+    return "none" if not bits else f"2^{bits} = {1 << bits} entries"
+
+
 def run(args):
     """Write the Verilog (and with ``--report`` the iCE40 resources); return the exit status."""
     # every check before anything is written: a run that fails must not replace a good file
     if args.fmax and not args.report:
         raise UsageError("--fmax needs --report")
     core = core_from_args(args)  # raises with a one-line message on a bad parameter
-    text = to_verilog(core, name="swarmpid_core")
+    params = core_parameters(args)
+    text = to_verilog(core, name="swarmpid_core", parameters=params)
     if args.output == "-":
         if not args.report:
             sys.stdout.write(text)
+        else:
+            print("no Verilog written (--report without -o FILE only synthesizes it)",
+                  file=sys.stderr)
     else:
         with atomic_write(args.output) as f:
             f.write(text)
@@ -212,8 +248,10 @@ def run(args):
         live = core.live_experiment
         live_text = "" if live is None else ", live experiment " + ", ".join(
             f"{k}={v}" for k, v in live.items())
+        preset = "" if args.tuner != "pso" else (
+            f", preset={args.preset}, memo {_memo_text(params['memo_bits'])}")
         print(f"iCE40 resources (channels={args.channels}, pid_blocks={args.pid_blocks}, "
-              f"gain_bits={args.gain_bits}, tuner={args.tuner}{live_text}):")
+              f"gain_bits={args.gain_bits}, tuner={args.tuner}{preset}{live_text}):")
         for key, label in (("lut4", "LUT4"), ("ff", "flip-flops"), ("carry", "carry cells"),
                            ("ram40", "RAM40 (4 kbit)"), ("mac16", "MAC16 (DSP)")):
             print(f"  {label:<16}{r[key]:>7}")
