@@ -117,7 +117,8 @@ def test_warnings_name_what_is_wrong():
     assert any(x.startswith("does not settle to 2 % inside the window") for x in w)
     assert any(x.startswith("steady-state error 10.") for x in w)
     top = check_warnings(linear_check(ev, (15, 15, 15)))
-    assert "kp, ki, kd at the top code: the useful gains may lie outside the range" in top
+    assert "kp, ki, kd at the top code (15, the largest 4-bit code): the useful gains may lie " \
+           "outside the range" in top
     assert any(x.startswith("peak sensitivity Ms 2.4") for x in top)
     assert check_warnings(linear_check(ev, (6, 6, 6))) == []
 

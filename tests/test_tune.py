@@ -337,3 +337,34 @@ def test_fast_preset_meets_the_goal_of_issue_7(plant):
         hits += r.fitness == table.min()
         assert len(set(r.requests)) <= r.evals_actual <= 150
     assert hits >= 95
+
+
+# -- issue 17: the words and numbers of the text output ------------------------------------
+
+def test_text_output_explains_fitness_and_iae_and_warns_of_no_settling_and_top_codes():
+    from tb.studies.tuning import result_text, tune
+    r = tune("motor", preset="fast", init_codes=(15, 0, 0),
+             overrides={"particles": 3, "iterations": 2})
+    assert r["metrics"]["settling_time_s"] is None
+    assert r["warnings"][0] == ("the chip's step experiment never settles to 2 % inside the "
+                                "window (the fitness counts error to its last tick)")
+    lines = result_text(r).splitlines()
+    assert ("  (fitness F: a count of pulses, no unit, over the 250-tick window; lower is better; "
+            "0 = on the set point from the first tick, at most 500 (a pulse on each stream in "
+            "each of the 250 ticks): |e| pulses, one per tick at an error of a whole step, plus "
+            "held-overshoot pulses, one per tick at a quarter step)") in lines
+    assert ("  (IAE: the integral of |error| over the step experiment, in V s; lower is better; "
+            "the |e| pulses are the chip's count of it)") in lines
+    assert ("warning: the chip's step experiment never settles to 2 % inside the window (the "
+            "fitness counts error to its last tick)") in lines
+
+
+def test_a_result_on_a_top_code_is_warned_with_the_code():
+    from tb.studies.tune_report import step_warnings
+    from tb.studies.linear_check import check_warnings, linear_check
+    from tb.bridge.evaluation import Evaluator
+    w = check_warnings(linear_check(Evaluator("motor"), (15, 2, 3)))
+    assert "kp at the top code (15, the largest 4-bit code): the useful gains may lie outside " \
+           "the range" in w
+    assert step_warnings({"overshoot_pct": 1.0, "settling_time_s": 0.02}) == []
+    assert step_warnings({"overshoot_pct": 1.0, "settling_time_s": float("nan")}) != []

@@ -286,6 +286,7 @@ def linear_check(evaluator, codes, *, horizon=None, pade_order=PADE_ORDER):
     rec.update(frequency_figures(sy["plant"], sy["gains"], _frequency_grid(sy["plant"], tau)))
     top = (1 << evaluator.gain_bits) - 1
     rec["top_codes"] = [n for n, c in zip(("kp", "ki", "kd"), codes) if c == top]
+    rec["top_code"] = top
     ctf = controller_tf(kp, ki, kd, tau)
     # the tuned controller, for python-control: control.tf(num, den)
     rec["controller"] = {"num": [float(x) for x in np.asarray(ctf.num[0][0])],
@@ -313,8 +314,11 @@ def check_warnings(chk):
         out.append(f"steady-state error {100 * chk['steady_state_error']:.3g} % (no integral "
                    f"action)")
     if chk["top_codes"]:
-        out.append(f"{', '.join(chk['top_codes'])} at the top code: the useful gains may lie "
-                   f"outside the range")
+        top = chk.get("top_code")
+        where = "" if top is None else \
+            f" ({top}, the largest {top.bit_length()}-bit code)"
+        out.append(f"{', '.join(chk['top_codes'])} at the top code{where}: the useful gains may "
+                   f"lie outside the range")
     if chk["ms"] > MS_WARN:
         out.append(f"peak sensitivity Ms {chk['ms']:.2f} > {MS_WARN:g} (poor robustness)")
     return out

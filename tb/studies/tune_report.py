@@ -5,7 +5,7 @@ import math
 import numpy as np
 
 __all__ = ["json_safe", "metrics_record", "result_text", "sensor_lines", "format_gains",
-           "format_metrics", "format_linear"]
+           "format_metrics", "format_linear", "step_warnings", "fitness_maximum"]
 
 
 def json_safe(x):
@@ -36,6 +36,44 @@ def metrics_record(m):
     return {"overshoot_pct": m["overshoot"], "rise_time_s": m["rise_time"],
             "settling_time_s": m["settling_time"], "iae": m["iae"],
             "peak_time_s": m["peak_time"], "final_error": m["final_error"]}
+
+
+def step_warnings(m):
+    """The warnings the chip's own step response (a :func:`metrics_record`) calls for: a
+    result that never settles to 2 % inside the window (list of str, maybe empty)."""
+    def finite(x):
+        return x is not None and math.isfinite(x)
+    if m is None or m["overshoot_pct"] is None or finite(m["settling_time_s"]):
+        return []
+    return ["the chip's step experiment never settles to 2 % inside the window (the fitness "
+            "counts error to its last tick)"]
+
+
+def fitness_maximum(r):
+    """The largest fitness a record's objective can count, or ``None`` when the objective
+    weighs ticks (then its own definition in tb/studies/objectives.py bounds it): for the
+    paper's objective one ``|e|`` and one overshoot pulse per window tick, ``2 W``,
+    saturated at the ``2**16 - 1`` of the 16-bit fitness."""
+    obj = r.get("objective") or {"name": "paper"}
+    if obj["name"] != "paper":
+        return None
+    return min(2 * r["window_ticks"], (1 << 16) - 1)
+
+
+def _fitness_lines(r):
+    top = fitness_maximum(r)
+    bound = (f"at most {top} (a pulse on each stream in each of the {r['window_ticks']} "
+             f"ticks)" if top is not None else "its maximum set by the objective's weights")
+    if r.get("mode") == "online":
+        bound += "; a live experiment whose guard timed out may answer 65535"
+    return [
+        f"  (fitness F: a count of pulses, no unit, over the {r['window_ticks']}-tick window; "
+        f"lower is better; 0 = on the set point from the first tick, {bound}: |e| pulses, one "
+        f"per tick at an error of a whole step, plus held-overshoot pulses, one per tick at a "
+        f"quarter step)",
+        "  (IAE: the integral of |error| over the step experiment, in V s; lower is better; "
+        "the |e| pulses are the chip's count of it)",
+    ]
 
 
 def _fmt_s(x):
@@ -172,9 +210,7 @@ def result_text(r):
                                        is not None else "")
         + f", start {tuple(r['init_codes'])} fitness {r['init_fitness']}, "
           f"improved {'yes' if r['improved'] else 'no'}",
-        f"  (fitness: pulses counted over the {r['window_ticks']}-tick window, lower is better: "
-        f"|e| pulses, one per tick at an error of a whole step, plus held-overshoot pulses, "
-        f"one per tick at a quarter step; 0 = on the set point from the first tick)",
+        *_fitness_lines(r),
         f"  step response: {format_metrics(r['metrics'])}",
         f"  small-signal check (linear, no rails): {format_linear(r['linear'])}",
         f"  evaluations: {e['nominal']} nominal, {e['actual']} "

@@ -59,7 +59,7 @@ from tb.studies.live_loop import DEFAULT_GUARD, LiveLoopExperiment
 from tb.studies.plants import parse_plant, parse_tf, tf_channel
 from tb.studies.linear_check import check_warnings, linear_check
 from tb.studies.objectives import experiments_of
-from tb.studies.tune_report import json_safe, metrics_record, result_text
+from tb.studies.tune_report import json_safe, metrics_record, result_text, step_warnings
 from tb.studies.tuner_runs import (DEFAULT_INIT, ENGINES, convergence_iteration, distinct,
                                    evals_to_best, quality, run_tuner, tuner_kwargs)
 
@@ -152,6 +152,7 @@ def _tune_record(ev, res, replica_fit, *, plant, mode, preset, engine, seed, gai
     """The record's keys every tune has (documented in :mod:`tb.app.commands.tune`)."""
     kp, ki, kd = physical_gains(ev, codes)
     chk = linear_check(ev, codes)
+    metrics = metrics_record(ev.metrics(codes))
     return {
         "plant": plant,
         "channel": ev.channel.name,
@@ -172,9 +173,9 @@ def _tune_record(ev, res, replica_fit, *, plant, mode, preset, engine, seed, gai
         "fitness": res.fitness,
         "replica_fitness": replica_fit,
         "improved": improved,
-        "metrics": metrics_record(ev.metrics(codes)),
+        "metrics": metrics,
         "linear": chk,
-        "warnings": check_warnings(chk),
+        "warnings": step_warnings(metrics) + check_warnings(chk),
         "evaluations": {"nominal": res.evals_nominal, "actual": res.evals_actual,
                         "memo_hits": res.memo_hits, "distinct": distinct(res),
                         "to_best": evals_to_best(res)},
