@@ -63,7 +63,15 @@ def test_overload_scenario_runs_and_writes_waves_and_summary(tmp_path, retry, re
     vcd = vcdvcd.VCDVCD(str(out / f"overload{retry}.vcd"))
     names = set(vcd.references_to_ids)
     assert {"analog.motor.v_meas", "analog.gyro.pid_out"} <= {n.split("[")[0] for n in names}
-    assert (out / f"overload{retry}.gtkw").exists()
+    gtkw = (out / f"overload{retry}.gtkw").read_text().splitlines()
+    # the save file (issue 17): opens on the whole run, the core's ports once each, no
+    # Amaranth-internal copies (select$23) or aliases
+    assert "[timestart] 0" in gtkw and any(line.startswith("*-") for line in gtkw)
+    control = gtkw[gtkw.index("-control") + 1:]
+    traces = [line for line in control if line.startswith(("bench.", "analog."))]
+    assert traces[:5] == ["bench.top.select[2:0]", "bench.top.\\state[0]", "bench.top.kp[3:0]",
+                          "bench.top.ki[3:0]", "bench.top.kd[3:0]"]
+    assert len(traces) == len(set(traces)) and not any("$" in t for t in traces)
     # the header records the run's time bases (tb.io.vcd_time.TimeBase): 1 tick = 1 us on the
     # axis, 1 te = particles x window = 200 ticks
     from tb.io.vcd_read import read_vcd_header

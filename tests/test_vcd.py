@@ -484,12 +484,39 @@ def test_gtkw_groups_signals_per_channel_with_analog_traces(files, tmp_path):
     begin = lines.index("-motor")
     assert lines[begin - 1] == "@800200"
     assert lines.index("bench.top.cnt[7:0]") > begin
-    # the real nets: real + analog interpolated (+ rjustify), then 3 stretch blanks each
+    # the real nets: real + analog step (+ rjustify), then 3 stretch blanks each
     i = lines.index("analog.motor.v_meas")
-    assert lines[i - 1] == "@" + format((1 << 18) | (1 << 16) | (1 << 5), "x")
+    assert lines[i - 1] == "@" + format((1 << 18) | (1 << 15) | (1 << 5), "x")
     assert lines[i + 1:i + 5] == ["@20200", "-", "-", "-"]
     assert lines.count("-") == 6
     assert sorted(os.listdir(tmp_path)) == ["run.gtkw"]
+
+
+def test_gtkw_opens_on_the_whole_run_draws_steps_and_leaves_out_aliases(files, tmp_path):
+    import math
+    from tests.vcd_samples import ICARUS
+    vcd = tmp_path / "icarus.vcd"
+    vcd.write_text(ICARUS)              # tb.dut.bus is an alias of tb.data
+    out = tmp_path / "x.gtkw"
+    written = write_gtkw(vcd, out, {"bus": ["tb.data", "tb.dut.*"], "again": ["tb.dut.bus"],
+                                    "analog": ["tb.vin"]}, end_time=20000, width=1000)
+    assert written == {"bus": ["tb.data[7:0]", "tb.dut.state[3:0]", "tb.dut.en"],
+                       "again": [], "analog": ["tb.vin"]}
+    lines = out.read_text().splitlines()
+    assert lines[3:6] == ["[size] 1000 900", "[timestart] 0",
+                          # 20000 ps over the wave area: 1000 px less the signal tree (400)
+                          # and the names (16 characters: 168 px)
+                          f"*{-math.log2(20000 / 432):.6f} " + " ".join(["-1"] * 27)]
+    assert lines[lines.index("tb.vin") - 1] == "@" + format((1 << 18) | (1 << 15) | (1 << 5),
+                                                            "x")
+    write_gtkw(vcd, out, {"analog": ["tb.vin"]}, analog="interpolated")
+    lines = out.read_text().splitlines()
+    assert lines[lines.index("tb.vin") - 1] == "@" + format((1 << 18) | (1 << 16) | (1 << 5),
+                                                            "x")
+    assert not any(line.startswith(("[timestart]", "*")) for line in lines)
+    with pytest.raises(ValueError, match=r"^write_gtkw analog must be 'step' or "
+                                         r"'interpolated', not 'linear'$"):
+        write_gtkw(vcd, out, {}, analog="linear")
 
 
 def test_gtkw_rejects_unknown_globs_unless_told(files, tmp_path):

@@ -86,19 +86,22 @@ def _write_waves(result, where, digital_vcd):
     try:
         writer.write(analog, end_time=end)
         vcd_path = os.path.join(where.stage, f"{name}.vcd")
-        merge_vcd(digital_vcd, analog, vcd_path, comments=[_time_base(result).comment()])
+        merged = merge_vcd(digital_vcd, analog, vcd_path,
+                           comments=[_time_base(result).comment()])
     finally:
         with contextlib.suppress(OSError):
             os.unlink(analog)
     groups = {}
     for i, ch in enumerate(result.bridge.analog):
         groups[ch.name] = [f"analog.{ch.name}.*"]
-    groups["control"] = ["*core.select*", "*core.state*", "*core.kp*", "*core.ki*",
-                         "*core.kd*", "*core.out_of_band*", "*core.tuner_busy*",
-                         "*core.evals_actual*", "*core.test_offset*", "*core.experiment_phase*",
-                         "*core.measure_start*"]
+    # the core's ports by exact name (globs ending in * also took Amaranth's internal copies,
+    # select$23, and the struct views, \\select[0]); aliases are left out by write_gtkw
+    groups["control"] = ["bench.top.select", "bench.top.\\state[[]*]", "bench.top.kp",
+                         "bench.top.ki", "bench.top.kd", "*core.out_of_band",
+                         "bench.top.tuner_busy", "*core.evals_actual", "bench.top.test_offset",
+                         "*core.experiment_phase", "bench.top.measure_start"]
     gtkw_path = os.path.join(where.stage, f"{name}.gtkw")
-    write_gtkw(vcd_path, gtkw_path, groups, strict=False)
+    write_gtkw(vcd_path, gtkw_path, groups, strict=False, end_time=merged.end_time)
     final_vcd = os.path.join(where.final, f"{name}.vcd")
     if where.stage != where.final:
         _retarget_gtkw(gtkw_path, final_vcd, os.path.join(where.final, f"{name}.gtkw"))

@@ -4,7 +4,8 @@ Amaranth's :meth:`~amaranth.sim.Simulator.write_vcd` emits only ``wire`` and ``s
 variables, so a mixed-signal run writes its analog nets into a second VCD with pyvcd
 (:class:`AnalogVcdWriter`, ``$var real``) and :func:`merge_vcd` joins the two into one file with
 both sets of variables. :func:`write_gtkw` writes a GTKWave save file that groups the signals
-(per channel, say) and shows the analog nets as analog waveforms.
+(per channel, say), shows the analog nets as analog waveforms (held values as steps) and opens
+zoomed to the whole run.
 
 Everything written goes through :mod:`tb.io.atomic`: a failed run leaves no half-written file.
 """
@@ -411,7 +412,8 @@ def _write_changes(out, changes):
 # --------------------------------------------------------------------------------------------
 # GTKWave save file
 
-def write_gtkw(vcd_path, out_path, groups, *, analog_height=4, datafmt="hex", strict=True):
+def write_gtkw(vcd_path, out_path, groups, *, analog_height=4, datafmt="hex", strict=True,
+               analog="step", end_time=None, width=1400):
     """Write a GTKWave save file (``.gtkw``) for ``vcd_path`` with the signals in groups.
 
     Parameters
@@ -423,10 +425,19 @@ def write_gtkw(vcd_path, out_path, groups, *, analog_height=4, datafmt="hex", st
     groups : mapping of str to iterable of str
         Group label (a channel, say) -> globs or names of its signals, in display order, e.g.
         ``{"motor": ["bench.top.ch0_*", "analog.motor.*"]}``. Within a group the signals appear
-        in pattern order, then file order.
+        in pattern order, then file order. A signal that is an alias of one already shown
+        (the same VCD identifier under another name, anywhere in the file) is left out.
     analog_height : int
-        Rows an analog (real) trace occupies (1..32); reals are drawn as interpolated analog
-        waveforms, other signals as digital traces.
+        Rows an analog (real) trace occupies (1..32); reals are drawn as analog waveforms,
+        other signals as digital traces.
+    analog : str
+        How reals are drawn: ``"step"`` (default: a value held until the next change, as the
+        sampled analog nets are) or ``"interpolated"`` (straight lines between changes).
+    end_time : int, optional
+        The VCD's last time (its units); with it the file opens zoomed to show 0 .. end_time
+        across a window ``width`` pixels wide (GTKWave's zoom is ``-log2(time per pixel)``).
+    width : int
+        Window width in pixels written into the file (with ``end_time``).
     datafmt : str
         GTKWave number format of vector traces: ``hex``, ``dec``, ``bin``, ``oct``, ``signed``.
     strict : bool
@@ -448,20 +459,24 @@ def write_gtkw(vcd_path, out_path, groups, *, analog_height=4, datafmt="hex", st
     if datafmt not in ("hex", "dec", "bin", "oct", "signed"):
         raise ValueError(f"write_gtkw datafmt must be one of hex, dec, bin, oct, signed, not "
                          f"{datafmt!r}")
+    if analog not in ("step", "interpolated"):
+        raise ValueError(f"write_gtkw analog must be 'step' or 'interpolated', not {analog!r}")
+    flag = GTKWFlag.analog_step if analog == "step" else GTKWFlag.analog_interpolated
     header = read_vcd_header(vcd_path)
     layout = {}
+    shown = set()             # identifiers already in the file: an alias shows the same values
     for label, patterns in groups.items():
         if isinstance(patterns, str):
             patterns = [patterns]
-        chosen, seen = [], set()
+        chosen = []
         for pattern in patterns:
             hits = [v for v in header.vars if v.matches(pattern)]
             if not hits and strict:
                 raise ValueError(f"write_gtkw: no signal in {header.path} matches {pattern!r} "
                                  f"(group {label!r})")
             for v in hits:
-                if v not in seen:
-                    seen.add(v)
+                if v.ident not in shown:
+                    shown.add(v.ident)
                     chosen.append(v)
         layout[label] = chosen
     written = {}
@@ -470,10 +485,17 @@ def write_gtkw(vcd_path, out_path, groups, *, analog_height=4, datafmt="hex", st
         save.comment("written by swarmpid tb.io.vcd_write.write_gtkw")
         save.dumpfile(os.path.abspath(os.fspath(vcd_path)))
         save.savefile(os.path.abspath(os.fspath(out_path)))
+        names_px = max([len(v.name) for v in header.vars] + [16]) * 8 + 40
+        if end_time:
+            # the wave area is the window less the signal list and the names' column
+            wave_px = max(200, width - names_px - 2 * 200)
+            save.size(width, 900)
+            save.timestart(0)
+            save.zoom_markers(-math.log2(end_time / wave_px))
         for top in dict.fromkeys(v.scope[0] for v in header.vars if v.scope):
             save.treeopen(top)
         save.sst_expanded(True)
-        save.signals_width(max([len(v.name) for v in header.vars] + [16]) * 8 + 40)
+        save.signals_width(names_px)
         for label, chosen in layout.items():
             names = written[label] = []
             with save.group(label):
@@ -481,8 +503,7 @@ def write_gtkw(vcd_path, out_path, groups, *, analog_height=4, datafmt="hex", st
                     name = v.gtkw_name
                     names.append(name)
                     if v.is_real:
-                        save.trace(name, datafmt="real",
-                                   extraflags=GTKWFlag.analog_interpolated)
+                        save.trace(name, datafmt="real", extraflags=flag)
                         for _ in range(analog_height - 1):
                             save.blank(analog_extend=True)
                     elif v.is_string or v.size <= 1:
