@@ -148,8 +148,9 @@ counters of the default presets). Names of members of the tuner port are flatten
 `improved` by the tuner port.
 Inputs from the analog side (`out_of_band`, `err_bit`, `ovs_bit`) are asynchronous
 comparator outputs: with `--input-sync K` (the command's default K = 2) they pass K flip-flops
-first; with `--switch-regs` (the command's default) every output to an analog switch (`select`, `kp`/`ki`/`kd`,
-`test_offset`, `small_step`) comes from a flip-flop, one cycle later.
+first; with `--switch-regs` (the command's default) every output to an analog switch
+(`select`, `kp`/`ki`/`kd`, `test_offset`, `small_step`) comes from a flip-flop, one cycle
+later.
 
 ## Handshakes and timing
 
@@ -176,7 +177,8 @@ def ports_markdown():
              "| port | direction | width | present when | meaning |",
              "|---|---|---|---|---|"]
     for port, flow, width, when, meaning in port_rows():
-        lines.append(f"| `{port}` | {flow} | {width} | {when} | {meaning.replace('|', chr(92) + '|')} |")
+        meaning = meaning.replace("|", "\\|")          # a | inside a cell ends it
+        lines.append(f"| `{port}` | {flow} | {width} | {when} | {meaning} |")
     return "\n".join(lines) + "\n"
 
 

@@ -519,6 +519,18 @@ def test_gtkw_opens_on_the_whole_run_draws_steps_and_leaves_out_aliases(files, t
         write_gtkw(vcd, out, {}, analog="linear")
 
 
+def test_merge_leaves_out_excluded_signals_and_their_changes(files, tmp_path):
+    out = tmp_path / "m.vcd"
+    merge_vcd(files["digital"], files["analog"], out, exclude=("analog.motor.u",))
+    vcd = read_vcd(out)
+    names = [v.full_name for v in vcd.vars]
+    assert "analog.motor.u" not in names and "analog.motor.v_meas" in names
+    full = read_vcd(files["merged"])
+    assert vcd.changes(vcd.var("analog.motor.v_meas")) == \
+        full.changes(full.var("analog.motor.v_meas"))
+    assert len(names) == len(full.vars) - 1
+
+
 def test_gtkw_rejects_unknown_globs_unless_told(files, tmp_path):
     with pytest.raises(ValueError) as info:
         write_gtkw(files["merged"], tmp_path / "x.gtkw", {"gyro": ["analog.gyro.*"]})

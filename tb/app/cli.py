@@ -120,7 +120,8 @@ def main(argv=None):
     -------
     int
         The exit status: the command's (0 on success), 2 for a usage error (or any other
-        error; no arguments at all print the help on stderr and return 2), 130 when interrupted, 143 on SIGTERM, 129 on SIGHUP.
+        error; no arguments at all print the help on stderr and return 2), 130 when
+        interrupted, 143 on SIGTERM, 129 on SIGHUP.
     """
     parser = build_parser()
     if not (sys.argv[1:] if argv is None else argv):

@@ -74,9 +74,15 @@ def _analog_nets(result):
     return nets
 
 
-def _write_waves(result, where, digital_vcd):
+#: the bridge harness's bit-player memory rows (``bench.top.\\player[N]``, one per window
+#: tick): the sensor streams the analog side preloads, left out of the VCD unless asked for
+PLAYER_NETS = ("*.player[[]*]",)
+
+
+def _write_waves(result, where, digital_vcd, full_vcd=False):
     """The merged VCD and the GTKWave file of ``result`` into ``where`` (a :class:`_Where`);
-    returns the merged VCD's final path and its variable count."""
+    returns the merged VCD's final path and its variable count. Without ``full_vcd`` the
+    VCD leaves out :data:`PLAYER_NETS`."""
     name = result.name
     end = result.run.ticks * result.bridge.clock_period
     writer = AnalogVcdWriter(timescale="1 ns")
@@ -87,7 +93,8 @@ def _write_waves(result, where, digital_vcd):
         writer.write(analog, end_time=end)
         vcd_path = os.path.join(where.stage, f"{name}.vcd")
         merged = merge_vcd(digital_vcd, analog, vcd_path,
-                           comments=[_time_base(result).comment()])
+                           comments=[_time_base(result).comment()],
+                           exclude=() if full_vcd else PLAYER_NETS)
     finally:
         with contextlib.suppress(OSError):
             os.unlink(analog)
@@ -148,7 +155,7 @@ class _Where:
             self._tmp.cleanup()
 
 
-def run_and_write_scenario(func, out_dir, **kwargs):
+def run_and_write_scenario(func, out_dir, *, full_vcd=False, **kwargs):
     """Run one bridge scenario and write its waves (``<name>.vcd``, ``<name>.gtkw``).
 
     Parameters
@@ -162,6 +169,8 @@ def run_and_write_scenario(func, out_dir, **kwargs):
         Existing folder for the merged VCD (digital signals and analog nets) and the GTKWave
         save file, or the output set of a run (the files are staged in it, and named by their
         final paths). The temporary VCDs go to the folder's (the set's) work folder.
+    full_vcd : bool
+        Keep the bit player's memory rows (:data:`PLAYER_NETS`) in the VCD.
     **kwargs
         Passed on to ``func`` (bridge parameter overrides).
 
@@ -177,7 +186,7 @@ def run_and_write_scenario(func, out_dir, **kwargs):
         t = time.perf_counter()
         result = func(progress=True, vcd=digital, **kwargs)
         sim_wall = time.perf_counter() - t
-        vcd_path, nvars = _write_waves(result, where, digital)
+        vcd_path, nvars = _write_waves(result, where, digital, full_vcd)
     finally:
         with contextlib.suppress(OSError):
             os.unlink(digital)

@@ -231,16 +231,17 @@ def _encode_ident(n):
     return out
 
 
-def merge_vcd(digital_path, analog_path, out_path, *, timescale=None, comments=()):
+def merge_vcd(digital_path, analog_path, out_path, *, timescale=None, comments=(),
+              exclude=()):
     """Join Amaranth's VCD (``Simulator.write_vcd``) and an analog VCD into one file.
 
     See :func:`merge_vcd_files`; this is the two-input form the simulation runs use.
     """
     return merge_vcd_files([digital_path, analog_path], out_path, timescale=timescale,
-                           comments=comments)
+                           comments=comments, exclude=exclude)
 
 
-def merge_vcd_files(in_paths, out_path, *, timescale=None, comments=()):
+def merge_vcd_files(in_paths, out_path, *, timescale=None, comments=(), exclude=()):
     """Join several VCD files into one with all their variables.
 
     - Identifiers are reassigned so they cannot collide; aliases inside one input stay aliases.
@@ -255,6 +256,8 @@ def merge_vcd_files(in_paths, out_path, *, timescale=None, comments=()):
     - The output is written atomically; it may be one of the inputs.
     - ``comments`` (one-line texts) are written as extra header ``$comment`` blocks after the
       one naming the inputs (the demo's time bases: :class:`tb.io.vcd_time.TimeBase`).
+    - ``exclude``: globs (as :meth:`VcdVar.matches`) of signals left out, declarations and
+      value changes (an identifier is kept while any of its names is).
 
     Returns
     -------
@@ -278,13 +281,15 @@ def merge_vcd_files(in_paths, out_path, *, timescale=None, comments=()):
             readers.append(VcdReader(p))
         headers = [r.read_header() for r in readers]
         out_ts, factors = _output_timescale(headers, timescale)
-        root, ident_map = _merged_scope_tree(headers)
+        root, ident_map = _merged_scope_tree(headers, tuple(exclude))
         sources = ", ".join(f"{os.path.basename(h.path)} ({h.timescale})" for h in headers)
 
         def stream(i):
             f, m = factors[i], ident_map[i]
             for t, ident, value in readers[i].changes():
-                yield t * f, m[ident], value
+                new = m.get(ident)
+                if new is not None:
+                    yield t * f, new, value
 
         with atomic_write(out_path) as out:
             out.write(f"$date {datetime.datetime.now().isoformat(' ', 'seconds')} $end\n")
@@ -332,7 +337,7 @@ def _output_timescale(headers, timescale):
     return out_ts, factors
 
 
-def _merged_scope_tree(headers):
+def _merged_scope_tree(headers, exclude=()):
     """The combined scope tree of all inputs and fresh identifiers.
 
     Returns ``(root, ident_map)``: ``root`` is a node ``{"type", "items", "children"}`` whose
@@ -359,6 +364,8 @@ def _merged_scope_tree(headers):
                 node = child
             if kind == "var":
                 var = item
+                if exclude and any(var.matches(p) for p in exclude):
+                    continue
                 prev = owner.setdefault(var.full_name, index)
                 if prev != index:
                     raise VcdError(f"signal {var.full_name!r} is in both "

@@ -33,6 +33,9 @@ def add_arguments(parser):
                         help="tuner preset (its swarm size and iterations are replaced by "
                              "--particles and --iterations)")
     add_backend_argument(parser)
+    parser.add_argument("--full-vcd", action="store_true",
+                        help="keep the bridge harness's bit-player memory rows "
+                             "(bench.top.player[N], one per window tick) in the VCD files")
 
 
 def run(args):
@@ -46,4 +49,6 @@ def run(args):
                              seed=args.seed)}
     if args.backend != "amaranth":
         overrides["backend"] = args.backend
+    if getattr(args, "full_vcd", False):
+        overrides["full_vcd"] = True
     return paper_demo.run_demo(args.out, mode=args.mode, overrides=overrides)

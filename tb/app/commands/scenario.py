@@ -10,8 +10,8 @@ in time equivalents); see ``tb/app/scenario_file.py`` for every key. Example::
 
 Writes ``<name>.vcd`` (digital signals and analog nets), ``<name>.gtkw`` and ``<name>.json``
 (per channel: final error, in band or not, tunes and their lengths in t.e., final codes, how
-often it was flagged faulty, cleared and retried, faulted at the end; every tune) into ``--out``, and
-prints one line per channel with the same. The whole file is checked before anything runs,
+often it was flagged faulty, cleared and retried, faulted at the end; every tune) into
+``--out``, and prints one line per channel with the same. The whole file is checked before anything runs,
 with a short dry run of each channel's loop under every disturbance (values that overflow fail
 here, not after the simulation); ``--check`` stops there. The three files replace an earlier
 run's of the same name as one set (:mod:`tb.io.output_set`): an interrupted or failed run
@@ -39,6 +39,9 @@ def add_arguments(parser):
     add_backend_argument(parser)
     parser.add_argument("--check", action="store_true",
                         help="only validate the file")
+    parser.add_argument("--full-vcd", action="store_true",
+                        help="keep the bridge harness's bit-player memory rows "
+                             "(bench.top.player[N], one per window tick) in the VCD")
 
 
 def run(args):
@@ -61,7 +64,8 @@ def run(args):
             def func(progress, vcd):
                 return run_scenario(spec, backend=args.backend, vcd=vcd, progress=progress)
 
-            result = run_and_write_scenario(func, outs)
+            result = run_and_write_scenario(func, outs,
+                                            full_vcd=getattr(args, "full_vcd", False))
             notes = result.notes
             summary = {k: notes[k] for k in ("time_equivalent_ticks", "ticks", "wall",
                                              "channels", "tunes")}
