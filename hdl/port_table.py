@@ -12,7 +12,7 @@ import enum
 import math
 import re
 
-from amaranth.hdl import Shape
+from amaranth.hdl import Elaboratable, Shape
 from amaranth.lib import data, wiring
 
 from .core import SwarmPidCore
@@ -98,6 +98,25 @@ def _flatten(members, prefix=""):
             yield f"{prefix}{name}", member.flow, member.shape
 
 
+def _members(**options):
+    """The flattened signature members of a SwarmPidCore built with ``options``: ``{port:
+    (flow, shape)}``. The core is built for its signature only, never elaborated; it and its
+    blocks are marked used so that Amaranth does not warn ``created but never used`` (there is
+    no public switch for that but the per-file linter comment, which would have to be in
+    hdl/core.py)."""
+    core = SwarmPidCore(**options)
+    members = {p: (f, s) for p, f, s in _flatten(core.signature.members)}
+    todo, seen = [core], set()
+    while todo:
+        obj = todo.pop()
+        if id(obj) in seen:
+            continue
+        seen.add(id(obj))
+        obj._MustUse__used = True
+        todo += [v for v in vars(obj).values() if isinstance(v, Elaboratable)]
+    return members
+
+
 def port_rows():
     """``[(port, direction, width formula, present when, meaning), ...]`` of the Verilog top
     module, in signature order, ``clk`` and ``rst`` first.
@@ -112,10 +131,8 @@ def port_rows():
             ("rst", "input", "1", "always", _EXTRA["rst"])]
     seen = set()
     for when, options in CONFIGS:
-        a = {p: (f, s) for p, f, s in _flatten(
-            SwarmPidCore(**_SIZE, **options).signature.members)}
-        b = {p: (f, s) for p, f, s in _flatten(
-            SwarmPidCore(**_CHECK, **options).signature.members)}
+        a = _members(**_SIZE, **options)
+        b = _members(**_CHECK, **options)
         for port, (flow, shape) in a.items():
             if port in seen:
                 continue
