@@ -433,8 +433,8 @@ def test_parse_time_rejects(text):
     with pytest.raises(ValueError) as info:
         parse_time(text)
     assert str(info.value) == (f"bad time {text!r}: use a non-negative number with an optional "
-                               f"unit s, ms, us, ns, ps or fs (e.g. 12us, 3.5ms, 100ns); a "
-                               f"plain number is in VCD time units")
+                               f"unit s, ms, us, ns, ps, fs, ticks or te (e.g. 12us, 3.5ms, "
+                               f"2500ticks, 6te); a plain number is in VCD time units")
 
 
 def test_time_conversion_and_formatting():
@@ -455,9 +455,9 @@ def test_time_conversion_and_formatting():
 
 
 @pytest.mark.parametrize("token, size, radix, shown", [
-    ("b1010", 8, "dec", "10"), ("b1010", 8, "hex", "a"), ("b1010", 8, "bin", "00001010"),
+    ("b1010", 8, "dec", "10"), ("b1010", 8, "hex", "0xa"), ("b1010", 8, "bin", "00001010"),
     ("bx", 8, "dec", "x"), ("bz", 4, "hex", "z"), ("b1x", 4, "dec", "001x"),
-    ("b1x0z0000", 8, "hex", "X0"), ("bzzzz0001", 8, "hex", "z1"),
+    ("b1x0z0000", 8, "hex", "0xX0"), ("bzzzz0001", 8, "hex", "0xz1"),
     ("1", 1, "dec", "1"), ("x", 1, "hex", "x"), ("r-2.25e-3", 64, "dec", "-0.00225"),
     ("r2.562790519529313", 64, "dec", "2.56279"), ("sWAIT/0", 1, "dec", "WAIT/0"),
     ("s", 1, "dec", '""'), (None, 8, "dec", "-"), ("sa\\x20b\\\\c\\td", 1, "dec", "a b\\c\\td"),
@@ -484,12 +484,51 @@ def test_gtkw_groups_signals_per_channel_with_analog_traces(files, tmp_path):
     begin = lines.index("-motor")
     assert lines[begin - 1] == "@800200"
     assert lines.index("bench.top.cnt[7:0]") > begin
-    # the real nets: real + analog interpolated (+ rjustify), then 3 stretch blanks each
+    # the real nets: real + analog step (+ rjustify), then 3 stretch blanks each
     i = lines.index("analog.motor.v_meas")
-    assert lines[i - 1] == "@" + format((1 << 18) | (1 << 16) | (1 << 5), "x")
+    assert lines[i - 1] == "@" + format((1 << 18) | (1 << 15) | (1 << 5), "x")
     assert lines[i + 1:i + 5] == ["@20200", "-", "-", "-"]
     assert lines.count("-") == 6
     assert sorted(os.listdir(tmp_path)) == ["run.gtkw"]
+
+
+def test_gtkw_opens_on_the_whole_run_draws_steps_and_leaves_out_aliases(files, tmp_path):
+    import math
+    from tests.vcd_samples import ICARUS
+    vcd = tmp_path / "icarus.vcd"
+    vcd.write_text(ICARUS)              # tb.dut.bus is an alias of tb.data
+    out = tmp_path / "x.gtkw"
+    written = write_gtkw(vcd, out, {"bus": ["tb.data", "tb.dut.*"], "again": ["tb.dut.bus"],
+                                    "analog": ["tb.vin"]}, end_time=20000, width=1000)
+    assert written == {"bus": ["tb.data[7:0]", "tb.dut.state[3:0]", "tb.dut.en"],
+                       "again": [], "analog": ["tb.vin"]}
+    lines = out.read_text().splitlines()
+    assert lines[3:6] == ["[size] 1000 900", "[timestart] 0",
+                          # 20000 ps over the wave area: 1000 px less the signal tree (400)
+                          # and the names (16 characters: 168 px)
+                          f"*{-math.log2(20000 / 432):.6f} " + " ".join(["-1"] * 27)]
+    assert lines[lines.index("tb.vin") - 1] == "@" + format((1 << 18) | (1 << 15) | (1 << 5),
+                                                            "x")
+    write_gtkw(vcd, out, {"analog": ["tb.vin"]}, analog="interpolated")
+    lines = out.read_text().splitlines()
+    assert lines[lines.index("tb.vin") - 1] == "@" + format((1 << 18) | (1 << 16) | (1 << 5),
+                                                            "x")
+    assert not any(line.startswith(("[timestart]", "*")) for line in lines)
+    with pytest.raises(ValueError, match=r"^write_gtkw analog must be 'step' or "
+                                         r"'interpolated', not 'linear'$"):
+        write_gtkw(vcd, out, {}, analog="linear")
+
+
+def test_merge_leaves_out_excluded_signals_and_their_changes(files, tmp_path):
+    out = tmp_path / "m.vcd"
+    merge_vcd(files["digital"], files["analog"], out, exclude=("analog.motor.u",))
+    vcd = read_vcd(out)
+    names = [v.full_name for v in vcd.vars]
+    assert "analog.motor.u" not in names and "analog.motor.v_meas" in names
+    full = read_vcd(files["merged"])
+    assert vcd.changes(vcd.var("analog.motor.v_meas")) == \
+        full.changes(full.var("analog.motor.v_meas"))
+    assert len(names) == len(full.vars) - 1
 
 
 def test_gtkw_rejects_unknown_globs_unless_told(files, tmp_path):

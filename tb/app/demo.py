@@ -22,6 +22,7 @@ import os
 import sys
 import tempfile
 import time
+from fractions import Fraction
 
 import numpy as np
 
@@ -32,6 +33,7 @@ from tb.io.atomic import atomic_write
 from tb.io.output_set import OutputSet
 from tb.io.progress import Progress
 from tb.io.vcd_read import read_vcd_header
+from tb.io.vcd_time import TimeBase
 from tb.io.vcd_write import AnalogVcdWriter, merge_vcd, write_gtkw
 
 __all__ = ["run_and_write_scenario", "run_demo"]
@@ -72,9 +74,15 @@ def _analog_nets(result):
     return nets
 
 
-def _write_waves(result, where, digital_vcd):
+#: the bridge harness's bit-player memory rows (``bench.top.\\player[N]``, one per window
+#: tick): the sensor streams the analog side preloads, left out of the VCD unless asked for
+PLAYER_NETS = ("*.player[[]*]",)
+
+
+def _write_waves(result, where, digital_vcd, full_vcd=False):
     """The merged VCD and the GTKWave file of ``result`` into ``where`` (a :class:`_Where`);
-    returns the merged VCD's final path and its variable count."""
+    returns the merged VCD's final path and its variable count. Without ``full_vcd`` the
+    VCD leaves out :data:`PLAYER_NETS`."""
     name = result.name
     end = result.run.ticks * result.bridge.clock_period
     writer = AnalogVcdWriter(timescale="1 ns")
@@ -84,24 +92,35 @@ def _write_waves(result, where, digital_vcd):
     try:
         writer.write(analog, end_time=end)
         vcd_path = os.path.join(where.stage, f"{name}.vcd")
-        merge_vcd(digital_vcd, analog, vcd_path)
+        merged = merge_vcd(digital_vcd, analog, vcd_path,
+                           comments=[_time_base(result).comment()],
+                           exclude=() if full_vcd else PLAYER_NETS)
     finally:
         with contextlib.suppress(OSError):
             os.unlink(analog)
     groups = {}
     for i, ch in enumerate(result.bridge.analog):
         groups[ch.name] = [f"analog.{ch.name}.*"]
-    groups["control"] = ["*core.select*", "*core.state*", "*core.kp*", "*core.ki*",
-                         "*core.kd*", "*core.out_of_band*", "*core.tuner_busy*",
-                         "*core.evals_actual*", "*core.test_offset*", "*core.experiment_phase*",
-                         "*core.measure_start*"]
+    # the core's ports by exact name (globs ending in * also took Amaranth's internal copies,
+    # select$23, and the struct views, \\select[0]); aliases are left out by write_gtkw
+    groups["control"] = ["bench.top.select", "bench.top.\\state[[]*]", "bench.top.kp",
+                         "bench.top.ki", "bench.top.kd", "*core.out_of_band",
+                         "bench.top.tuner_busy", "*core.evals_actual", "bench.top.test_offset",
+                         "*core.experiment_phase", "bench.top.measure_start"]
     gtkw_path = os.path.join(where.stage, f"{name}.gtkw")
-    write_gtkw(vcd_path, gtkw_path, groups, strict=False)
+    write_gtkw(vcd_path, gtkw_path, groups, strict=False, end_time=merged.end_time)
     final_vcd = os.path.join(where.final, f"{name}.vcd")
     if where.stage != where.final:
         _retarget_gtkw(gtkw_path, final_vcd, os.path.join(where.final, f"{name}.gtkw"))
     header = read_vcd_header(vcd_path)
     return final_vcd, len(header.vars)
+
+
+def _time_base(result):
+    """The run's three time bases (:class:`tb.io.vcd_time.TimeBase`) for the VCD header."""
+    b = result.bridge
+    return TimeBase(Fraction(repr(float(b.clock_period))), int(result.te),
+                    tuple((ch.name, float(ch.tick_seconds)) for ch in b.analog))
 
 
 def _retarget_gtkw(path, vcd, gtkw):
@@ -136,7 +155,7 @@ class _Where:
             self._tmp.cleanup()
 
 
-def run_and_write_scenario(func, out_dir, **kwargs):
+def run_and_write_scenario(func, out_dir, *, full_vcd=False, **kwargs):
     """Run one bridge scenario and write its waves (``<name>.vcd``, ``<name>.gtkw``).
 
     Parameters
@@ -150,6 +169,8 @@ def run_and_write_scenario(func, out_dir, **kwargs):
         Existing folder for the merged VCD (digital signals and analog nets) and the GTKWave
         save file, or the output set of a run (the files are staged in it, and named by their
         final paths). The temporary VCDs go to the folder's (the set's) work folder.
+    full_vcd : bool
+        Keep the bit player's memory rows (:data:`PLAYER_NETS`) in the VCD.
     **kwargs
         Passed on to ``func`` (bridge parameter overrides).
 
@@ -165,7 +186,7 @@ def run_and_write_scenario(func, out_dir, **kwargs):
         t = time.perf_counter()
         result = func(progress=True, vcd=digital, **kwargs)
         sim_wall = time.perf_counter() - t
-        vcd_path, nvars = _write_waves(result, where, digital)
+        vcd_path, nvars = _write_waves(result, where, digital, full_vcd)
     finally:
         with contextlib.suppress(OSError):
             os.unlink(digital)

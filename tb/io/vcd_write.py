@@ -4,7 +4,8 @@ Amaranth's :meth:`~amaranth.sim.Simulator.write_vcd` emits only ``wire`` and ``s
 variables, so a mixed-signal run writes its analog nets into a second VCD with pyvcd
 (:class:`AnalogVcdWriter`, ``$var real``) and :func:`merge_vcd` joins the two into one file with
 both sets of variables. :func:`write_gtkw` writes a GTKWave save file that groups the signals
-(per channel, say) and shows the analog nets as analog waveforms.
+(per channel, say), shows the analog nets as analog waveforms (held values as steps) and opens
+zoomed to the whole run.
 
 Everything written goes through :mod:`tb.io.atomic`: a failed run leaves no half-written file.
 """
@@ -230,15 +231,17 @@ def _encode_ident(n):
     return out
 
 
-def merge_vcd(digital_path, analog_path, out_path, *, timescale=None):
+def merge_vcd(digital_path, analog_path, out_path, *, timescale=None, comments=(),
+              exclude=()):
     """Join Amaranth's VCD (``Simulator.write_vcd``) and an analog VCD into one file.
 
     See :func:`merge_vcd_files`; this is the two-input form the simulation runs use.
     """
-    return merge_vcd_files([digital_path, analog_path], out_path, timescale=timescale)
+    return merge_vcd_files([digital_path, analog_path], out_path, timescale=timescale,
+                           comments=comments, exclude=exclude)
 
 
-def merge_vcd_files(in_paths, out_path, *, timescale=None):
+def merge_vcd_files(in_paths, out_path, *, timescale=None, comments=(), exclude=()):
     """Join several VCD files into one with all their variables.
 
     - Identifiers are reassigned so they cannot collide; aliases inside one input stay aliases.
@@ -251,6 +254,10 @@ def merge_vcd_files(in_paths, out_path, *, timescale=None):
     - Scopes of the same path are combined (``bench`` from one input and ``analog`` from
       another become two top scopes; two ``bench`` scopes become one).
     - The output is written atomically; it may be one of the inputs.
+    - ``comments`` (one-line texts) are written as extra header ``$comment`` blocks after the
+      one naming the inputs (the demo's time bases: :class:`tb.io.vcd_time.TimeBase`).
+    - ``exclude``: globs (as :meth:`VcdVar.matches`) of signals left out, declarations and
+      value changes (an identifier is kept while any of its names is).
 
     Returns
     -------
@@ -274,18 +281,25 @@ def merge_vcd_files(in_paths, out_path, *, timescale=None):
             readers.append(VcdReader(p))
         headers = [r.read_header() for r in readers]
         out_ts, factors = _output_timescale(headers, timescale)
-        root, ident_map = _merged_scope_tree(headers)
+        root, ident_map = _merged_scope_tree(headers, tuple(exclude))
         sources = ", ".join(f"{os.path.basename(h.path)} ({h.timescale})" for h in headers)
 
         def stream(i):
             f, m = factors[i], ident_map[i]
             for t, ident, value in readers[i].changes():
-                yield t * f, m[ident], value
+                new = m.get(ident)
+                if new is not None:
+                    yield t * f, new, value
 
         with atomic_write(out_path) as out:
             out.write(f"$date {datetime.datetime.now().isoformat(' ', 'seconds')} $end\n")
             out.write("$version swarmpid tb.io.vcd_write.merge_vcd $end\n")
             out.write(f"$comment merged from {sources} $end\n")
+            for text in comments:
+                text = " ".join(str(text).split())
+                if "$end" in text:
+                    raise VcdError(f"a $comment cannot contain '$end': {text[:40]!r}")
+                out.write(f"$comment {text} $end\n")
             out.write(f"$timescale {out_ts} $end\n")
             out.write("\n".join(_header_lines(root)))
             out.write("\n$enddefinitions $end\n")
@@ -323,7 +337,7 @@ def _output_timescale(headers, timescale):
     return out_ts, factors
 
 
-def _merged_scope_tree(headers):
+def _merged_scope_tree(headers, exclude=()):
     """The combined scope tree of all inputs and fresh identifiers.
 
     Returns ``(root, ident_map)``: ``root`` is a node ``{"type", "items", "children"}`` whose
@@ -350,6 +364,8 @@ def _merged_scope_tree(headers):
                 node = child
             if kind == "var":
                 var = item
+                if exclude and any(var.matches(p) for p in exclude):
+                    continue
                 prev = owner.setdefault(var.full_name, index)
                 if prev != index:
                     raise VcdError(f"signal {var.full_name!r} is in both "
@@ -403,7 +419,8 @@ def _write_changes(out, changes):
 # --------------------------------------------------------------------------------------------
 # GTKWave save file
 
-def write_gtkw(vcd_path, out_path, groups, *, analog_height=4, datafmt="hex", strict=True):
+def write_gtkw(vcd_path, out_path, groups, *, analog_height=4, datafmt="hex", strict=True,
+               analog="step", end_time=None, width=1400):
     """Write a GTKWave save file (``.gtkw``) for ``vcd_path`` with the signals in groups.
 
     Parameters
@@ -415,10 +432,19 @@ def write_gtkw(vcd_path, out_path, groups, *, analog_height=4, datafmt="hex", st
     groups : mapping of str to iterable of str
         Group label (a channel, say) -> globs or names of its signals, in display order, e.g.
         ``{"motor": ["bench.top.ch0_*", "analog.motor.*"]}``. Within a group the signals appear
-        in pattern order, then file order.
+        in pattern order, then file order. A signal that is an alias of one already shown
+        (the same VCD identifier under another name, anywhere in the file) is left out.
     analog_height : int
-        Rows an analog (real) trace occupies (1..32); reals are drawn as interpolated analog
-        waveforms, other signals as digital traces.
+        Rows an analog (real) trace occupies (1..32); reals are drawn as analog waveforms,
+        other signals as digital traces.
+    analog : str
+        How reals are drawn: ``"step"`` (default: a value held until the next change, as the
+        sampled analog nets are) or ``"interpolated"`` (straight lines between changes).
+    end_time : int, optional
+        The VCD's last time (its units); with it the file opens zoomed to show 0 .. end_time
+        across a window ``width`` pixels wide (GTKWave's zoom is ``-log2(time per pixel)``).
+    width : int
+        Window width in pixels written into the file (with ``end_time``).
     datafmt : str
         GTKWave number format of vector traces: ``hex``, ``dec``, ``bin``, ``oct``, ``signed``.
     strict : bool
@@ -440,20 +466,24 @@ def write_gtkw(vcd_path, out_path, groups, *, analog_height=4, datafmt="hex", st
     if datafmt not in ("hex", "dec", "bin", "oct", "signed"):
         raise ValueError(f"write_gtkw datafmt must be one of hex, dec, bin, oct, signed, not "
                          f"{datafmt!r}")
+    if analog not in ("step", "interpolated"):
+        raise ValueError(f"write_gtkw analog must be 'step' or 'interpolated', not {analog!r}")
+    flag = GTKWFlag.analog_step if analog == "step" else GTKWFlag.analog_interpolated
     header = read_vcd_header(vcd_path)
     layout = {}
+    shown = set()             # identifiers already in the file: an alias shows the same values
     for label, patterns in groups.items():
         if isinstance(patterns, str):
             patterns = [patterns]
-        chosen, seen = [], set()
+        chosen = []
         for pattern in patterns:
             hits = [v for v in header.vars if v.matches(pattern)]
             if not hits and strict:
                 raise ValueError(f"write_gtkw: no signal in {header.path} matches {pattern!r} "
                                  f"(group {label!r})")
             for v in hits:
-                if v not in seen:
-                    seen.add(v)
+                if v.ident not in shown:
+                    shown.add(v.ident)
                     chosen.append(v)
         layout[label] = chosen
     written = {}
@@ -462,10 +492,17 @@ def write_gtkw(vcd_path, out_path, groups, *, analog_height=4, datafmt="hex", st
         save.comment("written by swarmpid tb.io.vcd_write.write_gtkw")
         save.dumpfile(os.path.abspath(os.fspath(vcd_path)))
         save.savefile(os.path.abspath(os.fspath(out_path)))
+        names_px = max([len(v.name) for v in header.vars] + [16]) * 8 + 40
+        if end_time:
+            # the wave area is the window less the signal list and the names' column
+            wave_px = max(200, width - names_px - 2 * 200)
+            save.size(width, 900)
+            save.timestart(0)
+            save.zoom_markers(-math.log2(end_time / wave_px))
         for top in dict.fromkeys(v.scope[0] for v in header.vars if v.scope):
             save.treeopen(top)
         save.sst_expanded(True)
-        save.signals_width(max([len(v.name) for v in header.vars] + [16]) * 8 + 40)
+        save.signals_width(names_px)
         for label, chosen in layout.items():
             names = written[label] = []
             with save.group(label):
@@ -473,8 +510,7 @@ def write_gtkw(vcd_path, out_path, groups, *, analog_height=4, datafmt="hex", st
                     name = v.gtkw_name
                     names.append(name)
                     if v.is_real:
-                        save.trace(name, datafmt="real",
-                                   extraflags=GTKWFlag.analog_interpolated)
+                        save.trace(name, datafmt="real", extraflags=flag)
                         for _ in range(analog_height - 1):
                             save.blank(analog_extend=True)
                     elif v.is_string or v.size <= 1:

@@ -9,10 +9,12 @@ in time equivalents); see ``tb/app/scenario_file.py`` for every key. Example::
      "duration": 40}
 
 Writes ``<name>.vcd`` (digital signals and analog nets), ``<name>.gtkw``, ``<name>.json``
-(per channel: final error, in band or not, tunes, final codes, faulted; every tune) and
+(per channel: final error, in band or not, tunes and their lengths in t.e., final codes, how
+often it was flagged faulty, cleared and retried, faulted at the end; every tune) and
 ``<name>.png`` (per channel the error with its comparator band, the events, tunes, codes
 installed and faults; which channel holds each PID block when:
-:func:`tb.app.figures.channels_figure`) into ``--out``, and prints one line per channel. The whole file is checked before anything runs,
+:func:`tb.app.figures.channels_figure`) into ``--out``, and prints one line per channel with
+the same. The whole file is checked before anything runs,
 with a short dry run of each channel's loop under every disturbance (values that overflow fail
 here, not after the simulation); ``--check`` stops there. The four files replace an earlier
 run's of the same name as one set (:mod:`tb.io.output_set`): an interrupted or failed run
@@ -41,6 +43,9 @@ def add_arguments(parser):
     add_backend_argument(parser)
     parser.add_argument("--check", action="store_true",
                         help="only validate the file")
+    parser.add_argument("--full-vcd", action="store_true",
+                        help="keep the bridge harness's bit-player memory rows "
+                             "(bench.top.player[N], one per window tick) in the VCD")
 
 
 def run(args):
@@ -63,7 +68,8 @@ def run(args):
             def func(progress, vcd):
                 return run_scenario(spec, backend=args.backend, vcd=vcd, progress=progress)
 
-            result = run_and_write_scenario(func, outs)
+            result = run_and_write_scenario(func, outs,
+                                            full_vcd=getattr(args, "full_vcd", False))
             notes = result.notes
             summary = {k: notes[k] for k in ("time_equivalent_ticks", "ticks", "wall",
                                              "channels", "tunes")}
@@ -77,12 +83,28 @@ def run(args):
         spec.discard()          # a no-op once the run has started (it took the bridge)
     path = outs.final(f"{spec.name}.json")
     for c in notes["channels"]:
-        print(f"{c['channel']:8} error {c['final_error']:+.4g} V "
-              f"({'in band' if c['in_band'] else 'OUT OF BAND'}), {c['tunes']} tunes "
-              f"({c['improved_tunes']} improved), codes {c['final_codes']}"
-              + (", FAULTED" if c["faulted"] else ""))
+        print(channel_line(c))
     print(f"wrote {notes['vcd']}, {path}, {outs.final(f'{spec.name}.png')}", file=sys.stderr)
     return 0
+
+
+def channel_line(c):
+    """One channel's outcome (an entry of the run's ``notes["channels"]``) as a line of text:
+    its final error, whether in band, its tunes with their lengths in time equivalents, its
+    final codes, how often the fault policy flagged it and the tunes after that (retries: the
+    core's ``fault_retry``), and whether it ends faulted."""
+    line = (f"{c['channel']:8} error {c['final_error']:+.4g} V "
+            f"({'in band' if c['in_band'] else 'OUT OF BAND'}), {c['tunes']} tunes "
+            f"({c['improved_tunes']} improved")
+    times = c.get("tune_te") or []
+    if times:
+        line += f"; {', '.join(f'{t:.1f}' for t in times)} t.e."
+    line += f"), codes {c['final_codes']}"
+    if c.get("faults_raised"):
+        retries = c.get("retries", 0)
+        line += (f", flagged faulty {c['faults_raised']}x, "
+                 + (f"{retries} retr{'y' if retries == 1 else 'ies'}" if retries else "no retry"))
+    return line + (", FAULTED" if c["faulted"] else "")
 
 
 def _plain(v):
