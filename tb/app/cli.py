@@ -32,6 +32,8 @@ COMMANDS = {
     "scenario": ("scenario", "run a mixed-signal scenario from a JSON or TOML file"),
     "formal": ("formal", "prove the core's safety properties with SymbiYosys (k-induction)"),
     "build": ("build", "build an FPGA prototype: bitstream, pin map and report for a board"),
+    "spice": ("spice", "write an ngspice netlist of one PID block; --run checks it against "
+                       "the model"),
 }
 
 
