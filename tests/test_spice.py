@@ -1,0 +1,95 @@
+"""The ngspice netlist of one PID block, and its open-loop cross-check against PidSimulator.
+
+Tolerance (issue 15): max |u_spice - u_model| <= 10 mV outside the first 50 us after each
+input edge (:data:`tb.studies.spice.EDGE_SETTLE`), for the open-loop test input of
+:func:`tb.studies.spice.open_loop_stimulus` (0.05 V step, -1 V step that puts the P and D
+stages and the summer on a rail, back to 0). Cases that miss it are strict xfails with the
+measured figure and the cause; the causes are the behavioural model's two simplifications
+(quasi-static op-amps: infinite GBW; slewing not fed back into the capacitor currents), not the
+netlist, and fixing the model is outside this change.
+"""
+
+import subprocess
+import sys
+
+import pytest
+
+from tb.bridge.evaluation import channel_preset, circuit_for
+from tb.studies.spice import ngspice_missing, open_loop_check, open_loop_netlist
+
+TOLERANCE = 10e-3   # V, issue 15
+
+#: the P stage leaves its rail with the time constant (1 + Kp) / (2 pi GBW) (10.7 us at the
+#: motor's Kp 22.5, 17.5 us at the gyro's 37.5): 50 us is 4.7 / 2.9 of them, and 2.45 V has
+#: not settled to 10 mV; the model's op-amps are quasi-static
+P_GBW = "P stage's GBW-limited recovery from the rail (model: infinite GBW)"
+#: while the D op-amp slews between rails (~30 us) its output is not at the rail the model
+#: charges Cd against (PidSimulator: 'the slewed outputs do not feed back into the capacitor
+#: currents'); the charge error is ~ N x 2.45 V x 15 us / tau_d_sat: large for small Cd
+D_SLEW = "D stage's Cd charged against the slewing output, not the rail (model: no feedback)"
+
+CASES = [
+    ("motor", (8, 4, 0), None),
+    ("motor", (4, 8, 0), None),
+    ("motor", (6, 5, 9), f"14.2 mV: {D_SLEW}"),
+    ("motor", (15, 15, 15), f"29.4 mV: {P_GBW}"),
+    ("thermal", (5, 6, 4), None),
+    ("thermal", (1, 1, 1), None),
+    ("thermal", (15, 15, 15), None),
+    ("gyro", (2, 3, 0), None),
+    ("gyro", (3, 2, 1), f"209 mV: {D_SLEW}"),
+    ("gyro", (9, 7, 9), f"32.6 mV: {P_GBW} and {D_SLEW}"),
+    ("gyro", (15, 15, 15), f"157 mV: {P_GBW}"),
+]
+
+
+@pytest.fixture
+def need_ngspice():
+    missing = ngspice_missing()
+    if missing:
+        pytest.skip(missing)
+
+
+def test_netlist_has_every_bank_element_and_v_mid_as_ground():
+    text = open_loop_netlist("motor", (6, 5, 9))
+    lines = text.splitlines()
+    # code 6 = 0b0110: all 15 unit resistors of the series bank, bypass switches on bits 0, 3
+    assert sum(ln.startswith("R2_") for ln in lines) == 15
+    assert sorted(ln.split()[0] for ln in lines if ln.startswith("RSW2_")) == ["RSW2_0",
+                                                                               "RSW2_3"]
+    # code 5: 5 unit cells (resistor + own switch); code 9: 9 unit capacitors + switches
+    assert sum(ln.startswith("RI_") for ln in lines) == 5
+    assert sum(ln.startswith("RSWI_") for ln in lines) == 5
+    assert sum(ln.startswith("CD_") for ln in lines) == 9
+    assert "node 0 is V_MID" in text
+    c = circuit_for(channel_preset("motor"))
+    assert f"R1 e pm {c.r1:.10g}" in lines
+
+
+def test_code_zero_leaves_the_parallel_banks_open():
+    lines = open_loop_netlist("gyro", (0, 0, 0)).splitlines()
+    assert not any(ln.startswith(("RI_", "CD_")) for ln in lines)
+    assert sum(ln.startswith("RSW2_") for ln in lines) == 4
+
+
+@pytest.mark.parametrize("channel, codes, known", CASES,
+                         ids=[f"{c}-{','.join(map(str, k))}" for c, k, _ in CASES])
+def test_open_loop_matches_the_behavioural_model(channel, codes, known, need_ngspice, request):
+    if known:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=known))
+    result = open_loop_check(channel, codes)
+    assert result.max_du <= TOLERANCE, result.summary()
+
+
+def test_cli_writes_the_netlist_and_rejects_bad_codes(tmp_path):
+    out = tmp_path / "m.cir"
+    run = [sys.executable, "-m", "tb.app.cli", "spice", "--channel", "motor"]
+    proc = subprocess.run(run + ["--codes", "6,5,9", "-o", str(out)], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert out.read_text() == open_loop_netlist("motor", (6, 5, 9))
+    for codes, message in (("6,5", "--codes needs three"), ("6,5,16", "0..15")):
+        proc = subprocess.run(run + ["--codes", codes], capture_output=True, text=True,
+                              timeout=120)
+        assert proc.returncode == 2
+        assert len(proc.stderr.splitlines()) == 1 and message in proc.stderr
