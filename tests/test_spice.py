@@ -93,3 +93,19 @@ def test_cli_writes_the_netlist_and_rejects_bad_codes(tmp_path):
                               timeout=120)
         assert proc.returncode == 2
         assert len(proc.stderr.splitlines()) == 1 and message in proc.stderr
+
+
+def test_cli_run_prints_the_difference_and_where(need_ngspice):
+    proc = subprocess.run([sys.executable, "-m", "tb.app.cli", "spice", "--channel", "thermal",
+                           "--codes", "5,6,4", "--run"], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "ngspice-" in proc.stdout
+    assert "thermal codes 5,6,4: open loop max |du| = " in proc.stdout and " at t = " in \
+        proc.stdout
+
+
+def test_plant_is_refused_until_it_is_built():
+    proc = subprocess.run([sys.executable, "-m", "tb.app.cli", "spice", "--plant"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "--plant is not built yet" in proc.stderr

@@ -49,7 +49,7 @@ __all__ = ["opamp_subcircuit", "pid_netlist", "ngspice_missing", "ngspice_versio
 #: 0.16 V/us) takes 31 us, and the summer's settling a few time constants of GBW / noise gain
 EDGE_SETTLE = 50e-6
 
-#: clamp conductance of the macromodel's output rails (1/s on the 1 F state node): the output
+#: rate (1/s) at which the macromodel's state is pulled back when it passes a rail: the output
 #: can pass a rail by at most slew_rate / RAIL_STIFFNESS (16 uV with the default op-amp)
 RAIL_STIFFNESS = 1e10
 
@@ -170,8 +170,8 @@ def pid_netlist(circuit, codes, *, stimulus, t_stop, t_step, output=None, title=
         Transient length and output grid (s); the time step is bounded by ``t_step``.
     output : str, optional
         File the ``.control`` block writes ``time u vp vi vd`` to (``wrdata``, on the
-        ``t_step`` grid); None: no ``.control`` block (for a netlist to read or simulate by
-        hand).
+        ``t_step`` grid); None: no ``.control`` block, a ``.print`` card instead (for a
+        netlist to read, or to run by hand with ``ngspice -b``).
     title : str, optional
 
     Returns
@@ -214,7 +214,10 @@ def pid_netlist(circuit, codes, *, stimulus, t_stop, t_step, output=None, title=
               # tolerances because the compared figure is in millivolts
               ".options method=gear reltol=1e-6 abstol=1e-15 vntol=1e-9 chgtol=1e-18",
               f".tran {_f(t_step)} {_f(t_stop)} 0 {_f(t_step)} uic"]
-    if output is not None:
+    if output is None:
+        # `ngspice -b FILE` then prints the table on standard output
+        lines.append(".print tran v(e) v(u) v(vp) v(vi) v(vd)")
+    else:
         lines += [".control", "set wr_singlescale", "run", "linearize v(u) v(vp) v(vi) v(vd)",
                   f"wrdata {output} v(u) v(vp) v(vi) v(vd)", "quit", ".endc"]
     lines.append(".end")
