@@ -40,7 +40,7 @@ import numpy as np
 
 from tb.bridge.evaluation import channel_preset, circuit_for
 
-__all__ = ["opamp_subcircuit", "pid_netlist", "ngspice_missing", "ngspice_version",
+__all__ = ["opamp_subcircuit", "pid_block_lines", "pid_netlist", "ngspice_missing", "ngspice_version",
            "run_ngspice", "open_loop_stimulus", "open_loop_netlist", "open_loop_check", "OpenLoopCheck",
            "EDGE_SETTLE"]
 
@@ -60,6 +60,12 @@ RAIL_STIFFNESS = 1e10
 #: gyro's codes 3,2,1) chasing the convergence noise of a virtual ground multiplied by A0;
 #: 1 nF makes it 1 nV.
 STATE_CAPACITANCE = 1e-9
+
+
+#: analysis options of every netlist here: gear because the rail clamp is stiff and
+#: trapezoidal integration rings on it; tight tolerances because the compared figures are in
+#: millivolts
+OPTIONS = ".options method=gear reltol=1e-6 abstol=1e-15 vntol=1e-9 chgtol=1e-18"
 
 
 def _f(x):
@@ -153,6 +159,41 @@ def _bank_d(circuit, code, a, b):
     return lines
 
 
+def pid_block_lines(circuit, codes, *, v_ci=0.0):
+    """The netlist lines of one PID block at ``codes``: input node ``e``, stage outputs ``vp``,
+    ``vi``, ``vd``, output ``u`` (all from ``V_MID`` = node 0); ``v_ci`` is the integrator
+    capacitor's initial voltage (``v(im) - v(vi)``, used with ``uic``; the op-amps' state nodes
+    ``x<stage>.x`` are the caller's to set with ``.ic``)."""
+    kp, ki, kd = (int(c) for c in codes)
+    circuit.code_parameters([kp, ki, kd])          # validates the codes against the banks
+    c = circuit
+    lines = ["* " + ", ".join(f"{k} {val:g}" for k, val in c.components().items())]
+    names = ("oa_p", "oa_i", "oa_d", "oa_s")
+    for name, off in zip(names, c.offsets):
+        lines.append(opamp_subcircuit(name, c.opamp, off))
+    lines += ["* P stage: R1 in, R2 bank feedback", f"R1 e pm {_f(c.r1)}"]
+    lines += _bank_p(c, kp, "pm", "vp")
+    lines.append("XP 0 pm vp oa_p")
+    lines.append("* I stage: attenuator, Ri bank, Ci feedback")
+    a = c.integrator_attenuation
+    if a < 1.0:
+        r_att = c.attenuator_resistance
+        lines += [f"RATT1 e ea {_f((1.0 - a) * r_att)}", f"RATT2 ea 0 {_f(a * r_att)}"]
+        src = "ea"
+    else:
+        src = "e"
+    lines += _bank_i(c, ki, src, "im")
+    lines += [f"CI im vi {_f(c.ci)} ic={_f(v_ci)}", "XI 0 im vi oa_i",
+              "* D stage: Rs, Cd bank, Rd feedback", f"RS e dn {_f(c.rs)}"]
+    lines += _bank_d(c, kd, "dn", "dm")
+    lines += [f"RD dm vd {_f(c.rd)}", "XD 0 dm vd oa_d",
+              "* summer: R_sum for P and I, R_sum / G_d for D, R_sum feedback",
+              f"RSP vp sm {_f(c.r_sum)}", f"RSI vi sm {_f(c.r_sum)}",
+              f"RSD vd sm {_f(c.r_sum / c.derivative_summer_gain)}",
+              f"RSF sm u {_f(c.r_sum)}", "XS 0 sm u oa_s"]
+    return lines
+
+
 def pid_netlist(circuit, codes, *, stimulus, t_stop, t_step, output=None, title=None):
     """The ngspice netlist of one PID block at ``codes``, driven by a PWL error input.
 
@@ -179,40 +220,12 @@ def pid_netlist(circuit, codes, *, stimulus, t_stop, t_step, output=None, title=
     str
     """
     kp, ki, kd = (int(c) for c in codes)
-    circuit.code_parameters([kp, ki, kd])          # validates the codes against the banks
-    c = circuit
     t, v = (np.asarray(x, dtype=float) for x in stimulus)
-    comps = c.components()
     lines = [title or f"* swarmpid PID block, codes {kp},{ki},{kd}",
              "* node 0 is V_MID (2.5 V absolute); every voltage is relative to it",
-             "* " + ", ".join(f"{k} {val:g}" for k, val in comps.items()),
              "Ve e 0 PWL(" + " ".join(f"{_f(a)} {_f(b)}" for a, b in zip(t, v)) + ")"]
-    names = ("oa_p", "oa_i", "oa_d", "oa_s")
-    for name, off in zip(names, c.offsets):
-        lines.append(opamp_subcircuit(name, c.opamp, off))
-    lines += ["* P stage: R1 in, R2 bank feedback", f"R1 e pm {_f(c.r1)}"]
-    lines += _bank_p(c, kp, "pm", "vp")
-    lines.append("XP 0 pm vp oa_p")
-    lines.append("* I stage: attenuator, Ri bank, Ci feedback")
-    a = c.integrator_attenuation
-    if a < 1.0:
-        r_att = c.attenuator_resistance
-        lines += [f"RATT1 e ea {_f((1.0 - a) * r_att)}", f"RATT2 ea 0 {_f(a * r_att)}"]
-        src = "ea"
-    else:
-        src = "e"
-    lines += _bank_i(c, ki, src, "im")
-    lines += [f"CI im vi {_f(c.ci)} ic=0", "XI 0 im vi oa_i",
-              "* D stage: Rs, Cd bank, Rd feedback", f"RS e dn {_f(c.rs)}"]
-    lines += _bank_d(c, kd, "dn", "dm")
-    lines += [f"RD dm vd {_f(c.rd)}", "XD 0 dm vd oa_d",
-              "* summer: R_sum for P and I, R_sum / G_d for D, R_sum feedback",
-              f"RSP vp sm {_f(c.r_sum)}", f"RSI vi sm {_f(c.r_sum)}",
-              f"RSD vd sm {_f(c.r_sum / c.derivative_summer_gain)}",
-              f"RSF sm u {_f(c.r_sum)}", "XS 0 sm u oa_s",
-              # gear: the rail clamp is stiff and trapezoidal integration rings on it; tight
-              # tolerances because the compared figure is in millivolts
-              ".options method=gear reltol=1e-6 abstol=1e-15 vntol=1e-9 chgtol=1e-18",
+    lines += pid_block_lines(circuit, codes)
+    lines += [OPTIONS,
               f".tran {_f(t_step)} {_f(t_stop)} 0 {_f(t_step)} uic"]
     if output is None:
         # `ngspice -b FILE` then prints the table on standard output
