@@ -39,7 +39,13 @@ from tb.studies.spice import OPTIONS, pid_block_lines, run_ngspice
 def _f(x):
     return f"{float(x):.10g}"
 
-__all__ = ["motor_loop_netlist", "pid_simulator_loop", "closed_loop_model", "motor_loop_check"]
+__all__ = ["loop_netlist", "pid_simulator_loop", "closed_loop_model", "loop_check"]
+
+
+#: the reference steps this late in the SPICE run (s), and the comparison shifts SPICE's time
+#: by it: a step 1 ns after a ``uic`` start made the thermal loop's first Newton steps fail
+#: ("timestep too small")
+STEP_DELAY = 10e-6
 
 
 def _initial(channel, circuit):
@@ -49,45 +55,92 @@ def _initial(channel, circuit):
     return op, u0
 
 
-def motor_loop_netlist(codes, *, output=None, t_step=None, channel=None, circuit=None):
-    """The motor channel's loop in ngspice (module docstring); writes ``time v_meas u`` to
+def _motor_lines(motor, i0, w0, kt, ke, inertia, friction, load):
+    """Armature (R, L, back-EMF ``ke w``) driven from node ``ma``; rotor speed node ``w``."""
+    return [
+        "* armature: R, L, back-EMF k_e w",
+        f"RM ma mb {_f(motor.resistance)}",
+        f"LM mb mc {_f(motor.inductance)} ic={_f(i0)}",
+        f"EEMF mc 0 w 0 {_f(ke)}",
+        "* rotor: node w = speed (rad/s); J a capacitor, b a conductance, k_t i a CCCS",
+        f"CJ w 0 {_f(inertia)} ic={_f(w0)}",
+        f"RB w 0 {_f(1.0 / friction)}",
+        f"FT 0 w EEMF {_f(kt)}",
+        f"ILOAD w 0 {_f(load)}"]
+
+
+def _plant_lines(channel, op):
+    """The channel's plant and sensor from the actuator node ``ma`` to the raw sensor voltage
+    node ``vs`` (from ``V_MID``), as equivalent circuits."""
+    plant, sensor = channel.plant.plant, channel.plant.sensor
+    x = [float(v) for v in op.x]
+    if channel.name == "motor":
+        k_pump = sensor.charge_per_pulse * sensor.pulses_per_rev / (2.0 * math.pi)
+        return _motor_lines(plant, x[0], x[1], plant.torque_constant,
+                            plant.back_emf_constant, plant.inertia, plant.viscous_friction,
+                            plant.load_torque) + [
+            "* tachometer F/V: charge pump current q p |w| / 2 pi into R_load || C_filter,",
+            "* returned to the 0 V rail (node vss)",
+            f"Vss vss 0 {_f(-V_MID)}",
+            f"Bpump vss vt I = {_f(k_pump)}*abs(v(w))",
+            f"RL vt vss {_f(sensor.load_resistance)}",
+            f"CF vt vss {_f(sensor.filter_capacitance)} ic={_f(x[2])}",
+            f"Bvs vs 0 V = v(vt) - v(vss) - {_f(V_MID)}"]
+    if channel.name == "gyro":
+        m, n = plant.motor, plant.gear_ratio
+        wc = 2.0 * math.pi * sensor.bandwidth
+        return _motor_lines(m, x[0], x[1], n * m.torque_constant, n * m.back_emf_constant,
+                            plant.inertia, plant.friction, plant.disturbance_torque) + [
+            "* rate gyro: first-order filter at its bandwidth (R 1 MOhm, C 1/(wc R))",
+            f"RG w wf 1e6", f"CG wf 0 {_f(1.0 / (wc * 1e6))} ic={_f(x[2])}",
+            f"Bvs vs 0 V = {_f(sensor.offset)} + {_f(sensor.sensitivity)}*v(wf) - {_f(V_MID)}"]
+    if channel.name == "thermal":
+        rh = plant.heater_resistance
+        heat = (f"v(ma)*v(ma)/{_f(rh)}" if plant.pwm_supply is None
+                else f"{_f(plant.pwm_supply)}*abs(v(ma))/{_f(rh)}")
+        tau = sensor.time_constant
+        return [
+            "* heated block: node tb = temperature (C); heater power P a current into the",
+            "* heat capacity (a capacitor), thermal resistance to the ambient (a source)",
+            f"Bheat 0 tb I = {heat}",
+            f"CTH tb 0 {_f(plant.heat_capacity)} ic={_f(x[0])}",
+            f"RTH tb amb {_f(plant.thermal_resistance)}",
+            f"VAMB amb 0 {_f(plant.ambient)}",
+            "* AD22100: die temperature lag (R 1 MOhm, C tau / R), then its transfer",
+            f"RDIE tb td 1e6", f"CDIE td 0 {_f(tau / 1e6)} ic={_f(x[1])}",
+            f"Bvs vs 0 V = {_f(sensor.linear_model().y0)} + {_f(sensor.sensitivity)}*v(td) - "
+            f"{_f(V_MID)}"]
+    raise ValueError(f"no equivalent circuit for channel {channel.name!r}")
+
+
+def loop_netlist(channel_name, codes, *, output=None, t_step=None, circuit=None):
+    """The channel's loop in ngspice (module docstring); writes ``time v_meas u`` to
     ``output`` on the channel's sample grid when given."""
-    ch = channel_preset("motor") if channel is None else channel
+    ch = channel_preset(channel_name)
     c = circuit_for(ch) if circuit is None else circuit
-    motor, tach, afe = ch.plant.plant, ch.plant.sensor, ch.plant.afe
-    act = ch.actuator
+    afe, act, sensor = ch.plant.afe, ch.actuator, ch.plant.sensor
     op, u0 = _initial(ch, c)
-    i0, w0, vt0 = (float(x) for x in op.x)
     dt = ch.dt if t_step is None else t_step
-    t_stop = ch.window
+    t_stop = ch.window + STEP_DELAY
     lo, hi = c.rails
-    k_pump = tach.charge_per_pulse * tach.pulses_per_rev / (2.0 * math.pi)
+    s_lo, s_hi = sensor.output_range
     r0, r1 = ch.v_initial - V_MID, ch.v_final - V_MID
-    lines = [f"* swarmpid motor loop, codes {','.join(str(int(x)) for x in codes)}",
+    lines = [f"* swarmpid {ch.name} loop, codes {','.join(str(int(x)) for x in codes)}",
              "* node 0 is V_MID (2.5 V absolute)",
-             f"Vref ref 0 PWL(0 {_f(r0)} 1e-9 {_f(r1)} {_f(t_stop)} {_f(r1)})",
+             f"Vref ref 0 PWL(0 {_f(r0)} {_f(STEP_DELAY)} {_f(r0)} {_f(STEP_DELAY + 1e-9)} "
+             f"{_f(r1)} {_f(t_stop)} {_f(r1)})",
+             "* error amplifier, clipped to the rails as PidSimulator's clip_input",
              f"Be e 0 V = max(min(v(ref)-v(vm), {_f(hi)}), {_f(lo)})"]
     lines += pid_block_lines(c, codes, v_ci=u0)
     lines += [
         "* averaged PWM driver: v_act = clip(gain u + offset, v_min, v_max)",
         f"Bact ma 0 V = max(min({_f(act.gain)}*v(u)+{_f(act.offset)}, {_f(act.v_max)}), "
-        f"{_f(act.v_min)})",
-        "* motor armature: R, L, back-EMF k_e w",
-        f"RM ma mb {_f(motor.resistance)}",
-        f"LM mb mc {_f(motor.inductance)} ic={_f(i0)}",
-        f"EEMF mc 0 w 0 {_f(motor.back_emf_constant)}",
-        "* rotor: node w = speed (rad/s); J a capacitor, b a conductance, k_t i a CCCS",
-        f"CJ w 0 {_f(motor.inertia)} ic={_f(w0)}",
-        f"RB w 0 {_f(1.0 / motor.viscous_friction)}",
-        f"FT 0 w EEMF {_f(motor.torque_constant)}",
-        f"ILOAD w 0 {_f(motor.load_torque)}",
-        "* tachometer F/V: charge pump current q p |w| / 2 pi into R_load || C_filter",
-        f"Vss vss 0 {_f(-V_MID)}",
-        f"Bpump vss vt I = {_f(k_pump)}*abs(v(w))",
-        f"RL vt vss {_f(tach.load_resistance)}",
-        f"CF vt vss {_f(tach.filter_capacitance)} ic={_f(vt0)}",
-        "* sensor clip 0..supply, AFE unity buffer swing; v_meas from V_MID",
-        f"Bm vm 0 V = max(min({_f(afe.gain)}*max(min(v(vt)-v(vss), {_f(tach.supply)}), 0)"
+        f"{_f(act.v_min)})"]
+    lines += _plant_lines(ch, op)
+    a = f"v(vs)+{_f(V_MID)}"
+    lines += [
+        "* sensor output swing, AFE buffer swing; v_meas from V_MID",
+        f"Bm vm 0 V = max(min({_f(afe.gain)}*max(min({a}, {_f(s_hi)}), {_f(s_lo)})"
         f"+{_f(afe.offset)}, {_f(afe.v_max)}), {_f(afe.v_min)}) - {_f(V_MID)}",
         # the op-amps start at their equilibrium outputs (e = 0, integrator holding u0)
         f".ic v(xi.x)={_f(-u0)} v(xs.x)={_f(u0)}",
@@ -139,8 +192,8 @@ def _figures(t, v, channel):
             "final": float(v[-1])}
 
 
-def motor_loop_check(codes):
-    """Overshoot (%), 2 % settling time (s) and final ``v_meas`` (V) of the motor's step
+def loop_check(channel_name, codes):
+    """Overshoot (%), 2 % settling time (s) and final ``v_meas`` (V) of the channel's step
     experiment: SPICE, ``ClosedLoop`` (ideal state space) and ``PidSimulator`` in a loop.
 
     Returns
@@ -149,13 +202,13 @@ def motor_loop_check(codes):
         ``{"spice": ..., "closed_loop": ..., "pid_simulator": ...}``, each with
         ``overshoot``, ``settling_time``, ``final``.
     """
-    ch = channel_preset("motor")
+    ch = channel_preset(channel_name)
     c = circuit_for(ch)
     name = "loop_out.txt"
-    data = run_ngspice(motor_loop_netlist(codes, output=name, channel=ch, circuit=c), name)
+    data = run_ngspice(loop_netlist(channel_name, codes, output=name, circuit=c), name)
     n = ch.n_steps
     t = np.arange(n) * ch.dt
-    v_spice = np.interp(t, data[:, 0], data[:, 1]) + V_MID
+    v_spice = np.interp(t + STEP_DELAY, data[:, 0], data[:, 1]) + V_MID
     return {"spice": _figures(t, v_spice, ch),
             "closed_loop": _figures(t, closed_loop_model(ch, c, codes), ch),
             "pid_simulator": _figures(t, pid_simulator_loop(ch, c, codes), ch)}
