@@ -4,7 +4,10 @@ Tolerance (issue 15): max |u_spice - u_model| <= 10 mV outside the first 50 us a
 input edge (:data:`tb.studies.spice.EDGE_SETTLE`), for the open-loop test input of
 :func:`tb.studies.spice.open_loop_stimulus` (0.05 V step, -1 V step that puts the P and D
 stages and the summer on a rail, back to 0). Cases that miss it are strict xfails with the
-measured figure and the cause; the causes are the behavioural model's two simplifications
+measured figure and the cause. Closed loop (the channel's step experiment, ``--plant``):
+overshoot within 0.3 percentage points, 2 % settling time within 3 %, final value within 1 mV
+of SPICE, for PidSimulator in a loop (the matrix runs under ``-m slow``, the motor's top code
+in the default run). The open-loop causes are the behavioural model's two simplifications
 (quasi-static op-amps: infinite GBW; slewing not fed back into the capacitor currents), not the
 netlist, and fixing the model is outside this change.
 """
@@ -16,6 +19,7 @@ import pytest
 
 from tb.bridge.evaluation import channel_preset, circuit_for
 from tb.studies.spice import ngspice_missing, open_loop_check, open_loop_netlist
+from tb.studies.spice_loop import loop_check, loop_netlist
 
 TOLERANCE = 10e-3   # V, issue 15
 
@@ -66,6 +70,15 @@ def test_netlist_has_every_bank_element_and_v_mid_as_ground():
     assert f"R1 e pm {c.r1:.10g}" in lines
 
 
+def test_loop_netlist_has_the_plant_elements():
+    text = loop_netlist("motor", (6, 5, 9))
+    for element in ("LM mb mc", "EEMF mc 0 w 0", "CJ w 0", "FT 0 w EEMF", "Bpump vss vt",
+                    "Bact ma 0"):
+        assert element in text
+    assert "Bheat 0 tb" in loop_netlist("thermal", (5, 6, 4))
+    assert "CG wf 0" in loop_netlist("gyro", (9, 7, 9))
+
+
 def test_code_zero_leaves_the_parallel_banks_open():
     lines = open_loop_netlist("gyro", (0, 0, 0)).splitlines()
     assert not any(ln.startswith(("RI_", "CD_")) for ln in lines)
@@ -105,7 +118,58 @@ def test_cli_run_prints_the_difference_and_where(need_ngspice):
         proc.stdout
 
 
-def test_plant_is_refused_until_it_is_built():
-    proc = subprocess.run([sys.executable, "-m", "tb.app.cli", "spice", "--plant"],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2 and "--plant is not built yet" in proc.stderr
+#: closed-loop tolerances (issue 15), against PidSimulator in a loop
+OVERSHOOT_PP = 0.3      # percentage points
+SETTLING_REL = 0.03     # relative
+FINAL_V = 1e-3          # V
+#: gyro: the response's later extremum grazes the 2 % band (+-10 mV), so a 1-2 mV difference
+#: in v_meas moves the settling time by a whole oscillation half-period
+GRAZE = "2 % settling grazes the band edge"
+LOOP_CASES = [
+    ("motor", (6, 6, 6), None),
+    ("motor", (6, 5, 9), None),
+    ("motor", (15, 15, 15), None),
+    ("thermal", (5, 6, 4), None),
+    ("thermal", (1, 1, 1), None),
+    ("thermal", (15, 15, 15), None),
+    ("gyro", (3, 2, 1), None),
+    ("gyro", (9, 7, 9), f"settling SPICE 6.1 ms, model 8.6 ms: {GRAZE} (the undershoot dips to "
+                        f"3.4910 V in SPICE, 3.4900 V in the model; band edge 3.490 V)"),
+    ("gyro", (15, 15, 15), f"settling SPICE 8.5 ms, model 10.7 ms: {GRAZE} (second peak "
+                           f"3.5094 V in SPICE, 3.5104 V in the model; band edge 3.510 V)"),
+]
+
+
+def _within(model, spice):
+    assert abs(model["overshoot"] - spice["overshoot"]) <= OVERSHOOT_PP
+    ts_m, ts_s = model["settling_time"], spice["settling_time"]
+    assert ts_m == ts_s or abs(ts_m - ts_s) <= SETTLING_REL * ts_s
+    assert abs(model["final"] - spice["final"]) <= FINAL_V
+
+
+@pytest.mark.parametrize("channel, codes, known", [
+    pytest.param(*case, marks=() if case[:2] == ("motor", (15, 15, 15)) else pytest.mark.slow)
+    for case in LOOP_CASES], ids=[f"{c}-{','.join(map(str, k))}" for c, k, _ in LOOP_CASES])
+def test_closed_loop_pid_simulator_matches_spice(channel, codes, known, need_ngspice,
+                                                 request):
+    if known:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=known))
+    result = loop_check(channel, codes)
+    _within(result["pid_simulator"], result["spice"])
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue 15 item 1: the fitness loop's ClosedLoop ignores "
+                                       "stage saturation: overshoot 5.44 % vs SPICE 6.22 %")
+def test_closed_loop_fitness_model_matches_spice_at_the_motor_top_code(need_ngspice):
+    result = loop_check("motor", (15, 15, 15))
+    _within(result["closed_loop"], result["spice"])
+
+
+def test_cli_plant_run_prints_the_three_loops(need_ngspice):
+    proc = subprocess.run([sys.executable, "-m", "tb.app.cli", "spice", "--channel", "motor",
+                           "--codes", "6,5,9", "--plant", "--run"], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    for label in ("SPICE", "ClosedLoop (fitness)", "PidSimulator loop"):
+        assert label in proc.stdout

@@ -39,7 +39,8 @@ from tb.studies.spice import OPTIONS, pid_block_lines, run_ngspice
 def _f(x):
     return f"{float(x):.10g}"
 
-__all__ = ["loop_netlist", "pid_simulator_loop", "closed_loop_model", "loop_check"]
+__all__ = ["loop_netlist", "pid_simulator_loop", "closed_loop_model", "loop_check",
+           "loop_summary", "STEP_DELAY"]
 
 
 #: the reference steps this late in the SPICE run (s), and the comparison shifts SPICE's time
@@ -209,6 +210,25 @@ def loop_check(channel_name, codes):
     n = ch.n_steps
     t = np.arange(n) * ch.dt
     v_spice = np.interp(t + STEP_DELAY, data[:, 0], data[:, 1]) + V_MID
-    return {"spice": _figures(t, v_spice, ch),
-            "closed_loop": _figures(t, closed_loop_model(ch, c, codes), ch),
-            "pid_simulator": _figures(t, pid_simulator_loop(ch, c, codes), ch)}
+    v_cl = closed_loop_model(ch, c, codes)
+    v_ps = pid_simulator_loop(ch, c, codes)
+    out = {"spice": _figures(t, v_spice, ch), "closed_loop": _figures(t, v_cl, ch),
+           "pid_simulator": _figures(t, v_ps, ch)}
+    for key, v in (("closed_loop", v_cl), ("pid_simulator", v_ps)):
+        out[key]["max_dv"] = float(np.max(np.abs(v - v_spice)))
+    return out
+
+
+def loop_summary(channel_name, codes, result):
+    """Lines for the command line: the three loops' figures and the model-SPICE differences."""
+    c = ",".join(str(int(x)) for x in codes)
+    lines = [f"{channel_name} codes {c}, step {channel_preset(channel_name).v_initial:g} -> "
+             f"{channel_preset(channel_name).v_final:g} V:"]
+    for key, label in (("spice", "SPICE"), ("closed_loop", "ClosedLoop (fitness)"),
+                       ("pid_simulator", "PidSimulator loop")):
+        m = result[key]
+        extra = (f", max |dv_meas - SPICE| {m['max_dv'] * 1e3:.3g} mV" if "max_dv" in m
+                 else "")
+        lines.append(f"  {label:22s} overshoot {m['overshoot']:.3f} %, 2 % settling "
+                     f"{m['settling_time']:.4g} s, final {m['final']:.5f} V{extra}")
+    return lines

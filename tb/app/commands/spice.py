@@ -14,8 +14,13 @@ Examples::
 
 ``--run`` needs ``ngspice`` on the PATH (Debian's ``ngspice`` package) and prints the largest
 ``|u_spice - u_model|`` outside the first 50 us after each input edge, and where it is.
-``--plant`` (the loop closed around the channel's plant as an equivalent circuit) is not built
-yet.
+With ``--plant`` the netlist is the channel's step experiment instead
+(:func:`tb.studies.spice_loop.loop_netlist`): the PID block closed around the plant as an
+equivalent circuit (motor: R, L, back-EMF, torque, inertia, friction, tachometer charge pump;
+thermal: heater, heat capacity, thermal resistance, AD22100 lag; gyro: geared motor, axis,
+rate-gyro filter) and the averaged PWM driver; ``--run`` then prints overshoot, 2 % settling
+time and final value of SPICE, of the fitness loop's ``ClosedLoop`` and of ``PidSimulator`` in
+a loop.
 """
 
 import sys
@@ -25,6 +30,7 @@ from tb.bridge.evaluation import CHANNEL_NAMES
 from tb.io.atomic import atomic_write
 from tb.studies.spice import ngspice_missing, ngspice_version, open_loop_check, \
     open_loop_netlist
+from tb.studies.spice_loop import loop_check, loop_netlist, loop_summary
 
 
 def add_arguments(parser):
@@ -33,7 +39,8 @@ def add_arguments(parser):
     parser.add_argument("--codes", default="6,5,9", metavar="KP,KI,KD",
                         help="the three gain codes")
     parser.add_argument("--plant", action="store_true",
-                        help="close the loop around the channel's plant (not built yet)")
+                        help="close the loop around the channel's plant (equivalent circuit) "
+                             "and the averaged PWM driver: the step experiment")
     parser.add_argument("-o", "--output", metavar="FILE", default="-",
                         help="netlist file ('-': standard output)")
     parser.add_argument("--run", action="store_true",
@@ -53,9 +60,7 @@ def _codes(text):
 
 def run(args):
     codes = _codes(args.codes)
-    if args.plant:
-        raise UsageError("--plant is not built yet: only the open-loop netlist is written")
-    text = open_loop_netlist(args.channel, codes)
+    text = (loop_netlist if args.plant else open_loop_netlist)(args.channel, codes)
     if args.output == "-":
         if not args.run:
             sys.stdout.write(text)
@@ -67,5 +72,8 @@ def run(args):
         if missing:
             raise UsageError(f"--run: {missing}")
         print(f"{ngspice_version()}")
-        print(open_loop_check(args.channel, codes).summary())
+        if args.plant:
+            print("\n".join(loop_summary(args.channel, codes, loop_check(args.channel, codes))))
+        else:
+            print(open_loop_check(args.channel, codes).summary())
     return 0
