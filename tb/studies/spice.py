@@ -40,9 +40,9 @@ import numpy as np
 
 from tb.bridge.evaluation import channel_preset, circuit_for
 
-__all__ = ["opamp_subcircuit", "pid_block_lines", "pid_netlist", "ngspice_missing", "ngspice_version",
-           "run_ngspice", "open_loop_stimulus", "open_loop_netlist", "open_loop_check", "OpenLoopCheck",
-           "EDGE_SETTLE"]
+__all__ = ["opamp_subcircuit", "pid_block_lines", "pid_netlist", "ngspice_missing",
+           "ngspice_version", "run_ngspice", "open_loop_stimulus", "open_loop_netlist",
+           "open_loop_check", "OpenLoopCheck", "EDGE_SETTLE", "OPTIONS"]
 
 #: time after each input edge left out of the comparison (s): the behavioural op-amps are
 #: quasi-static (infinite GBW), the macromodel's are not; a full-swing slew (4.9 V at

@@ -1,25 +1,32 @@
-"""The PID block closed around the motor channel's plant in ngspice, against the project's loops.
+"""The PID block closed around a channel's plant in ngspice, against the project's loops.
 
-:func:`motor_loop_netlist` is the netlist of :func:`tb.studies.spice.pid_block_lines` driven by
-an error amplifier (``e = clip(v_ref - v_meas)`` to the op-amp rails, as ``PidSimulator``'s
-``clip_input``), the averaged PWM driver (``v_act = clip(2.4 u, 0, 6 V)``,
+:func:`loop_netlist` is the netlist of :func:`tb.studies.spice.pid_block_lines` driven by an
+error amplifier (``e = clip(v_ref - v_meas)`` to the op-amp rails, as ``PidSimulator``'s
+``clip_input``), the averaged PWM driver (``v_act = clip(gain u + offset, v_min, v_max)``,
 :class:`~analog_models.closed_loop.LinearActuator`) and the plant as its equivalent circuit:
 
-* motor armature: ``R`` and ``L`` in series with the back-EMF ``k_e w`` (a voltage source);
-* rotor: the speed ``w`` (rad/s) is a node voltage; inertia ``J`` is a capacitor, viscous
-  friction a conductance ``b``, the torque ``k_t i`` a current-controlled current source,
-  the load torque a current source;
+* motor (and the gyro's geared motor, with ``k_t``, ``k_e`` times the gear ratio and the
+  axis's inertia and friction): armature ``R`` and ``L`` in series with the back-EMF
+  ``k_e w`` (a voltage source); the speed ``w`` (rad/s) is a node voltage, inertia ``J`` a
+  capacitor, viscous friction a conductance ``b``, the torque ``k_t i`` a current-controlled
+  current source, the load torque a current source;
 * tachometer F/V: the charge pump's averaged current ``q p |w| / 2 pi`` into its load
   resistor and filter capacitor, returned to the 0 V supply rail (node ``vss`` at -2.5 V from
-  ``V_MID``), clipped to 0..5 V, then the unity AFE buffer's swing.
+  ``V_MID``);
+* rate gyro: its first-order filter at the gyro's bandwidth, ``offset + sensitivity w_f``;
+* heated block: the heater power ``V^2 / R`` (or ``V_s |V| / R`` with a PWM supply) as a
+  current into the heat capacity (a capacitor, node voltage = temperature in C), the thermal
+  resistance to the ambient (a voltage source); the AD22100's die-temperature lag, then its
+  transfer;
+* every sensor clipped to its output swing, then the AFE buffer's.
 
 The loop starts where :meth:`analog_models.closed_loop.ClosedLoop.step` starts it: the plant
 in equilibrium at ``v_initial``, the integrator holding the actuator value, the reference
-stepping to ``v_final`` at ``t = 0``.
+stepping to ``v_final`` (:data:`STEP_DELAY` into the SPICE run).
 
-:func:`motor_loop_check` runs it and compares overshoot, 2 % settling time and final value
-with (a) the fitness loop's model (:class:`~analog_models.closed_loop.ClosedLoop` with the
-ideal 2-state :meth:`~analog_models.pid_circuit.PidCircuit.state_space`, what
+:func:`loop_check` runs it and compares overshoot, 2 % settling time and final value with
+(a) the fitness loop's model (:class:`~analog_models.closed_loop.ClosedLoop` with the ideal
+2-state :meth:`~analog_models.pid_circuit.PidCircuit.state_space`, what
 :class:`tb.bridge.evaluation.Evaluator` runs) and (b) :class:`PidSimulator` (stage
 saturation, soft wind-up, slew) in a loop with the same ZOH plant.
 """
@@ -93,7 +100,7 @@ def _plant_lines(channel, op):
         return _motor_lines(m, x[0], x[1], n * m.torque_constant, n * m.back_emf_constant,
                             plant.inertia, plant.friction, plant.disturbance_torque) + [
             "* rate gyro: first-order filter at its bandwidth (R 1 MOhm, C 1/(wc R))",
-            f"RG w wf 1e6", f"CG wf 0 {_f(1.0 / (wc * 1e6))} ic={_f(x[2])}",
+            "RG w wf 1e6", f"CG wf 0 {_f(1.0 / (wc * 1e6))} ic={_f(x[2])}",
             f"Bvs vs 0 V = {_f(sensor.offset)} + {_f(sensor.sensitivity)}*v(wf) - {_f(V_MID)}"]
     if channel.name == "thermal":
         rh = plant.heater_resistance
@@ -108,7 +115,7 @@ def _plant_lines(channel, op):
             f"RTH tb amb {_f(plant.thermal_resistance)}",
             f"VAMB amb 0 {_f(plant.ambient)}",
             "* AD22100: die temperature lag (R 1 MOhm, C tau / R), then its transfer",
-            f"RDIE tb td 1e6", f"CDIE td 0 {_f(tau / 1e6)} ic={_f(x[1])}",
+            "RDIE tb td 1e6", f"CDIE td 0 {_f(tau / 1e6)} ic={_f(x[1])}",
             f"Bvs vs 0 V = {_f(sensor.linear_model().y0)} + {_f(sensor.sensitivity)}*v(td) - "
             f"{_f(V_MID)}"]
     raise ValueError(f"no equivalent circuit for channel {channel.name!r}")
