@@ -208,7 +208,9 @@ def loop_check(channel_name, codes):
     -------
     dict of str to dict
         ``{"spice": ..., "closed_loop": ..., "pid_simulator": ...}``, each with
-        ``overshoot``, ``settling_time``, ``final``.
+        ``overshoot``, ``settling_time`` (``inf``: not within 2 % by the window's end),
+        ``final``; the two models also with ``max_dv``, the largest ``|v_meas - v_spice|``
+        (V) on the channel's sample grid.
     """
     ch = channel_preset(channel_name)
     c = circuit_for(ch)
