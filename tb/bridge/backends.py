@@ -61,12 +61,16 @@ time 0 like Amaranth's, and written to ``vcd``. The signal names are the Verilog
 """
 
 import abc
+import enum
 import pickle
 import shutil
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from amaranth.hdl import Shape, Value
+from amaranth.lib import data
 
 from tb.bridge.harness_component import bridge_verilog
 from tb.io.atomic import atomic_write
@@ -161,27 +165,65 @@ class AmaranthBridgeBackend(BridgeBackend):
         self.core = core
         self.harness = harness
         self.period = period
+        # Values read since the design last changed: the design only changes when the
+        # testbench sets an input or waits, so a value read twice in between is the same.
+        # (A wake reads some 20 outputs; through ``ctx.get`` of an array element each cost a
+        # View slice and an evaluation: a quarter of a sustained run's wall, profiled.)
+        self._cache = {}
+        # per array port of unsigned or enum elements: (its bits as one Value, element width,
+        # mask, enum or None): an element is then a shift and a mask of one ``ctx.get``
+        self._arrays = {}
+        for name, member in core.signature.members.items():
+            shape = member.shape
+            if isinstance(shape, data.ArrayLayout):
+                elem = shape.elem_shape
+                kind = elem if isinstance(elem, type) and issubclass(elem, enum.Enum) else None
+                if kind is None and (not isinstance(elem, (int, Shape))
+                                     or Shape.cast(elem).signed):
+                    continue        # other element shapes: the View's own decoding (below)
+                width = Shape.cast(elem).width
+                self._arrays[name] = (Value.cast(getattr(core, name)), width,
+                                      (1 << width) - 1, kind)
 
     @property
     def cycle(self):
         return self.ctx.get(self.harness.cycle)
 
     def get(self, name, index=None):
-        sig = getattr(self.core, name)
-        return self.ctx.get(sig if index is None else sig[index])
+        key = (name, index)
+        cache = self._cache
+        if key in cache:
+            return cache[key]
+        array = self._arrays.get(name) if index is not None else None
+        if array is not None:
+            whole, width, mask, kind = array
+            packed = cache.get((name, "bits"))
+            if packed is None:
+                packed = cache[(name, "bits")] = self.ctx.get(whole)
+            v = (packed >> (width * index)) & mask
+            v = v if kind is None else kind(v)
+        else:
+            sig = getattr(self.core, name)
+            v = self.ctx.get(sig if index is None else sig[index])
+        cache[key] = v
+        return v
 
     def set(self, name, value):
+        self._cache.clear()        # the core's combinational outputs may follow the input
         self.ctx.set(getattr(self.core, name), value)
 
     def load_player(self, words):
+        self._cache.clear()
         data_ = self.harness.player.data
         for k, wv in enumerate(words):
             self.ctx.set(data_[k], wv)
 
     async def tick(self):
+        self._cache.clear()
         await self.ctx.tick()
 
     async def sleep(self, ticks):
+        self._cache.clear()
         # mid-cycle wake-ups: inputs set there apply to that cycle's edge
         await self.ctx.delay((ticks - 0.5) * self.period).changed(self.harness.digest)
 
