@@ -18,7 +18,7 @@ import time
 from amaranth.sim import Simulator
 
 from tb.app import scenarios
-from tb.bridge.harness import BridgeHarness
+from tb.bridge.harness import BridgeHarness, pack_words
 from hdl.core import SwarmPidCore
 
 
@@ -35,8 +35,7 @@ def _replay(core_params, window, stimulus, cycles, period=1e-6):
             if oob is not None:
                 ctx.set(core.out_of_band, oob)
             if words is not None:
-                for k, w in enumerate(words):
-                    ctx.set(harness.player.data[k], w)
+                ctx.set(harness.player, pack_words(words))
         if cycles > now:
             await ctx.delay((cycles - now - 0.5) * period)
 

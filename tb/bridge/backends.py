@@ -72,6 +72,7 @@ from pathlib import Path
 from amaranth.hdl import Shape, Value
 from amaranth.lib import data
 
+from tb.bridge.harness import pack_words
 from tb.bridge.harness_component import bridge_verilog
 from tb.io.atomic import atomic_write
 from tb.io.progress import Progress
@@ -214,9 +215,7 @@ class AmaranthBridgeBackend(BridgeBackend):
 
     def load_player(self, words):
         self._cache.clear()
-        data_ = self.harness.player.data
-        for k, wv in enumerate(words):
-            self.ctx.set(data_[k], wv)
+        self.ctx.set(self.harness.player, pack_words(words))
 
     async def tick(self):
         self._cache.clear()

@@ -4,10 +4,16 @@ Two things the bridge needs that the chip does not have:
 
 * a free-running ``cycle`` counter, so a testbench woken by a signal change knows the time
   (Amaranth 0.5 has no public "now");
-* a *sensor bit player*: a memory the bridge fills with the 1-bit sensor streams of one whole
-  evaluation window (computed in one vectorised call on the analog side), read out by the
-  harness on every sample of the window without a Python wake-up per tick. This is what lets a
-  window cost one wake-up instead of ``W``.
+* a *sensor bit player*: ``2 * W`` bits the bridge fills with the 1-bit sensor streams of one
+  whole evaluation window (computed in one vectorised call on the analog side), read out by
+  the harness on every sample of the window without a Python wake-up per tick. This is what
+  lets a window cost one wake-up instead of ``W``.
+
+The player is one wide signal, not an Amaranth ``Memory``: the bridge loads a window with one
+``ctx.set`` instead of ``W``, and Amaranth's VCD writer (which writes every row of every memory
+in the design and follows each write) has one variable to follow instead of ``W`` rows. It
+reads what the memory's read port read, in every cycle (``BridgeHarness`` below), and it is the
+form the Verilog harness has always had (:mod:`tb.bridge.harness_component`).
 
 The player is indexed by the number of ticks since the window opened: the last ``eval_start``,
 or, with the core's live experiment, the last ``measure_start`` (:func:`window_start`, the one
@@ -16,10 +22,9 @@ definition of when a window opens, for the coupling loop and both harnesses); it
 generated Verilog is the core's alone.
 """
 
-from amaranth.hdl import Cat, Elaboratable, Module, Signal, Value
-from amaranth.lib.memory import Memory
+from amaranth.hdl import Cat, Elaboratable, Module, Mux, Shape, Signal, Value
 
-__all__ = ["BridgeHarness", "WATCH", "LIVE_WATCH", "has_live_experiment", "watch_names",
+__all__ = ["BridgeHarness", "pack_words", "WATCH", "LIVE_WATCH", "has_live_experiment", "watch_names",
            "watched", "play_window", "window_start", "window_start_name"]
 
 #: Core outputs whose change the analog side must see (concatenated in the harness's digest).
@@ -104,6 +109,15 @@ def play_window(m, ports, word, position, window, err_bit, ovs_bit, start_delay=
             m.d.comb += [err_bit[j].eq(word[0]), ovs_bit[j].eq(word[1])]
 
 
+def pack_words(words):
+    """One window's 2-bit player words as the player's bits: word ``k`` in bits ``2k``,
+    ``2k + 1`` (the value both harnesses' ``player`` takes)."""
+    packed = 0
+    for k, w in enumerate(words):
+        packed |= int(w) << (2 * k)
+    return packed
+
+
 class BridgeHarness(Elaboratable):
     """The core plus a cycle counter and a sensor bit player.
 
@@ -118,11 +132,14 @@ class BridgeHarness(Elaboratable):
     ----------
     cycle : Signal(48)
         Clock cycles since reset.
-    player : Memory
-        ``window`` words of 2 bits: bit 0 = ``err_bit``, bit 1 = ``ovs_bit`` at that tick of
-        the window. The bridge writes ``player.data[i]`` with ``ctx.set``.
+    player : Signal(2 * window)
+        ``window`` words of 2 bits, word ``k`` in bits ``2k``, ``2k + 1`` (bit 0 = ``err_bit``,
+        bit 1 = ``ovs_bit`` at tick ``k`` of the window). The bridge writes it whole with
+        ``ctx.set`` when a window opens (:func:`pack_words`); it holds until the next window.
     position : Signal
         Ticks of the current window already played.
+    word : Signal(2)
+        The player's word at ``position`` (what drives the sensor bits of a tuning block).
     digest : Signal
         The concatenation of every core output that drives the analog side
         (:func:`watch_names`).
@@ -137,19 +154,28 @@ class BridgeHarness(Elaboratable):
         self.core = core
         self.window = window
         self.cycle = Signal(48)
-        self.player = Memory(shape=2, depth=window, init=[])
+        self.player = Signal(2 * window)
         self.position = Signal(range(window + 1))
+        self.word = Signal(2, name="player_word")
         self.digest = Signal(len(watched(core)))
 
     def elaborate(self, platform):
         m = Module()
         core = self.core
         m.submodules.core = core
-        m.submodules.player = self.player
-        rd = self.player.read_port(domain="comb")
         m.d.sync += self.cycle.eq(self.cycle + 1)
         m.d.comb += self.digest.eq(watched(core))
-        m.d.comb += rd.addr.eq(self.position)
-        play_window(m, core, rd.data, self.position, self.window, core.err_bit, core.ovs_bit,
+        # The word at ``position``, read as the earlier player (a Memory of ``window`` words
+        # and a comb read port addressed by ``position``) read it, so that the runs stay the
+        # same: the address keeps the low bits of ``position`` (the port's address width) and
+        # an address beyond the depth reads 0 (both matter once ``position == window``). One
+        # expression, no intermediate signals: each would cost the harness's comb process
+        # another evaluation (a delta cycle) whenever the position moves.
+        addr = self.position[:Shape.cast(range(self.window)).width]
+        word = self.player.word_select(addr, 2)
+        if self.window & (self.window - 1):      # not a power of two: addresses past the depth
+            word = Mux(addr < self.window, word, 0)
+        m.d.comb += self.word.eq(word)           # for the VCD and the tests; nothing reads it
+        play_window(m, core, word, self.position, self.window, core.err_bit, core.ovs_bit,
                     start_delay=int(core.switch_regs))
         return m

@@ -1,20 +1,21 @@
 """The bridge harness as a Verilog-convertible component, for the cocotb bridge backends.
 
 :class:`tb.bridge.harness.BridgeHarness` (the Amaranth backend's harness) is an ``Elaboratable``
-with an Amaranth ``Memory`` as its sensor bit player, written by the bridge with ``ctx.set`` on the
-memory's data. From cocotb, a Verilog memory would have to be written word by word through VPI
-(``W`` calls per window, and memory access differs between simulators), so the Verilog form has
-the same logic with one difference in where the player's bits live:
+whose sensor bit player is one ``2 * window``-bit signal, written whole by the bridge with
+``ctx.set``. (It was an Amaranth ``Memory`` until the player's per-row writes and VCD rows were
+found to be a large part of a run's VCD cost, profiled; the signal reads what the memory
+read.)
+The Verilog form has the same logic with one difference in where the player's bits live:
 
 * ``player`` is an **input port** of ``2 * window`` bits, word ``k`` (bits ``2k``, ``2k+1`` =
-  ``err_bit``, ``ovs_bit`` at tick ``k`` of the window) in the low bits first. The bridge writes
-  the whole window with one write when the window opens (``eval_start``, or the live
-  experiment's ``measure_start``: :func:`tb.bridge.harness.window_start`), exactly when the
-  Amaranth backend writes the memory, and the port holds it until the next window, as the
-  memory does. After the window (``position == window``) the word reads what the memory's
-  read port reads there:
-  the address is truncated to the memory's address width (word 0 when ``window`` is a power
-  of two) and an address beyond the depth reads 0 (Amaranth's simulator; measured).
+  ``err_bit``, ``ovs_bit`` at tick ``k`` of the window) in the low bits first
+  (:func:`tb.bridge.harness.pack_words`). The bridge writes the whole window with one VPI write
+  when the window opens (``eval_start``, or the live experiment's ``measure_start``:
+  :func:`tb.bridge.harness.window_start`), exactly when the Amaranth backend writes its
+  player, and the port holds it until the next window. After the window (``position ==
+  window``) the word reads what the memory's read port of the earlier Amaranth harness read
+  there: the address is truncated to the memory's address width (word 0 when ``window`` is a
+  power of two) and an address beyond the depth reads 0 (Amaranth's simulator; measured).
 * ``cycle`` (48 bits, clock cycles since reset) and ``digest`` (the watched core outputs
   concatenated, :func:`tb.bridge.harness.watch_names`) are output ports: the cocotb backend
   waits on a change of ``digest`` and checks its own cycle count against ``cycle``.

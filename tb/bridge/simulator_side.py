@@ -46,6 +46,7 @@ from cocotb.simtime import get_sim_time
 from cocotb.triggers import First, Timer
 
 from tb.bridge.backends import BridgeBackend
+from tb.bridge.harness import pack_words
 from tb.bridge.mixed_signal import MixedSignalBridge
 from tb.io.atomic import atomic_write
 from tb.verif.cocotb_backend import CocotbSession, UnresolvedValueError
@@ -157,10 +158,7 @@ class CocotbBridgeBackend(BridgeBackend):
         self._handles[name].value = int(value)
 
     def load_player(self, words):
-        packed = 0
-        for k, wv in enumerate(words):
-            packed |= int(wv) << (2 * k)
-        self._player.value = packed
+        self._player.value = pack_words(words)
 
     # -- time ----------------------------------------------------------------------------------
 
