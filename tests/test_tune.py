@@ -368,3 +368,28 @@ def test_a_result_on_a_top_code_is_warned_with_the_code():
            "the range" in w
     assert step_warnings({"overshoot_pct": 1.0, "settling_time_s": 0.02}) == []
     assert step_warnings({"overshoot_pct": 1.0, "settling_time_s": float("nan")}) != []
+
+
+def test_the_pso_row_of_the_baseline_table_has_its_quality_without_exhaustive(capsys,
+                                                                               gyro_table):
+    # up to 6 bits --baseline computes the full table: the PSO row's F/F_opt is the tuner's
+    # replica fitness over that table's optimum, as the baselines' are (issue 17)
+    status, out, _ = _run(capsys, "--plant", "gyro", "--baseline", "zn", "--quiet", *SMALL,
+                          "--json")
+    rec = json.loads(out)
+    assert rec["quality"] == pytest.approx(rec["replica_fitness"] / int(gyro_table.min()))
+    assert rec["baselines"][0]["quality"] == pytest.approx(
+        rec["baselines"][0]["fitness"] / int(gyro_table.min()))
+    from tb.studies.tune_report import result_text
+    lines = result_text(rec).splitlines()
+    assert any(line.startswith(f"  pso          {str(tuple(rec['codes'])):>15} "
+                               f"{rec['replica_fitness']:>7} {rec['quality']:>7.3f}  overshoot ")
+               for line in lines), lines
+    # with --exhaustive the same number as the exhaustive line's
+    rec2 = tune("gyro", seed=1, exhaustive=True, overrides={"particles": 6, "iterations": 4})
+    assert rec2["quality"] == rec2["exhaustive"]["quality"]
+
+
+def test_no_table_no_quality():
+    rec = tune("gyro", gain_bits=7, overrides={"particles": 3, "iterations": 1})
+    assert rec["quality"] is None

@@ -118,8 +118,7 @@ def _baseline_lines(r):
     lines = ["baselines (physical gains snapped to the chip's codes, same fitness):",
              f"  {'method':12} {'codes':>15} {'fitness':>7} {'F/F_opt':>7}  gains "
              f"of the rule -> step response"]
-    pso_q = (r["replica_fitness"] / r["exhaustive"]["fitness"]
-             if "exhaustive" in r and r["exhaustive"]["fitness"] else None)
+    pso_q = r.get("quality")
     lines.append(f"  {'pso':12} {str(tuple(r['codes'])):>15} "
                  f"{r['replica_fitness']!s:>7} "
                  f"{'' if pso_q is None else f'{pso_q:.3f}':>7}  {format_metrics(r['metrics'])}")

@@ -332,6 +332,8 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
                         "late_weights": ev.late_weights, "small_step": ev.small_step,
                         "experiments_per_evaluation": experiments_of(objective)}
     out["sensor"] = sensor_record(ev)
+    # the result's F / F_opt whenever the full table exists (the baselines' yardstick too)
+    out["quality"] = None if table is None else quality(replica_fit, int(table.min()))
     if exhaustive:
         out["exhaustive"] = _exhaustive_record(ev, table, gain_bits, replica_fit)
     if baselines:

@@ -63,6 +63,9 @@ these keys (times in seconds, gains in V/V, 1/s, s; ``null`` for a time that nev
   iterations_run, convergence_iteration (first iteration with the final best fitness),
   stopped_early, tuner_cycles (tuner clock cycles without the fitness waits), tune_time_s
   notes            the channel's notes (for a tf: plant: how its channel was derived)
+  quality          F / F_opt: replica_fitness over the optimum of the full fitness table,
+                   whenever one is computed (replica mode up to 6 bits, --baseline up to 6
+                   bits, --exhaustive); else null
   exhaustive       (--exhaustive) {codes, fitness, n_optimal, gains, metrics, linear, hit (the
                    tuner's replica fitness equals the optimum), quality (F / F_opt),
                    evaluations}
