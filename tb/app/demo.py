@@ -30,6 +30,8 @@ from analog_models.opamp import OpAmp
 from tb.app import figures, scenarios
 from tb.bridge.evaluation import Evaluator
 from tb.io.atomic import atomic_write
+from tb.studies.linear_check import top_code_warning
+from tb.studies.tune_report import fitness_maximum, metrics_record, step_warnings
 from tb.io.output_set import OutputSet
 from tb.io.progress import Progress
 from tb.io.vcd_read import read_vcd_header
@@ -206,6 +208,16 @@ def _figures(results, out_dir):
 
 # -- summary -------------------------------------------------------------------------------
 
+def result_warnings(ev, codes, metrics):
+    """The warnings ``swarmpid tune`` gives a result, for the codes a demo channel ends on:
+    its step experiment (``metrics``, :meth:`Evaluator.metrics`) never settles inside the
+    window, or a gain sits on its top code (list of str, maybe empty)."""
+    top = (1 << ev.gain_bits) - 1
+    on_top = [n for n, c in zip(("kp", "ki", "kd"), codes) if c == top]
+    return step_warnings(metrics_record(metrics)) + (
+        [top_code_warning(on_top, top)] if on_top else [])
+
+
 def _summary(results):
     rows = []
     opamp = OpAmp()
@@ -230,8 +242,12 @@ def _summary(results):
             dt = ch.tick_seconds
             p_adapt = float(opamp.supply_power(vm, dt, adaptive=True)) if len(vm) > 2 else None
             p_fixed = float(opamp.supply_power(vm, dt, adaptive=False)) if len(vm) > 2 else None
+            f_before, f_after = (int(f) for f in ev.fitness(np.array([before, after])))
             rows.append({
                 "scenario": name, "channel": ch.name, "event": scen,
+                "window_ticks": int(b.window),
+                "fitness_before": f_before, "fitness_after": f_after,
+                "warnings": result_warnings(ev, after, m_after),
                 "tier": "PSO (tier 2)" if tunes else ("PID (tier 1)" if served else "none"),
                 "codes_before": list(before), "codes_after": list(after),
                 "gains_before": g_before, "gains_after": g_after,
@@ -255,23 +271,47 @@ def _summary(results):
     return rows
 
 
-def _print_table(rows):
+def _print_table(rows, te):
+    """The demo's table of ``rows`` (:func:`_summary`), its legend and the results' warnings
+    (``te``: ticks per time equivalent)."""
+    for line in table_lines(rows, te):
+        print(line)
+
+
+def table_lines(rows, te):
+    """The lines :func:`_print_table` prints."""
     head = (f"{'scenario':<11}{'channel':<9}{'event':<9}{'tier':<14}{'codes':<25}"
-            f"{'Kp, Ki, Kd after':<26}{'IAE before->after':<22}{'OS% b->a':<14}"
-            f"{'tune t.e.':>9}{'evals':>7}{'guard%':>7}{'AFE uW adapt/fixed':>20}")
-    print(head)
-    print("-" * len(head))
+            f"{'Kp, Ki, Kd after':<26}{'F before->after':<17}{'IAE before->after':<22}"
+            f"{'OS% b->a':<14}{'tune t.e.':>9}{'evals':>7}{'guard%':>7}"
+            f"{'AFE uW adapt/fixed':>20}")
+    lines = [head, "-" * len(head)]
     for r in rows:
         codes = f"{tuple(r['codes_before'])}->{tuple(r['codes_after'])}"
         g = r["gains_after"]
         gains = f"{g[0]:.3g}, {g[1]:.3g}/s, {g[2]:.3g}s"
+        fit = f"{r['fitness_before']}->{r['fitness_after']}"
         iae = f"{r['iae_before']:.3g}->{r['iae_after']:.3g}"
         os_ = f"{r['overshoot_before']:.1f}->{r['overshoot_after']:.1f}"
         pw = ("-" if r["afe_power_adaptive_uW"] is None else
               f"{r['afe_power_adaptive_uW']:.1f}/{r['afe_power_fixed_uW']:.1f}")
-        print(f"{r['scenario']:<11}{r['channel']:<9}{r['event']:<9}{r['tier']:<14}{codes:<25}"
-              f"{gains:<26}{iae:<22}{os_:<14}{r['tuning_te']:>9.1f}{r['evaluations']:>7}"
-              f"{100 * r['guard_share']:>7.0f}{pw:>20}")
+        lines.append(f"{r['scenario']:<11}{r['channel']:<9}{r['event']:<9}{r['tier']:<14}"
+                     f"{codes:<25}{gains:<26}{fit:<17}{iae:<22}{os_:<14}"
+                     f"{r['tuning_te']:>9.1f}{r['evaluations']:>7}"
+                     f"{100 * r['guard_share']:>7.0f}{pw:>20}")
+    windows = sorted({r["window_ticks"] for r in rows})
+    for w in windows:
+        lines.append(
+            f"F: the chip's fitness of the codes in a step experiment under the event (the "
+            f"replica), a count of pulses over the {w}-tick window, no unit, lower is better, "
+            f"at most {fitness_maximum({'window_ticks': w})} (one |e| and one overshoot pulse "
+            f"per tick)")
+    lines.append("IAE: the integral of |error| over the same step experiment, in V s; OS%: its "
+                 "overshoot in % of the step; tune t.e.: tuning time in time equivalents "
+                 f"(1 t.e. = {te} ticks); evals: plant experiments")
+    for r in rows:
+        lines += [f"warning: {r['scenario']} {r['channel']} {tuple(r['codes_after'])}: {w}"
+                  for w in r["warnings"]]
+    return lines
 
 
 #: the demo's scenarios, in run order
@@ -334,7 +374,7 @@ def run_demo(out_dir, mode="online", overrides=None):
     print()
     print(f"swarmpid demo: the paper's experiment (N=3 channels, M=1 PID block, one PSO tuner; "
           f"1 time equivalent = {results['sustained'].te} ticks, t_o = 3 t.e.)")
-    _print_table(summary["rows"])
+    _print_table(summary["rows"], results["sustained"].te)
     print()
     print(f"momentary pulse: tuner called: {summary['momentary_tuner_called']}")
     sus = results["sustained"]

@@ -50,7 +50,7 @@ from tb.studies.baselines import loop_plant
 
 __all__ = ["linear_check", "grid_check", "loop_systems", "controller_tf",
            "frequency_figures", "step_figures", "PADE_ORDER", "HORIZON_WINDOWS", "SETTLING",
-           "MS_WARN", "check_warnings"]
+           "MS_WARN", "check_warnings", "top_code_warning"]
 
 #: Order of the Pade approximant of the dead time in the time-domain figures.
 PADE_ORDER = 8
@@ -294,6 +294,16 @@ def linear_check(evaluator, codes, *, horizon=None, pade_order=PADE_ORDER):
     return rec
 
 
+def top_code_warning(names, top=None):
+    """The warning for gains ``names`` (``["kp", ...]``) sitting on the top code ``top``.
+
+    >>> top_code_warning(["kp"], 15)
+    'kp at the top code (15, the largest 4-bit code): the useful gains may lie outside the range'
+    """
+    where = "" if top is None else f" ({top}, the largest {top.bit_length()}-bit code)"
+    return f"{', '.join(names)} at the top code{where}: the useful gains may lie outside the range"
+
+
 def check_warnings(chk):
     """The one-line warnings a result's linear check calls for (list of str, maybe empty).
 
@@ -314,11 +324,7 @@ def check_warnings(chk):
         out.append(f"steady-state error {100 * chk['steady_state_error']:.3g} % (no integral "
                    f"action)")
     if chk["top_codes"]:
-        top = chk.get("top_code")
-        where = "" if top is None else \
-            f" ({top}, the largest {top.bit_length()}-bit code)"
-        out.append(f"{', '.join(chk['top_codes'])} at the top code{where}: the useful gains may "
-                   f"lie outside the range")
+        out.append(top_code_warning(chk["top_codes"], chk.get("top_code")))
     if chk["ms"] > MS_WARN:
         out.append(f"peak sensitivity Ms {chk['ms']:.2f} > {MS_WARN:g} (poor robustness)")
     return out
