@@ -102,6 +102,65 @@ def test_help_keeps_the_defaults_that_are_values(capsys):
     assert "--json print one JSON object --quiet" in out
 
 
+def _parsers(parser):
+    """``(prog, parser)`` of ``parser`` and every sub-parser under it, depth first."""
+    import argparse
+    yield parser.prog, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                yield from _parsers(sub)
+
+
+def doubled_defaults(parser):
+    """``[(command, option, help)]`` of every option whose help text speaks of its default in
+    its own words while the formatter appends ``(default: ...)`` as well."""
+    import argparse
+    import re
+    found = []
+    for name, p in _parsers(parser):
+        fmt = p._get_formatter()
+        for action in p._actions:
+            if not action.help or action.help == argparse.SUPPRESS:
+                continue
+            shown = fmt._expand_help(action)
+            own, n = re.subn(r"\s*\(default: [^()]*\)$", "", shown)
+            if n and re.search(r"\bdefaults?\b", own, re.I):
+                found.append((name, "/".join(action.option_strings) or action.dest, shown))
+    return found
+
+
+def test_no_help_text_shows_its_default_twice():
+    from tb.app.cli import build_parser
+    assert doubled_defaults(build_parser()) == []
+
+
+def test_the_doubled_default_check_finds_one():
+    import argparse
+    from tb.app.help_format import HelpFormatter
+    p = argparse.ArgumentParser(prog="x", formatter_class=HelpFormatter)
+    sub = p.add_subparsers().add_parser("y", formatter_class=HelpFormatter)
+    sub.add_argument("--a", type=int, default=3, help="a thing (default 3)")
+    sub.add_argument("--b", type=int, default=3, help="b thing, 0 = none")
+    sub.add_argument("--c", type=int, help="c thing (default: the preset's)")
+    assert doubled_defaults(p) == [("x y", "--a", "a thing (default 3) (default: 3)")]
+
+
+def test_help_shows_the_formerly_doubled_defaults_once(capsys):
+    with pytest.raises(SystemExit):
+        main(["tune", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "--sensor-noise MV white noise on the sensor output in the fitness experiment, mV " \
+           "rms per loop sample (replica mode) (default: 0.0)" in out
+    assert "--noise-seed N seed of --sensor-noise's sequence (default: 0)" in out
+    with pytest.raises(SystemExit):
+        main(["verilog", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "--input-sync K K-flop synchronisers (2..4) on the comparator inputs out_of_band, " \
+           "err_bit, ovs_bit; 0 = none (default: 2)" in out
+    assert "of old codes (default: --switch-regs)" in out
+
+
 def test_tune_help_explains_tf_plants(capsys):
     with pytest.raises(SystemExit):
         main(["tune", "--help"])

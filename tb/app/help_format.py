@@ -4,7 +4,8 @@ The commands' descriptions and epilogs come from their module docstrings, which 
 reStructuredText for the API documentation (````--json````, ``:mod:`tb.io.vcd_read```); the
 terminal gets them as plain text (``--json``, ``tb.io.vcd_read``). An option's default is shown
 as ``(default: X)`` only when it is a value: not for an option that is unset by default
-(``None``) nor for a flag that is off (``False``).
+(``None``) nor for a flag that is off (``False``); an ``--x/--no-x`` option's as the one in
+effect (``(default: --x)``).
 """
 
 import argparse
@@ -42,6 +43,11 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     def _get_help_string(self, action):
         if _says_nothing(action):
             return action.help
+        if isinstance(action, argparse.BooleanOptionalAction) and \
+                isinstance(action.default, bool) and "%(default)" not in (action.help or ""):
+            # the option that is in effect, not True/False
+            on, off = action.option_strings[:2]
+            return f"{action.help} (default: {on if action.default else off})"
         return super()._get_help_string(action)
 
     def _format_text(self, text):

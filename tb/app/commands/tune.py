@@ -188,9 +188,9 @@ def add_arguments(parser):
                              "2-pulse tachometer: 0.32 V peak-to-peak; replica mode)")
     parser.add_argument("--sensor-noise", type=float, default=0.0, metavar="MV",
                         help="white noise on the sensor output in the fitness experiment, mV "
-                             "rms per loop sample (default 0; replica mode)")
+                             "rms per loop sample (replica mode)")
     parser.add_argument("--noise-seed", type=int, default=0, metavar="N",
-                        help="seed of --sensor-noise's sequence (default 0)")
+                        help="seed of --sensor-noise's sequence")
     parser.add_argument("--exhaustive", action="store_true",
                         help="also search all 2^(3B) codes and say whether the tuner hit "
                              "the optimum")

@@ -47,11 +47,10 @@ def add_core_arguments(parser):
                    help="clock cycles per sample tick, one for all channels or one per channel")
     g.add_argument("--input-sync", type=int, default=2, metavar="K",
                    help="K-flop synchronisers (2..4) on the comparator inputs out_of_band, "
-                        "err_bit, ovs_bit (default 2); 0 = none")
+                        "err_bit, ovs_bit; 0 = none")
     g.add_argument("--switch-regs", action=argparse.BooleanOptionalAction, default=True,
                    help="drive the analog switches (select, kp/ki/kd, test_offset, small_step) from "
-                        "flip-flops, free of glitches and of one-cycle flashes of old codes "
-                        "(default on)")
+                        "flip-flops, free of glitches and of one-cycle flashes of old codes")
 
     t = parser.add_argument_group("tuner parameters")
     t.add_argument("--tuner", choices=("pso", "external"), default="pso",
