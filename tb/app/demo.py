@@ -38,7 +38,7 @@ from tb.io.vcd_read import read_vcd_header
 from tb.io.vcd_time import TimeBase
 from tb.io.vcd_write import AnalogVcdWriter, merge_vcd, write_gtkw
 
-__all__ = ["run_and_write_scenario", "run_demo"]
+__all__ = ["run_and_write_scenario", "run_demo", "result_warnings", "table_lines"]
 
 
 # -- waves ---------------------------------------------------------------------------------
