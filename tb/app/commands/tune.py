@@ -63,6 +63,9 @@ these keys (times in seconds, gains in V/V, 1/s, s; ``null`` for a time that nev
   iterations_run, convergence_iteration (first iteration with the final best fitness),
   stopped_early, tuner_cycles (tuner clock cycles without the fitness waits), tune_time_s
   notes            the channel's notes (for a tf: plant: how its channel was derived)
+  quality          F / F_opt: replica_fitness over the optimum of the full fitness table,
+                   whenever one is computed (replica mode up to 6 bits, --baseline up to 6
+                   bits, --exhaustive); else null
   exhaustive       (--exhaustive) {codes, fitness, n_optimal, gains, metrics, linear, hit (the
                    tuner's replica fitness equals the optimum), quality (F / F_opt),
                    evaluations}
@@ -185,9 +188,9 @@ def add_arguments(parser):
                              "2-pulse tachometer: 0.32 V peak-to-peak; replica mode)")
     parser.add_argument("--sensor-noise", type=float, default=0.0, metavar="MV",
                         help="white noise on the sensor output in the fitness experiment, mV "
-                             "rms per loop sample (default 0; replica mode)")
+                             "rms per loop sample (replica mode)")
     parser.add_argument("--noise-seed", type=int, default=0, metavar="N",
-                        help="seed of --sensor-noise's sequence (default 0)")
+                        help="seed of --sensor-noise's sequence")
     parser.add_argument("--exhaustive", action="store_true",
                         help="also search all 2^(3B) codes and say whether the tuner hit "
                              "the optimum")
