@@ -11,11 +11,18 @@ A test that needs a simulator is skipped only when that simulator is absent
 """
 
 import functools
+import signal
 import subprocess
 
 import pytest
 
 from tb.verif.simulators import simulator_missing
+
+# A suite started in the background of a non-interactive shell (`make test &`, a CI step run
+# that way) inherits SIGINT ignored, as POSIX shells start background jobs, and so would every
+# CLI process the tests start: the tests of what Ctrl-C does need a terminal's disposition.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @functools.cache

@@ -40,7 +40,7 @@ def _write(tmp_path, data, name="s.json"):
 def test_overload_scenario_runs_and_writes_waves_and_summary(tmp_path, retry, recovers):
     spec = dict(OVERLOAD, fault_retry=retry, name=f"overload{retry}")
     out = tmp_path / "out"
-    # the second run keeps the bit player's memory rows in its VCD (--full-vcd)
+    # the second run keeps the bit player (one 2W-bit vector) in its VCD (--full-vcd)
     res = _cli(_write(tmp_path, spec), "--out", str(out), *([] if recovers else ["--full-vcd"]))
     assert res.returncode == 0, res.stderr
     summary = json.loads((out / f"overload{retry}.json").read_text())
@@ -80,8 +80,8 @@ def test_overload_scenario_runs_and_writes_waves_and_summary(tmp_path, retry, re
     from tb.io.vcd_read import read_vcd_header
     from tb.io.vcd_time import TimeBase
     header = read_vcd_header(out / f"overload{retry}.vcd")
-    rows = [v for v in header.vars if v.full_name.startswith("bench.top.\\player[")]
-    assert len(rows) == (0 if recovers else 50)      # one per window tick
+    player = [v for v in header.vars if v.full_name == "bench.top.player"]
+    assert [v.size for v in player] == ([] if recovers else [2 * 50])   # 2 bits per window tick
     base = TimeBase.from_comments(header.comments)
     assert (base.tick_seconds, base.te_ticks) == (Fraction(1, 10 ** 6), 200)
     assert [name for name, _ in base.channels] == ["motor", "thermal", "gyro"]

@@ -76,7 +76,7 @@ def _analog_nets(result):
     return nets
 
 
-#: the bridge harness's bit-player memory rows (``bench.top.\\player[N]``, one per window
+#: the bridge harness's bit player (``bench.top.player``, 2 bits per window
 #: tick): the sensor streams the analog side preloads, left out of the VCD unless asked for
 PLAYER_NETS = ("*.player[[]*]",)
 
@@ -172,7 +172,7 @@ def run_and_write_scenario(func, out_dir, *, full_vcd=False, **kwargs):
         save file, or the output set of a run (the files are staged in it, and named by their
         final paths). The temporary VCDs go to the folder's (the set's) work folder.
     full_vcd : bool
-        Keep the bit player's memory rows (:data:`PLAYER_NETS`) in the VCD.
+        Keep the bit player (:data:`PLAYER_NETS`) in the VCD.
     **kwargs
         Passed on to ``func`` (bridge parameter overrides).
 

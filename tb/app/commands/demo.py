@@ -34,8 +34,8 @@ def add_arguments(parser):
                              "--particles and --iterations)")
     add_backend_argument(parser)
     parser.add_argument("--full-vcd", action="store_true",
-                        help="keep the bridge harness's bit-player memory rows "
-                             "(bench.top.player[N], one per window tick) in the VCD files")
+                        help="keep the bridge harness's bit player (bench.top.player, "
+                             "2 bits per window tick) in the VCD files")
 
 
 def run(args):

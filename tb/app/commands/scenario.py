@@ -44,8 +44,8 @@ def add_arguments(parser):
     parser.add_argument("--check", action="store_true",
                         help="only validate the file")
     parser.add_argument("--full-vcd", action="store_true",
-                        help="keep the bridge harness's bit-player memory rows "
-                             "(bench.top.player[N], one per window tick) in the VCD")
+                        help="keep the bridge harness's bit player (bench.top.player, "
+                             "2 bits per window tick) in the VCD")
 
 
 def run(args):

@@ -226,6 +226,7 @@ def run(args):
         raise UsageError("--fmax needs --report")
     core = core_from_args(args)  # raises with a one-line message on a bad parameter
     params = core_parameters(args)
+    params["fault_retry"] = core.fault_retry      # the default (None) as the ticks it means
     text = to_verilog(core, name="swarmpid_core", parameters=params)
     if args.output == "-":
         if not args.report:
