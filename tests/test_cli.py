@@ -92,10 +92,15 @@ def test_help_shows_only_real_defaults_and_no_rest_markup(command, capsys):
         assert markup not in out, markup
 
 
-def test_help_keeps_the_defaults_that_are_values(capsys):
+def _help(capsys, command):
+    """``swarmpid COMMAND --help`` as one line of single-spaced words."""
     with pytest.raises(SystemExit):
-        main(["tune", "--help"])
-    out = " ".join(capsys.readouterr().out.split())
+        main([command, "--help"])
+    return " ".join(capsys.readouterr().out.split())
+
+
+def test_help_keeps_the_defaults_that_are_values(capsys):
+    out = _help(capsys, "tune")
     assert "--preset {fast,field,paper,paper-skip} tuner parameter set (hdl/pso_tuner.py " \
            "PSO_PRESETS) (default: fast)" in out
     assert "--kp-max X Kp at the top code (V/V) --ki-max" in out
@@ -147,24 +152,18 @@ def test_the_doubled_default_check_finds_one():
 
 
 def test_help_shows_the_formerly_doubled_defaults_once(capsys):
-    with pytest.raises(SystemExit):
-        main(["tune", "--help"])
-    out = " ".join(capsys.readouterr().out.split())
+    out = _help(capsys, "tune")
     assert "--sensor-noise MV white noise on the sensor output in the fitness experiment, mV " \
            "rms per loop sample (replica mode) (default: 0.0)" in out
     assert "--noise-seed N seed of --sensor-noise's sequence (default: 0)" in out
-    with pytest.raises(SystemExit):
-        main(["verilog", "--help"])
-    out = " ".join(capsys.readouterr().out.split())
+    out = _help(capsys, "verilog")
     assert "--input-sync K K-flop synchronisers (2..4) on the comparator inputs out_of_band, " \
            "err_bit, ovs_bit; 0 = none (default: 2)" in out
     assert "of old codes (default: --switch-regs)" in out
 
 
 def test_tune_help_explains_tf_plants(capsys):
-    with pytest.raises(SystemExit):
-        main(["tune", "--help"])
-    out = " ".join(capsys.readouterr().out.split())
+    out = _help(capsys, "tune")
     assert "NUM and DEN are comma-separated coefficients in descending powers of s, the two " \
            "lists separated by a semicolon, and the optional third field an input dead time " \
            "in seconds. tf:1;1,3,3,1 is 1 / (s^3 + 3 s^2 + 3 s + 1) = 1 / (s + 1)^3;" in out
