@@ -225,16 +225,22 @@ def pid_netlist(circuit, codes, *, stimulus, t_stop, t_step, output=None, title=
              "* node 0 is V_MID (2.5 V absolute); every voltage is relative to it",
              "Ve e 0 PWL(" + " ".join(f"{_f(a)} {_f(b)}" for a, b in zip(t, v)) + ")"]
     lines += pid_block_lines(circuit, codes)
-    lines += [OPTIONS,
-              f".tran {_f(t_step)} {_f(t_stop)} 0 {_f(t_step)} uic"]
-    if output is None:
-        # `ngspice -b FILE` then prints the table on standard output
-        lines.append(".print tran v(e) v(u) v(vp) v(vi) v(vd)")
-    else:
-        lines += [".control", "set wr_singlescale", "run", "linearize v(u) v(vp) v(vi) v(vd)",
-                  f"wrdata {output} v(u) v(vp) v(vi) v(vd)", "quit", ".endc"]
-    lines.append(".end")
+    lines += analysis_lines(t_step, t_stop, output, "v(u) v(vp) v(vi) v(vd)",
+                            "v(e) v(u) v(vp) v(vi) v(vd)")
     return "\n".join(lines) + "\n"
+
+
+def analysis_lines(t_step, t_stop, output, nodes, printed=None):
+    """The options, the transient and its output, and ``.end``: with ``output`` the
+    ``nodes`` written (``wrdata``, one time column) to that file, without it a ``.print`` of
+    ``printed`` (default ``nodes``), so that ``ngspice -b FILE`` prints the table."""
+    lines = [OPTIONS, f".tran {_f(t_step)} {_f(t_stop)} 0 {_f(t_step)} uic"]
+    if output is None:
+        lines.append(f".print tran {printed or nodes}")
+    else:
+        lines += [".control", "set wr_singlescale", "run", f"linearize {nodes}",
+                  f"wrdata {output} {nodes}", "quit", ".endc"]
+    return lines + [".end"]
 
 
 def ngspice_missing():

@@ -40,7 +40,7 @@ import numpy as np
 from analog_models.closed_loop import BatchedController, step_metrics
 from analog_models.opamp import V_MID
 from tb.bridge.evaluation import channel_preset, circuit_for
-from tb.studies.spice import OPTIONS, pid_block_lines, run_ngspice
+from tb.studies.spice import analysis_lines, pid_block_lines, run_ngspice
 
 
 def _f(x):
@@ -151,15 +151,8 @@ def loop_netlist(channel_name, codes, *, output=None, t_step=None, circuit=None)
         f"Bm vm 0 V = max(min({_f(afe.gain)}*max(min({a}, {_f(s_hi)}), {_f(s_lo)})"
         f"+{_f(afe.offset)}, {_f(afe.v_max)}), {_f(afe.v_min)}) - {_f(V_MID)}",
         # the op-amps start at their equilibrium outputs (e = 0, integrator holding u0)
-        f".ic v(xi.x)={_f(-u0)} v(xs.x)={_f(u0)}",
-        OPTIONS,
-        f".tran {_f(dt)} {_f(t_stop)} 0 {_f(dt)} uic"]
-    if output is None:
-        lines.append(".print tran v(vm) v(u)")
-    else:
-        lines += [".control", "set wr_singlescale", "run", "linearize v(vm) v(u)",
-                  f"wrdata {output} v(vm) v(u)", "quit", ".endc"]
-    lines.append(".end")
+        f".ic v(xi.x)={_f(-u0)} v(xs.x)={_f(u0)}"]
+    lines += analysis_lines(dt, t_stop, output, "v(vm) v(u)")
     return "\n".join(lines) + "\n"
 
 
