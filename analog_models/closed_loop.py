@@ -1009,7 +1009,7 @@ class ClosedLoop:
 
     def simulate(self, controller, v_ref, n_steps, *, x0=None, p_prev=None,
                  controller_state=None, disturbance=None, store=("v_meas", "e", "u"),
-                 sensor_effects=()):
+                 sensor_effects=(), input_offset=None):
         """Run the loop for ``n_steps`` samples for every candidate of ``controller``.
 
         Parameters
@@ -1038,6 +1038,11 @@ class ClosedLoop:
             ``sample(state, v_sensor, dt) -> (extra, state)``. Their sum is added to
             :meth:`Plant.sensor_voltage` before :meth:`Plant.front_end`, so the controller and
             ``v_meas`` see it. Default none (the averaged sensor).
+        input_offset : float or array_like, shape (n_steps,), optional
+            A voltage added to the PID output ``u`` after its rails and before the actuator
+            (a test disturbance the chip injects into its own output, e.g. the load-step
+            experiment of :class:`tb.bridge.evaluation.Evaluator`); the recorded ``u`` is the
+            PID's own. Default none.
 
         Returns
         -------
@@ -1072,6 +1077,13 @@ class ClosedLoop:
         r = np.broadcast_to(np.asarray(v_ref, dtype=float), (n_steps,))
         if not np.all(np.isfinite(r)):
             raise ValueError("ClosedLoop v_ref must be finite")
+        d_u = None
+        if input_offset is not None:
+            d_u = np.broadcast_to(np.asarray(input_offset, dtype=float), (n_steps,))
+            if not np.all(np.isfinite(d_u)):
+                raise ValueError("ClosedLoop input_offset must be finite")
+            if not np.any(d_u):
+                d_u = None
 
         if x0 is None:
             op = self.rest_point(w if w_seq is None else w_seq[0])
@@ -1141,7 +1153,7 @@ class ClosedLoop:
                 np.maximum(Xn, xmin, out=Xn)
                 np.minimum(Xn, xmax, out=Xn)
                 Xc = Xn
-            a = act(u)
+            a = act(u) if d_u is None or d_u[k] == 0 else act(u + d_u[k])
             plant.advance(k, in_map(a), c_state)
             if rv is not None:
                 rv[k] = v

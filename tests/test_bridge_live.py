@@ -65,6 +65,7 @@ def test_every_experiment_dips_the_reference_then_measures_from_its_release(live
     # settle
     timed_out = [g == params["guard_timeout"] for g in guards]
     assert timed_out[0] and tune["guard_timeouts"] == sum(timed_out) < n
+    assert tune["experiment_timed_out"] == timed_out
     # the windows open at the releases (measure_start), one per experiment
     assert [t for t, _, words in run.stimulus if words is not None] == releases
     # the evaluated codes: each on the switches from its release; in each guard the codes the

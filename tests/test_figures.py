@@ -104,8 +104,22 @@ def test_fig9_marks_onset_band_install_and_the_tunes_fitness(sustained):
     assert installed and installed[0].get_xdata()[0] == pytest.approx(store / te)
     assert _by_gid(fig, "band") and _by_gid(fig, "tuning")
     best, = _by_gid(fig, "best-so-far")
+    tune = sustained.run.tunes[0]
     fits = sustained.notes["fitness"][0]
-    assert list(best.get_ydata()) == list(np.minimum.accumulate(fits[:len(fits) - 2]))
+    n = len(fits) - 2
+    # the tuner's best so far leaves out the experiments whose guard timed out (it was answered
+    # the worst fitness for those); they are drawn apart, one cross each
+    flags = tune["experiment_timed_out"]
+    assert len(flags) == len(fits) and sum(flags) == tune["guard_timeouts"]
+    want, low = [], np.inf
+    for f, out in zip(fits[:n], flags[:n]):
+        low = low if out else min(low, f)
+        want.append(low)
+    got = list(best.get_ydata())
+    assert [None if np.isnan(g) else g for g in got] == [None if w == np.inf else w
+                                                         for w in want]
+    crosses = _by_gid(fig, "timed-out")
+    assert sum(len(c.get_xdata()) for c in crosses) == sum(flags[:n])
     # nothing clipped: every axis label inside the figure
     fig.canvas.draw()
     box = fig.bbox

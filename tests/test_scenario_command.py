@@ -85,6 +85,12 @@ def test_overload_scenario_runs_and_writes_waves_and_summary(tmp_path, retry, re
     base = TimeBase.from_comments(header.comments)
     assert (base.tick_seconds, base.te_ticks) == (Fraction(1, 10 ** 6), 200)
     assert [name for name, _ in base.channels] == ["motor", "thermal", "gyro"]
+    # the --out help names every file the run wrote (it once listed three of four)
+    written = sorted(p.name for p in out.iterdir() if not p.name.startswith("."))
+    assert written == sorted(f"overload{retry}{x}" for x in (".gtkw", ".json", ".png", ".vcd"))
+    if recovers:
+        usage = _cli("--help").stdout
+        assert all(f"<name>{x}" in usage for x in (".gtkw", ".json", ".png", ".vcd"))
 
 
 def test_toml_and_json_give_the_same_scenario(tmp_path):

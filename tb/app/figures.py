@@ -479,14 +479,29 @@ def _fitness_panel(axis, result, starts, fits):
     """Each plant experiment's measured fitness at the start of its window, the tuner's best
     so far (how the tune converges) and the confirmation's two re-measurements (start codes,
     result)."""
-    k = 0
+    k, labelled = 0, False
     for tune, per_tune in zip(result.run.tunes, fits):
         n_conf = 2 if tune.get("confirmation") else 0
         t = _te(result, starts[k:k + len(per_tune)])
         n = len(per_tune) - n_conf
-        axis.plot(t[:n], per_tune[:n], "o", ms=3, color="C0",
+        f = np.asarray(per_tune[:n], dtype=float)
+        # a guard that timed out: the window was played, but with invalidate_timeouts the
+        # tuner was answered the worst fitness, so the point is not a candidate's score
+        flags = tune.get("experiment_timed_out") or []
+        out = np.zeros(n, dtype=bool)
+        if len(flags) == len(per_tune) and (result.bridge.live_experiment or {}).get(
+                "invalidate_timeouts", True):
+            out = np.asarray(flags[:n], dtype=bool)
+        axis.plot(t[:n][~out], f[~out], "o", ms=3, color="C0",
                   label="experiment" if k == 0 else None)
-        axis.step(t[:n], np.minimum.accumulate(per_tune[:n]), where="post", color="C3",
+        if out.any():
+            axis.plot(t[:n][out], f[out], "x", ms=6, mew=1.5, color="C3", gid="timed-out",
+                      label=None if labelled else
+                      "guard timed out (the tuner was answered the worst fitness)")
+            labelled = True
+        seen = np.where(out, np.inf, f)
+        best = np.minimum.accumulate(seen)
+        axis.step(t[:n], np.where(np.isfinite(best), best, np.nan), where="post", color="C3",
                   label="best so far" if k == 0 else None, gid="best-so-far")
         if n_conf:
             axis.plot(t[n:], per_tune[n:], "s", ms=5, color="C1",

@@ -294,14 +294,17 @@ class CouplingLoop:
         if out.busy and self.tune is None:
             chan = be.get("eval_channel")
             self.tune = {"channel": chan, "start": self.now, "init_codes": out.store[chan],
-                         "guard_ticks": 0, "guard_timeouts": 0, "experiments": 0}
+                         "guard_ticks": 0, "guard_timeouts": 0, "experiments": 0,
+                         "experiment_timed_out": []}
         if self.tune is not None and self.live:
             chan = self.tune["channel"]
             if out.test_offset >> chan & 1 and self.guard_from is None:
                 self.guard_from = self.now
             if be.get("measure_start") and self.guard_from is not None:
                 self.tune["guard_ticks"] += self.now - self.guard_from
-                self.tune["guard_timeouts"] += be.get("guard_timed_out")
+                timed_out = be.get("guard_timed_out")
+                self.tune["guard_timeouts"] += timed_out
+                self.tune["experiment_timed_out"].append(bool(timed_out))
                 self.tune["experiments"] += 1
                 self.guard_from = None
         if not out.busy and self.tune is not None:

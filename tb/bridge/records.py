@@ -38,8 +38,10 @@ class BridgeRun:
         ``init_fitness``; what the plant saw: ``max_deviation`` (largest ``|v_meas - set
         point|`` of the channel during the tune, V), ``guard_ticks`` (ticks of all the live
         experiment's guards, 0 without it) and ``guard_timeouts`` (guards that ended on their
-        timeout); with the live experiment also ``comparator_stuck`` (the core's flag for the
-        channel at the end).
+        timeout), ``experiment_timed_out`` (per live experiment in order, whether its guard
+        ended on the timeout: the tuner was then answered the worst fitness, empty without
+        the live experiment); with the live experiment also ``comparator_stuck`` (the core's
+        flag for the channel at the end).
     references : list of (tick, channel, v_ref)
         Every change of a channel's reference (the live experiment's test offset applied or
         released), effective from that tick; a channel not listed stays on its set point.

@@ -39,7 +39,8 @@ def add_arguments(parser):
     """The ``scenario`` command's options."""
     parser.add_argument("file", metavar="FILE", help="scenario file (.json or .toml)")
     parser.add_argument("--out", metavar="DIR", default="waves",
-                        help="folder for the VCD, GTKWave save file and JSON summary")
+                        help="folder for the four outputs: <name>.vcd, <name>.gtkw, "
+                             "<name>.json (summary) and <name>.png (figure)")
     add_backend_argument(parser)
     parser.add_argument("--check", action="store_true",
                         help="only validate the file")
