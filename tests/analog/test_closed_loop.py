@@ -46,6 +46,29 @@ def test_linear_loop_equals_python_control_sampled_feedback():
     np.testing.assert_allclose(r.e[0], 1.0 - y, atol=1e-9)
 
 
+def test_input_offset_is_an_input_disturbance_the_loop_rejects_like_python_control():
+    # a step d added to u from sample 100 (the load-step experiment's test disturbance): the
+    # response equals python-control's sampled loop from d to y, G/(1 + G C), tolerance 1e-9 V;
+    # a P-only loop keeps the closed-form offset y = G(0) d / (1 + Kp G(0)); the recorded u is
+    # the PID's own output
+    dt, d, k0 = 1e-3, 0.3, 100
+    kp, ki = 1.5, 20.0
+    c = ideal_pid(kp, ki, 0.0, dt, -1e6, 1e6)
+    offset = np.where(np.arange(600) >= k0, d, 0.0)
+    loop = ClosedLoop(LtiPlant(G), WIDE, dt)
+    r = loop.simulate(c, 0.0, 600, input_offset=offset, store=("v_meas", "u"))
+    Gd = control.c2d(G, dt, "zoh")
+    Cd = control.c2d(control.tf([kp], [1]) + control.tf([ki], [1, 0]), dt, "zoh")
+    _, y = control.step_response(control.feedback(Gd, Cd), T=r.t[:600 - k0])
+    np.testing.assert_allclose(r.v_meas[0, k0:], d * y, atol=1e-9)
+    assert np.all(r.v_meas[0, :k0 + 1] == 0.0)
+    p = loop.simulate(_p_only(kp), 0.0, 3000, input_offset=d)
+    assert p.v_meas[0, -1] == pytest.approx(2.0 * d / (1 + 2.0 * kp), rel=1e-9)
+    np.testing.assert_allclose(p.u[0], -kp * p.v_meas[0], atol=1e-15)
+    with pytest.raises(ValueError, match="input_offset must be finite"):
+        loop.simulate(c, 0.0, 10, input_offset=np.inf)
+
+
 def test_p_only_steady_state_error_of_the_motor_channel_chain():
     # e_ss = r / (1 + K G(0)), G(0) = actuator gain x Kt/(R b + Kt Ke) x tach V per rad/s,
     # all from the analytic formulas (tolerance 1e-6 relative)
