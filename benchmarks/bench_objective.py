@@ -33,6 +33,9 @@ Objectives (:data:`OBJECTIVES`; ``b`` = error weight as a left shift, the accumu
     the sensors keep the large step's full scale);
 ``small-late<k>``, ``tiny-late<k>``
     both: the late weights in both experiments.
+``small<k>-x<g>``, ``small-late<k>-x<g>``
+    a third experiment: the small step with the PID block's output gain times ``g`` (2-4)
+    (``Evaluator(stress_gain=g)``): a code without gain margin rings or diverges there.
 
 Protocol: an objective is chosen on the FIT half of the plant family
 (:func:`analog_models.plant_family.plant_family`, seed 2026, size 48) and reported on the TEST
@@ -105,9 +108,17 @@ def _replica_metrics(ev, chunk=512):
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
-def plant_data(name, cache):
-    """Bit tables (large and small step), replica step metrics and the linear grid of one
-    plant (cached)."""
+def _stressed(ev, frac, gain):
+    """The small step's experiment at ``gain`` times the block's output gain (the stress
+    experiment of ``<small>-x<g>`` objectives), with the large step's sensors."""
+    st = replace(_small(ev, frac), loop_gain=gain)
+    st.err_sensor, st.ovs_sensor = ev.err_sensor, ev.ovs_sensor
+    return st
+
+
+def plant_data(name, cache, stress=()):
+    """Bit tables (large and small step; the small step stressed at each gain of ``stress``),
+    replica step metrics and the linear grid of one plant (cached)."""
     key = name.replace(";", "|")
     d = {k.split("/", 1)[1]: v for k, v in cache.items() if k.startswith(key + "/")}
     ev = _evaluator(name)
@@ -121,6 +132,9 @@ def plant_data(name, cache):
         d["terr"], d["tovs"] = _small(ev, SMALL_STEPS["tiny"]).bit_table()
     if "r_iae" not in d:
         d.update({f"r_{k}": v for k, v in _replica_metrics(ev).items()})
+    for g in stress:
+        if f"x{g:g}err" not in d:
+            d[f"x{g:g}err"], d[f"x{g:g}ovs"] = _stressed(ev, SMALL_STEPS["small"], g).bit_table()
     for k, v in d.items():
         cache[f"{key}/{k}"] = v
     return d
@@ -140,7 +154,13 @@ def objective(name, d):
     if o["small_step"] is None:
         return f
     second = ("serr", "sovs") if o["small_step"] == SMALL_STEPS["small"] else ("terr", "tovs")
-    return np.minimum(f + window_f(d[second[0]], d[second[1]]), (1 << FITNESS_BITS) - 1)
+    f = f + window_f(d[second[0]], d[second[1]])
+    if "stress_gain" in o:
+        if o["small_step"] != SMALL_STEPS["small"]:
+            raise ValueError(f"{name}: the benchmark has stress tables of the small step only")
+        g = f"{o['stress_gain']:g}"
+        f = f + window_f(d[f"x{g}err"], d[f"x{g}ovs"])
+    return np.minimum(f, (1 << FITNESS_BITS) - 1)
 
 
 OBJECTIVES = objective_names()
@@ -250,9 +270,16 @@ def main(argv=None):
                     help="only the half lines of every objective (no preset lines)")
     args = ap.parse_args(argv)
     objs = [o for o in args.objectives.split(",") if o]
+    stress = set()
     for o in objs:
-        if o not in OBJECTIVES:
-            ap.error(f"unknown objective {o!r}")
+        try:
+            st = parse_objective(o)
+        except ValueError as exc:
+            ap.error(str(exc))
+        if "stress_gain" in st:
+            if st["small_step"] != SMALL_STEPS["small"]:
+                ap.error(f"{o}: stress objectives of the small step only (small<k>-x<g>)")
+            stress.add(st["stress_gain"])
     family = plant_family(**FAMILY)
     print(f"python {platform.python_version()}, numpy {np.__version__}; 4-bit codes; family "
           f"seed {FAMILY['seed']} size {FAMILY['size']}; small steps {SMALL_STEPS}")
@@ -266,7 +293,7 @@ def main(argv=None):
     for i, name in enumerate(names):
         t0 = time.perf_counter()
         try:
-            data[name] = plant_data(name, cache)
+            data[name] = plant_data(name, cache, sorted(stress))
         except ValueError as exc:
             skipped.append(name)
             print(f"  skipped {name}: {str(exc).splitlines()[0][:80]}", file=sys.stderr)

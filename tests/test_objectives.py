@@ -102,7 +102,60 @@ def test_tune_with_an_objective_reports_it():
     rec = tune("gyro", objective="small-late3", overrides={"particles": 6, "iterations": 4},
                exhaustive=True)
     assert rec["objective"] == {"name": "small-late3", "beta_shift": 3, "late_weights": True,
-                                "small_step": 0.2, "experiments_per_evaluation": 2}
+                                "small_step": 0.2, "stress_gain": None,
+                                "experiments_per_evaluation": 2}
     ev = make_evaluator("gyro", objective="small-late3")
     assert rec["replica_fitness"] == int(ev.lookup(np.array(rec["codes"])))
     assert rec["exhaustive"]["fitness"] == int(ev.table().min())
+
+
+def test_stress_names_parse_and_need_a_small_step():
+    assert parse_objective("small-late3-x2") == {"beta_shift": 3, "late_weights": True,
+                                                 "small_step": 0.2, "stress_gain": 2.0}
+    assert parse_objective("tiny1-x4")["stress_gain"] == 4.0
+    assert experiments_of("small-late3-x2") == 3
+    for bad in ("late3-x2", "b2-x2", "small3-x5", "small3-x1", "small3-x", "paper-x2"):
+        with pytest.raises(ValueError, match=f"unknown objective {bad!r}: .*-x2, -x3 or -x4"):
+            parse_objective(bad)
+    with pytest.raises(ValueError, match="stress_gain needs small_step"):
+        Evaluator("gyro", stress_gain=2.0)
+    with pytest.raises(ValueError, match=r"stress_gain must be None or a number in \(1, 8\]"):
+        Evaluator("gyro", small_step=0.2, stress_gain=1.0)
+    with pytest.raises(ValueError, match=r"loop_gain must be a number in \(0, 8\]"):
+        Evaluator("gyro", loop_gain=0)
+    with pytest.raises(ValueError, match="needs --mode replica .the live loop has no stress"):
+        tune("gyro", mode="online", objective="small-late3-x2")
+
+
+def test_the_stress_experiment_is_the_small_step_at_twice_the_gain():
+    ev = Evaluator("gyro", controller="ideal", small_step=0.2, stress_gain=2.0, beta_shift=3,
+                   late_weights=True)
+    # the ideal PID is linear in its codes: without derivative (whose filter pole moves with
+    # Kd) twice the output gain of (kp, ki, 0) is the code (2 kp, 2 ki, 0)
+    codes = np.array([(3, 2, 0), (7, 6, 0), (1, 7, 0)])
+    err_x, ovs_x = ev.stress.bits(codes)
+    err_2, ovs_2 = ev.small.bits(2 * codes)
+    assert np.array_equal(err_x, err_2) and np.array_equal(ovs_x, ovs_2)
+    # the circuit: the block's output (C x + D e) times 2 ahead of the same rails
+    circ = Evaluator("gyro", small_step=0.2, stress_gain=2.0)
+    c1, c2 = circ.small.controllers(codes), circ.stress.controllers(codes)
+    assert np.array_equal(c2.D, 2 * c1.D) and np.array_equal(c2.C, 2 * c1.C)
+    assert np.array_equal(c2.A, c1.A) and np.array_equal(c2.u_max, c1.u_max)
+    # the three experiments' fitness add up (saturated), table and fitness() alike
+    large = Evaluator("gyro", controller="ideal", beta_shift=3, late_weights=True).table()
+    want = np.minimum(large + ev.small.table() + ev.stress.table(), 65535)
+    assert np.array_equal(ev.table(), want)
+    assert np.array_equal(ev.fitness(codes), want[ev.index(codes)])
+
+
+def test_the_benchmark_forms_the_stress_fitness():
+    spec = importlib.util.spec_from_file_location("bench_objective",
+                                                  ROOT / "benchmarks" / "bench_objective.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    ev = Evaluator("gyro", **parse_objective("small-late3-x2"))
+    err, ovs = ev.bits(all_codes(4))
+    d = {"err": err, "ovs": ovs}
+    d["serr"], d["sovs"] = ev.small.bit_table()
+    d["x2err"], d["x2ovs"] = bench._stressed(Evaluator("gyro"), 0.2, 2.0).bit_table()
+    assert np.array_equal(bench.objective("small-late3-x2", d), ev.table())

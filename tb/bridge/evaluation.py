@@ -21,6 +21,12 @@ step, with the same sensors (full scales of the large step), and sums the two wi
 fitness: a loop whose good large-step behaviour comes from the rails then pays for its
 small-signal overshoot (issue 20; in the RTL: :class:`hdl.two_step_experiment.TwoStepExperiment`).
 
+``stress_gain`` (with ``small_step``) adds a third experiment: the small step again with the
+PID block's output gain multiplied by ``stress_gain`` before the rails (one switched resistor in
+the output stage: ``C(s) -> g C(s)``, the loop's gain margin used up by ``g``). A code whose loop
+rings or goes unstable at twice its gain pays for it, so the optimum keeps a margin (issue 20:
+the peak sensitivity Ms). Replica only: not in the RTL or the live loop.
+
 ``sensor_ripple`` / ``sensor_noise`` put what the averaged sensor leaves out into the
 experiment (:meth:`analog_models.channels.Channel.sensor_effects`): the tachometer's pulse
 ripple and white noise on the sensor output, seen by the controller and by the 1-bit sensors
@@ -106,6 +112,13 @@ class Evaluator:
     small_step : float, optional
         Fraction in (0, 1) of the step for a second, small step experiment whose fitness is
         added (module docstring); None (default): one experiment.
+    stress_gain : float, optional
+        With ``small_step``: a third experiment, the small step with the block's output gain
+        times ``stress_gain`` (in (1, 8]), its fitness added (module docstring); None
+        (default): none.
+    loop_gain : float
+        The PID block's output gain (1.0: the circuit as designed); the stress experiment's
+        evaluator has ``stress_gain``.
     sensor_ripple : bool
         The sensor's ripple in the experiment (the tachometer's charge-pump pulses:
         :meth:`Channel.sensor_effects`); False (default): the averaged sensor.
@@ -131,6 +144,8 @@ class Evaluator:
     fitness_bits: int = 16
     late_weights: bool = False
     small_step: object = None
+    stress_gain: object = None
+    loop_gain: float = 1.0
     sensor_ripple: bool = False
     sensor_noise: float = 0.0
     noise_seed: int = 0
@@ -171,7 +186,17 @@ class Evaluator:
         tf = self.sensor_filter
         if isinstance(tf, bool) or not isinstance(tf, (int, float)) or not 0 <= tf < 1e308:
             raise ValueError(f"sensor_filter must be a time constant in s >= 0, not {tf!r}")
-        self._small = None
+        g = self.loop_gain
+        if isinstance(g, bool) or not isinstance(g, (int, float)) or not 0 < g <= 8:
+            raise ValueError(f"loop_gain must be a number in (0, 8], not {g!r}")
+        sg = self.stress_gain
+        if sg is not None and (isinstance(sg, bool) or not isinstance(sg, (int, float))
+                               or not 1 < sg <= 8):
+            raise ValueError(f"stress_gain must be None or a number in (1, 8], not {sg!r}")
+        if sg is not None and self.small_step is None:
+            raise ValueError("stress_gain needs small_step (the stress experiment is the small "
+                             "step at the stressed gain)")
+        self._small = self._stress = None
         if self.small_step is not None:
             f = self.small_step
             if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 < f < 1:
@@ -189,11 +214,20 @@ class Evaluator:
                                     sensor_filter=self.sensor_filter, chunk=self.chunk)
             # the large step's full scales: the two experiments' counts add up like for like
             self._small.err_sensor, self._small.ovs_sensor = self.err_sensor, self.ovs_sensor
+            if sg is not None:
+                self._stress = replace(self._small, loop_gain=float(sg) * self.loop_gain)
+                self._stress.err_sensor = self.err_sensor
+                self._stress.ovs_sensor = self.ovs_sensor
 
     @property
     def small(self):
         """The second (small-step) experiment's :class:`Evaluator`, or None."""
         return self._small
+
+    @property
+    def stress(self):
+        """The third (stressed small-step) experiment's :class:`Evaluator`, or None."""
+        return self._stress
 
     # -- physical view -----------------------------------------------------------------------
 
@@ -214,11 +248,17 @@ class Evaluator:
         codes = np.atleast_2d(np.asarray(codes, dtype=int))
         if self.circuit is not None:
             ss = self.circuit.state_space(codes)
-            return BatchedController.from_state_space(ss, self.circuit.rails,
-                                                      *self.circuit.state_limits())
-        kp, ki, kd = self.ranges.gains(codes)
-        tau = np.where(kd > 0, kd / self.channel.derivative_n, self.channel.dt)
-        return ideal_pid(kp, ki, kd, tau, *self.channel.rails)
+            c = BatchedController.from_state_space(ss, self.circuit.rails,
+                                                   *self.circuit.state_limits())
+        else:
+            kp, ki, kd = self.ranges.gains(codes)
+            tau = np.where(kd > 0, kd / self.channel.derivative_n, self.channel.dt)
+            c = ideal_pid(kp, ki, kd, tau, *self.channel.rails)
+        if self.loop_gain != 1.0:
+            # the output stage's gain: u = clip(g (C x + D e)), the rails unchanged
+            c.C = c.C * self.loop_gain
+            c.D = c.D * self.loop_gain
+        return c
 
     def step_response(self, codes):
         """The step experiment for code triples (b, 3): a :class:`LoopResult`."""
@@ -281,7 +321,7 @@ class Evaluator:
             self._bit_table = self.bits(all_codes(self.gain_bits))
             if self._table is None:
                 self._table = self._add_small(self.fitness_of_bits(*self._bit_table),
-                                              lambda: self._small.table())
+                                              lambda ev: ev.table())
         return self._bit_table
 
     def fitness_of_bits(self, err_bits, ovs_bits):
@@ -294,11 +334,14 @@ class Evaluator:
             beta_shift=self.beta_shift, alpha_shift=self.alpha_shift,
             fitness_bits=self.fitness_bits), dtype=np.int64)
 
-    def _add_small(self, f, small):
-        """``f`` plus the small-step experiment's fitness (``small()``), saturated."""
-        if self._small is None:
+    def _add_small(self, f, part):
+        """``f`` plus the small-step (and stress) experiments' fitness (``part(evaluator)``),
+        saturated."""
+        extra = [e for e in (self._small, self._stress) if e is not None]
+        if not extra:
             return f
-        return np.minimum(f + small(), (1 << self.fitness_bits) - 1).astype(np.int64)
+        return np.minimum(f + sum(part(e) for e in extra),
+                          (1 << self.fitness_bits) - 1).astype(np.int64)
 
     def index(self, codes):
         """Row of code triples in :meth:`table` / :meth:`bit_table`."""
@@ -321,7 +364,7 @@ class Evaluator:
         err, ovs = self.counts(codes)
         f = window_fitness(err, ovs, beta_shift=self.beta_shift, alpha_shift=self.alpha_shift,
                            fitness_bits=self.fitness_bits).astype(np.int64)
-        return self._add_small(f, lambda: self._small.fitness(codes))
+        return self._add_small(f, lambda ev: ev.fitness(codes))
 
     @property
     def has_table(self):

@@ -15,6 +15,11 @@ of the step, its fitness added). Names (``benchmarks/bench_objective.py`` measur
     A second experiment at 1/5 (``tiny``: 1/20) of the step, ``beta_shift = k``.
 ``small-late<k>``, ``tiny-late<k>``
     Both.
+``<small or tiny name>-x<g>``
+    A third experiment: the small step again with the PID block's output gain times ``g``
+    (2, 3 or 4; one switched resistor in the output stage), its fitness added
+    (``stress_gain``): codes without gain margin pay for it. E.g. ``small-late3-x2``. Replica
+    only (not in the RTL or the live loop).
 
 :data:`CHOSEN` is the objective chosen on the plant family's FIT half (largest sum of the four
 goals' pass fractions, ``bench_objective.py``); it is not the default, which stays the paper's.
@@ -25,6 +30,8 @@ Examples
 {'beta_shift': 3, 'late_weights': True, 'small_step': 0.2}
 >>> parse_objective("paper")
 {'beta_shift': 0, 'late_weights': False, 'small_step': None}
+>>> parse_objective("small-late3-x2")
+{'beta_shift': 3, 'late_weights': True, 'small_step': 0.2, 'stress_gain': 2.0}
 """
 
 import re
@@ -36,7 +43,7 @@ SMALL_STEPS = {"small": 0.2, "tiny": 0.05}
 #: The objective chosen on the FIT half of the plant family (issue 20).
 CHOSEN = "small-late3"
 _KINDS = ("b", "late", "small", "tiny", "small-late", "tiny-late")
-_NAME = re.compile(r"^(b|late|small|tiny|small-late|tiny-late)(\d{1,2})$")
+_NAME = re.compile(r"^(b|late|small|tiny|small-late|tiny-late)(\d{1,2})(?:-x([234]))?$")
 
 
 def objective_names(max_shift=4):
@@ -52,20 +59,25 @@ def parse_objective(name):
     ------
     ValueError
         ``"unknown objective 'x': paper, b<k>, late<k>, small<k>, tiny<k>, small-late<k> or
-        tiny-late<k> (k = 0..16)"``.
+        tiny-late<k> (k = 0..16), the small/tiny ones with -x2, -x3 or -x4"``.
     """
     if name == "paper":
         return {"beta_shift": 0, "late_weights": False, "small_step": None}
     m = _NAME.match(name) if isinstance(name, str) else None
-    if m is None or int(m.group(2)) > 16:
+    base = None if m is None else m.group(1).replace("-late", "")
+    if m is None or int(m.group(2)) > 16 or (m.group(3) and base not in SMALL_STEPS):
         raise ValueError(f"unknown objective {name!r}: paper, b<k>, late<k>, small<k>, "
-                         f"tiny<k>, small-late<k> or tiny-late<k> (k = 0..16)")
+                         f"tiny<k>, small-late<k> or tiny-late<k> (k = 0..16), the small/tiny "
+                         f"ones with -x2, -x3 or -x4")
     kind, k = m.group(1), int(m.group(2))
-    base = kind.replace("-late", "")
-    return {"beta_shift": k, "late_weights": kind.endswith("late"),
-            "small_step": SMALL_STEPS.get(base)}
+    out = {"beta_shift": k, "late_weights": kind.endswith("late"),
+           "small_step": SMALL_STEPS.get(base)}
+    if m.group(3):
+        out["stress_gain"] = float(m.group(3))
+    return out
 
 
 def experiments_of(name):
-    """Plant experiments per candidate evaluation of an objective (1 or 2)."""
-    return 1 if parse_objective(name)["small_step"] is None else 2
+    """Plant experiments per candidate evaluation of an objective (1, 2 or 3)."""
+    o = parse_objective(name)
+    return 1 + (o["small_step"] is not None) + ("stress_gain" in o)

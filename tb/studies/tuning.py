@@ -299,6 +299,9 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
     if mode != "replica" and ev.effects:
         raise ValueError("sensor ripple and noise need --mode replica (the live loop's stepper "
                          "runs the averaged sensors)")
+    if mode != "replica" and ev.stress is not None:
+        raise ValueError(f"objective {objective!r} needs --mode replica (the live loop has no "
+                         f"stress experiment)")
     if mode == "online-square" and (ev.small_step is not None or ev.late_weights):
         raise ValueError(f"objective {objective!r} needs --mode replica or online (the "
                          f"square-wave loop runs one unweighted window per candidate)")
@@ -330,6 +333,7 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
         out["live"] = _live_record(fitness, res, outcome, table, init, n_tune)
     out["objective"] = {"name": objective, "beta_shift": ev.beta_shift,
                         "late_weights": ev.late_weights, "small_step": ev.small_step,
+                        "stress_gain": ev.stress_gain,
                         "experiments_per_evaluation": experiments_of(objective)}
     out["sensor"] = sensor_record(ev)
     # the result's F / F_opt whenever the full table exists (the baselines' yardstick too)

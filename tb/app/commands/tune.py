@@ -32,9 +32,10 @@ these keys (times in seconds, gains in V/V, 1/s, s; ``null`` for a time that nev
                    gains {kp, ki, kd}: their physical gains
   fitness          the tuner's best fitness (online modes: as measured on the live loop)
   replica_fitness  the replica fitness of ``codes`` (= fitness in replica mode)
-  objective        {name, beta_shift, late_weights, small_step, experiments_per_evaluation}:
-                   what the fitness counts (tb/studies/objectives.py; 2 experiments per
-                   evaluation with a small step)
+  objective        {name, beta_shift, late_weights, small_step, stress_gain,
+                   experiments_per_evaluation}: what the fitness counts
+                   (tb/studies/objectives.py; 2 experiments per evaluation with a small step,
+                   3 with a stress experiment)
   sensor           {ripple, noise_rms (V), noise_seed, effects}: sensor effects in the
                    fitness experiment (--sensor-ripple, --sensor-noise; effects lists the
                    ones the channel's sensor has: ChargePumpRipple for the tachometer,
@@ -181,7 +182,9 @@ def add_arguments(parser):
                            "under both sides' guards, 4x longer (pairs, not in the RTL)")
     parser.add_argument("--objective", default="paper", metavar="NAME",
                         help="the fitness objective: paper, b<k>, late<k>, small<k>, "
-                             "small-late<k>, tiny<k>, tiny-late<k> (tb/studies/objectives.py; "
+                             "small-late<k>, tiny<k>, tiny-late<k>, the small/tiny ones with "
+                             "-x2/-x3/-x4 for a stress experiment at that output gain (replica "
+                             "mode) (tb/studies/objectives.py; "
                              f"{CHOSEN} was chosen on the plant family's FIT half)")
     parser.add_argument("--sensor-ripple", action="store_true",
                         help="put the sensor's ripple into the fitness experiment (the motor's "
