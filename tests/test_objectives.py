@@ -159,3 +159,13 @@ def test_the_benchmark_forms_the_stress_fitness():
     d["serr"], d["sovs"] = ev.small.bit_table()
     d["x2err"], d["x2ovs"] = bench._stressed(Evaluator("gyro"), 0.2, 2.0).bit_table()
     assert np.array_equal(bench.objective("small-late3-x2", d), ev.table())
+
+
+def test_a_stress_tune_reports_three_experiments_per_evaluation():
+    from tb.studies.tune_report import result_text
+    rec = tune("gyro", objective="small-late3-x2", overrides={"particles": 4, "iterations": 2})
+    assert rec["objective"]["stress_gain"] == 2.0
+    assert rec["objective"]["experiments_per_evaluation"] == 3
+    text = result_text(rec)
+    assert "+ the same at 2x the output gain (stress)" in text
+    assert f"({3 * rec['evaluations']['actual']} plant experiments, 3 each)" in text

@@ -200,7 +200,9 @@ def result_text(r):
         lines.append(f"  objective {obj['name']}: error weight << {obj['beta_shift']}"
                      + (", late ticks weighted 2x/4x" if obj["late_weights"] else "")
                      + (f", + a {obj['small_step']:g} x step experiment" if obj["small_step"]
-                        else ""))
+                        else "")
+                     + (f", + the same at {obj['stress_gain']:g}x the output gain (stress)"
+                        if obj.get("stress_gain") else ""))
     lines += sensor_lines(r.get("sensor"))
     lines += [
         f"best codes (kp, ki, kd) = {tuple(r['codes'])}: {format_gains(r['gains'])}",
