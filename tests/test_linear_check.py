@@ -104,8 +104,11 @@ def test_stability_is_the_characteristic_polynomial(codes):
 
 
 def test_the_default_optimum_of_a_lightly_damped_plant_is_unstable():
-    """Issue 20's case: the fitness optimum of (15, 15, 1) on this plant is not a loop."""
-    ev = make_evaluator("tf:1;1,1.2,1.2,1")
+    """Issue 20's case: the fitness optimum of (15, 15, 1) on this plant is not a loop (under
+    the gain ranges of the 2 x ZN, Ki = Kp/T_sum rule, given here: the pair-cancelling rule
+    replaced it for this plant)."""
+    ev = make_evaluator("tf:1;1,1.2,1.2,1", kp_max=0.5280000000001985,
+                        ki_max=0.0251428571428667, kd_max=0.3785586558301411)
     assert not linear_check(ev, (15, 15, 1))["stable"]
 
 

@@ -218,10 +218,13 @@ def test_tf_channel_follows_the_documented_rules():
     given = parse_plant("tf:2;5,1;delay=1", kp_max=3.0, ki_max=0.5, kd_max=1.5, window=12.0)
     assert given.ranges.maxima == pytest.approx((3.0, 0.5, 1.5))
     assert given.window == pytest.approx(12.0)
-    # integrating plant: step from the velocity gain, reaction-curve rule
+    # integrating plant: step from the velocity gain, the integrating PD rule (K_v = T1 = 1,
+    # N = 10: Kp = sqrt(N / (2 K_v T1)), Ki = K_v Kp^2 / 4, Kd = Kp T1; tops 2 x those)
     integ = parse_plant("tf:1;1,1,0")
     assert integ.v_final == pytest.approx(0.4 * 2.5 * 1.0 * 1.0)
-    assert "reaction curve" in integ.notes
+    assert "integrating PD rule" in integ.notes
+    kp = math.sqrt(10 / 2)
+    assert integ.ranges.maxima == pytest.approx((2 * kp, 2 * kp ** 2 / 4, 2 * kp), rel=1e-9)
     # first order: no ZN estimate, twice Kuhn's fast T-sum rule (K = 2, T_sum = 0.5 s)
     first = parse_plant("tf:2;0.5,1")
     assert first.ranges.maxima == pytest.approx((2.0, 4.0, 2 * 1.0 * 0.194 * 0.5))

@@ -32,8 +32,30 @@ Plants
       plants tried). A plant without dead time and without a finite ultimate gain (first
       order, or a biproper one) has no ZN estimate: twice Kuhn's "fast" T-sum rule is used,
       ``Kp_max = 4 / |K_dc|``, ``Ki_max = Kp_max / T_sum``, ``Kd_max = 0.78 T_sum / |K_dc|``.
-      Any ``--k*-max`` given replaces its rule value. An open-loop unstable plant needs all
-      three options.
+      Two plant classes, detected from the poles, get a design-based rule instead (ZN's
+      rules put their well-damped region outside the grid: ``T_sum = 2/(zeta wn)`` of a lightly
+      damped pair makes ``Kp_max / T_sum`` far too small a Ki, and the reaction curve of an
+      integrating plant is erratic). Both cancel the dominant dynamics with the PID's zeros
+      and set the remaining loop ``L = k g / (s (1 + Sigma s))`` to the technical (modulus)
+      optimum ``k g Sigma = 1/2`` (closed-loop damping 0.7), where ``Sigma`` holds the
+      derivative filter ``tau = Kd / N`` (``N`` = the channel's ``derivative_n``) and the lags
+      and dead time left uncancelled; the top codes are ``RANGE_FACTOR`` (2) x the design, so
+      it sits mid-range:
+
+      - **pair-cancelling rule**: a complex pole pair with ``zeta < LIGHT_ZETA`` (the least
+        damped one; ``wn`` its natural frequency): the zeros ``Kd (s^2 + 2 zeta wn s + wn^2)``
+        cancel it, ``Kd = Ki / wn^2``, ``Kp = 2 zeta Ki / wn`` and ``Ki`` solves
+        ``|K_dc| Ki (Ki / (N wn^2) + T_rest) = 1/2`` (``T_rest``: ``T_sum`` less the pair's
+        ``2 / (zeta wn)``, i.e. the other lags plus the dead time);
+      - **integrating PD rule**: exactly one pole at the origin and at least one lag, all
+        real (velocity gain ``K_v``, largest lag ``T1``, the smaller lags plus the dead time
+        counted as a dead time ``theta`` as in SIMC; a bare ``K_v / s`` keeps the ZN rule):
+        ``Kd = Kp T1`` puts the derivative's zero on ``T1``, ``Kp`` solves
+        ``K_v Kp (Kp T1 / N + theta) = 1/2`` and ``Ki = K_v Kp^2 / 4`` (SIMC's integral time
+        ``4 (tau_c + theta) = 4 / (K_v Kp)``).
+
+      The window rule is the same for all. Any ``--k*-max`` given replaces its rule value. An
+      open-loop unstable plant needs all three options.
 """
 
 from dataclasses import replace
@@ -63,6 +85,15 @@ MAX_WINDOW_FACTOR = 100
 #: Most samples in a channel preset's ``--window`` (its dt is fixed): 10x the presets' 2000
 #: (a 20000-sample tune takes ~20 s and ~0.8 GB; the fitness experiments hold every sample).
 MAX_WINDOW_SAMPLES = 20000
+#: Pair-cancelling rule: a plant whose least damped complex pole pair has ``zeta`` below this
+#: gets it (module docstring). Chosen on the FIT half of ``plant_family(2026, 48)``
+#: (``benchmarks/bench_objective.py``): 0.6, which also takes the ``complex`` kind (zeta
+#: 0.49 there), scored the same sum of goal fractions as 0.3, so the rule stays on the lightly
+#: damped pairs (zeta <= 0.25 in the family) and the other kinds keep the ZN rule.
+LIGHT_ZETA = 0.3
+#: The pair-cancelling and integrating PD rules' top codes are this multiple of the design's
+#: gains (the design sits mid-range).
+RANGE_FACTOR = 2.0
 
 
 def _parse_coeffs(text, what, spec):
@@ -149,11 +180,93 @@ def _step_target(num, den, k_dc, finite, t_sum):
     return step, step_rule
 
 
-def _rule_ranges(ch, label, poles, k_dc, finite, t_i):
+def _least_damped_pair(poles):
+    """``(wn, zeta)`` of the least damped complex pole pair, or None (real poles only)."""
+    best = None
+    for p in poles:
+        if p.imag > 1e-9 * abs(p):
+            wn = abs(p)
+            zeta = -p.real / wn
+            if best is None or zeta < best[1]:
+                best = (wn, zeta)
+    return best
+
+
+def _optimum_gain(k, t_d, theta, n_d):
+    """Loop gain ``g`` of the technical (modulus) optimum of ``L = k g / (s (1 + Sigma s))``.
+
+    ``Sigma = g t_d / N + theta`` (the derivative filter ``tau = Kd / N`` with ``Kd = g t_d``,
+    plus the lags and dead time the controller does not cancel): ``k g Sigma = 1/2``, the
+    positive root of ``(k t_d / N) g^2 + k theta g - 1/2 = 0``.
+    """
+    a = k * t_d / n_d
+    b = k * theta
+    if a > 0:
+        return (-b + math.sqrt(b * b + 2.0 * a)) / (2.0 * a)
+    return 0.5 / b if b > 0 else None
+
+
+def _pair_cancelling_ranges(poles, k_dc, delay, n_d):
+    """Rule ranges for a lightly damped pair (module docstring: pair-cancelling rule), or None."""
+    pair = _least_damped_pair(poles)
+    if pair is None or not pair[1] < LIGHT_ZETA:
+        return None
+    wn, zeta = pair
+    # the lags and dead time the PID's zeros do not cancel (the pair counted once)
+    rest = max(_time_sum(poles, delay) - 2.0 / (zeta * wn), 0.0)
+    # zeros on the pair: Kd (s^2 + 2 zeta wn s + wn^2) / s, so L = |K| Ki / (s (1 + tau s)...)
+    # with Kd = Ki / wn^2
+    ki = _optimum_gain(abs(k_dc), 1.0 / wn ** 2, rest, n_d)
+    design = (2.0 * zeta * ki / wn, ki, ki / wn ** 2)
+    return ([RANGE_FACTOR * g for g in design],
+            f"pair-cancelling rule (zeta {zeta:.3g} < {LIGHT_ZETA:g}, wn {wn:.4g} rad/s, "
+            f"T_rest {rest:.4g} s): {RANGE_FACTOR:g} x (2 zeta Ki/wn, Ki, Ki/wn^2), "
+            f"|K| Ki (Ki/(N wn^2) + T_rest) = 1/2")
+
+
+def _integrating_ranges(poles, k_vel, delay, n_d):
+    """Rule ranges for one integrator with lags (module docstring: integrating PD rule)."""
+    at_origin = np.abs(poles) <= 1e-9 * max(1.0, float(np.max(np.abs(poles))))
+    if int(np.sum(at_origin)) != 1 or np.any(np.abs(poles[~at_origin].imag) > 0):
+        return None
+    if k_vel is None or not (k_vel > 0 and math.isfinite(k_vel)):
+        return None
+    taus = sorted((1.0 / abs(p.real) for p in poles[~at_origin]), reverse=True)
+    if not taus:
+        return None              # a bare integrator (with dead time): nothing for Kd to cancel
+    t_1 = taus[0]
+    theta = sum(taus[1:]) + delay            # SIMC: the smaller lags count as dead time
+    # the derivative's zero cancels the lag T1 (Kd = Kp T1): L = Kp K_v e^(-theta s) /
+    # (s (1 + tau s)) with tau = Kd/N = Kp T1/N; technical optimum K_v Kp (Kp T1/N + theta) = 1/2
+    kp = _optimum_gain(k_vel, t_1, theta, n_d)
+    # SIMC's integral time 4 (tau_c + theta) = 4 / (K_v Kp)
+    design = (kp, k_vel * kp ** 2 / 4.0, kp * t_1)
+    return ([RANGE_FACTOR * g for g in design],
+            f"integrating PD rule (K_v {k_vel:.4g}, T1 {t_1:.4g} s, theta {theta:.4g} s): "
+            f"{RANGE_FACTOR:g} x (Kp, K_v Kp^2/4, Kp T1), K_v Kp (Kp T1/N + theta) = 1/2")
+
+
+def _velocity_gain(num, den):
+    """``K_v = lim s G(s)`` for a plant with one pole at the origin (den[-1] == 0), else None."""
+    if num is None or den is None or len(den) < 2 or den[-1] != 0 or den[-2] == 0:
+        return None
+    return num[-1] / den[-2]
+
+
+def _rule_ranges(ch, label, poles, k_dc, finite, t_i, *, num=None, den=None, delay=0.0):
     """Rule values of ``(kp_max, ki_max, kd_max)`` and what rule gave them (module docstring)."""
     if np.any(poles.real > 1e-9):
         raise ValueError(f"plant {label} is open-loop unstable: no default gain "
                          f"ranges; give --kp-max, --ki-max and --kd-max")
+    if finite:
+        pair = _pair_cancelling_ranges(poles, k_dc, delay, ch.derivative_n)
+        if pair is not None:
+            return pair
+    else:
+        integ = _integrating_ranges(poles, _velocity_gain(num, den), delay,
+                                    ch.derivative_n)
+        if integ is not None:
+            return integ
     zn, how = _zn_estimate(ch)
     if zn is not None:
         return [2.0 * zn[0], 2.0 * zn[0] / t_i, 2.0 * zn[2]], f"2 x ZN ({how}), Ki = Kp/T_sum"
@@ -229,7 +342,8 @@ def tf_channel(num, den, delay=0.0, *, window=None, ranges=None, name=None):
     given = [None, None, None] if ranges is None else list(ranges)
     if any(g is None for g in given):
         t_i = t_sum if t_sum > 0 else window / 4.0
-        rule, what = _rule_ranges(ch, label, poles, k_dc, finite, t_i)
+        rule, what = _rule_ranges(ch, label, poles, k_dc, finite, t_i, num=list(num),
+                                  den=list(den), delay=delay)
         notes.append(f"gain ranges: {what}: kp {rule[0]:.4g}, ki {rule[1]:.4g}, "
                      f"kd {rule[2]:.4g}" + (" (some given)" if any(g is not None for g in given)
                                             else ""))

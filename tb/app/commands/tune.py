@@ -10,8 +10,10 @@ a command there): ``--plant 'tf:1;1,3,3,1'``. Order at most 10, proper (NUM no l
 DEN). For a ``tf:`` plant the chip's ``u`` drives the plant
 input directly, the step goes from 0 to 0.4 x 2.5 V x |DC gain| (1.0 for an integrating plant),
 the window is 4x the sum of the plant's time constants and dead time (sample period = window /
-2000), and each gain's top code is twice its Ziegler-Nichols value unless ``--kp-max``,
-``--ki-max``, ``--kd-max`` are given (details: ``tb/studies/tuning.py``).
+2000), and each gain's top code is twice its Ziegler-Nichols value (a lightly damped pole pair,
+zeta < 0.3, or one integrator: twice a design whose zeros cancel the pair or the lag, the
+pair-cancelling and integrating PD rules) unless ``--kp-max``, ``--ki-max``, ``--kd-max`` are
+given (details: ``tb/studies/plants.py``).
 
 Above 6 gain bits the replica fitness is simulated on demand (blocks of 8x8x8 codes) rather
 than tabulated, unless --exhaustive asks for the full table (2^(3B) step experiments: minutes
