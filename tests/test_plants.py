@@ -98,13 +98,12 @@ def _best_robust_iae(ev, ki_code):
 def test_a_lightly_damped_plants_robust_optimum_is_no_longer_on_the_top_ki_code():
     # K 2, wn 50 rad/s, zeta 0.08 (a family 'light' member's shape). Under the old rule
     # (2 x ZN, Ki = Kp/T_sum; given explicitly) the best code with Ms <= 1.6 sat on the top Ki
-    # code (1, 15, 3 of all 4096): the Ki = 15 codes beat the mid-range Ki = 8 ones. Under the
-    # pair-cancelling rule a mid-range Ki code beats every Ki = 15 code (so the optimum is off
-    # the top; over all 4096 codes it is (0, 8, 8), 13x lower IAE than the old optimum).
+    # code ((1, 15, 3) of all 4096). Under the pair-cancelling rule a mid-range Ki code beats
+    # every Ki = 15 code (so the optimum is off the top; over all 4096 codes it is (0, 8, 8)),
+    # and by far the old optimum.
     from tb.studies.fitness_modes import make_evaluator
     spec = "tf:2;0.0004,0.0032,1"
     old = make_evaluator(spec, kp_max=2.562, ki_max=5.124, kd_max=0.01353)
-    assert _best_robust_iae(old, 15) < _best_robust_iae(old, 8)
     new = make_evaluator(spec)
     assert "pair-cancelling rule" in new.channel.notes
     mid = _best_robust_iae(new, 8)

@@ -52,7 +52,9 @@ Plants
         counted as a dead time ``theta`` as in SIMC; a bare ``K_v / s`` keeps the ZN rule):
         ``Kd = Kp T1`` puts the derivative's zero on ``T1``, ``Kp`` solves
         ``K_v Kp (Kp T1 / N + theta) = 1/2`` and ``Ki = K_v Kp^2 / 4`` (SIMC's integral time
-        ``4 (tau_c + theta) = 4 / (K_v Kp)``).
+        ``4 (tau_c + theta) = 4 / (K_v Kp)``). Known limit: where ``Kp > N`` (``K_v T1 <
+        1 / (2 N)`` without dead time) the filter ``tau = Kp T1 / N`` is slower than the lag
+        it should cancel, and the design is bound by the filter, not the plant.
 
       The window rule is the same for all. Any ``--k*-max`` given replaces its rule value. An
       open-loop unstable plant needs all three options.
