@@ -22,7 +22,9 @@ of the step, its fitness added). Names (``benchmarks/bench_objective.py`` measur
     only (not in the RTL or the live loop).
 
 :data:`CHOSEN` is the objective chosen on the plant family's FIT half (largest sum of the four
-goals' pass fractions, ``bench_objective.py``); it is not the default, which stays the paper's.
+goals' pass fractions, ``bench_objective.py``) among those the RTL and the live loop run; it is
+not the default, which stays the paper's. With the replica-only stress objectives in the race,
+``small-late3-x2`` wins on FIT by a hair (3.42 against 3.38: more robust, higher IAE).
 
 Examples
 --------
