@@ -1,8 +1,11 @@
 """Bad input catalogue for the ``swarmpid`` CLI (issue 8), and atomic output files.
 
-Every case runs ``python -m tb.app.cli ...`` in a subprocess and must end with exit status 2 and
-exactly one line on stderr, no traceback, nothing else (warnings at exit included). Two kinds
-of cases:
+Every case runs ``python -m tb.app.cli ...`` in a process of its own and must end with exit
+status 2 and exactly one line on stderr, no traceback, nothing else (warnings at exit included).
+In the default run those processes are forked by :mod:`tests.cli_server` after the start-up
+common to every run (the imports, ~2 s a process); a sample also runs in fresh interpreters
+(and must answer exactly as the forked ones), and ``-m slow`` runs every case in a fresh
+interpreter too. Two kinds of cases:
 
 * generic ones, built from :data:`tb.app.cli.COMMANDS` and each command's own argparse parser when
   this module is collected, so commands added later are covered: an unknown option, a missing
@@ -31,6 +34,7 @@ import pytest
 import tb.io.atomic
 import tb.app.cli
 from tb.app.cli import COMMANDS, build_parser
+from tests.cli_server import cli_env, run_cli
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SWARMPID = [sys.executable, "-m", "tb.app.cli"]
@@ -79,11 +83,21 @@ BAD_VCDS = {
 }
 
 
-def _run(argv, cwd, timeout=120):
-    env = {k: v for k, v in os.environ.items() if k != "SWARMPID_DEBUG"}
-    env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
+def _run(argv, cwd, timeout=120, fresh=False):
+    """``python -m tb.app.cli ARGV`` in ``cwd``: a ``CompletedProcess`` (text stdout, stderr).
+
+    ``fresh``: in a new interpreter (``subprocess.run``); else in a child that the fork server
+    of :mod:`tests.cli_server` forks after the common start-up (the same process otherwise)."""
+    if not fresh:
+        return run_cli(argv, cwd, timeout=timeout)
     return subprocess.run(SWARMPID + list(argv), capture_output=True, text=True,
-                          timeout=timeout, cwd=cwd, env=env)
+                          timeout=timeout, cwd=cwd, env=cli_env())
+
+
+#: the ``fresh`` argument of :func:`_run` for the parametrised catalogues: served by the fork
+#: server in the default run, fresh interpreters under ``-m slow``
+RUNNERS = [pytest.param(False, id="forked"),
+           pytest.param(True, id="fresh", marks=pytest.mark.slow)]
 
 
 def _assert_one_line_status_2(proc, argv):
@@ -173,9 +187,10 @@ def _generic_cases():
 GENERIC = _generic_cases()
 
 
+@pytest.mark.parametrize("fresh", RUNNERS)
 @pytest.mark.parametrize("argv, what", GENERIC, ids=[w for _, w in GENERIC])
-def test_generic_bad_input(argv, what, files):
-    _assert_one_line_status_2(_run(argv, files), argv)
+def test_generic_bad_input(argv, what, files, fresh):
+    _assert_one_line_status_2(_run(argv, files, fresh=fresh), argv)
 
 
 def test_generic_cases_cover_every_command():
@@ -258,18 +273,42 @@ def _marks(case):
     return [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
 
 
+def _catalogue_argv(cmd, args, files):
+    unreadable = _unreadable(files) if "{unreadable}" in args else None
+    return [cmd] + [a.replace("{files}", str(files)).replace("{unreadable}", unreadable or "")
+                    for a in args]
+
+
+@pytest.mark.parametrize("fresh", RUNNERS)
 @pytest.mark.parametrize("cmd, args", [pytest.param(*c, marks=_marks(c), id=_case_id(c))
                                        for c in CATALOGUE])
-def test_catalogue(cmd, args, files):
+def test_catalogue(cmd, args, files, fresh):
     if cmd not in COMMANDS:
         pytest.skip(f"{cmd!r} is not registered in tb.app.cli.COMMANDS yet")
-    unreadable = _unreadable(files) if "{unreadable}" in args else None
-    argv = [cmd] + [a.replace("{files}", str(files)).replace("{unreadable}", unreadable or "")
-                    for a in args]
+    argv = _catalogue_argv(cmd, args, files)
     before = sorted(os.listdir(files))
-    _assert_one_line_status_2(_run(argv, files), argv)
+    _assert_one_line_status_2(_run(argv, files, fresh=fresh), argv)
     # nothing written next to the inputs, no temporary left behind
     assert sorted(os.listdir(files)) == before
+
+
+#: cases run in fresh interpreters in the default run as well: one of each kind (an argparse
+#: error, a parameter a block rejects, a missing file, a malformed file, a bad plant), across
+#: the commands; a fresh interpreter must give the forked child's answer exactly
+FRESH_SAMPLE = [
+    ["no-such-command"], ["verilog", "--channels", "0"], ["demo", "--particles", "x"],
+    ["waves", "{files}/no_such_file.vcd"], ["waves", "garbage.vcd"],
+    ["tune", "--plant", "bogus"], ["sweep", "--no-such-option"], ["scenario"],
+]
+
+
+@pytest.mark.parametrize("argv", FRESH_SAMPLE, ids=[" ".join(a) for a in FRESH_SAMPLE])
+def test_a_fresh_interpreter_answers_as_the_forked_child(argv, files):
+    argv = _catalogue_argv(argv[0], argv[1:], files)
+    fresh, forked = _run(argv, files, fresh=True), _run(argv, files)
+    _assert_one_line_status_2(fresh, argv)
+    assert (forked.returncode, forked.stdout, forked.stderr) == \
+        (fresh.returncode, fresh.stdout, fresh.stderr)
 
 
 def test_catalogue_size():
