@@ -3,14 +3,13 @@
 
 import json
 import os
-import subprocess
-import sys
 from fractions import Fraction
 
 import pytest
 import vcdvcd
 
 from tb.app.scenario_file import ScenarioFileError, load_scenario
+from tests.cli_server import run_cli
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -26,8 +25,9 @@ OVERLOAD = {
 
 
 def _cli(*argv):
-    return subprocess.run([sys.executable, "-m", "tb.app.cli", "scenario", *argv], cwd=ROOT,
-                          capture_output=True, text=True, timeout=600)
+    # forked after the CLI's common start-up (tests/cli_server.py; fresh interpreters:
+    # tests/test_bad_input.py)
+    return run_cli(["scenario", *argv], ROOT, timeout=600)
 
 
 def _write(tmp_path, data, name="s.json"):

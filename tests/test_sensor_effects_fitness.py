@@ -2,8 +2,6 @@
 and ``--evaluate`` with ``--sensor-ripple`` / ``--sensor-noise``."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -12,6 +10,7 @@ from analog_models.sensor_ripple import ChargePumpRipple
 from analog_models.tachometer import TachometerSensor
 from tb.bridge.evaluation import Evaluator
 from tb.studies.fitness_modes import make_evaluator, sensor_options
+from tests.cli_server import ROOT, run_cli
 
 CODES = np.array([[6, 6, 6], [10, 4, 10], [3, 2, 1]])
 
@@ -72,8 +71,8 @@ def test_sensor_options_validate():
 
 
 def _swarmpid(*args):
-    return subprocess.run([sys.executable, "-m", "tb.app.cli", *args], capture_output=True,
-                          text=True, timeout=300)
+    # forked after the CLI's common start-up (tests/cli_server.py)
+    return run_cli(list(args), ROOT, timeout=300)
 
 
 def test_tune_json_and_text_report_the_sensor_effects():

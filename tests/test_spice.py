@@ -12,14 +12,13 @@ in the default run). The open-loop causes are the behavioural model's two simpli
 netlist, and fixing the model is outside this change.
 """
 
-import subprocess
-import sys
 
 import pytest
 
 from tb.bridge.evaluation import channel_preset, circuit_for
 from tb.studies.spice import ngspice_missing, open_loop_check, open_loop_netlist
 from tb.studies.spice_loop import loop_check, loop_netlist
+from tests.cli_server import ROOT, run_cli
 
 TOLERANCE = 10e-3   # V, issue 15
 
@@ -96,22 +95,19 @@ def test_open_loop_matches_the_behavioural_model(channel, codes, known, need_ngs
 
 def test_cli_writes_the_netlist_and_rejects_bad_codes(tmp_path):
     out = tmp_path / "m.cir"
-    run = [sys.executable, "-m", "tb.app.cli", "spice", "--channel", "motor"]
-    proc = subprocess.run(run + ["--codes", "6,5,9", "-o", str(out)], capture_output=True,
-                          text=True, timeout=120)
+    # forked after the CLI's common start-up (tests/cli_server.py)
+    run = ["spice", "--channel", "motor"]
+    proc = run_cli(run + ["--codes", "6,5,9", "-o", str(out)], ROOT)
     assert proc.returncode == 0, proc.stderr
     assert out.read_text() == open_loop_netlist("motor", (6, 5, 9))
     for codes, message in (("6,5", "--codes needs three"), ("6,5,16", "0..15")):
-        proc = subprocess.run(run + ["--codes", codes], capture_output=True, text=True,
-                              timeout=120)
+        proc = run_cli(run + ["--codes", codes], ROOT)
         assert proc.returncode == 2
         assert len(proc.stderr.splitlines()) == 1 and message in proc.stderr
 
 
 def test_cli_run_prints_the_difference_and_where(need_ngspice):
-    proc = subprocess.run([sys.executable, "-m", "tb.app.cli", "spice", "--channel", "thermal",
-                           "--codes", "5,6,4", "--run"], capture_output=True, text=True,
-                          timeout=120)
+    proc = run_cli(["spice", "--channel", "thermal", "--codes", "5,6,4", "--run"], ROOT)
     assert proc.returncode == 0, proc.stderr
     assert "ngspice-" in proc.stdout
     assert "thermal codes 5,6,4: open loop max |du| = " in proc.stdout and " at t = " in \
@@ -167,9 +163,8 @@ def test_closed_loop_fitness_model_matches_spice_at_the_motor_top_code(need_ngsp
 
 
 def test_cli_plant_run_prints_the_three_loops(need_ngspice):
-    proc = subprocess.run([sys.executable, "-m", "tb.app.cli", "spice", "--channel", "motor",
-                           "--codes", "6,5,9", "--plant", "--run"], capture_output=True,
-                          text=True, timeout=120)
+    proc = run_cli(["spice", "--channel", "motor", "--codes", "6,5,9", "--plant", "--run"],
+                   ROOT)
     assert proc.returncode == 0, proc.stderr
     for label in ("SPICE", "ClosedLoop (fitness)", "PidSimulator loop"):
         assert label in proc.stdout
