@@ -14,7 +14,8 @@ simulator and core serves them (cached in ``sim_build/xsim``): the online scenar
 with the live experiment (the bridge's online default: test offsets, guards woken tick by tick,
 windows from ``measure_start``), ``sustained_online_plain`` the older online mode without it
 (the same core as the replica runs). The default run takes each scenario on one of the two
-simulators and the chip's configuration on both (:data:`DEFAULT_PAIRS`); ``-m slow`` every pair.
+simulators and the chip's configuration on both (:data:`DEFAULT_PAIRS`; ``momentary`` on Icarus
+is the run of the VCD test); ``-m slow`` every pair.
 A simulator is skipped only when it is absent (the ``need_simulator`` fixture of
 ``conftest.py``).
 """
@@ -80,17 +81,23 @@ def _reference(name):
     return _amaranth[name]
 
 
-#: The default run compares each scenario on one simulator, alternating, and the chip's own
-#: configuration on both; ``-m slow`` runs every scenario on every simulator (each pair is a
-#: 5-25 s simulation, and the two simulators run the same generated Verilog).
-DEFAULT_PAIRS = {("icarus", "momentary"), ("verilator", "sustained_online"),
-                 ("icarus", "sustained_online_plain"), ("verilator", "sustained_replica"),
-                 ("icarus", "sustained_online_chip"), ("verilator", "sustained_online_chip"),
-                 ("icarus", "sustained_replica_late"), ("verilator", "sustained_replica_memo")}
+#: The default run compares each scenario on one simulator and the chip's own configuration on
+#: both; ``-m slow`` runs every scenario on every simulator (each pair is a 5-25 s simulation,
+#: and the two simulators run the same generated Verilog). Verilator takes the two cores with
+#: the live experiment: each further core would be a Verilator build of its own (about a minute
+#: of C++ compilation on a fresh clone), while Icarus builds in seconds. ``momentary`` on Icarus
+#: is compared, with every check of :func:`_assert_same_run`, by
+#: ``test_icarus_vcd_has_the_amaranth_time_axis``.
+DEFAULT_PAIRS = {("verilator", "sustained_online"), ("icarus", "sustained_online_plain"),
+                 ("icarus", "sustained_replica"), ("icarus", "sustained_online_chip"),
+                 ("verilator", "sustained_online_chip"), ("icarus", "sustained_replica_late"),
+                 ("icarus", "sustained_replica_memo")}
+#: the pairs the default run compares in another test
+ELSEWHERE = {("icarus", "momentary")}
 
 
 def _pairs():
-    assert {n for _, n in DEFAULT_PAIRS} == set(SCENARIOS)
+    assert {n for _, n in DEFAULT_PAIRS | ELSEWHERE} == set(SCENARIOS)
     return [pytest.param(sim, name, id=f"{sim}-{name}",
                          marks=() if (sim, name) in DEFAULT_PAIRS else pytest.mark.slow)
             for sim in SIMULATORS for name in SCENARIOS]
@@ -99,9 +106,14 @@ def _pairs():
 @pytest.mark.parametrize("simulator, name", _pairs())
 def test_scenario_records_equal_amaranth(simulator, name, need_simulator):
     need_simulator(simulator)
-    ref = _reference(name)
     func, kwargs = SCENARIOS[name]
     got = func(backend=simulator, **{**SMALL, **kwargs})
+    _assert_same_run(_reference(name), got, simulator, name)
+
+
+def _assert_same_run(ref, got, simulator, name):
+    """``got`` (scenario ``name`` on ``simulator``) is the Amaranth run ``ref``, record for
+    record, and did something worth comparing."""
     assert got.run.backend == simulator and ref.run.backend == "amaranth"
     diff = first_record_difference(ref.run, got.run, "amaranth", simulator)
     assert diff is None, diff
@@ -207,7 +219,8 @@ def test_icarus_vcd_has_the_amaranth_time_axis(tmp_path):
     ref = _reference("momentary")
     path = tmp_path / "momentary.vcd"
     got = scenarios.momentary(backend="icarus", vcd=str(path), **SMALL)
-    assert first_record_difference(ref.run, got.run) is None
+    # the pair (icarus, momentary) of test_scenario_records_equal_amaranth, with waves on
+    _assert_same_run(ref, got, "icarus", "momentary")
     vcd = vcdvcd.VCDVCD(str(path))
     select = next(n for n in vcd.get_signals() if re.fullmatch(r"swarmpid_xsim\.d0\.select.*", n))
     period = got.bridge.clock_period
