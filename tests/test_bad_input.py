@@ -442,6 +442,12 @@ def _complete(path):
     return False
 
 
+#: the tests of cached_scenarios run on one pytest-xdist worker (--dist loadgroup,
+#: pyproject.toml): the three scenario runs once per session, not once per worker
+DEMO_GROUP = pytest.mark.xdist_group("test_bad_input.py::cached_scenarios")
+
+
+@DEMO_GROUP
 @pytest.mark.parametrize("where, exc, status", [
     ("sustained.vcd", OSError(errno.ENOSPC, "No space left on device"), 2),
     ("fig10_gains.png", KeyboardInterrupt(), 130),
@@ -494,6 +500,7 @@ def test_demo_failing_mid_run_leaves_the_old_set(where, exc, status, tmp_path,
         assert (out / name).read_bytes() == old[name], name
 
 
+@DEMO_GROUP
 def test_demo_that_succeeds_replaces_every_file_whole(tmp_path, monkeypatch, capsys,
                                                       cached_scenarios):
     _fake_scenarios(monkeypatch, cached_scenarios)

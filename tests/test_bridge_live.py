@@ -21,8 +21,11 @@ from tb.bridge.mixed_signal import MixedSignalBridge, live_experiment_defaults
 
 SMALL = dict(pso=dict(particles=4, iterations=3, seed=5), window=50)
 
-# the validation tests leave bridges whose cores were never simulated
-pytestmark = pytest.mark.filterwarnings("ignore::amaranth.hdl.UnusedElaboratable")
+# the validation tests leave bridges whose cores were never simulated; one pytest-xdist worker
+# runs this module (--dist loadgroup, pyproject.toml), so that its module-scoped runs are
+# computed once per session, not once per worker
+pytestmark = [pytest.mark.filterwarnings("ignore::amaranth.hdl.UnusedElaboratable"),
+              pytest.mark.xdist_group("test_bridge_live")]
 
 
 @pytest.fixture(scope="module")

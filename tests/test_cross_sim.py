@@ -23,6 +23,10 @@ from tb.verif.cross_sim import (GENERATOR_LINT, SIMULATORS, CrossSim, CrossSimEr
 from tb.verif.testbenches import TESTBENCHES, make_dut, run_amaranth
 from tb.verif.transactions import StreamMismatch, assert_same_stream
 
+#: one pytest-xdist worker runs this module (--dist loadgroup, pyproject.toml), so that its
+#: module-scoped runs are computed once per session, not once per worker
+pytestmark = pytest.mark.xdist_group("test_cross_sim")
+
 #: Every testbench with its defaults, plus variants on other designs (a 16-channel allocator
 #: with three blocks, a core that gives up after one tuning) and on other stimuli. The
 #: core_throughput jobs tick 2 cycles (edge by edge) and 38 or 498 (one timer jump) at a time.

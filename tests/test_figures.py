@@ -8,6 +8,10 @@ import pytest
 from tb.app import figures, scenarios
 from tb.studies.sweep_outputs import seeds_text, study_figure
 
+#: one pytest-xdist worker runs this module (--dist loadgroup, pyproject.toml), so that its
+#: module-scoped runs are computed once per session, not once per worker
+pytestmark = pytest.mark.xdist_group("test_figures")
+
 SMALL = dict(pso=dict(particles=3, iterations=2, seed=5), window=30)
 
 

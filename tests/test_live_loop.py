@@ -15,6 +15,10 @@ from tb.studies.live_loop import LiveLoopExperiment, check_guard_parameters
 from tb.studies.tuner_runs import run_tuner, tuner_kwargs
 from tb.studies.tuning import live_outcome, tune
 
+#: one pytest-xdist worker runs this module (--dist loadgroup, pyproject.toml), so that its
+#: module-scoped runs are computed once per session, not once per worker
+pytestmark = pytest.mark.xdist_group("test_live_loop")
+
 OPTIMA = {"motor": (6, 6, 6), "thermal": (2, 6, 2), "gyro": (5, 7, 5)}
 
 

@@ -15,6 +15,10 @@ from tb.studies.fitness_modes import make_evaluator
 from tb.studies.objectives import (CHOSEN, experiments_of, objective_names, parse_objective)
 from tb.studies.tuning import tune
 
+#: one pytest-xdist worker runs this module (--dist loadgroup, pyproject.toml), so that its
+#: module-scoped runs are computed once per session, not once per worker
+pytestmark = pytest.mark.xdist_group("test_objectives")
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

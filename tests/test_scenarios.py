@@ -8,6 +8,10 @@ from hdl.pso_tuner import PsoTunerModel
 from tb.app import scenarios
 from tb.bridge.evaluation import Evaluator
 
+#: one pytest-xdist worker runs this module (--dist loadgroup, pyproject.toml), so that its
+#: module-scoped runs are computed once per session, not once per worker
+pytestmark = pytest.mark.xdist_group("test_scenarios")
+
 SMALL = dict(pso=dict(particles=4, iterations=3, seed=5), window=50)
 
 

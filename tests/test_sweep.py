@@ -21,6 +21,10 @@ from tb.studies.sweep_outputs import csv_texts, write_outputs
 from tb.studies.sweep_tasks import LazyFitness, local_optimum_task, runs_task
 from tb.studies.tuner_runs import tuner_kwargs
 
+#: one pytest-xdist worker runs this module (--dist loadgroup, pyproject.toml), so that its
+#: module-scoped runs are computed once per session, not once per worker
+pytestmark = pytest.mark.xdist_group("test_sweep")
+
 SMALL = dict(studies=("particles", "convergence"), plants=("gyro",), seeds=4,
              particles=(4, 8), fixed_iterations=8, chunk=2)
 

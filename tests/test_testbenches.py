@@ -30,6 +30,10 @@ from tb.verif.testbenches import CORE_PARAMS, TESTBENCHES, core_bench, run_amara
 from tb.verif.transactions import (StreamMismatch, Transaction, TransactionLog,
                                    assert_same_stream, dumps, first_difference, loads)
 
+#: one pytest-xdist worker runs this module (--dist loadgroup, pyproject.toml), so that its
+#: module-scoped runs are computed once per session, not once per worker
+pytestmark = pytest.mark.xdist_group("test_testbenches")
+
 
 def T(cycle, source, kind, **fields):
     return Transaction(cycle, source, kind, fields)

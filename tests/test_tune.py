@@ -21,6 +21,10 @@ from tb.studies.plants import parse_plant, parse_tf, tf_channel
 from tb.studies.tuner_runs import run_tuner
 from tb.studies.tuning import tune
 
+#: one pytest-xdist worker runs this module (--dist loadgroup, pyproject.toml), so that its
+#: module-scoped runs are computed once per session, not once per worker
+pytestmark = pytest.mark.xdist_group("test_tune")
+
 SMALL = ["--particles", "6", "--iterations", "4"]
 
 TOP_KEYS = {"plant", "channel", "mode", "preset", "engine", "seed", "gain_bits", "tuner",
