@@ -83,12 +83,12 @@ def _reference(name):
 
 #: The default run compares each scenario on one simulator and the chip's own configuration on
 #: both; ``-m slow`` runs every scenario on every simulator (each pair is a 5-25 s simulation,
-#: and the two simulators run the same generated Verilog). Verilator takes the two cores with
-#: the live experiment: each further core would be a Verilator build of its own (about a minute
-#: of C++ compilation on a fresh clone), while Icarus builds in seconds. ``momentary`` on Icarus
-#: is compared, with every check of :func:`_assert_same_run`, by
-#: ``test_icarus_vcd_has_the_amaranth_time_axis``.
-DEFAULT_PAIRS = {("verilator", "sustained_online"), ("icarus", "sustained_online_plain"),
+#: and the two simulators run the same generated Verilog). Verilator takes the chip's core only
+#: (the live experiment, its two steps, synchronisers, registered switches): each further core
+#: would be a Verilator build of its own (about a minute of C++ compilation on a fresh clone),
+#: while Icarus builds in seconds. ``momentary`` on Icarus is compared, with every check of
+#: :func:`_assert_same_run`, by ``test_icarus_vcd_has_the_amaranth_time_axis``.
+DEFAULT_PAIRS = {("icarus", "sustained_online"), ("icarus", "sustained_online_plain"),
                  ("icarus", "sustained_replica"), ("icarus", "sustained_online_chip"),
                  ("verilator", "sustained_online_chip"), ("icarus", "sustained_replica_late"),
                  ("icarus", "sustained_replica_memo")}
