@@ -292,13 +292,13 @@ def test_catalogue(cmd, args, files, fresh):
     assert sorted(os.listdir(files)) == before
 
 
-#: cases run in fresh interpreters in the default run as well: one of each kind (an argparse
-#: error, a parameter a block rejects, a missing file, a malformed file, a bad plant), across
-#: the commands; a fresh interpreter must give the forked child's answer exactly
+#: cases run in fresh interpreters in the default run as well: one of each kind (an unknown
+#: command, a missing argument, a parameter a block rejects, a missing file, a malformed file,
+#: a bad plant), across the commands; a fresh interpreter must give the forked child's answer
+#: exactly
 FRESH_SAMPLE = [
-    ["no-such-command"], ["verilog", "--channels", "0"], ["demo", "--particles", "x"],
-    ["waves", "{files}/no_such_file.vcd"], ["waves", "garbage.vcd"],
-    ["tune", "--plant", "bogus"], ["sweep", "--no-such-option"], ["scenario"],
+    ["no-such-command"], ["scenario"], ["verilog", "--channels", "0"],
+    ["waves", "{files}/no_such_file.vcd"], ["waves", "garbage.vcd"], ["tune", "--plant", "bogus"],
 ]
 
 
