@@ -185,6 +185,8 @@ class _Server:
         return self._read()
 
     def close(self):
+        if self.err.closed:
+            return
         try:
             self.proc.stdin.close()
             self.proc.wait(timeout=30)
@@ -216,9 +218,15 @@ def run_cli(argv, cwd, timeout=120):
     cwd=cwd, env=cli_env())``, served by a forked child of the fork server."""
     global _server
     argv = [str(a) for a in argv]
+    env = cli_env()
     with _lock:
-        if _server is None or _server.proc.poll() is not None:
-            _server = _Server(cli_env())
+        if _server is not None and (_server.proc.poll() is not None or _server.env != env):
+            # the environment is the start-up's (a test may have set a variable): a server
+            # started in another one cannot serve this run
+            _server.close()
+            _server = None
+        if _server is None:
+            _server = _Server(env)
             atexit.register(_server.close)
         got = _server.run(argv, cwd, timeout)
     stdout, stderr = _text(got["stdout"]), _text(got["stderr"])
