@@ -2,12 +2,16 @@
 
 For the hostile-input tests: a regression that reads a whole 2 GB file into memory must fail
 the test (a ``MemoryError`` under the cap, or a timeout), not eat the machine. The child's peak
-resident memory comes from ``wait4``'s resource usage, so each test can assert it too.
+resident memory (its ``VmHWM``, Linux's high-water mark) is measured too, so each test can
+assert it.
 
 * :func:`run_cli` starts ``python -m tb.app.cli ...`` (the real entry point and interpreter
-  start-up: about 2 s of imports and 110 MB).
+  start-up: about 2 s of imports and 110 MB). Its peak is the child's own high-water mark
+  (``VmHWM``), read while it runs: ``ru_maxrss`` of a forked-then-exec'd child starts at the
+  parent's resident size (Linux carries the pre-exec mm's high-water mark over ``execve``), so a
+  300 MB pytest worker made every child look 300 MB big.
 * :func:`run_forked` forks the test process and runs a function there (milliseconds: the
-  imports are done); the peak it reports is the growth over the parent's resident size.
+  imports are done); the peak it reports is the child's growth over its size at the fork.
 """
 
 import io
@@ -29,7 +33,7 @@ class Result:
     status: int            # exit status; -N for a signal; None after a timeout (killed)
     out: str
     err: str
-    peak_mb: float         # peak resident memory (run_forked: growth over the parent's)
+    peak_mb: float         # peak resident memory (run_forked: the child's growth)
     seconds: float
 
 
@@ -39,18 +43,23 @@ def _status(wait_status):
     return os.WEXITSTATUS(wait_status)
 
 
-def _wait(pid, timeout):
-    """Wait for ``pid`` at most ``timeout`` s (then SIGKILL): (status or None, rusage)."""
+def _wait(pid, timeout, poll=0.01, ready=lambda: True):
+    """Wait for ``pid`` at most ``timeout`` s (then SIGKILL): (status or None, rusage, the
+    largest ``VmHWM`` seen once ``ready()``, kB: a high-water mark, so only growth in the last
+    ``poll`` s before the exit can be missed)."""
     deadline = time.monotonic() + timeout
+    hwm = 0
     while True:
+        if ready():
+            hwm = max(hwm, _status_kb("VmHWM", pid))
         done, wait_status, usage = os.wait4(pid, os.WNOHANG)
         if done:
-            return _status(wait_status), usage
+            return _status(wait_status), usage, hwm
         if time.monotonic() > deadline:
             os.kill(pid, signal.SIGKILL)
             _, _, usage = os.wait4(pid, 0)
-            return None, usage
-        time.sleep(0.01)
+            return None, usage, hwm
+        time.sleep(poll)
 
 
 def _read(f):
@@ -87,26 +96,36 @@ def run_cli(argv, *, stdin=None, timeout=60, mem_mb=1024, cwd=None, signal_after
         if signal_after is not None:
             time.sleep(signal_after[0])
             proc.send_signal(signal_after[1])
-        status, usage = _wait(proc.pid, timeout)
+        status, _, hwm_kb = _wait(proc.pid, timeout, poll=0.005)
         proc.returncode = status if status is not None else -9     # Popen must not wait again
-        return Result(status, _read(out), _read(err), usage.ru_maxrss / 1024,
+        return Result(status, _read(out), _read(err), hwm_kb / 1024,
                       time.monotonic() - start)
 
 
-def _rss_kb():
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1])
+def _status_kb(field, pid="self"):
+    """A ``kB`` field of ``/proc/PID/status`` (0 when it is gone: a zombie has no mm)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith(field + ":"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
     return 0
 
 
 def _vm_bytes():
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmSize:"):
-                return int(line.split()[1]) << 10
-    return 0
+    return _status_kb("VmSize") << 10
+
+
+def _reset_peak():
+    """Start this process's ``VmHWM`` again from its current size (Linux: ``clear_refs`` 5):
+    after a fork it is the parent's high-water mark, which may be far above its size now."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+    except OSError:
+        pass
 
 
 def run_forked(fn, *, timeout=30, mem_mb=512, stdin_fd=None, close_fds=(), signal_after=None):
@@ -116,9 +135,14 @@ def run_forked(fn, *, timeout=30, mem_mb=512, stdin_fd=None, close_fds=(), signa
 
     ``stdin_fd`` becomes the child's fd 0; ``close_fds`` are closed in the child (the write
     end of a pipe the parent feeds, which the child would otherwise hold open for ever);
-    ``signal_after``: (seconds, signal) to send to the child once."""
-    base_kb = _rss_kb()
-    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+    ``signal_after``: (seconds, signal) to send to the child once.
+
+    The peak is the child's growth over its own size just after the fork (which counts only
+    the pages it maps: the parent's resident size also counts shared library pages the child
+    has not touched). The child writes both figures to a file; if it is killed before it can
+    write the second, the parent's last reading of its high-water mark stands in."""
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err, \
+            tempfile.TemporaryFile() as meter:
         sys.stdout.flush()
         sys.stderr.flush()
         start = time.monotonic()
@@ -126,6 +150,8 @@ def run_forked(fn, *, timeout=30, mem_mb=512, stdin_fd=None, close_fds=(), signa
         if pid == 0:                                   # the child: never returns
             status = 98
             try:
+                _reset_peak()
+                os.write(meter.fileno(), b"%d\n" % _status_kb("VmRSS"))
                 cap = _vm_bytes() + (mem_mb << 20)
                 resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
                 os.dup2(out.fileno(), 1)
@@ -153,14 +179,18 @@ def run_forked(fn, *, timeout=30, mem_mb=512, stdin_fd=None, close_fds=(), signa
                 try:
                     sys.stdout.flush()
                     sys.stderr.flush()
+                    os.write(meter.fileno(), b"%d\n" % _status_kb("VmHWM"))
                 finally:
                     os._exit(status)
         if signal_after is not None:
             time.sleep(signal_after[0])
             os.kill(pid, signal_after[1])
-        status, usage = _wait(pid, timeout)
-        return Result(status, _read(out), _read(err),
-                      max(0.0, (usage.ru_maxrss - base_kb) / 1024),
+        # the child's high-water mark counts only once it has been reset (the first line)
+        status, _, polled = _wait(pid, timeout, ready=lambda: os.fstat(meter.fileno()).st_size)
+        figures = [int(x) for x in _read(meter).split()]
+        base = figures[0] if figures else 0
+        hwm = figures[1] if len(figures) > 1 else polled
+        return Result(status, _read(out), _read(err), max(0.0, (hwm - base) / 1024),
                       time.monotonic() - start)
 
 

@@ -1,0 +1,36 @@
+"""The memory figures the hostile-input tests assert on measure the child, not the test process.
+
+CI failed once on ``waves /dev/zero``: "329 MB" for a CLI that peaks near 125 MB, because the
+pytest worker that started it had grown to 329 MB and ``ru_maxrss`` of a forked-then-exec'd child
+starts at its parent's size.
+"""
+
+from tests.capped_run import run_cli, run_forked
+
+
+def _hold(mb):
+    block = bytearray(mb << 20)
+    block[::4096] = b"\x01" * len(block[::4096])      # touch every page: resident, not reserved
+    return block
+
+
+def test_run_cli_reports_the_child_not_a_big_parent():
+    alone = run_cli(["--help"])
+    held = _hold(400)
+    try:
+        beside = run_cli(["--help"])
+    finally:
+        del held
+    assert alone.status == beside.status == 0
+    # the interpreter with the CLI's imports: tens of MB, far from the 400 MB the parent holds
+    assert 20 < beside.peak_mb < 300, beside.peak_mb
+    assert abs(beside.peak_mb - alone.peak_mb) < 40, (alone.peak_mb, beside.peak_mb)
+
+
+def test_run_forked_reports_growth_over_the_parent():
+    def child():
+        _hold(150)
+        return 0
+    r = run_forked(child)
+    assert r.status == 0
+    assert 140 < r.peak_mb < 200, r.peak_mb
