@@ -137,6 +137,11 @@ def zoh(A, B, dt):
     ------
     TypeError, ValueError
         For a non-real or non-positive ``dt`` or inconsistent shapes.
+    FloatingPointError
+        When the exponential fails its own identity ``A Bd = (Ad - I) B`` (a model so stiff,
+        e.g. a rotor inertia of 1e-300 kg m^2, that scaling and squaring loses every digit):
+        ``"zoh: exp(A dt) lost its accuracy (|A dt| = 6e+293, identity residual 1): the
+        model is too stiff for dt = 0.0001 s"``.
     """
     dt = _positive("zoh", "dt", dt)
     A, B, lead, n, m = _as_ab("zoh", A, B)
@@ -144,7 +149,37 @@ def zoh(A, B, dt):
     aug[..., :n, :n] = A * dt
     aug[..., :n, n:] = B * dt
     E = expm(aug)
-    return E[..., :n, :n].copy(), E[..., :n, n:].copy()
+    Ad, Bd = E[..., :n, :n].copy(), E[..., :n, n:].copy()
+    _check_identity(aug[..., :n, :n], aug[..., :n, n:], Ad, Bd, dt)
+    return Ad, Bd
+
+
+#: relative residual of ``A Bd = (Ad - I) B`` above which an exponential is refused; a correct
+#: one leaves ~1e-15, one that lost its digits (underflow in the squarings) ~1
+_IDENTITY_TOL = 1e-6
+
+
+def _check_identity(M, N, Ad, Bd, dt):
+    """``M Bd = (Ad - I) N`` (``M = A dt``, ``N = B dt``): what the Van Loan block of an exact
+    exponential satisfies (``M`` commutes with its exponential), checked relative to the
+    sizes of its terms. Cheap: one batched product per call."""
+    n = M.shape[-1]
+    if n == 0 or N.shape[-1] == 0:
+        return
+    size = lambda X: np.abs(X).max(axis=(-2, -1))                        # noqa: E731
+    with np.errstate(over="ignore", invalid="ignore", under="ignore"):
+        resid = size(M @ Bd - (Ad @ N - N))
+        scale = n * size(M) * size(Bd) + (n * size(Ad) + 1.0) * size(N)
+        rel = np.where(scale > 0, resid / np.where(scale > 0, scale, 1.0), 0.0)
+    finite = np.isfinite(Ad).all(axis=(-2, -1)) & np.isfinite(Bd).all(axis=(-2, -1))
+    rel = np.where(finite & np.isfinite(rel), rel, np.inf)
+    if np.all(rel <= _IDENTITY_TOL):
+        return
+    worst = np.unravel_index(np.argmax(rel), rel.shape)
+    norm = float(np.abs(M[worst]).sum(axis=-2).max())
+    raise FloatingPointError(f"zoh: exp(A dt) lost its accuracy (|A dt| = {norm:.3g}, identity "
+                             f"residual {float(rel[worst]):.3g}): the model is too stiff for "
+                             f"dt = {dt:g} s")
 
 
 def zoh_ss(A, B, C, D, dt):

@@ -9,6 +9,7 @@ simulation), deep nesting, an integer past Python's int-string limit, duplicate 
 """
 
 import json
+import re
 import math
 import time
 
@@ -46,9 +47,13 @@ DRY = [
     ("load_torque", {"load_torque": 1e308}, "motor",
      f"events[0].disturbance: the motor loop does not stay finite under {{'load_torque': "
      f"1e+308}} in a {DRY_TICKS}-tick dry run (overflow encountered in matmul)"),
+    # numpy/scipy builds differ in which failure comes first: an overflow flagged in a product
+    # (older builds), or squarings that underflow, refused by zoh's identity check
     ("rotor_inertia", {"rotor_inertia": 1e-300}, "motor",
-     "events[0].disturbance: the motor loop's model does not stay finite under "
-     "{'rotor_inertia': 1e-300} (overflow encountered in matmul)"),
+     r"events\[0\]\.disturbance: the motor loop's model does not stay finite under "
+     r"\{'rotor_inertia': 1e-300\} \((overflow encountered in matmul|zoh: exp\(A dt\) lost its "
+     r"accuracy \(\|A dt\| = 6e\+293, identity residual 1\): the model is too stiff for "
+     r"dt = 0\.0001 s)\)"),
     ("ambient", {"ambient": 1e200}, "thermal",
      "events[0].disturbance: {'ambient': 1e+200}: ThermalPlant power must be >= 0 (a heater "
      "cannot cool)"),
@@ -63,7 +68,9 @@ def test_check_runs_a_dry_step_of_the_physics(tmp_path, dist, channel, message):
     path = _file(tmp_path, _event(dist, channel))
     for extra in (["--check"], ["--out", str(tmp_path / "out")]):
         err = _error(_run(["scenario", path, *extra], tmp_path))
-        assert err.startswith(f"swarmpid scenario: error: {path}: {message}"), err
+        assert err.startswith(f"swarmpid scenario: error: {path}: ") and \
+            re.match(message if dist == {"rotor_inertia": 1e-300} else re.escape(message),
+                     err[len(f"swarmpid scenario: error: {path}: "):]), err
         assert not (tmp_path / "out").exists()          # found before the run
 
 

@@ -88,6 +88,34 @@ def test_zoh_response_matches_lsim_with_held_input():
     np.testing.assert_allclose(y, y_ref, atol=1e-9)
 
 
+def test_zoh_refuses_an_exponential_that_lost_its_digits():
+    """The motor with a rotor inertia of 1e-300 kg m^2: eigenvalues from -21 /s to -8e292 /s.
+    Scaling and squaring 976 times underflows to Ad = 0, Bd = 0, although the output filter's
+    pole (-21.3 /s) must leave Ad[2, 2] = exp(-21.3 dt) = 0.998: refused by the exponential's
+    own identity A Bd = (Ad - I) B, not returned as a plant that does nothing."""
+    # the motor channel's continuous model under {"rotor_inertia": 1e-300} (a scenario file's
+    # hostile value), and the same matrix rounded, whose squarings overflow to nan instead
+    exact = np.array([[-4.636363636363636e4, -5.451780232456924e1, 0.0],
+                      [6.0e297, -8.041512914116818e292, 0.0],
+                      [0.0, 1.015882615480183e-1, -2.127659574468085e1]])
+    rounded = np.array([[-4.636e4, -54.52, 0.0], [6.0e297, -8.042e292, 0.0],
+                        [0.0, 0.1016, -21.28]])
+    for A in (exact, rounded):
+        with pytest.raises(FloatingPointError, match=r"^zoh: exp\(A dt\) lost its accuracy "
+                                                     r"\(\|A dt\| = 6e\+293, .*too stiff for "
+                                                     r"dt = 0.0001 s$"), \
+                np.errstate(over="ignore", invalid="ignore"):
+            zoh(A, np.array([[9090.90909090909], [0.0], [0.0]]), 1e-4)
+    # a stiff but representable model (fast pole 1e9 /s against a slow one) is still exact
+    A = np.array([[-1e9, 0.0], [1e9, -21.28]])
+    B = np.array([[1e9], [0.0]])
+    Ad, Bd = zoh(A, B, 1e-4)
+    ref = scipy.signal.cont2discrete((A, B, np.eye(2), np.zeros((2, 1))), 1e-4)
+    assert np.allclose(Ad, ref[0], rtol=1e-9, atol=1e-12)
+    assert np.allclose(Bd, ref[1], rtol=1e-9, atol=1e-12)
+    assert Ad[1, 1] == pytest.approx(np.exp(-21.28e-4))
+
+
 def test_split_delay_rule():
     assert split_delay(0.003, 1e-3) == (3, 0.0)          # 2.9999999999999996 samples
     m, d = split_delay(0.0025, 1e-3)
