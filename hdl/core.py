@@ -221,6 +221,11 @@ class SwarmPidCore(wiring.Component):
         second one while ``small_step`` is high: the analog side then applies the small test
         step as its offset), under the same guard codes: the guard register and the
         confirmation take the evaluation's sum, timed out if either guard was.
+    stress_step : bool
+        With ``two_step``: a third experiment per evaluation, the small step again with
+        ``stress_step`` high (the analog side multiplies the error's gain at the PID block's
+        input, one switched resistor in its input stage; objective ``small-late3-x2``), its count added
+        (timed out if any of the three guards was). False (default): two experiments.
     input_sync : int
         Flip-flop stages of a synchroniser (:class:`amaranth.lib.cdc.FFSynchronizer`) on
         every input from the analog side (``out_of_band``, ``err_bit``, ``ovs_bit``): the
@@ -296,6 +301,8 @@ class SwarmPidCore(wiring.Component):
         ``two_step`` twice per evaluation).
     small_step : Out(1)
         ``two_step`` only: the current experiment is the small step.
+    stress_step : Out(1)
+        ``stress_step`` only: the current experiment is the stressed small step.
     cand_kp, cand_ki, cand_kd : Out(B)
         The tuner's candidate codes; block ``m`` shows them while ``tuning[m]``.
     cand_strobe : Out(1)
@@ -341,7 +348,7 @@ class SwarmPidCore(wiring.Component):
                  sample_div=1, initial_gains=None, tuner="pso", pso=None,
                  fitness="accumulator", window=256, beta_shift=0, alpha_shift=0,
                  fitness_bits=16, fault_retry=None, live_experiment=None, late_weights=False,
-                 two_step=False, input_sync=0, switch_regs=False):
+                 two_step=False, input_sync=0, switch_regs=False, stress_step=False):
         sample_div, initial_gains = check_core_params(channels, pid_blocks, gain_bits,
                                                       sample_div, initial_gains)
         self.input_sync = check_input_sync("SwarmPidCore", input_sync)
@@ -370,11 +377,16 @@ class SwarmPidCore(wiring.Component):
                                                late_weights=late_weights)
         if not isinstance(two_step, bool):
             raise TypeError(f"SwarmPidCore two_step must be a bool, not {two_step!r}")
+        if not isinstance(stress_step, bool):
+            raise TypeError(f"SwarmPidCore stress_step must be a bool, not {stress_step!r}")
+        if stress_step and not two_step:
+            raise ValueError("SwarmPidCore stress_step needs two_step (the stress experiment "
+                             "is the small step at the stressed gain)")
         if two_step:
             if self._acc is None:
                 raise ValueError("SwarmPidCore two_step needs tuner='pso' and "
                                  "fitness='accumulator'")
-            self._two = TwoStepExperiment(fitness_bits)
+            self._two = TwoStepExperiment(fitness_bits, stress=stress_step)
         if late_weights is not False and self._acc is None:
             raise ValueError(f"SwarmPidCore late_weights needs tuner='pso' and "
                              f"fitness='accumulator', not tuner={tuner!r}, fitness={fitness!r}")
@@ -448,6 +460,8 @@ class SwarmPidCore(wiring.Component):
                 })
             if self._two is not None:
                 members["small_step"] = Out(1)
+                if self._two.has_stress:
+                    members["stress_step"] = Out(1)
             if self._confirm is not None:
                 members.update({
                     "confirm_active": Out(1),
@@ -530,7 +544,7 @@ class SwarmPidCore(wiring.Component):
 
     #: The outputs that drive analog switches (banks, multiplexers, the test offset, the
     #: small step), registered by ``switch_regs``.
-    SWITCH_OUTPUTS = ("select", "kp", "ki", "kd", "test_offset", "small_step")
+    SWITCH_OUTPUTS = ("select", "kp", "ki", "kd", "test_offset", "small_step", "stress_step")
 
     def _switch_drivers(self):
         """The signals the logic drives for each switch output: the port itself, or (with
@@ -799,6 +813,8 @@ class SwarmPidCore(wiring.Component):
         two = self._two
         if two is not None:
             mod.d.comb += self._sw["small_step"].eq(two.small)
+            if two.has_stress:
+                mod.d.comb += self._sw["stress_step"].eq(two.stress)
         if two is not None and live is None:
             mod.submodules.two_step = two
             mod.d.comb += [two.start.eq(pso.eval_start), two.acc_valid.eq(acc.valid),
@@ -830,14 +846,14 @@ class SwarmPidCore(wiring.Component):
                 fitness = Mux(live.timed_out, (1 << self._live.fitness_bits) - 1, live.fitness)
             mod.d.comb += [live.acc_valid.eq(acc.valid), live.acc_fitness.eq(acc.fitness)]
             if two is not None:
-                # the evaluation's answer: the two experiments' sum (a timed-out one counted
-                # as the worst when invalidated: the sum saturates); timed out if either was
+                # the evaluation's answer: the experiments' sum (a timed-out one counted as
+                # the worst when invalidated: the sum saturates); timed out if any was
                 mod.d.comb += [two.acc_valid.eq(live.valid), two.acc_fitness.eq(fitness)]
                 first_timed_out = Signal(name="two_step_first_timed_out")
                 with mod.If(two.acc_start & ~two.small):
                     mod.d.sync += first_timed_out.eq(0)
-                with mod.Elif(live.valid & ~two.small):
-                    mod.d.sync += first_timed_out.eq(live.timed_out)
+                with mod.Elif(live.valid & ~two.valid):
+                    mod.d.sync += first_timed_out.eq(first_timed_out | live.timed_out)
                 valid, fitness = two.valid, two.fitness
                 timed_out = first_timed_out | live.timed_out
             #: (valid, fitness, timed_out) of each evaluation: the guard register's input

@@ -29,6 +29,7 @@ CONFIGS = (
     ("default", {}),
     ("`fitness=\"external\"`", {"fitness": "external"}),
     ("`two_step=True`", {"two_step": True}),
+    ("`stress_step=True`", {"two_step": True, "stress_step": True}),
     ("`live_experiment=...`", {"live_experiment": {"guard_ticks": 200}}),
     ("`live_experiment={..., \"confirm\": True}`",
      {"live_experiment": {"guard_ticks": 200, "confirm": True}}),

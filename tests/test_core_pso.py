@@ -13,14 +13,17 @@ PSO = dict(particles=4, iterations=3, seed=11)
 
 
 def _tune_once(fitness_fn, *, fitness_mode, window=6, latency=3, init=(2, 3, 4), pso=PSO,
-               late_weights=False, ones_last=False, small_fn=None):
+               late_weights=False, ones_last=False, small_fn=None, stress_fn=None):
     """Disturb channel 1 until the tuner has finished; answer every evaluation with
     ``fitness_fn(codes)`` (accumulator: that many error bits, at the window's start, or at its
     end with ``ones_last``; with ``small_fn`` a two-step core, whose small-step experiments get
-    ``small_fn(codes)`` bits). Return (candidates requested, final store of channel 1, trace)."""
+    ``small_fn(codes)`` bits; with ``stress_fn`` too a stressed core, whose stressed
+    experiments get ``stress_fn(codes)``). Return (candidates requested, final store of channel
+    1, trace)."""
     core = SwarmPidCore(channels=3, pid_blocks=1, t_o=5, settle=2, max_retunes=1, pso=pso,
                         initial_gains=[(0, 0, 0), init, (0, 0, 0)], fitness=fitness_mode,
-                        window=window, late_weights=late_weights, two_step=small_fn is not None)
+                        window=window, late_weights=late_weights, two_step=small_fn is not None,
+                        stress_step=stress_fn is not None)
     seen = {"requests": [], "on_switches": [], "done_cycle": None, "states": []}
 
     async def bench(ctx):
@@ -32,11 +35,14 @@ def _tune_once(fitness_fn, *, fitness_mode, window=6, latency=3, init=(2, 3, 4),
             if ctx.get(core.eval_start):
                 codes = (ctx.get(core.cand_kp), ctx.get(core.cand_ki), ctx.get(core.cand_kd))
                 small = small_fn is not None and ctx.get(core.small_step)
-                if small:
+                stress = stress_fn is not None and ctx.get(core.stress_step)
+                if stress:
+                    seen.setdefault("stress_requests", []).append(codes)
+                elif small:
                     seen.setdefault("small_requests", []).append(codes)
                 else:
                     seen["requests"].append(codes)
-                value = int((small_fn if small else fitness_fn)(codes))
+                value = int((stress_fn if stress else small_fn if small else fitness_fn)(codes))
                 if fitness_mode == "external":
                     pending = (latency, value)
                 else:
@@ -153,6 +159,44 @@ def test_two_step_core_answers_with_both_experiments():
     assert seen["requests"] == list(want.requests) == seen["small_requests"]
     assert seen["best_fitness"] == want.fitness
     assert seen["store"] == (want.codes if want.improved else (2, 3, 4))
+
+
+def test_stressed_core_answers_with_all_three_experiments():
+    """``stress_step``: every evaluation is the large, the small and the stressed small
+    experiment with the same codes, in that order; the tuner sees the sum (reference: the tuner
+    model on the summed landscape)."""
+    window = 6
+
+    def large(codes):
+        return min(window, abs(codes[0] - 9) + abs(codes[2] - 12) // 4)
+
+    def small(codes):
+        return min(window, abs(codes[1] - 5) // 2 + (codes[0] > 11))
+
+    def stressed(codes):
+        return min(window, abs(codes[0] - 6) // 2)
+
+    seen = _tune_once(large, fitness_mode="accumulator", window=window, small_fn=small,
+                      stress_fn=stressed)
+    want = PsoTunerModel(gain_bits=4, channels=3, **PSO).run(
+        lambda c: large(c) + small(c) + stressed(c), (2, 3, 4))
+    two = PsoTunerModel(gain_bits=4, channels=3, **PSO).run(
+        lambda c: large(c) + small(c), (2, 3, 4))
+    assert seen["requests"] == list(want.requests) == seen["small_requests"] \
+        == seen["stress_requests"]
+    assert list(want.requests) != list(two.requests)     # the third term changes the search
+    assert seen["best_fitness"] == want.fitness
+    assert seen["store"] == (want.codes if want.improved else (2, 3, 4))
+
+
+def test_stress_step_needs_two_step():
+    with pytest.raises(ValueError) as info:
+        SwarmPidCore(stress_step=True)
+    assert str(info.value) == ("SwarmPidCore stress_step needs two_step (the stress experiment "
+                               "is the small step at the stressed gain)")
+    with pytest.raises(TypeError) as info:
+        SwarmPidCore(two_step=True, stress_step=1)
+    assert str(info.value) == "SwarmPidCore stress_step must be a bool, not 1"
 
 
 def test_do_no_harm_keeps_codes_that_are_already_best():

@@ -80,6 +80,10 @@ def add_core_arguments(parser):
                         "small step (output small_step), fitness summed "
                         "(hdl/two_step_experiment.py; with --live-guard both are guarded "
                         "test steps, the second the small one)")
+    t.add_argument("--stress-step", action="store_true",
+                   help="with --two-step: a third experiment per evaluation, the small step "
+                        "again with output stress_step high (the analog side doubles the "
+                        "error's gain at the PID block's input; objective small-late3-x2)")
     t.add_argument("--live-guard", type=int, metavar="TICKS",
                    help="run every plant experiment as a self-applied test step whose settle "
                         "guard ends after TICKS quiet comparator ticks (the live experiment, "
@@ -170,6 +174,7 @@ def core_from_args(args):
                         beta_shift=getattr(args, "beta_shift", 0),
                         late_weights=getattr(args, "late_weights", False),
                         two_step=getattr(args, "two_step", False),
+                        stress_step=getattr(args, "stress_step", False),
                         input_sync=getattr(args, "input_sync", 0),
                         switch_regs=getattr(args, "switch_regs", False))
 
