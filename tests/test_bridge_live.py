@@ -162,6 +162,70 @@ def test_two_step_live_experiment_is_two_guarded_steps_per_evaluation_answered_w
     assert all(b < a for a, b in zip(counts[2:-4:2], counts[3:-4:2]))
 
 
+def test_stressed_live_experiment_is_three_guarded_steps_per_evaluation():
+    """``stress_gain`` with the live experiment: every evaluation dips to the guard's
+    reference three times, released to the set point, then twice by the small step only (the
+    third at the stressed gain); the tuner and the confirmation hear the sums of the three
+    windows' counts."""
+    small = dict(pso=dict(particles=3, iterations=2, seed=5), window=50)
+    res = scenarios.sustained(mode="online", small_step=0.2, stress_gain=2.0,
+                              late_weights=True, beta_shift=3, **small)
+    tune, = res.run.tunes
+    motor = res.bridge.analog[0]
+    sp, d = motor.set_point, motor.test_step
+    evaluations = tune["evals_actual"] + 2               # the tune's, the confirmation's two
+    assert tune["experiments"] == 3 * evaluations
+    refs = [(c, round(v, 9)) for _, c, v in res.run.references]
+    lo, up = sp - d, sp - d + 0.2 * d
+    one = [(0, round(v, 9)) for v in (lo, sp, lo, up, lo, up, sp)]
+    assert refs == one * evaluations
+    counts, = res.notes["fitness"]
+    assert len(counts) == 3 * evaluations
+    sums = [min(a + b + c, 0xFFFF) for a, b, c in zip(counts[0::3], counts[1::3],
+                                                      counts[2::3])]
+    assert len(tune["experiment_timed_out"]) == 3 * evaluations
+    timed_out = [any(tune["experiment_timed_out"][3 * k:3 * k + 3])
+                 for k in range(evaluations)]
+    answers = [0xFFFF if t else f for t, f in zip(timed_out, sums)]
+    assert tune["init_fitness"] == answers[0]
+    assert tune["best_fitness"] == min(answers[:-2]) < 0xFFFF
+    conf = tune["confirmation"]
+    assert (conf["start_fitness"], conf["result_fitness"]) == (answers[-2], answers[-1])
+    assert tune["improved"] == (answers[-1] < answers[-2])
+    # after the tune the stress is off again: the motor holds its set point at gain 1
+    assert motor.gain == 1.0 and motor.v_ref == sp
+
+
+def test_analog_channel_stress_gain_applies_from_the_release_to_the_end():
+    ch = AnalogChannel(Evaluator("gyro", window_ticks=50))
+    ch.set_codes((8, 8, 2))
+    plain = ch.controller
+    ch.set_offset(True, 0.2, 2.0)                      # the stressed experiment's guard
+    assert ch.gain == 1.0 and ch.controller is plain
+    ch.advance(20)
+    xc = ch.xc.copy()
+    ch.set_offset(False, 0.2, 2.0)                     # released: the stressed window
+    assert ch.gain == 2.0 and ch.v_ref == pytest.approx(3.5 - 0.8 * 0.5)
+    # the error into the block doubled (B, D); the read-out of the states (C) is not, so the
+    # output at e = 0 is what it was: switching the gain on a loop at rest moves nothing
+    np.testing.assert_array_equal(ch.controller.B, 2 * plain.B)
+    np.testing.assert_array_equal(ch.controller.D, 2 * plain.D)
+    np.testing.assert_array_equal(ch.controller.C, plain.C)
+    np.testing.assert_array_equal(ch.controller.A, plain.A)
+    np.testing.assert_array_equal(ch.xc, xc)           # capacitor voltages kept
+    assert (ch.controller.u_min, ch.controller.u_max) == (plain.u_min, plain.u_max)
+    ch.set_codes((9, 8, 2))                            # codes change: still stressed
+    assert ch.gain == 2.0
+    np.testing.assert_array_equal(ch.controller.D, 2 * ch.ev.controllers([(9, 8, 2)]).D)
+    ch.set_offset(False, None, None)                   # stress_step low: gain 1 again
+    assert ch.gain == 1.0 and ch.v_ref == 3.5
+    np.testing.assert_array_equal(ch.controller.D, ch.ev.controllers([(9, 8, 2)]).D)
+    # the small experiment without stress never changes the gain
+    ch.set_offset(True, 0.2, None)
+    ch.set_offset(False, 0.2, None)
+    assert ch.gain == 1.0
+
+
 def test_waves_show_the_dip_on_v_ref_and_the_digital_test_offset(tmp_path):
     from tb.app.demo import run_and_write_scenario
     res = run_and_write_scenario(scenarios.sustained, str(tmp_path), mode="online", **SMALL)

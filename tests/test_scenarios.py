@@ -6,6 +6,7 @@ import vcdvcd
 
 from hdl.pso_tuner import PsoTunerModel
 from tb.app import scenarios
+from tb.bridge.mixed_signal import MixedSignalBridge
 from tb.bridge.evaluation import Evaluator
 
 #: one pytest-xdist worker runs this module (--dist loadgroup, pyproject.toml), so that its
@@ -98,6 +99,34 @@ def test_a_weighted_accumulator_tunes_on_the_weighted_replica_table(small_step):
         counts = [a + b for a, b in zip(counts[::2], counts[1::2])]
     assert counts[0] == tune["init_fitness"]
     assert min(counts) == tune["best_fitness"]
+
+
+@pytest.mark.parametrize("option", [pytest.param({}, marks=pytest.mark.slow),
+                                    {"switch_regs": True, "input_sync": 2}],
+                         ids=["plain", "sync+regs"])
+def test_a_stressed_core_tunes_on_the_three_experiment_replica_table(option):
+    """The stressed core (issue 20's ``small-late3-x2``: large step, small step, small step at
+    twice the PID's input gain) through the bridge, plain and with the synchronisers and
+    registered switches (whose small_step/stress_step come a clock late, so the bridge knows
+    each window by its order): the tune is the tuner model's on the Evaluator's table of the
+    three experiments, and the per-experiment counts the bridge played add up to its answers,
+    the third being the stress table's."""
+    obj = dict(late_weights=True, beta_shift=3, small_step=0.2, stress_gain=2.0)
+    res = scenarios.sustained(mode="replica", **obj, **option, **SMALL)
+    ev = Evaluator("motor", window_ticks=SMALL["window"], scenario="load", **obj)
+    tune, want = _assert_tune_is_the_models(res, ev)
+    counts = res.notes["fitness"][0]
+    assert len(counts) == 3 * tune["evals_actual"]
+    assert counts[2] == int(ev.stress.lookup(np.array(scenarios.SLUGGISH)))
+    sums = [a + b + c for a, b, c in zip(counts[::3], counts[1::3], counts[2::3])]
+    assert sums[0] == tune["init_fitness"] and min(sums) == tune["best_fitness"]
+
+
+def test_bridge_stress_gain_needs_a_small_step():
+    with pytest.raises(ValueError) as info:
+        MixedSignalBridge(mode="replica", stress_gain=2.0)
+    assert str(info.value) == ("MixedSignalBridge stress_gain needs small_step (the stress "
+                               "experiment is the small step at the stressed gain)")
 
 
 @pytest.mark.parametrize("small_step", [None, 0.2])

@@ -98,6 +98,10 @@ class AnalogChannel:
         self.v_ref = self.set_point
         self.offset = False
         self._small_released = False
+        self._stress_released = False
+        #: the PID block's input-gain factor now (the stressed core's third experiment,
+        #: :meth:`set_offset`); 1.0 otherwise
+        self.gain = 1.0
         self.test_step = float(ch.v_final - ch.v_initial if test_step is None else test_step)
         self.step_size = abs(ch.v_final - ch.v_initial)
         self.band = 0.1 * self.step_size if band is None else band
@@ -155,13 +159,33 @@ class AnalogChannel:
             self.controller = hold_controller(self.channel.rails)
             self.xc = np.array([[self.u]])
         else:
-            new = self.ev.controllers(np.array([codes]))
+            new = self._controller(codes)
             if self.codes is None:
                 self.xc = new.equilibrium_state(self.u)   # bumpless connect
             self.controller = new
         self.codes = codes
         self._stepper = None
         self.at_rest = False
+
+    def _controller(self, codes):
+        """The PID circuit at ``codes`` with the input gain :attr:`gain` (the error scaled as
+        in :meth:`tb.bridge.evaluation.Evaluator.controllers`; states and rails kept)."""
+        c = self.ev.controllers(np.array([codes]))
+        if self.gain != 1.0:
+            c.B = c.B * self.gain
+            c.D = c.D * self.gain
+        return c
+
+    def _set_gain(self, gain):
+        """Switch the input stage's gain; the capacitor voltages (the state) are kept, so a
+        loop at rest (``e = 0``) does not move."""
+        if gain == self.gain:
+            return
+        self.gain = gain
+        if self.codes is not None:
+            self.controller = self._controller(self.codes)
+            self._stepper = None
+            self.at_rest = False
 
     def set_rest_band(self, band):
         """Use a window of half-width ``band`` (V) while the test offset is on (None: the
@@ -179,7 +203,7 @@ class AnalogChannel:
         rest = self._rest_comparator if self.offset else None
         self.comparator = self._band_comparator if rest is None else rest
 
-    def set_offset(self, on, small=None):
+    def set_offset(self, on, small=None, stress=None):
         """Lower the reference by the test step (``on``), or restore the set point.
 
         ``small`` (a fraction, the two-step core's small experiment: its ``small_step``
@@ -191,12 +215,23 @@ class AnalogChannel:
         ``small_step`` is high, cleared by ``small_step`` low): before its guard the small
         experiment sees the set point. Returns whether ``v_ref`` changed. The loop's state is
         kept (the reference is an input of the PID circuit, not a state).
+
+        ``stress`` (a gain factor, the stressed core's third experiment: its ``stress_step``
+        high, with ``small``): a second latch, set by the offset's fall while ``stress_step``
+        is high and cleared by ``stress_step`` low, multiplies the PID block's input gain by
+        ``stress`` (one switched resistor in the input stage; the capacitor voltages kept):
+        the window sees the stressed loop, the guard before it the normal one.
         """
         on = bool(on)
         if small is None:
             self._small_released = False
         elif self.offset and not on:
             self._small_released = True
+        if stress is None:
+            self._stress_released = False
+        elif self.offset and not on:
+            self._stress_released = True
+        self._set_gain(float(stress) if self._stress_released else 1.0)
         if on:
             v_ref = self.set_point - self.test_step
         elif self._small_released:

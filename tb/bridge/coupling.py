@@ -57,6 +57,8 @@ class CoreOutputs:
         Per channel (bit ``n``), the live experiment's test offset (0 without it).
     small_step : int
         The two-step core's current experiment is the small step (0 without it).
+    stress_step : int
+        The stressed core's current experiment is the stressed small step (0 without it).
     """
 
     select: list
@@ -66,6 +68,7 @@ class CoreOutputs:
     busy: int
     test_offset: int = 0
     small_step: int = 0
+    stress_step: int = 0
 
     def block_of(self, channel):
         """The block serving ``channel``, or ``None``."""
@@ -108,9 +111,12 @@ class CouplingLoop:
         self.confirm = self.live and bool(params["live_experiment"].get("confirm"))
         self.two_step = bool(params.get("two_step"))
         self.small_step = bridge.small_step
+        self.stress_gain = bridge.stress_gain
+        self.stressed = self.two_step and bool(params.get("stress_step"))
         #: two-step core: windows opened so far, mod 2 (each evaluation is a large step's
-        #: window, then a small step's); with registered switches the core's small_step
-        #: output rises a clock after the second window's strobe, so the order tells which
+        #: window, then a small step's; mod 3 with the stressed small step's third); with
+        #: registered switches the core's small_step output rises a clock after the second
+        #: window's strobe, so the order tells which
         self.window_parity = 0
         self.switch_regs = bool(params.get("switch_regs"))
         #: online with registered switches: a window strobe seen, its window to run at the
@@ -203,7 +209,8 @@ class CouplingLoop:
                    for i in range(n)],
             busy=be.get("tuner_busy"),
             test_offset=be.get("test_offset") if self.live else 0,
-            small_step=be.get("small_step") if self.two_step else 0)
+            small_step=be.get("small_step") if self.two_step else 0,
+            stress_step=be.get("stress_step") if self.stressed else 0)
 
     def configure_channels(self, out):
         """Put each channel's codes on it: its block's, none when unserved, and in replica mode
@@ -212,10 +219,13 @@ class CouplingLoop:
         (while the two-step core's ``small_step`` is high, the evaluated channel's released
         reference is the small step above the guard's; every change in ``run.references``)."""
         # the two-step core's small experiment: released, the reference rises by the small step
+        # (and in the stressed one the input gain is the stressed gain)
         small = self.small_step if out.small_step else None
+        stress = self.stress_gain if out.stress_step else None
         for i, ch in enumerate(self.channels):
-            if self.live and ch.set_offset(out.test_offset >> i & 1,
-                                           small if i == self._eval_channel() else None):
+            mine = i == self._eval_channel()
+            if self.live and ch.set_offset(out.test_offset >> i & 1, small if mine else None,
+                                           stress if mine else None):
                 self.run.references.append((self.now, i, ch.v_ref))
             block = out.block_of(i)
             if block is None:
@@ -261,27 +271,33 @@ class CouplingLoop:
                                       direction=ch.test_direction if self.live else None)
             self.window_end[chan] = ch.tick
         else:
-            small = self.two_step and self.window_parity == 1
+            phase = self.window_parity
+            small, stress = self.two_step and phase >= 1, phase == 2
             if self.two_step:
-                self.window_parity ^= 1
-                if not self.switch_regs and bool(self.be.get("small_step")) != small:
-                    raise RuntimeError(f"tick {self.now}: the core's small_step does not "
-                                       f"follow the large/small order of its windows")
-            err, ovs = self._replica_bits(chan, cand, small)
+                self.window_parity = (phase + 1) % (3 if self.stressed else 2)
+                if not self.switch_regs and (
+                        bool(self.be.get("small_step")) != small
+                        or self.stressed and bool(self.be.get("stress_step")) != stress):
+                    raise RuntimeError(f"tick {self.now}: the core's small_step/stress_step "
+                                       f"do not follow the order of its windows")
+            err, ovs = self._replica_bits(chan, cand, small, stress)
         words = (err.astype(int) | (ovs.astype(int) << 1)).tolist()
         self.analog_wall += time.perf_counter() - t_a
         self.be.load_player(words)
         self.run.stimulus.append((self.now, None, words))
 
-    def _replica_bits(self, chan, cand, small=False):
+    def _replica_bits(self, chan, cand, small=False, stress=False):
         """The replica window bits of ``cand`` on channel ``chan`` (tables cached per scenario);
-        ``small``: of the two-step core's small-step experiment."""
+        ``small``: of the two-step core's small-step experiment; ``stress``: of the stressed
+        core's third (the small step at the stressed gain)."""
         scenario = self.channels[chan].scenario
-        key = (chan, repr(scenario), small)
+        key = (chan, repr(scenario), small, stress)
         if key not in self.replica_tables:
             ev = Evaluator(self.names[chan], window_ticks=self.window, scenario=scenario,
-                           small_step=self.small_step if small else None)
-            self.replica_tables[key] = (ev.small if small else ev).bit_table()
+                           small_step=self.small_step if small else None,
+                           stress_gain=self.stress_gain if stress else None)
+            part = ev.stress if stress else ev.small if small else ev
+            self.replica_tables[key] = part.bit_table()
         eb, ob = self.replica_tables[key]
         row = self.evaluators[chan].index(cand)
         return eb[row], ob[row]

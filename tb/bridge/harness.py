@@ -24,7 +24,8 @@ generated Verilog is the core's alone.
 
 from amaranth.hdl import Cat, Elaboratable, Module, Mux, Shape, Signal, Value
 
-__all__ = ["BridgeHarness", "pack_words", "WATCH", "LIVE_WATCH", "has_live_experiment", "watch_names",
+__all__ = ["BridgeHarness", "pack_words", "WATCH", "LIVE_WATCH", "STRESS_WATCH",
+           "has_live_experiment", "watch_names",
            "watched", "play_window", "window_start", "window_start_name"]
 
 #: Core outputs whose change the analog side must see (concatenated in the harness's digest).
@@ -32,6 +33,9 @@ WATCH = ("select", "kp", "ki", "kd", "state", "eval_start", "cand_strobe", "tune
 #: Added to :data:`WATCH` when the core has the live experiment: the test offset (the
 #: reference the analog side applies) and the start of the measured window.
 LIVE_WATCH = ("test_offset", "measure_start")
+#: Added when the core has the stressed experiment (``stress_step``): the analog side switches
+#: the input gain when ``stress_step`` ends, not at the next change of another output.
+STRESS_WATCH = ("small_step", "stress_step")
 
 
 def has_live_experiment(ports):
@@ -42,8 +46,9 @@ def has_live_experiment(ports):
 
 def watch_names(ports):
     """The names in the digest of ``ports``: :data:`WATCH`, plus :data:`LIVE_WATCH` with the
-    live experiment."""
-    return WATCH + (LIVE_WATCH if has_live_experiment(ports) else ())
+    live experiment and :data:`STRESS_WATCH` with the stressed experiment."""
+    return WATCH + (LIVE_WATCH if has_live_experiment(ports) else ()) \
+        + (STRESS_WATCH if hasattr(ports, "stress_step") else ())
 
 
 def watched(ports):

@@ -177,6 +177,15 @@ class MixedSignalBridge:
         offset is this fraction of the test step while the core's ``small_step`` is high
         (:class:`tb.studies.live_loop.LiveLoopExperiment` on an evaluator with
         ``small_step`` models it). None (default): one experiment.
+    stress_gain : float, optional
+        With ``small_step``: a third experiment per evaluation (``SwarmPidCore(stress_step=
+        True)``), the small step again with the error's gain at the PID block's input times this
+        factor
+        while the core's ``stress_step`` is high (``Evaluator(stress_gain=...)``; objective
+        ``small-late3-x2``): in replica mode that experiment's replica bits; live, the
+        evaluated channel's controller input is multiplied from the release of the stressed
+        experiment's test offset until its answer (the guard runs at the normal gain, so a
+        guard code that the stress would destabilise cannot time it out). None (default).
     input_sync : int
         Synchroniser stages on the core's comparator inputs (``SwarmPidCore(input_sync=)``;
         0 = none, 2..4). The replica fitness is unchanged by them (the accumulator's window
@@ -195,15 +204,23 @@ class MixedSignalBridge:
                  pso=None, mode="online", window=250, t_o=3.0, settle=16, max_retunes=2,
                  initial_gains=None, clock_period=1e-6, progress=False, fault_retry=None,
                  live_experiment="default", beta_shift=0, late_weights=False,
-                 small_step=None, input_sync=0, switch_regs=False):
+                 small_step=None, input_sync=0, switch_regs=False, stress_gain=None):
         if mode not in ("online", "replica"):
             raise ValueError(f"mode must be 'online' or 'replica', not {mode!r}")
         live = self._live_parameters(live_experiment, mode, window, settle)
         if small_step is not None and mode != "replica" and live is None:
             raise ValueError("MixedSignalBridge small_step needs mode='replica' or the live "
                              "experiment (its test offset is the small step's)")
+        if stress_gain is not None and small_step is None:
+            raise ValueError("MixedSignalBridge stress_gain needs small_step (the stress "
+                             "experiment is the small step at the stressed gain)")
         #: the two-step core's small step (fraction of each channel's step), or None
         self.small_step = small_step
+        #: the stressed core's input-gain factor in its third experiment, or None
+        self.stress_gain = stress_gain
+        #: plant experiments per evaluation of the tuner (1, 2 with small_step, 3 with stress)
+        self.experiments_per_evaluation = 1 + (small_step is not None) + (stress_gain
+                                                                         is not None)
         # what a simulator process needs to build the same bridge (init_args)
         self._init_args = dict(channels=tuple(channels), pid_blocks=pid_blocks, preset=preset,
                                pso=None if pso is None else dict(pso), mode=mode,
@@ -213,13 +230,14 @@ class MixedSignalBridge:
                                live_experiment=None if live is None else dict(live),
                                beta_shift=beta_shift, late_weights=late_weights,
                                small_step=small_step, input_sync=input_sync,
-                               switch_regs=switch_regs)
+                               switch_regs=switch_regs, stress_gain=stress_gain)
         self.mode = mode
         #: the core's live-experiment parameters (ticks), or None when it is off
         self.live_experiment = live
         self.names = tuple(channels)
         self.evaluators = [Evaluator(name, window_ticks=window, beta_shift=beta_shift,
-                                     late_weights=late_weights, small_step=small_step)
+                                     late_weights=late_weights, small_step=small_step,
+                                     stress_gain=stress_gain)
                            for name in self.names]
         self.window = window
         params = pso_preset(preset, **(pso or {}))
@@ -238,7 +256,8 @@ class MixedSignalBridge:
                                  {k: v for k, v in live.items() if k != "guard_band"},
                                  beta_shift=beta_shift, late_weights=late_weights,
                                  two_step=small_step is not None, input_sync=input_sync,
-                                 switch_regs=switch_regs)
+                                 switch_regs=switch_regs,
+                                 stress_step=stress_gain is not None)
         # built now so that a bad parameter fails here; the first run simulates this one
         self.core = SwarmPidCore(**self._core_params)
         self._fresh = True
