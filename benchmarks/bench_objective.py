@@ -34,7 +34,7 @@ Objectives (:data:`OBJECTIVES`; ``b`` = error weight as a left shift, the accumu
 ``small-late<k>``, ``tiny-late<k>``
     both: the late weights in both experiments.
 ``small<k>-x<g>``, ``small-late<k>-x<g>``
-    a third experiment: the small step with the PID block's output gain times ``g`` (2-4)
+    a third experiment: the small step with the error's gain at the PID block's input times ``g`` (2-4)
     (``Evaluator(stress_gain=g)``): a code without gain margin rings or diverges there.
 
 Protocol: an objective is chosen on the FIT half of the plant family
@@ -109,7 +109,7 @@ def _replica_metrics(ev, chunk=512):
 
 
 def _stressed(ev, frac, gain):
-    """The small step's experiment at ``gain`` times the block's output gain (the stress
+    """The small step's experiment at ``gain`` times the block's input gain (the stress
     experiment of ``<small>-x<g>`` objectives), with the large step's sensors."""
     st = replace(_small(ev, frac), loop_gain=gain)
     st.err_sensor, st.ovs_sensor = ev.err_sensor, ev.ovs_sensor

@@ -384,6 +384,48 @@ def test_two_step_evaluation_is_the_replica_pair_from_a_long_guard():
     assert live.small_delta == pytest.approx(0.2 * live.delta)
 
 
+def test_stressed_evaluation_is_the_replica_triple_from_a_long_guard():
+    """With a stress experiment (objective small-late3-x2) the third window is the replica's
+    stressed small step: the same guard at the normal gain, then the small rise with the PID
+    block's input gain doubled. From near rest each of the three counts is the replica's exactly."""
+    ev = Evaluator("gyro", small_step=0.2, stress_gain=2.0, late_weights=True, beta_shift=3)
+    codes = [(6, 6, 6), (8, 7, 9), (12, 3, 7)]
+    small = ev.small.fitness(np.array(codes))
+    stress = ev.stress.fitness(np.array(codes))
+    large = ev.fitness(np.array(codes)) - small - stress
+    assert not np.array_equal(small, stress)
+    live = LiveLoopExperiment(ev, band=0.01 * _step(ev), guard_ticks=1000, guard_timeout=20000,
+                              guard_codes="incumbent", incumbent=(5, 7, 5))
+    for c in codes:
+        live(c)
+    recs = live.records
+    assert [[p["count"] for p in r["parts"]] for r in recs] == \
+        [[int(a), int(b), int(c)] for a, b, c in zip(large, small, stress)]
+    assert [r["fitness"] for r in recs] == [int(f) for f in ev.fitness(np.array(codes))]
+    for r in recs:
+        assert r["experiments"] == 3 and r["valid"]
+        assert all(abs(p["start_error"]) < 1e-4 * _step(ev) for p in r["parts"])
+    assert live.summary()["experiments"] == 3 * len(codes)
+
+
+def test_online_tune_with_a_stress_objective():
+    """``tune --mode online --objective small-late3-x2``: three plant experiments per measured
+    evaluation (the confirmation's too), plant time of the three windows, the result judged
+    by the replica fitness of the same objective."""
+    rec = tune("gyro", mode="online", seed=2, init_codes=(15, 15, 15),
+               objective="small-late3-x2", overrides={"particles": 4, "iterations": 2})
+    lv = rec["live"]
+    assert rec["objective"]["experiments_per_evaluation"] == 3
+    assert rec["objective"]["stress_gain"] == 2.0
+    conf = lv["confirmation"]
+    evaluations = lv["tune_experiments"] + (2 * len(conf["pairs"]) if conf else 0)
+    assert lv["experiments"] == 3 * evaluations
+    assert lv["plant_time_s"] == pytest.approx(
+        (lv["guard_ticks"]["total"] + lv["experiments"] * rec["window_ticks"]) * rec["tick_s"])
+    ev = make_evaluator("gyro", objective="small-late3-x2")
+    assert rec["replica_fitness"] == int(ev.fitness(np.array([rec["codes"]]))[0])
+
+
 def test_two_step_time_out_in_either_experiment_answers_the_worst():
     ev = Evaluator("gyro", small_step=0.2, late_weights=True, beta_shift=3)
 

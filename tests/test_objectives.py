@@ -127,29 +127,48 @@ def test_stress_names_parse_and_need_a_small_step():
         Evaluator("gyro", small_step=0.2, stress_gain=1.0)
     with pytest.raises(ValueError, match=r"loop_gain must be a number in \(0, 8\]"):
         Evaluator("gyro", loop_gain=0)
-    with pytest.raises(ValueError, match="needs --mode replica .the live loop has no stress"):
-        tune("gyro", mode="online", objective="small-late3-x2")
 
 
 def test_the_stress_experiment_is_the_small_step_at_twice_the_gain():
     ev = Evaluator("gyro", controller="ideal", small_step=0.2, stress_gain=2.0, beta_shift=3,
                    late_weights=True)
     # the ideal PID is linear in its codes: without derivative (whose filter pole moves with
-    # Kd) twice the output gain of (kp, ki, 0) is the code (2 kp, 2 ki, 0)
+    # Kd) twice the input gain of (kp, ki, 0) is the code (2 kp, 2 ki, 0), its integrator
+    # state twice the code's (unclipped here)
     codes = np.array([(3, 2, 0), (7, 6, 0), (1, 7, 0)])
     err_x, ovs_x = ev.stress.bits(codes)
     err_2, ovs_2 = ev.small.bits(2 * codes)
     assert np.array_equal(err_x, err_2) and np.array_equal(ovs_x, ovs_2)
-    # the circuit: the block's output (C x + D e) times 2 ahead of the same rails
+    # the circuit: the error into the block times 2 (B and D), the states' read-out C, the
+    # state limits and the rails unchanged: a loop at rest does not move when it switches
     circ = Evaluator("gyro", small_step=0.2, stress_gain=2.0)
     c1, c2 = circ.small.controllers(codes), circ.stress.controllers(codes)
-    assert np.array_equal(c2.D, 2 * c1.D) and np.array_equal(c2.C, 2 * c1.C)
-    assert np.array_equal(c2.A, c1.A) and np.array_equal(c2.u_max, c1.u_max)
+    assert np.array_equal(c2.D, 2 * c1.D) and np.array_equal(c2.B, 2 * c1.B)
+    assert np.array_equal(c2.A, c1.A) and np.array_equal(c2.C, c1.C)
+    assert np.array_equal(c2.u_max, c1.u_max) and np.array_equal(c2.x_max, c1.x_max)
+    assert np.allclose(c2.equilibrium_state(0.7), c1.equilibrium_state(0.7))
     # the three experiments' fitness add up (saturated), table and fitness() alike
     large = Evaluator("gyro", controller="ideal", beta_shift=3, late_weights=True).table()
     want = np.minimum(large + ev.small.table() + ev.stress.table(), 65535)
     assert np.array_equal(ev.table(), want)
     assert np.array_equal(ev.fitness(codes), want[ev.index(codes)])
+
+
+def test_the_stress_at_the_input_is_the_stress_at_the_output_off_the_clip():
+    """The doubled input gain (B, D x 2, the same states) and a doubled output gain (C, D x 2,
+    its states half as large) are one loop under the change of variables z = 2 x: from their
+    equilibria the small step's sensor bits are the same while no integrator clips. The input
+    form is the one a loop at rest can switch to without a bump."""
+    ev = Evaluator("gyro", small_step=0.2, stress_gain=2.0, beta_shift=3, late_weights=True)
+    codes = np.array([(4, 7, 5), (6, 6, 6), (12, 3, 7), (2, 9, 1)])
+    out = ev.small.controllers(codes)
+    out.C, out.D = 2 * out.C, 2 * out.D
+    res = ev.stress.channel.step_response(out, loop=ev.stress.loop, store=("v_meas", "e"),
+                                          sensor_effects=ev.stress.effects)
+    err_o, ovs_o = ev.stress.sensor_bits(res.v_meas, res.e)
+    err_i, ovs_i = ev.stress.bits(codes)
+    assert np.array_equal(err_o, err_i) and np.array_equal(ovs_o, ovs_i)
+    assert err_i.any() and ovs_i.sum() < ovs_i.size       # not a trivially equal pair
 
 
 def test_the_benchmark_forms_the_stress_fitness():
@@ -171,5 +190,5 @@ def test_a_stress_tune_reports_three_experiments_per_evaluation():
     assert rec["objective"]["stress_gain"] == 2.0
     assert rec["objective"]["experiments_per_evaluation"] == 3
     text = result_text(rec)
-    assert "+ the same at 2x the output gain (stress)" in text
+    assert "+ the same at 2x the input gain (stress)" in text
     assert f"({3 * rec['evaluations']['actual']} plant experiments, 3 each)" in text

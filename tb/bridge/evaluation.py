@@ -22,10 +22,14 @@ fitness: a loop whose good large-step behaviour comes from the rails then pays f
 small-signal overshoot (issue 20; in the RTL: :class:`hdl.two_step_experiment.TwoStepExperiment`).
 
 ``stress_gain`` (with ``small_step``) adds a third experiment: the small step again with the
-PID block's output gain multiplied by ``stress_gain`` before the rails (one switched resistor in
-the output stage: ``C(s) -> g C(s)``, the loop's gain margin used up by ``g``). A code whose loop
-rings or goes unstable at twice its gain pays for it, so the optimum keeps a margin (issue 20:
-the peak sensitivity Ms). Replica only: not in the RTL or the live loop.
+error's gain at the PID block's input multiplied by ``stress_gain`` (one switched resistor in the
+input difference amplifier: ``C(s) -> g C(s)``, the loop's gain margin used up by ``g``). A code
+whose loop rings or goes unstable at twice its gain pays for it, so the optimum keeps a margin
+(issue 20: the peak sensitivity Ms). The gain sits at the input, not the output, so that
+switching it on a loop at rest moves nothing (the states, and with them ``u``, are unchanged
+at ``e = 0``): the live loop and the RTL (:class:`hdl.two_step_experiment.TwoStepExperiment`
+with ``stress``) run the same experiment as the replica. The two forms differ only once the
+integrator reaches its clip.
 
 ``sensor_ripple`` / ``sensor_noise`` put what the averaged sensor leaves out into the
 experiment (:meth:`analog_models.channels.Channel.sensor_effects`): the tachometer's pulse
@@ -113,12 +117,12 @@ class Evaluator:
         Fraction in (0, 1) of the step for a second, small step experiment whose fitness is
         added (module docstring); None (default): one experiment.
     stress_gain : float, optional
-        With ``small_step``: a third experiment, the small step with the block's output gain
+        With ``small_step``: a third experiment, the small step with the block's input gain
         times ``stress_gain`` (in (1, 8]), its fitness added (module docstring); None
         (default): none.
     loop_gain : float
-        The PID block's output gain (1.0: the circuit as designed); the stress experiment's
-        evaluator has ``stress_gain``.
+        The gain of the error at the PID block's input (1.0: the circuit as designed); the
+        stress experiment's evaluator has ``stress_gain``.
     sensor_ripple : bool
         The sensor's ripple in the experiment (the tachometer's charge-pump pulses:
         :meth:`Channel.sensor_effects`); False (default): the averaged sensor.
@@ -255,8 +259,9 @@ class Evaluator:
             tau = np.where(kd > 0, kd / self.channel.derivative_n, self.channel.dt)
             c = ideal_pid(kp, ki, kd, tau, *self.channel.rails)
         if self.loop_gain != 1.0:
-            # the output stage's gain: u = clip(g (C x + D e)), the rails unchanged
-            c.C = c.C * self.loop_gain
+            # the input's gain: the block sees g e, so xc' = A xc + g B e and u = clip(C xc +
+            # g D e): the states, the rails and the equilibrium at e = 0 unchanged
+            c.B = c.B * self.loop_gain
             c.D = c.D * self.loop_gain
         return c
 

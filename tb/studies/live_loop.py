@@ -35,6 +35,15 @@ experiments, and the answer is their saturated sum. On the chip the core's ``sma
 tells the analog side which reference to apply once ``test_offset`` drops (the set point, or
 ``small_step`` of the test step above the guard's reference).
 
+With a stress experiment (``evaluator.stress_gain``, objective ``small-late3-x2``) a third
+experiment follows under the same guard codes and guard: the small step again, the window's
+controller the stressed one (:attr:`Evaluator.stress <tb.bridge.evaluation.Evaluator.stress>`:
+the error's gain at the PID block's input times ``stress_gain``, the capacitor voltages
+carried over), the guard before it at the normal gain (on the chip the input stage's resistor
+switches when
+``test_offset`` drops while ``stress_step`` is high). At rest the three windows are the
+replica's three experiments.
+
 Guard codes (``guard_codes``)
 -----------------------------
 ``"incumbent"``
@@ -416,11 +425,13 @@ class LiveLoopExperiment:
 
     # -- the loop ----------------------------------------------------------------------------
 
-    def _loop_of(self, codes):
-        if codes not in self._loops:
-            ctrl = self.ev.controllers(np.array([codes]))
-            self._loops[codes] = (ctrl, _ScalarLoop(self.loop, ctrl))
-        return self._loops[codes]
+    def _loop_of(self, codes, stressed=False):
+        key = (codes, stressed)
+        if key not in self._loops:
+            ev = self.ev.stress if stressed else self.ev
+            ctrl = ev.controllers(np.array([codes]))
+            self._loops[key] = (ctrl, _ScalarLoop(self.loop, ctrl))
+        return self._loops[key]
 
     def rest_at(self, v, codes):
         """Put the loop at rest at ``v_meas = v`` held by ``codes`` (plant at its equilibrium,
@@ -433,10 +444,11 @@ class LiveLoopExperiment:
         self.Xc = list(self._loop_of(codes)[0].equilibrium_state(u0)[0])
         self.comp_state = self.comparator.initial_state((1,), self.tick_seconds)
 
-    def _run(self, codes, ref, ticks):
-        """Advance ``ticks`` ticks with ``codes`` at reference ``ref``: (v_meas, e) samples."""
+    def _run(self, codes, ref, ticks, stressed=False):
+        """Advance ``ticks`` ticks with ``codes`` at reference ``ref``: (v_meas, e) samples
+        (``stressed``: with the stress experiment's input gain)."""
         n = ticks * self.d
-        ctrl, scalar = self._loop_of(codes)
+        ctrl, scalar = self._loop_of(codes, stressed)
         if self.stepper == "scalar":
             v, e, _, self.X, self.Xc = scalar.run(self.X, self.Xc, ref, n)
         else:
@@ -499,15 +511,15 @@ class LiveLoopExperiment:
                     raise AssertionError("the guard ended before its predicted tick")
         return n, bool(p.timed_out), bool(p.stuck), dev
 
-    def _measure(self, codes, rise):
+    def _measure(self, codes, rise, stressed=False):
         """The measured window after the reference rises by ``rise`` from the guard's
         (the test step, or the small step): ``(count, largest deviation, start error)``. The
-        sensors' full scales are the (large) test step's in both experiments of the two-step
-        objective, as in the replica experiment."""
+        sensors' full scales are the (large) test step's in every experiment of the two-step
+        objective, as in the replica experiment; ``stressed``: the stress experiment's."""
         ev, d, w = self.ev, self.d, self.w
         base = self.v_set - self.delta
         ref = base + rise
-        v, e = self._run(codes, ref, w)
+        v, e = self._run(codes, ref, w, stressed)
         start_error = float(v[0]) - base
         vm, ee = v[d - 1:d * w:d][None, :], e[d - 1:d * w:d][None, :]
         eb = self.err_sensor.run(ee)
@@ -521,7 +533,8 @@ class LiveLoopExperiment:
         """One evaluation of ``codes``: one experiment, or with the two-step objective
         (``evaluator.small_step``) two back to back under the same guard codes and the same
         guard, then the rise by the test step, then by the small step (module docstring),
-        answered with the saturated sum (a time-out in either: the worst);
+        and with a stress experiment a third, the small step at the stressed gain; answered
+        with the saturated sum (a time-out in any: the worst);
         returns its record (also appended to :attr:`records`). ``guard_codes`` overrides the
         policy's (and leaves the guard alone)."""
         codes = tuple(int(c) for c in codes)
@@ -531,11 +544,14 @@ class LiveLoopExperiment:
         gc = self.guard_codes_for(codes) if guard_codes is None else \
             tuple(int(c) for c in guard_codes)
         parts = []
-        for rise in (self.delta, self.small_delta):
+        rises = [(self.delta, False), (self.small_delta, False)]
+        if self.ev.stress is not None:
+            rises.append((self.small_delta, True))
+        for rise, stressed in rises:
             if rise is None:
                 continue
             n, timed_out, stuck, dev_g = self._guard(gc)
-            count, dev_m, start_error = self._measure(codes, rise)
+            count, dev_m, start_error = self._measure(codes, rise, stressed)
             parts.append({"guard_ticks": n, "timed_out": timed_out, "stuck": stuck,
                           "count": count, "max_deviation": max(dev_g, dev_m),
                           "start_error": start_error})

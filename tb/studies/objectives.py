@@ -16,10 +16,10 @@ of the step, its fitness added). Names (``benchmarks/bench_objective.py`` measur
 ``small-late<k>``, ``tiny-late<k>``
     Both.
 ``<small or tiny name>-x<g>``
-    A third experiment: the small step again with the PID block's output gain times ``g``
-    (2, 3 or 4; one switched resistor in the output stage), its fitness added
-    (``stress_gain``): codes without gain margin pay for it. E.g. ``small-late3-x2``. Replica
-    only (not in the RTL or the live loop).
+    A third experiment: the small step again with the error's gain at the PID block's input
+    times ``g`` (2, 3 or 4; one switched resistor in the input stage), its fitness added
+    (``stress_gain``): codes without gain margin pay for it. E.g. ``small-late3-x2``. In the
+    replica model, the live loop, the bridge and the RTL (``SwarmPidCore(stress_step=True)``).
 
 :data:`CHOSEN` is the objective chosen on the plant family's FIT half (largest sum of the four
 goals' pass fractions, ``bench_objective.py``) among those the RTL and the live loop run; it is

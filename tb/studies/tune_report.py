@@ -201,7 +201,7 @@ def result_text(r):
                      + (", late ticks weighted 2x/4x" if obj["late_weights"] else "")
                      + (f", + a {obj['small_step']:g} x step experiment" if obj["small_step"]
                         else "")
-                     + (f", + the same at {obj['stress_gain']:g}x the output gain (stress)"
+                     + (f", + the same at {obj['stress_gain']:g}x the input gain (stress)"
                         if obj.get("stress_gain") else ""))
     lines += sensor_lines(r.get("sensor"))
     lines += [

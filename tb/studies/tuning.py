@@ -299,9 +299,6 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
     if mode != "replica" and ev.effects:
         raise ValueError("sensor ripple and noise need --mode replica (the live loop's stepper "
                          "runs the averaged sensors)")
-    if mode != "replica" and ev.stress is not None:
-        raise ValueError(f"objective {objective!r} needs --mode replica (the live loop has no "
-                         f"stress experiment)")
     if mode == "online-square" and (ev.small_step is not None or ev.late_weights):
         raise ValueError(f"objective {objective!r} needs --mode replica or online (the "
                          f"square-wave loop runs one unweighted window per candidate)")

@@ -185,8 +185,8 @@ def add_arguments(parser):
     parser.add_argument("--objective", default="paper", metavar="NAME",
                         help="the fitness objective: paper, b<k>, late<k>, small<k>, "
                              "small-late<k>, tiny<k>, tiny-late<k>, the small/tiny ones with "
-                             "-x2/-x3/-x4 for a stress experiment at that output gain (replica "
-                             "mode) (tb/studies/objectives.py; "
+                             "-x2/-x3/-x4 for a stress experiment at that input gain "
+                             "(tb/studies/objectives.py; "
                              f"{CHOSEN} was chosen on the plant family's FIT half)")
     parser.add_argument("--sensor-ripple", action="store_true",
                         help="put the sensor's ripple into the fitness experiment (the motor's "
