@@ -62,6 +62,11 @@ SCENARIOS = {
     # issue 20's objective in Verilog: two experiments per evaluation, late weights, error x8
     "sustained_replica_late": (scenarios.sustained, {"mode": "replica", "late_weights": True,
                                                      "beta_shift": 3, "small_step": 0.2}),
+    # the stressed core (objective small-late3-x2): three experiments per evaluation, the
+    # third with the stress_step output high, the replica bits of the stressed small step
+    "sustained_replica_stress": (scenarios.sustained, {
+        "mode": "replica", "late_weights": True, "beta_shift": 3, "small_step": 0.2,
+        "stress_gain": 2.0, "pso": dict(particles=3, iterations=2, seed=5)}),
     # The fast preset's RTL options in Verilog: a 512-entry memo (its sweep outlasts the
     # 50-tick baseline, so memo_wait runs), hits (24 experiments in 33 slots) and the budget.
     "sustained_replica_memo": (scenarios.sustained, {
@@ -91,7 +96,7 @@ def _reference(name):
 DEFAULT_PAIRS = {("icarus", "sustained_online"), ("icarus", "sustained_online_plain"),
                  ("icarus", "sustained_replica"), ("icarus", "sustained_online_chip"),
                  ("verilator", "sustained_online_chip"), ("icarus", "sustained_replica_late"),
-                 ("icarus", "sustained_replica_memo")}
+                 ("icarus", "sustained_replica_memo"), ("icarus", "sustained_replica_stress")}
 #: the pairs the default run compares in another test
 ELSEWHERE = {("icarus", "momentary")}
 
