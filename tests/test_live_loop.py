@@ -281,23 +281,29 @@ def test_online_tune_record(capsys):
         rec["replica_fitness"] / rec["exhaustive"]["fitness"])
 
 
-def test_online_tune_with_the_two_step_objective():
-    """``tune --mode online --objective small-late3``: two plant experiments per measured
-    evaluation (the confirmation's too), plant time of both windows, judged by the replica
-    table of the same objective."""
-    rec = tune("gyro", mode="online", seed=2, init_codes=(15, 15, 15), exhaustive=True,
-               objective="small-late3", overrides={"particles": 4, "iterations": 3})
+@pytest.mark.parametrize("objective, per, iterations", [("small-late3", 2, 3),
+                                                        ("small-late3-x2", 3, 2)])
+def test_online_tune_with_a_multi_experiment_objective(objective, per, iterations):
+    """``tune --mode online --objective small-late3`` (two plant experiments per measured
+    evaluation, the confirmation's too) and ``small-late3-x2`` (three: the stressed small step
+    as well): plant time of every window, the result judged by the replica fitness of the
+    same objective (and for the two-step one against its exhaustive optimum)."""
+    two = per == 2
+    rec = tune("gyro", mode="online", seed=2, init_codes=(15, 15, 15), exhaustive=two,
+               objective=objective, overrides={"particles": 4, "iterations": iterations})
     lv = rec["live"]
-    assert rec["objective"]["experiments_per_evaluation"] == 2
+    assert rec["objective"]["experiments_per_evaluation"] == per
+    assert rec["objective"].get("stress_gain") == (None if two else 2.0)
     conf = lv["confirmation"]
     evaluations = lv["tune_experiments"] + (2 * len(conf["pairs"]) if conf else 0)
-    assert lv["experiments"] == 2 * evaluations
+    assert lv["experiments"] == per * evaluations
     assert lv["plant_time_s"] == pytest.approx(
         (lv["guard_ticks"]["total"] + lv["experiments"] * rec["window_ticks"]) * rec["tick_s"])
-    ev = make_evaluator("gyro", objective="small-late3")
+    ev = make_evaluator("gyro", objective=objective)
     assert rec["replica_fitness"] == int(ev.fitness(np.array([rec["codes"]]))[0])
-    assert rec["exhaustive"]["fitness"] == int(ev.table().min())
-    assert lv["improved_replica"] == (rec["replica_fitness"] < lv["init_replica_fitness"])
+    if two:
+        assert rec["exhaustive"]["fitness"] == int(ev.table().min())
+        assert lv["improved_replica"] == (rec["replica_fitness"] < lv["init_replica_fitness"])
 
 
 # ----------------------------------------------------------------------------- parameters
@@ -406,24 +412,6 @@ def test_stressed_evaluation_is_the_replica_triple_from_a_long_guard():
         assert r["experiments"] == 3 and r["valid"]
         assert all(abs(p["start_error"]) < 1e-4 * _step(ev) for p in r["parts"])
     assert live.summary()["experiments"] == 3 * len(codes)
-
-
-def test_online_tune_with_a_stress_objective():
-    """``tune --mode online --objective small-late3-x2``: three plant experiments per measured
-    evaluation (the confirmation's too), plant time of the three windows, the result judged
-    by the replica fitness of the same objective."""
-    rec = tune("gyro", mode="online", seed=2, init_codes=(15, 15, 15),
-               objective="small-late3-x2", overrides={"particles": 4, "iterations": 2})
-    lv = rec["live"]
-    assert rec["objective"]["experiments_per_evaluation"] == 3
-    assert rec["objective"]["stress_gain"] == 2.0
-    conf = lv["confirmation"]
-    evaluations = lv["tune_experiments"] + (2 * len(conf["pairs"]) if conf else 0)
-    assert lv["experiments"] == 3 * evaluations
-    assert lv["plant_time_s"] == pytest.approx(
-        (lv["guard_ticks"]["total"] + lv["experiments"] * rec["window_ticks"]) * rec["tick_s"])
-    ev = make_evaluator("gyro", objective="small-late3-x2")
-    assert rec["replica_fitness"] == int(ev.fitness(np.array([rec["codes"]]))[0])
 
 
 def test_two_step_time_out_in_either_experiment_answers_the_worst():
