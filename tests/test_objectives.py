@@ -12,7 +12,7 @@ import pytest
 from analog_models.channels import all_codes
 from tb.bridge.evaluation import Evaluator
 from tb.studies.fitness_modes import make_evaluator
-from tb.studies.objectives import (CHOSEN, experiments_of, objective_names, parse_objective)
+from tb.studies.objectives import experiments_of, objective_names, parse_objective
 from tb.studies.tuning import tune
 
 #: one pytest-xdist worker runs this module (--dist loadgroup, pyproject.toml), so that its
@@ -28,8 +28,8 @@ def plain():
 
 
 @pytest.fixture(scope="module")
-def chosen():
-    return Evaluator("gyro", **parse_objective(CHOSEN))
+def two_step():
+    return Evaluator("gyro", **parse_objective("small-late3"))
 
 
 def test_names_parse_to_settings():
@@ -54,8 +54,8 @@ def test_late_weights_reweigh_the_same_bit_streams(plain):
     assert np.array_equal(ev.fitness(codes), want[::997])
 
 
-def test_the_small_step_experiment_is_added_and_counts_its_own_error(plain, chosen):
-    small_only = chosen.table() - Evaluator("gyro", beta_shift=3, late_weights=True).table()
+def test_the_small_step_experiment_is_added_and_counts_its_own_error(plain, two_step):
+    small_only = two_step.table() - Evaluator("gyro", beta_shift=3, late_weights=True).table()
     assert np.all(small_only > 0)
     # delta-sigma bound: a window's error count is within one count of sum |e| / full scale,
     # here for the small step (0.2 of 0.5 V) measured with the large step's full scale
@@ -70,7 +70,7 @@ def test_the_small_step_experiment_is_added_and_counts_its_own_error(plain, chos
     err_small = no_late.fitness(codes) - plain.fitness(codes) - _ovs_small(no_late, codes)
     assert np.all(np.abs(err_small - expected) < 1.0 + 1e-9)
     # the fitness of codes and the table agree
-    assert np.array_equal(chosen.fitness(codes), chosen.lookup(codes))
+    assert np.array_equal(two_step.fitness(codes), two_step.lookup(codes))
 
 
 def _ovs_small(ev, codes):
@@ -79,15 +79,15 @@ def _ovs_small(ev, codes):
     return ovs.sum(1)
 
 
-def test_the_benchmark_forms_the_same_fitness(plain, chosen):
+def test_the_benchmark_forms_the_same_fitness(plain, two_step):
     spec = importlib.util.spec_from_file_location("bench_objective",
                                                   ROOT / "benchmarks" / "bench_objective.py")
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     err, ovs = plain.bit_table()
-    serr, sovs = chosen.small.bit_table()
+    serr, sovs = two_step.small.bit_table()
     d = {"err": err, "ovs": ovs, "serr": serr, "sovs": sovs}
-    assert np.array_equal(bench.objective(CHOSEN, d), chosen.table())
+    assert np.array_equal(bench.objective("small-late3", d), two_step.table())
     assert np.array_equal(bench.objective("paper", d), plain.table())
 
 

@@ -23,8 +23,10 @@ of the step, its fitness added). Names (``benchmarks/bench_objective.py`` measur
 
 :data:`CHOSEN` is the objective chosen on the plant family's FIT half (largest sum of the four
 goals' pass fractions, ``bench_objective.py``) among those the RTL and the live loop run; it is
-not the default, which stays the paper's. With the replica-only stress objectives in the race,
-``small-late3-x2`` wins on FIT by a hair (3.42 against 3.38: more robust, higher IAE).
+not the default, which stays the paper's. ``small-late3-x2`` wins on FIT by a hair over
+``small-late3`` (3.42 against 3.38: more robust, higher IAE); since the stress experiment is in
+the RTL and the live loop too, it is the chosen one (before, among the objectives they ran,
+``small-late3`` was).
 
 Examples
 --------
@@ -43,7 +45,7 @@ __all__ = ["parse_objective", "objective_names", "SMALL_STEPS", "CHOSEN", "exper
 #: The second experiment's step, as a fraction of the channel's step, by name.
 SMALL_STEPS = {"small": 0.2, "tiny": 0.05}
 #: The objective chosen on the FIT half of the plant family (issue 20).
-CHOSEN = "small-late3"
+CHOSEN = "small-late3-x2"
 _KINDS = ("b", "late", "small", "tiny", "small-late", "tiny-late")
 _NAME = re.compile(r"^(b|late|small|tiny|small-late|tiny-late)(\d{1,2})(?:-x([234]))?$")
 
