@@ -6,6 +6,8 @@ queue, the per-block gain registers (the switch controls of the R/C banks), a pe
 store, and either the on-chip PSO tuner or a tuner port brought out to the pins.
 """
 
+from types import MappingProxyType
+
 from amaranth.hdl import Const, Module, Mux, Signal
 from amaranth.lib import data, wiring
 from amaranth.lib.cdc import FFSynchronizer
@@ -23,7 +25,7 @@ from .two_step_experiment import TwoStepExperiment
 from .validation import check_int
 
 __all__ = ["SwarmPidCore", "check_core_params", "resolve_fault_retry", "FAULT_RETRY_T_O",
-           "LIVE_EXPERIMENT_KEYS"]
+           "LIVE_EXPERIMENT_KEYS", "DEFAULT_INPUT_SYNC", "DEFAULT_SWITCH_REGS", "PLAIN_CORE"]
 
 #: The default ``fault_retry`` in units of ``t_o``: a channel given up may request again after
 #: this many times the PID's own budget. A retried channel requests like any other, so the
@@ -86,6 +88,25 @@ def check_input_sync(owner, input_sync):
                          f"stages), not 1: one flop does not give a metastable state time to "
                          f"resolve")
     return v
+
+
+#: The core's default ``input_sync`` and ``switch_regs``: the chip as it is taped out
+#: (2-flop synchronisers on the asynchronous comparator inputs, switch controls from
+#: flip-flops), as ``swarmpid verilog``/``build`` generate it. ``input_sync=0,
+#: switch_regs=False`` is the plain logic of the paper's timing (the formal proofs use it).
+DEFAULT_INPUT_SYNC, DEFAULT_SWITCH_REGS = 2, True
+
+#: The options of the plain core: no synchronisers, combinational switch controls. The logic
+#: of the paper's timing, which the formal proofs, the invariant runs' exact bounds and the
+#: testbenches' recorded streams state (``SwarmPidCore(**PLAIN_CORE, ...)``).
+PLAIN_CORE = MappingProxyType({"input_sync": 0, "switch_regs": False})
+
+
+def check_switch_regs(owner, switch_regs):
+    """``switch_regs``: a bool."""
+    if not isinstance(switch_regs, bool):
+        raise TypeError(f"{owner} switch_regs must be a bool, not {switch_regs!r}")
+    return switch_regs
 
 
 def resolve_fault_retry(owner, fault_retry, t_o):
@@ -225,8 +246,9 @@ class SwarmPidCore(wiring.Component):
         Flip-flop stages of a synchroniser (:class:`amaranth.lib.cdc.FFSynchronizer`) on
         every input from the analog side (``out_of_band``, ``err_bit``, ``ovs_bit``): the
         comparators are asynchronous to the clock, and a metastable ``out_of_band`` seen
-        differently by two flops could give the allocator two grants. 0 (default, as every
-        figure so far was measured) or 2..4. The control path then behaves exactly as the
+        differently by two flops could give the allocator two grants. 2 (default,
+        :data:`DEFAULT_INPUT_SYNC`), 3, 4, or 0 (none: the plain logic, the paper's timing;
+        what the formal proofs take). The control path then behaves exactly as the
         unsynchronised one fed ``out_of_band`` ``input_sync`` clocks later; the accumulator's
         start and sample strobes are delayed as much as the sensor bits, so each window
         counts the same samples of the experiment (the answer reaches the tuner
@@ -239,8 +261,9 @@ class SwarmPidCore(wiring.Component):
         result: without the stage, a newly assigned block shows the previous channel's codes
         for one cycle and a tune's result follows a one-cycle flash of the old codes. Select
         and codes move together, so the allocator's break-before-make holds at the switches;
-        the accumulator's strobes take the extra clock as they take ``input_sync``'s. False
-        (default; every figure so far) or True (``swarmpid verilog`` default).
+        the accumulator's strobes take the extra clock as they take ``input_sync``'s. True
+        (default, :data:`DEFAULT_SWITCH_REGS`, as ``swarmpid verilog`` generates it) or False
+        (the plain core: the switches driven by the logic's combinational nets).
     fitness_bits : int
         Width of the fitness word.
     live_experiment : dict, optional
@@ -341,13 +364,12 @@ class SwarmPidCore(wiring.Component):
                  sample_div=1, initial_gains=None, tuner="pso", pso=None,
                  fitness="accumulator", window=256, beta_shift=0, alpha_shift=0,
                  fitness_bits=16, fault_retry=None, live_experiment=None, late_weights=False,
-                 two_step=False, input_sync=0, switch_regs=False):
+                 two_step=False, input_sync=DEFAULT_INPUT_SYNC,
+                 switch_regs=DEFAULT_SWITCH_REGS):
         sample_div, initial_gains = check_core_params(channels, pid_blocks, gain_bits,
                                                       sample_div, initial_gains)
         self.input_sync = check_input_sync("SwarmPidCore", input_sync)
-        if not isinstance(switch_regs, bool):
-            raise TypeError(f"SwarmPidCore switch_regs must be a bool, not {switch_regs!r}")
-        self.switch_regs = switch_regs
+        self.switch_regs = check_switch_regs("SwarmPidCore", switch_regs)
         self.fault_retry = resolve_fault_retry("SwarmPidCore", fault_retry, t_o)
         if tuner not in ("pso", "external"):
             raise ValueError(f"SwarmPidCore tuner must be 'pso' or 'external', not {tuner!r}")
@@ -927,11 +949,16 @@ class SwarmPidCoreModel:
 
     Parameters
     ----------
-    As :class:`SwarmPidCore`.
+    As :class:`SwarmPidCore`, with the same defaults. ``input_sync``: the logic sees
+    ``out_of_band`` that many clocks late. ``switch_regs``: ``select`` is the allocator's one
+    clock late (reset: no channel); the codes are unchanged, since with ``tuner="external"``
+    the registered codes are the gain registers' next value, which is what the registers
+    show one clock later (``SwarmPidCore._shown_codes``).
     """
 
     def __init__(self, channels=3, pid_blocks=1, gain_bits=4, t_o=64, settle=8, max_retunes=3,
-                 sample_div=1, initial_gains=None, fault_retry=None, input_sync=0):
+                 sample_div=1, initial_gains=None, fault_retry=None,
+                 input_sync=DEFAULT_INPUT_SYNC, switch_regs=DEFAULT_SWITCH_REGS):
         from .allocator import AllocatorModel
         from .control_box import ControlBoxModel
         self.sample_div, self.initial_gains = check_core_params(
@@ -939,6 +966,7 @@ class SwarmPidCoreModel:
             owner="SwarmPidCoreModel")
         self.fault_retry = resolve_fault_retry("SwarmPidCoreModel", fault_retry, t_o)
         self.input_sync = check_input_sync("SwarmPidCoreModel", input_sync)
+        self.switch_regs = check_switch_regs("SwarmPidCoreModel", switch_regs)
         self.channels, self.pid_blocks, self.gain_bits = channels, pid_blocks, gain_bits
         self.alloc = AllocatorModel(channels, pid_blocks)
         # the synchroniser's flops are not reset (as in the RTL): a reset keeps what they hold
@@ -957,6 +985,8 @@ class SwarmPidCoreModel:
         self.presc = [0] * self.channels
         self.store = [list(g) for g in self.initial_gains]
         self.regs = [[0, 0, 0] for _ in range(self.pid_blocks)]
+        # switch_regs: the select flip-flops (reset: no channel on any block)
+        self.select_reg = [0] * self.pid_blocks
         self.faulted = 0
         self.fault_age = [0] * self.channels
         self.cycle = 0
@@ -970,7 +1000,8 @@ class SwarmPidCoreModel:
         """Outputs of the current cycle, keyed by port name (per-block values as lists)."""
         a, c = self.alloc.outputs(), self.ctrl.outputs()
         return {
-            "select": a["select"], "busy": a["busy"],
+            "select": list(self.select_reg) if self.switch_regs else a["select"],
+            "busy": a["busy"],
             "kp": [r[0] for r in self.regs], "ki": [r[1] for r in self.regs],
             "kd": [r[2] for r in self.regs],
             "state": c["state"], "tuning": c["tuning"], "tick": self.tick,
@@ -1010,6 +1041,8 @@ class SwarmPidCoreModel:
                 new_regs[j] = list(self.store[ch])
             if (c["fault"] >> j) & 1:
                 fault_set |= 1 << ch
+        if self.switch_regs:
+            self.select_reg = list(a["select"])
         self.alloc.step(request, c["release"])
         self.ctrl.step(assign=a["assign"], channel=chans, out_of_band=oob_b, tick=tick_b,
                        cur_kp=[r[0] for r in self.regs], cur_ki=[r[1] for r in self.regs],

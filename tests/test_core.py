@@ -153,16 +153,20 @@ def _directed(params, script, cycles):
     return trace, tuner
 
 
-def test_momentary_disturbance_is_handled_by_the_pid_without_the_tuner():
+@pytest.mark.parametrize("options, grant", [
+    (dict(input_sync=0, switch_regs=False), 7),
+    # the chip's defaults: +2 clocks the synchroniser, +1 the select flip-flop
+    ({}, 10)], ids=["plain", "chip"])
+def test_momentary_disturbance_is_handled_by_the_pid_without_the_tuner(options, grant):
     # Paper Fig. 8: a pulse on channel 1 from tick 6 to 8, t_o = 3 time units; here a tick is a
     # clock and the PID gets t_o = 12 ticks, settle = 3.
-    params = dict(channels=3, pid_blocks=1, t_o=12, settle=3, initial_gains=(5, 6, 7))
+    params = dict(channels=3, pid_blocks=1, t_o=12, settle=3, initial_gains=(5, 6, 7), **options)
     trace, tuner = _directed(params, lambda c: 0b010 if 6 <= c < 8 else 0, 40)
     assert tuner.starts == []
     selected = [c for c, o in enumerate(trace) if o["select"][0]]
     assert trace[selected[0]]["select"][0] == 0b010
-    # granted one cycle after the request, released after settle quiet ticks
-    assert selected[0] == 7
+    # granted one cycle after the request (the plain core), released after settle quiet ticks
+    assert selected[0] == grant
     assert trace[selected[0] + 1]["kp"][0] == 5 and trace[selected[0] + 1]["kd"][0] == 7
     assert all(o["select"][0] == 0 for o in trace[selected[-1] + 1:])
     assert all(o["state"][0] in (BlockState.IDLE, BlockState.ACTIVE) for o in trace)
@@ -183,8 +187,11 @@ def test_sustained_disturbance_is_tuned_and_improved_gains_are_stored():
 
 
 def test_disturbance_that_never_clears_is_flagged_and_does_not_starve_others():
-    # the mask without a retry (fault_retry=0; the default retry: tests/test_faults.py)
-    params = dict(channels=3, pid_blocks=1, t_o=5, settle=2, max_retunes=2, fault_retry=0)
+    # the mask without a retry (fault_retry=0; the default retry: tests/test_faults.py), on
+    # the plain core (with the chip's select flip-flop the block shows channel 0 a clock
+    # after the fault flag rises)
+    params = dict(channels=3, pid_blocks=1, t_o=5, settle=2, max_retunes=2, fault_retry=0,
+                  input_sync=0, switch_regs=False)
     # channel 0 is stuck out of band from the start; channel 1 is disturbed from cycle 10 to 90
     trace, tuner = _directed(params, lambda c: 0b001 | (0b010 if 10 <= c < 90 else 0), 200)
     first_fault = next(c for c, o in enumerate(trace) if o["faulted"] & 1)

@@ -52,10 +52,11 @@ class _FitnessPins:
 def test_synchronised_control_path_is_the_plain_core_fed_k_clocks_later(stages, params):
     """PSO tuner, fitness from pins: every output of the synchronised core equals the plain
     core's, every cycle, when the plain core gets ``out_of_band`` ``stages`` clocks later."""
+    # both without the switch registers (tests/test_core_switch_regs.py puts them beside it)
     common = dict(t_o=8, settle=2, max_retunes=2, fitness="external",
-                  pso=dict(particles=3, iterations=3), **params)
+                  pso=dict(particles=3, iterations=3), switch_regs=False, **params)
     sync = SwarmPidCore(input_sync=stages, **common)
-    plain = SwarmPidCore(**common)
+    plain = SwarmPidCore(input_sync=0, **common)
     top = Module()
     top.submodules.sync = sync
     top.submodules.plain = plain
@@ -124,7 +125,7 @@ def test_input_sync_is_validated(value, exc, message):
 
 
 def test_synchronisers_are_flops_in_the_verilog():
-    plain = to_verilog(SwarmPidCore(channels=3, pid_blocks=1))
+    plain = to_verilog(SwarmPidCore(channels=3, pid_blocks=1, input_sync=0))
     text = to_verilog(SwarmPidCore(channels=3, pid_blocks=1, input_sync=2))
     for name in INPUTS:
         assert f"{name}_sync" in text and f"{name}_sync" not in plain

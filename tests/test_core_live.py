@@ -47,10 +47,17 @@ def _run(comparator, *, live=LIVE, pid_blocks=1, cycles=6000, fitness=_fitness, 
     stream counting ``fitness(codes)`` of the codes on the switches when it opens (a
     confirmation's windows: ``confirm_fitness(codes)``, default ``fitness``; with
     ``small_fitness`` the core runs ``two_step`` and a small step's window counts
-    ``small_fitness(codes)``). Returns a per-cycle trace and the requests."""
+    ``small_fitness(codes)``). Returns a per-cycle trace and the requests.
+
+    The plain core (``input_sync=0, switch_regs=False``): the synthetic plant answers the
+    switch outputs in the cycle they change and the guards' lengths are checked tick for tick
+    against the plain logic's rule. The chip's options run the live experiment through the
+    bridge (``tests/test_scenarios.py``, ``tests/test_bridge_live.py``) and are in the Verilog
+    below."""
     core = SwarmPidCore(channels=3, pid_blocks=pid_blocks, t_o=5, settle=2, max_retunes=1,
                         pso=PSO, initial_gains=[(0, 0, 0), INIT, (0, 0, 0)], window=WINDOW,
-                        live_experiment=live, two_step=small_fitness is not None)
+                        live_experiment=live, two_step=small_fitness is not None,
+                        input_sync=0, switch_regs=False)
     trace, requests = [], []
     rng = random.Random(seed)
 

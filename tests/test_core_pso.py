@@ -17,10 +17,16 @@ def _tune_once(fitness_fn, *, fitness_mode, window=6, latency=3, init=(2, 3, 4),
     """Disturb channel 1 until the tuner has finished; answer every evaluation with
     ``fitness_fn(codes)`` (accumulator: that many error bits, at the window's start, or at its
     end with ``ones_last``; with ``small_fn`` a two-step core, whose small-step experiments get
-    ``small_fn(codes)`` bits). Return (candidates requested, final store of channel 1, trace)."""
+    ``small_fn(codes)`` bits). Return (candidates requested, final store of channel 1, trace).
+
+    The plain core (``input_sync=0, switch_regs=False``): the bits are played from the cycle
+    of ``eval_start``, as the plain accumulator samples them (the chip's delayed strobes are
+    tested beside the plain core in tests/test_core_input_sync.py / test_core_switch_regs.py,
+    and through the bridge)."""
     core = SwarmPidCore(channels=3, pid_blocks=1, t_o=5, settle=2, max_retunes=1, pso=pso,
                         initial_gains=[(0, 0, 0), init, (0, 0, 0)], fitness=fitness_mode,
-                        window=window, late_weights=late_weights, two_step=small_fn is not None)
+                        window=window, late_weights=late_weights, two_step=small_fn is not None,
+                        input_sync=0, switch_regs=False)
     seen = {"requests": [], "on_switches": [], "done_cycle": None, "states": []}
 
     async def bench(ctx):

@@ -18,8 +18,9 @@ import pytest
 from amaranth.hdl import Module
 from amaranth.sim import Simulator
 
-from hdl.core import SwarmPidCore
+from hdl.core import DEFAULT_INPUT_SYNC, DEFAULT_SWITCH_REGS, SwarmPidCore, SwarmPidCoreModel
 from hdl.verilog import to_verilog
+from tests.test_core import _co_simulate
 from tests.test_core_input_sync import _FitnessPins, _outputs
 
 SWITCHED = ("select", "kp", "ki", "kd")
@@ -84,7 +85,7 @@ def test_registered_switches_are_the_plain_core_one_clock_later_without_its_flas
     common = dict(t_o=8, settle=2, max_retunes=2, fitness="external",
                   pso=dict(particles=3, iterations=3), input_sync=2, **params)
     reg = SwarmPidCore(switch_regs=True, **common)
-    plain = SwarmPidCore(**common)
+    plain = SwarmPidCore(switch_regs=False, **common)
     top = Module()
     top.submodules.reg = reg
     top.submodules.plain = plain
@@ -136,16 +137,47 @@ def test_registered_switches_are_the_plain_core_one_clock_later_without_its_flas
     assert len(plain_check.violations) > 0
 
 
+@pytest.mark.parametrize("params, seed", [
+    (dict(channels=3, pid_blocks=1, t_o=12, settle=3, max_retunes=2, input_sync=0,
+          switch_regs=True), 7),
+    # the class defaults (the chip): 2-flop synchronisers and registered switches
+    (dict(channels=5, pid_blocks=2, t_o=6, settle=2, max_retunes=2, sample_div=(1, 2, 3, 4, 5),
+          fault_retry=3), 8),
+])
+def test_rtl_matches_the_model_with_registered_switches(params, seed):
+    """``SwarmPidCoreModel(switch_regs=True)``: select one clock late, the codes as the
+    registers show them, against the RTL every cycle (external tuner)."""
+    seen = _co_simulate(params, cycles=2000, seed=seed)
+    assert seen["starts"] > 0
+
+
 def test_switch_regs_is_validated():
     with pytest.raises(TypeError) as info:
         SwarmPidCore(switch_regs=1)
     assert str(info.value) == "SwarmPidCore switch_regs must be a bool, not 1"
+    with pytest.raises(TypeError) as info:
+        SwarmPidCoreModel(switch_regs=1)
+    assert str(info.value) == "SwarmPidCoreModel switch_regs must be a bool, not 1"
+
+
+def test_the_chip_options_are_the_class_defaults():
+    """The core, its model and the bridge default to the chip as taped out (issue 14)."""
+    from tb.bridge.mixed_signal import MixedSignalBridge
+    assert (DEFAULT_INPUT_SYNC, DEFAULT_SWITCH_REGS) == (2, True)
+    core, model = SwarmPidCore(), SwarmPidCoreModel()
+    assert (core.input_sync, core.switch_regs) == (2, True)
+    assert (model.input_sync, model.switch_regs) == (2, True)
+    bridge = MixedSignalBridge(pso=dict(particles=2, iterations=1), window=20)
+    assert (bridge.core.input_sync, bridge.core.switch_regs) == (2, True)
+    assert bridge.core_params["input_sync"] == 2 and bridge.core_params["switch_regs"]
+    bridge.discard()
 
 
 def test_every_switch_output_is_a_flop_in_the_verilog():
     text = to_verilog(SwarmPidCore(channels=3, pid_blocks=1, switch_regs=True,
                                    live_experiment={}))
-    plain = to_verilog(SwarmPidCore(channels=3, pid_blocks=1, live_experiment={}))
+    plain = to_verilog(SwarmPidCore(channels=3, pid_blocks=1, switch_regs=False,
+                                    live_experiment={}))
     top, plain = (t[t.index("module swarmpid_core("):] for t in (text, plain))
     top, plain = (t[:t.index("endmodule")] for t in (top, plain))
     for name in ("select", "kp", "ki", "kd", "test_offset"):

@@ -42,8 +42,12 @@ SHORT_GUARD = {"guard_ticks": 16, "guard_timeout": WINDOW, "guard_codes": "incum
 
 def _bridge(channels=NAMES, mode="online", pso=PSO, gains=None, **extra):
     # The mask policy itself is under test: no retry unless a test asks for one (or passes
-    # fault_retry=None, the core's default retry after 4 x t_o).
+    # fault_retry=None, the core's default retry after 4 x t_o). The plain core (no
+    # synchronisers, unregistered switches): the bounds above and the service timings below
+    # are the plain logic's (the chip's options add input_sync + 1 ticks to every answer).
     extra.setdefault("fault_retry", 0.0)
+    extra.setdefault("input_sync", 0)
+    extra.setdefault("switch_regs", False)
     params = dict(scenarios.DEFAULTS)
     if mode == "online":
         params["live_experiment"] = SHORT_GUARD

@@ -86,7 +86,9 @@ def test_fig4_global_best_is_the_running_minimum_of_the_measured_fitness(sustain
 def test_fig8_says_what_the_run_did_and_labels_every_panel(momentary):
     fig = figures.momentary_figure(momentary)
     title = fig.get_suptitle()
-    assert "connected at t = 6.0" in title and "tuner was not called" in title
+    # connected at tick 545 = 6 t.e. + 5 (1 t.e. = 90 ticks here): the plain core's 542 plus
+    # 3 ticks, the chip's 2-flop synchroniser and select flip-flop (the plain core: t = 6.0)
+    assert "connected at t = 6.1" in title and "tuner was not called" in title
     assert "back in band at t = 8.0 after the pulse" in title and "before t_o" in title
     assert "handled by the PID alone" not in title
     ch = momentary.bridge.analog[0]

@@ -109,8 +109,10 @@ def test_pso_latency_bound_is_exact_on_the_rtl():
     from amaranth.sim import Simulator
     cases = [(2, 2, 4, 1), (3, 2, 5, 1), (2, 3, 3, 1), (2, 2, 4, 2), (2, 2, 3, 3)]
     for p, i, w, d in cases:
+        # the plain core: the bound is the plain logic's (the chip's synchronisers and
+        # switch registers delay every answer by input_sync + 1 clocks)
         core = SwarmPidCore(channels=2, pid_blocks=1, t_o=3, settle=1, max_retunes=1,
-                            sample_div=d, window=w,
+                            sample_div=d, window=w, input_sync=0, switch_regs=False,
                             pso=dict(particles=p, iterations=i, skip_unmoved=False,
                                      stall_iterations=0))
         seen = {}
@@ -361,7 +363,8 @@ def test_monitor_catches_a_reset_that_keeps_the_gain_store(monkeypatch):
 def test_monitor_catches_codes_that_are_not_the_channels():
     mon = CoreMonitor(2, 1, 4, 2, [(1, 1, 1), (2, 2, 2)])
     model = SwarmPidCoreModel(channels=2, pid_blocks=1, t_o=4, settle=2, max_retunes=2,
-                              initial_gains=[(1, 1, 1), (2, 2, 2)])
+                              initial_gains=[(1, 1, 1), (2, 2, 2)], input_sync=0,
+                              switch_regs=False)
     outs = model.outputs()
     mon.observe(outs, 0b10)
     outs = model.step(0b10)

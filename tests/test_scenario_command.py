@@ -46,15 +46,19 @@ def test_overload_scenario_runs_and_writes_waves_and_summary(tmp_path, retry, re
     summary = json.loads((out / f"overload{retry}.json").read_text())
     motor, thermal, gyro = summary["channels"]
     assert motor["tunes"] >= 2 and summary["ticks"] == 50 * summary["time_equivalent_ticks"]
+    # the core that ran: the chip's default (issue 14)
+    assert (summary["input_sync"], summary["switch_regs"]) == (2, True)
     # The driver is left on the +rail by the failed attempts; only a retry brings it back.
     assert motor["in_band"] is recovers
     assert thermal["tunes"] == 0 and thermal["in_band"]
     assert gyro["in_band"]                         # the drag is the PID's job (tier 1)
     assert ("in band" if recovers else "OUT OF BAND") in res.stdout.splitlines()[0]
-    # faults, retries and tune times in the text (issue 17)
+    # faults, retries and tune times in the text (issue 17); on the chip's default core each
+    # of a tune's experiments is answered 3 ticks later (2-flop synchroniser, switch
+    # registers): the plain core's tunes took 4.0, 4.2, 4.2 t.e. (4.0, 4.2 without a retry)
     assert res.stdout.splitlines()[0].split(", codes ")[0].endswith(
-        "3 tunes (1 improved; 4.0, 4.2, 4.2 t.e.)" if recovers else
-        "2 tunes (0 improved; 4.0, 4.2 t.e.)")
+        "3 tunes (1 improved; 4.1, 4.4, 4.4 t.e.)" if recovers else
+        "2 tunes (0 improved; 4.1, 4.4 t.e.)")
     assert res.stdout.splitlines()[0].endswith(
         "flagged faulty 1x, 1 retry" if recovers else "flagged faulty 1x, no retry, FAULTED")
     assert (motor["faults_raised"], motor["faults_cleared"], motor["retries"]) == (

@@ -35,7 +35,9 @@ def test_momentary_pulse_is_handled_by_the_pid_and_the_tuner_is_not_called(momen
     assert notes["tuner_called"] is False
     assert momentary.run.tunes == []
     # the block was connected when the pulse began and let go after it ended, before t_o
-    assert 6 * te <= notes["served_from"] <= 6 * te + 5
+    # (within 5 ticks on the plain core; the chip's 2-flop synchroniser and select flip-flop
+    # add 3)
+    assert 6 * te <= notes["served_from"] <= 6 * te + 5 + 3
     assert 8 * te < notes["released_at"] < notes["served_from"] + momentary.bridge.t_o_ticks
     assert all(d["state"][0] in ("IDLE", "ACTIVE") for d in momentary.run.digital)
     assert momentary.run.digital[-1]["select"] == [0]
@@ -100,9 +102,22 @@ def test_a_weighted_accumulator_tunes_on_the_weighted_replica_table(small_step):
     assert min(counts) == tune["best_fitness"]
 
 
+PLAIN = dict(input_sync=0, switch_regs=False)
+_plain_runs = {}
+
+
+def _online_plain():
+    """The sustained online scenario on the plain core (once per worker)."""
+    if "online" not in _plain_runs:
+        _plain_runs["online"] = scenarios.sustained(mode="online", **PLAIN, **SMALL)
+    return _plain_runs["online"]
+
+
 @pytest.mark.parametrize("small_step", [None, 0.2])
 @pytest.mark.parametrize("option, start_delay, answer_delay", [
-    ({"input_sync": 2}, 2, 2), ({"switch_regs": True}, 0, 1)], ids=["input_sync", "switch_regs"])
+    (dict(PLAIN, input_sync=2), 2, 2), (dict(PLAIN, switch_regs=True), 0, 1),
+    # the class defaults, the chip: both
+    ({}, 2, 3)], ids=["input_sync", "switch_regs", "chip"])
 def test_latency_options_leave_the_replica_tune_the_tuner_models(option, start_delay,
                                                                  answer_delay, small_step):
     """Issue 14's latencies: 2-flop synchronisers on the comparator inputs, and registered
@@ -111,9 +126,9 @@ def test_latency_options_leave_the_replica_tune_the_tuner_models(option, start_d
     is still the tuner model's on the Evaluator's table, candidate for candidate, with the
     same measurements; the synchronised control box sees the load 2 ticks late (the
     registered switches are not in the control path), and each answer comes that many ticks
-    later."""
+    later. The base is the plain core."""
     res = scenarios.sustained(mode="replica", small_step=small_step, **option, **SMALL)
-    base = scenarios.sustained(mode="replica", small_step=small_step, **SMALL)
+    base = scenarios.sustained(mode="replica", small_step=small_step, **PLAIN, **SMALL)
     tune, want = _assert_tune_is_the_models(
         res, Evaluator("motor", window_ticks=SMALL["window"], scenario="load",
                        small_step=small_step))
@@ -136,11 +151,16 @@ def test_synchronised_core_runs_the_live_experiment(switch_regs, sustained_onlin
     back inside its band. (With the registered switches the bridge once ran each window at
     its strobe, a clock before the banks and the reference were released: every window was
     measured on the guard's codes at the guard's reference, all counts 0.)"""
-    res = scenarios.sustained(mode="online", input_sync=2, switch_regs=switch_regs, **SMALL)
-    tune, base = res.run.tunes[0], sustained_online.run.tunes[0]
+    # sustained_online is the class default (the chip: both options), beside the plain core
+    res = sustained_online if switch_regs else \
+        scenarios.sustained(mode="online", input_sync=2, switch_regs=False, **SMALL)
+    plain = _online_plain()
+    assert (sustained_online.bridge.core.input_sync, sustained_online.bridge.core.switch_regs) \
+        == (2, True)
+    tune, base = res.run.tunes[0], plain.run.tunes[0]
     ev = Evaluator("motor", window_ticks=SMALL["window"], scenario="load")
     assert tune["init_codes"] == scenarios.SLUGGISH and not tune["comparator_stuck"]
-    assert res.notes["fitness"] == sustained_online.notes["fitness"]
+    assert res.notes["fitness"] == plain.notes["fitness"]
     assert min(res.notes["fitness"][0]) > 0
     assert (tune["result_codes"], tune["improved"]) == (base["result_codes"], base["improved"])
     start = int(ev.lookup(np.array(scenarios.SLUGGISH)))
@@ -163,7 +183,8 @@ def test_contention_serves_every_channel_in_round_robin_order():
     res = scenarios.contention(**SMALL)
     assert res.notes["order"] == ["motor", "thermal", "gyro"]
     waits = res.notes["waiting_ticks"]
-    assert waits["motor"] < 5
+    # (< 5 ticks on the plain core; +3 ticks: the synchroniser and the select flip-flop)
+    assert waits["motor"] < 5 + 3
     assert 0 < waits["thermal"] < waits["gyro"]
     # one PID block: its select is never on two channels
     assert all(bin(d["select"][0]).count("1") <= 1 for d in res.run.digital)

@@ -269,7 +269,9 @@ def test_scoreboard_raises_when_the_model_times_out_one_tick_early():
                                  results=((9, 3, 2, 1),))
 
     with pytest.raises(ScoreboardError) as e:
-        AmaranthBackend(SwarmPidCore(**rtl, tuner="external")).run(bench)
+        # the plain core, as the testbenches' model (CoreAdapter) is
+        AmaranthBackend(SwarmPidCore(**rtl, tuner="external", input_sync=0,
+                                     switch_regs=False)).run(bench)
     assert str(e.value).startswith("cycle 17:")
     assert "model : @17 ctrl.state block=0 state=QUEUED prev=ACTIVE" in str(e.value)
     assert "design: <nothing>" in str(e.value)

@@ -348,6 +348,8 @@ def _run_into(outs, mode, overrides):
                "time_equivalent_ticks": results["sustained"].te,
                "t_o_ticks": results["sustained"].bridge.t_o_ticks,
                "pso": results["sustained"].bridge.pso_params,
+               "input_sync": results["sustained"].bridge.core_params["input_sync"],
+               "switch_regs": results["sustained"].bridge.core_params["switch_regs"],
                "momentary_tuner_called": results["momentary"].notes["tuner_called"],
                "sustained_live_experiment": results["sustained"].bridge.live_experiment,
                "sustained_fitness": results["sustained"].notes["fitness"],
@@ -372,8 +374,12 @@ def run_demo(out_dir, mode="online", overrides=None):
         results, summary = _run_into(outs, mode, overrides or {})
         outs.commit({"demo": [n for n in FILES if os.path.exists(outs.stage(n))]})
     print()
-    print(f"swarmpid demo: the paper's experiment (N=3 channels, M=1 PID block, one PSO tuner; "
-          f"1 time equivalent = {results['sustained'].te} ticks, t_o = 3 t.e.)")
+    core = results["sustained"].bridge.core_params
+    chip = (f"{core['input_sync']}-flop synchronisers" if core["input_sync"]
+            else "no synchronisers") + (", registered switches" if core["switch_regs"]
+                                        else ", unregistered switches")
+    print(f"swarmpid demo: the paper's experiment (N=3 channels, M=1 PID block, one PSO tuner, "
+          f"{chip}; 1 time equivalent = {results['sustained'].te} ticks, t_o = 3 t.e.)")
     _print_table(summary["rows"], results["sustained"].te)
     print()
     print(f"momentary pulse: tuner called: {summary['momentary_tuner_called']}")

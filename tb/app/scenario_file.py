@@ -19,6 +19,12 @@ key                 meaning
                     ``fault_retry`` 0 = a channel given up is served again only after a
                     quiet comparator tick; default 4 x ``t_o``
 ``settle``, ``max_retunes``  control-box parameters
+``input_sync``      synchroniser flip-flops on the core's comparator inputs, 2..4, or 0 for
+                    none (default 2, as the chip has them; every answer then reaches the
+                    tuner that many ticks later)
+``switch_regs``     ``true`` (default, as the chip has them): the analog switches are driven
+                    from flip-flops, a tick after the logic decides; ``false``: from the
+                    logic's nets (the plain core)
 ``initial_gains``   one ``[kp, ki, kd]`` for all channels or one per channel (default
                     ``[2, 0, 0]``: the demo's sluggish P-only codes)
 ``events``          list of ``{"at": T, "channel": NAME_OR_INDEX, "disturbance": D}``: at
@@ -44,6 +50,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hdl.core import DEFAULT_INPUT_SYNC, DEFAULT_SWITCH_REGS
 from hdl.pso_tuner import PSO_PRESETS, PsoConfig, pso_preset
 from tb.app import scenarios
 from tb.bridge.analog_channel import AnalogChannel
@@ -53,7 +60,8 @@ from tb.bridge.mixed_signal import Event, MixedSignalBridge
 __all__ = ["ScenarioFileError", "ScenarioSpec", "load_scenario", "run_scenario"]
 
 _KEYS = {"name", "channels", "pid_blocks", "mode", "preset", "pso", "window", "t_o",
-         "fault_retry", "settle", "max_retunes", "initial_gains", "events", "duration"}
+         "fault_retry", "settle", "max_retunes", "input_sync", "switch_regs",
+         "initial_gains", "events", "duration"}
 _CHANNELS = ("motor", "thermal", "gyro")
 #: longest run accepted, in t.e. (a typo of 1e6 would otherwise run for days)
 MAX_DURATION = 1000.0
@@ -282,6 +290,16 @@ def _bridge_params(path, data, n):
     bridge["max_retunes"] = _number(path, "max_retunes",
                                     data.get("max_retunes", d["max_retunes"]), 0, 255,
                                     integer=True)
+    sync = _number(path, "input_sync", data.get("input_sync", DEFAULT_INPUT_SYNC), 0, 4,
+                   integer=True)
+    if sync == 1:
+        _fail(path, "input_sync", "must be 0 (none) or 2..4 synchroniser flip-flops, not 1 "
+                                  "(one flop does not give a metastable state time to resolve)")
+    bridge["input_sync"] = sync
+    regs = data.get("switch_regs", DEFAULT_SWITCH_REGS)
+    if not isinstance(regs, bool):
+        _fail(path, "switch_regs", f"must be true or false, not {_show(regs)}")
+    bridge["switch_regs"] = regs
     return bridge
 
 
@@ -478,6 +496,8 @@ def run_scenario(spec, *, backend="amaranth", vcd=None, progress=False):
             "retries": sum(1 for t in tunes if raised and raised[0] <= t["start"]),
             "tune_te": [(t["end"] - t["start"]) / te for t in tunes if "end" in t],
         })
+    core = b.core_params
     notes = {"time_equivalent_ticks": te, "ticks": run.ticks, "wall": run.wall,
+             "input_sync": core["input_sync"], "switch_regs": core["switch_regs"],
              "channels": per, "tunes": run.tunes}
     return scenarios.ScenarioResult(spec.name, b, run, events, notes)

@@ -301,7 +301,10 @@ class CouplingLoop:
             if out.test_offset >> chan & 1 and self.guard_from is None:
                 self.guard_from = self.now
             if be.get("measure_start") and self.guard_from is not None:
-                self.tune["guard_ticks"] += self.now - self.guard_from
+                # the registered test_offset (switch_regs) rises a clock after the guard
+                # begins and falls a clock after measure_start: the plant's guard, from the
+                # dip to the release, is one tick past measure_start
+                self.tune["guard_ticks"] += self.now - self.guard_from + int(self.switch_regs)
                 timed_out = be.get("guard_timed_out")
                 self.tune["guard_timeouts"] += timed_out
                 self.tune["experiment_timed_out"].append(bool(timed_out))

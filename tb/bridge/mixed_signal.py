@@ -67,7 +67,7 @@ from dataclasses import dataclass
 from amaranth.hdl import Fragment
 from amaranth.sim import Simulator
 
-from hdl.core import SwarmPidCore
+from hdl.core import DEFAULT_INPUT_SYNC, DEFAULT_SWITCH_REGS, SwarmPidCore
 from hdl.pso_tuner import pso_preset
 from tb.bridge.analog_channel import AnalogChannel
 from tb.bridge.backends import BACKENDS, AmaranthBridgeBackend, run_on_simulator
@@ -179,11 +179,13 @@ class MixedSignalBridge:
         ``small_step`` models it). None (default): one experiment.
     input_sync : int
         Synchroniser stages on the core's comparator inputs (``SwarmPidCore(input_sync=)``;
-        0 = none, 2..4). The replica fitness is unchanged by them (the accumulator's window
+        default 2, as the chip and ``swarmpid verilog`` have them; 0 = none, the plain
+        logic; 2..4). The replica fitness is unchanged by them (the accumulator's window
         takes the same delay); every answer reaches the tuner that many ticks later.
     switch_regs : bool
-        The core drives the analog switches from flip-flops (``SwarmPidCore(switch_regs=)``):
-        the banks take each code one tick later, and so does every answer.
+        The core drives the analog switches from flip-flops (``SwarmPidCore(switch_regs=)``;
+        default True, as the chip has them; False: from the logic's nets): the banks take
+        each code one tick later, and so does every answer.
     clock_period : float
         Seconds per clock cycle on the VCD's time axis (on the cocotb backends also the
         simulator's clock period, so it must be a multiple of 4 ps there).
@@ -195,7 +197,8 @@ class MixedSignalBridge:
                  pso=None, mode="online", window=250, t_o=3.0, settle=16, max_retunes=2,
                  initial_gains=None, clock_period=1e-6, progress=False, fault_retry=None,
                  live_experiment="default", beta_shift=0, late_weights=False,
-                 small_step=None, input_sync=0, switch_regs=False):
+                 small_step=None, input_sync=DEFAULT_INPUT_SYNC,
+                 switch_regs=DEFAULT_SWITCH_REGS):
         if mode not in ("online", "replica"):
             raise ValueError(f"mode must be 'online' or 'replica', not {mode!r}")
         live = self._live_parameters(live_experiment, mode, window, settle)

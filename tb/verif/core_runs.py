@@ -9,6 +9,12 @@ into one signal so that a cycle costs one ``ctx.get``. :func:`run_external` runs
 :func:`run_pso` runs the core with its PSO tuner and an external fitness, checking every
 candidate against :class:`~hdl.pso_tuner.PsoTunerModel`. The stimulus comes from
 :func:`tb.verif.disturbances.plan_masks`, the bounds checked from :mod:`tb.verif.bounds`.
+
+The core they run is the plain one (:data:`hdl.core.PLAIN_CORE`: no synchronisers, switch
+controls from the logic's nets) unless ``params`` say otherwise: the bounds D, H, Q are the
+plain logic's, exact on it; ``input_sync`` (which the monitors follow through
+:func:`synchronised`) is drawn by the random configurations, the registered switches are
+checked beside the plain core in ``tests/test_core_switch_regs.py``.
 """
 
 import random
@@ -17,7 +23,7 @@ from amaranth.hdl import Cat, ClockDomain, Elaboratable, Module, Signal, Value
 from amaranth.sim import Simulator
 
 from hdl.control_box import BlockState
-from hdl.core import SwarmPidCore, SwarmPidCoreModel
+from hdl.core import PLAIN_CORE, SwarmPidCore, SwarmPidCoreModel
 from hdl.pso_tuner import PsoTunerModel
 
 from tb.verif.bounds import hold_bound, pso_latency_bound, queue_bound, service_bound
@@ -202,11 +208,18 @@ def synchronised(oob, stages):
     return oob if not stages else [0] * stages + oob[:len(oob) - stages]
 
 
+def _plain(params):
+    """``params`` with the plain core's options (:data:`~hdl.core.PLAIN_CORE`) where they do
+    not give them (a new dict)."""
+    return {**PLAIN_CORE, **params}
+
+
 def _monitor_for(params, tuner, latency, check_bounds, fitness=None):
-    core = SwarmPidCoreModel(**{k: v for k, v in params.items()
+    core = SwarmPidCoreModel(**{k: v for k, v in _plain(params).items()
                                 if k in ("channels", "pid_blocks", "gain_bits", "t_o",
                                          "settle", "max_retunes", "sample_div",
-                                         "initial_gains", "fault_retry", "input_sync")})
+                                         "initial_gains", "fault_retry", "input_sync",
+                                         "switch_regs")})
     n, m = core.channels, core.pid_blocks
     if check_bounds:
         wait, hold, queue = _bounds(params, latency, m, n)
@@ -244,6 +257,7 @@ def run_external(params, oob, resets, *, latency=7, seed=0, p_improved=0.5,
     -------
     RunStats
     """
+    params = _plain(params)
     probe = CoreProbe(SwarmPidCore(tuner="external", **params))
     core = probe.core
     tuner = ScriptedTuner(core.gain_bits, latency, random.Random(seed), p_improved)
@@ -251,7 +265,7 @@ def run_external(params, oob, resets, *, latency=7, seed=0, p_improved=0.5,
     model_tuner = ScriptedTuner(core.gain_bits, latency, random.Random(seed), p_improved)
     port = core.tuner
     cycles = len(oob)
-    seen = synchronised(oob, params.get("input_sync", 0))
+    seen = synchronised(oob, params["input_sync"])
 
     async def bench(ctx):
         last_inputs = None
@@ -357,8 +371,9 @@ def run_pso(params, pso, fitness, oob, resets, *, latency=2, noise=None, seed=0,
         The statistics and one record per finished tune (``channel``, ``init``, ``codes``,
         ``improved``, ``best``, ``init_fitness``).
     """
+    params = _plain(params)
     probe = CoreProbe(SwarmPidCore(tuner="pso", fitness="external", pso=pso, **params))
-    seen = synchronised(oob, params.get("input_sync", 0))
+    seen = synchronised(oob, params["input_sync"])
     core = probe.core
     rng = random.Random(seed)
     oracle = None if noise is not None else fitness

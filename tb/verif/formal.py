@@ -418,10 +418,13 @@ class CoreProperties(wiring.Component):
         Size N x M.
     gain_bits, t_o, settle, max_retunes, sample_div, fault_retry, input_sync : int
         As :class:`~hdl.core.SwarmPidCore` (small timing by default, see
-        :class:`ControlBoxProperties`).
+        :class:`ControlBoxProperties`). ``input_sync`` defaults to 0 here, not to the class's
+        :data:`~hdl.core.DEFAULT_INPUT_SYNC`: the proofs take the plain logic (the
+        synchronisers only delay ``out_of_band``, tested cycle by cycle).
     switch_regs : bool
         As :class:`~hdl.core.SwarmPidCore`: the registered switch properties replace
-        ``switches_show_store``.
+        ``switches_show_store``. False by default here (the ``core`` sets prove the plain core;
+        ``core_switch_regs`` passes True), not the class's :data:`~hdl.core.DEFAULT_SWITCH_REGS`.
     core : type
         The core class.
     """
@@ -480,11 +483,15 @@ class PropertySet:
 PROPERTY_SETS = {
     "allocator": PropertySet("allocator", AllocatorProperties, 1, 8, "allocator"),
     "control_box": PropertySet("control_box", ControlBoxProperties, 1, 14, "control_box"),
-    "core": PropertySet("core", CoreProperties, 2, 16, "core"),
-    # the core as `swarmpid verilog` generates it: switch outputs from flip-flops
+    # the plain core (no synchronisers, unregistered switches), explicitly: the class
+    # defaults to the chip's options (hdl.core.DEFAULT_INPUT_SYNC/DEFAULT_SWITCH_REGS)
+    "core": PropertySet("core", functools.partial(CoreProperties, input_sync=0,
+                                                  switch_regs=False), 2, 16, "core"),
+    # the core's switch outputs from flip-flops, as `swarmpid verilog` generates it (without
+    # the synchronisers, which only delay out_of_band)
     "core_switch_regs": PropertySet("core_switch_regs",
-                                    functools.partial(CoreProperties, switch_regs=True), 2, 16,
-                                    "core"),
+                                    functools.partial(CoreProperties, input_sync=0,
+                                                      switch_regs=True), 2, 16, "core"),
 }
 #: Sizes (channels, pid_blocks) of ``make formal``: the paper's 3 x 1, a shared 4 x 2 and the
 #: largest 16 x 4.

@@ -22,7 +22,7 @@ design documents:
 
 from hdl.allocator import AllocatorModel, waiting_bound
 from hdl.control_box import BlockState, ControlBoxModel
-from hdl.core import SwarmPidCoreModel
+from hdl.core import PLAIN_CORE, SwarmPidCoreModel
 
 from tb.verif.backend import unpack
 from tb.verif.drivers import pack
@@ -135,7 +135,8 @@ class ControlBoxAdapter(ModelAdapter):
 
 class CoreAdapter(ModelAdapter):
     """:class:`~hdl.core.SwarmPidCoreModel` as the ports of :class:`~hdl.core.SwarmPidCore`
-    with ``tuner="external"``."""
+    with ``tuner="external"``, the plain core (:data:`~hdl.core.PLAIN_CORE`) as the
+    testbenches build it."""
 
     inputs = ("out_of_band",) + tuple("tuner__" + k for k in _TUNER_IN)
 
@@ -144,7 +145,7 @@ class CoreAdapter(ModelAdapter):
         self.n, self.m, self.b = channels, pid_blocks, gain_bits
         self.model = model or SwarmPidCoreModel(channels, pid_blocks, gain_bits, t_o, settle,
                                                 max_retunes, sample_div, initial_gains,
-                                                fault_retry=fault_retry)
+                                                fault_retry=fault_retry, **PLAIN_CORE)
 
     def outputs(self):
         o = self.model.outputs()

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 from hdl.allocator import Allocator
 from hdl.control_box import BlockState, ControlBox
-from hdl.core import SwarmPidCore
+from hdl.core import PLAIN_CORE, SwarmPidCore
 
 from tb.verif.backend import AmaranthBackend, unpack
 from tb.verif.drivers import (BlockEpisode, BurstyDriver, ControlBoxStimulus, CycleLoop,
@@ -71,10 +71,13 @@ OPTIONAL_PARAMS = {"core": {"fault_retry": None}}
 
 def _core_external(**params):
     # The external tuner port: the fake tuner plays the tuner, and the scoreboard's model
-    # (SwarmPidCoreModel) covers exactly this configuration.
+    # (SwarmPidCoreModel) covers exactly this configuration. The plain core (PLAIN_CORE: no
+    # synchronisers, unregistered switches): the testbenches' recorded streams and bounds
+    # are the plain logic's timing (the chip's options are checked beside the plain core in
+    # tests/test_core_input_sync.py and tests/test_core_switch_regs.py).
     if isinstance(params.get("sample_div"), list):
         params["sample_div"] = tuple(params["sample_div"])
-    return SwarmPidCore(**params, tuner="external")
+    return SwarmPidCore(**params, **PLAIN_CORE, tuner="external")
 
 
 _FACTORIES = {

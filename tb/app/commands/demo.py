@@ -11,6 +11,9 @@ simulator model, cached in ``sim_build/xsim``). The VCD is then the simulator's 
 the Verilog (signal names as in the Verilog), merged with the analog nets as usual.
 """
 
+import argparse
+
+from hdl.core import DEFAULT_INPUT_SYNC, DEFAULT_SWITCH_REGS, check_input_sync
 from hdl.pso_tuner import PsoConfig, pso_preset
 from tb.app import demo as paper_demo
 from tb.app.commands.options import add_backend_argument, add_preset_argument, require_backend
@@ -33,6 +36,13 @@ def add_arguments(parser):
                         help="tuner preset (its swarm size and iterations are replaced by "
                              "--particles and --iterations)")
     add_backend_argument(parser)
+    parser.add_argument("--input-sync", type=int, default=DEFAULT_INPUT_SYNC, metavar="K",
+                        help="K-flop synchronisers (2..4) on the core's comparator inputs, as "
+                             "the chip has them; 0 = none (the plain logic)")
+    parser.add_argument("--switch-regs", action=argparse.BooleanOptionalAction,
+                        default=DEFAULT_SWITCH_REGS,
+                        help="the core drives the analog switches from flip-flops, as the "
+                             "chip does (--no-switch-regs: from the logic's nets)")
     parser.add_argument("--full-vcd", action="store_true",
                         help="keep the bridge harness's bit player (bench.top.player, "
                              "2 bits per window tick) in the VCD files")
@@ -44,9 +54,11 @@ def run(args):
     PsoConfig("PsoTuner", **pso_preset(args.preset, particles=args.particles,
                                        iterations=args.iterations, seed=args.seed))
     require_backend(args.backend)
+    check_input_sync("SwarmPidCore", args.input_sync)   # the core's message, now
     overrides = {"preset": args.preset,
                  "pso": dict(particles=args.particles, iterations=args.iterations,
-                             seed=args.seed)}
+                             seed=args.seed),
+                 "input_sync": args.input_sync, "switch_regs": args.switch_regs}
     if args.backend != "amaranth":
         overrides["backend"] = args.backend
     if getattr(args, "full_vcd", False):

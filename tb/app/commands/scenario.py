@@ -73,7 +73,8 @@ def run(args):
                                             full_vcd=getattr(args, "full_vcd", False))
             notes = result.notes
             summary = {k: notes[k] for k in ("time_equivalent_ticks", "ticks", "wall",
-                                             "channels", "tunes")}
+                                             "input_sync", "switch_regs", "channels",
+                                             "tunes")}
             summary["vcd"] = notes["vcd"]
             with atomic_write(outs.stage(f"{spec.name}.json")) as f:
                 json.dump(summary, f, indent=1, default=_plain)

@@ -10,7 +10,7 @@ of Amaranth and Yosys; the ports are tabled in docs/ports.md.
 import argparse
 import sys
 
-from hdl.core import SwarmPidCore
+from hdl.core import DEFAULT_INPUT_SYNC, DEFAULT_SWITCH_REGS, SwarmPidCore
 from hdl.pso_tuner import AUTO_MEMO_BITS, pso_preset
 from hdl.verilog import to_verilog
 from tb.app.commands.options import (add_memo_budget_arguments, add_preset_argument,
@@ -45,10 +45,11 @@ def add_core_arguments(parser):
                         "policy: a channel whose driver was left on a rail may stay unserved)")
     g.add_argument("--sample-div", type=int_or_int_list, default=1, metavar="D[,D...]",
                    help="clock cycles per sample tick, one for all channels or one per channel")
-    g.add_argument("--input-sync", type=int, default=2, metavar="K",
+    g.add_argument("--input-sync", type=int, default=DEFAULT_INPUT_SYNC, metavar="K",
                    help="K-flop synchronisers (2..4) on the comparator inputs out_of_band, "
                         "err_bit, ovs_bit; 0 = none")
-    g.add_argument("--switch-regs", action=argparse.BooleanOptionalAction, default=True,
+    g.add_argument("--switch-regs", action=argparse.BooleanOptionalAction,
+                   default=DEFAULT_SWITCH_REGS,
                    help="drive the analog switches (select, kp/ki/kd, test_offset, small_step) from "
                         "flip-flops, free of glitches and of one-cycle flashes of old codes")
 
@@ -170,8 +171,8 @@ def core_from_args(args):
                         beta_shift=getattr(args, "beta_shift", 0),
                         late_weights=getattr(args, "late_weights", False),
                         two_step=getattr(args, "two_step", False),
-                        input_sync=getattr(args, "input_sync", 0),
-                        switch_regs=getattr(args, "switch_regs", False))
+                        input_sync=getattr(args, "input_sync", DEFAULT_INPUT_SYNC),
+                        switch_regs=getattr(args, "switch_regs", DEFAULT_SWITCH_REGS))
 
 
 def add_arguments(parser):
