@@ -164,10 +164,10 @@ counters of the default presets). Names of members of the tuner port are flatten
 `fitness_valid`/`fitness`, and `tuner="external"` replaces every port from `err_bit` to
 `improved` by the tuner port.
 Inputs from the analog side (`out_of_band`, `err_bit`, `ovs_bit`) are asynchronous
-comparator outputs: with `--input-sync K` (the command's default K = 2) they pass K flip-flops
-first; with `--switch-regs` (the command's default) every output to an analog switch
+comparator outputs: with `--input-sync K` (default K = 2, the command's and the class's) they
+pass K flip-flops first; with `--switch-regs` (the default) every output to an analog switch
 (`select`, `kp`/`ki`/`kd`, `test_offset`, `small_step`) comes from a flip-flop, one cycle
-later.
+later. Neither changes a port.
 
 ## Handshakes and timing
 
