@@ -161,8 +161,8 @@ def test_help_shows_the_formerly_doubled_defaults_once(capsys):
     assert "--noise-seed N seed of --sensor-noise's sequence (default: 0)" in out
     out = _help(capsys, "verilog")
     assert "--input-sync K K-flop synchronisers (2..4) on the comparator inputs out_of_band, " \
-           "err_bit, ovs_bit; 0 = none (default: 2)" in out
-    assert "of old codes (default: --switch-regs)" in out
+           "err_bit, ovs_bit; 0 = none (the plain logic) (default: 2)" in out
+    assert "(--no-switch-regs: from the logic's nets) (default: --switch-regs)" in out
 
 
 def test_tune_help_explains_tf_plants(capsys):

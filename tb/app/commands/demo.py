@@ -11,12 +11,11 @@ simulator model, cached in ``sim_build/xsim``). The VCD is then the simulator's 
 the Verilog (signal names as in the Verilog), merged with the analog nets as usual.
 """
 
-import argparse
-
-from hdl.core import DEFAULT_INPUT_SYNC, DEFAULT_SWITCH_REGS, check_input_sync
+from hdl.core import check_input_sync
 from hdl.pso_tuner import PsoConfig, pso_preset
 from tb.app import demo as paper_demo
-from tb.app.commands.options import add_backend_argument, add_preset_argument, require_backend
+from tb.app.commands.options import (add_backend_argument, add_chip_arguments,
+                                     add_preset_argument, require_backend)
 
 __all__ = ["add_arguments", "run"]
 
@@ -36,13 +35,7 @@ def add_arguments(parser):
                         help="tuner preset (its swarm size and iterations are replaced by "
                              "--particles and --iterations)")
     add_backend_argument(parser)
-    parser.add_argument("--input-sync", type=int, default=DEFAULT_INPUT_SYNC, metavar="K",
-                        help="K-flop synchronisers (2..4) on the core's comparator inputs, as "
-                             "the chip has them; 0 = none (the plain logic)")
-    parser.add_argument("--switch-regs", action=argparse.BooleanOptionalAction,
-                        default=DEFAULT_SWITCH_REGS,
-                        help="the core drives the analog switches from flip-flops, as the "
-                             "chip does (--no-switch-regs: from the logic's nets)")
+    add_chip_arguments(parser)
     parser.add_argument("--full-vcd", action="store_true",
                         help="keep the bridge harness's bit player (bench.top.player, "
                              "2 bits per window tick) in the VCD files")

@@ -14,6 +14,7 @@ message that describes its option.
 
 import argparse
 
+from hdl.core import DEFAULT_INPUT_SYNC, DEFAULT_SWITCH_REGS
 from hdl.pso_tuner import AUTO_MEMO_BITS, PSO_PRESETS
 from tb.app.errors import UsageError
 from tb.bridge import backends
@@ -202,3 +203,18 @@ def require_at_least_one(args, names):
         for v in value if isinstance(value, tuple) else (value,):
             if v < 1:
                 raise UsageError(f"--{name} must be >= 1, not {v}")
+
+
+def add_chip_arguments(parser):
+    """``--input-sync K`` and ``--switch-regs/--no-switch-regs``, defaulting to the chip as
+    taped out (:data:`hdl.core.DEFAULT_INPUT_SYNC`, :data:`hdl.core.DEFAULT_SWITCH_REGS`);
+    ``parser`` may be an argument group."""
+    parser.add_argument("--input-sync", type=int, default=DEFAULT_INPUT_SYNC, metavar="K",
+                        help="K-flop synchronisers (2..4) on the comparator inputs out_of_band, "
+                             "err_bit, ovs_bit; 0 = none (the plain logic)")
+    parser.add_argument("--switch-regs", action=argparse.BooleanOptionalAction,
+                        default=DEFAULT_SWITCH_REGS,
+                        help="drive the analog switches (select, kp/ki/kd, test_offset, "
+                             "small_step, stress_step) from flip-flops, free of glitches and of "
+                             "one-cycle flashes of old codes (--no-switch-regs: from the "
+                             "logic's nets)")

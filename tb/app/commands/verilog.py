@@ -7,14 +7,13 @@ the parameter set (every core option, the preset and the fitness memo's size) an
 of Amaranth and Yosys; the ports are tabled in docs/ports.md.
 """
 
-import argparse
 import sys
 
 from hdl.core import DEFAULT_INPUT_SYNC, DEFAULT_SWITCH_REGS, SwarmPidCore
 from hdl.pso_tuner import AUTO_MEMO_BITS, pso_preset
 from hdl.verilog import to_verilog
-from tb.app.commands.options import (add_memo_budget_arguments, add_preset_argument,
-                                     int_or_int_list)
+from tb.app.commands.options import (add_chip_arguments, add_memo_budget_arguments,
+                                     add_preset_argument, int_or_int_list)
 from tb.app.errors import UsageError
 from tb.io.atomic import atomic_write
 from tb.studies.synthesis import core_ports, ice40_fmax, synth_ice40_report
@@ -45,13 +44,7 @@ def add_core_arguments(parser):
                         "policy: a channel whose driver was left on a rail may stay unserved)")
     g.add_argument("--sample-div", type=int_or_int_list, default=1, metavar="D[,D...]",
                    help="clock cycles per sample tick, one for all channels or one per channel")
-    g.add_argument("--input-sync", type=int, default=DEFAULT_INPUT_SYNC, metavar="K",
-                   help="K-flop synchronisers (2..4) on the comparator inputs out_of_band, "
-                        "err_bit, ovs_bit; 0 = none")
-    g.add_argument("--switch-regs", action=argparse.BooleanOptionalAction,
-                   default=DEFAULT_SWITCH_REGS,
-                   help="drive the analog switches (select, kp/ki/kd, test_offset, small_step) from "
-                        "flip-flops, free of glitches and of one-cycle flashes of old codes")
+    add_chip_arguments(g)
 
     t = parser.add_argument_group("tuner parameters")
     t.add_argument("--tuner", choices=("pso", "external"), default="pso",
