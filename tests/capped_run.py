@@ -150,12 +150,13 @@ def run_forked(fn, *, timeout=30, mem_mb=512, stdin_fd=None, close_fds=(), signa
         if pid == 0:                                   # the child: never returns
             status = 98
             try:
+                # the files first, so that whatever fails after the fork is in the result
+                os.dup2(out.fileno(), 1)
+                os.dup2(err.fileno(), 2)
                 _reset_peak()
                 os.write(meter.fileno(), b"%d\n" % _status_kb("VmRSS"))
                 cap = _vm_bytes() + (mem_mb << 20)
                 resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
-                os.dup2(out.fileno(), 1)
-                os.dup2(err.fileno(), 2)
                 if stdin_fd is not None:
                     os.dup2(stdin_fd, 0)
                 for fd in close_fds:
@@ -168,12 +169,16 @@ def run_forked(fn, *, timeout=30, mem_mb=512, stdin_fd=None, close_fds=(), signa
                 status = 0 if status is None else int(status)
             except SystemExit as exc:
                 status = exc.code if isinstance(exc.code, int) else 1
-            except BaseException:                      # noqa: BLE001 - reported to the parent
+            except BaseException as exc:               # noqa: BLE001 - reported to the parent
                 import traceback
                 try:
                     traceback.print_exc()
                 except BaseException:                  # noqa: BLE001
-                    pass
+                    # no memory left for a traceback (RLIMIT_AS): at least its type, raw
+                    try:
+                        os.write(2, b"run_forked child: %s\n" % type(exc).__name__.encode())
+                    except BaseException:              # noqa: BLE001
+                        pass
                 status = 99
             finally:
                 try:
