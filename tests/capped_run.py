@@ -159,8 +159,15 @@ def run_forked(fn, *, timeout=30, mem_mb=512, stdin_fd=None, close_fds=(), signa
                 resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
                 if stdin_fd is not None:
                     os.dup2(stdin_fd, 0)
+                ours = {out.fileno(), err.fileno(), meter.fileno(), stdin_fd}
                 for fd in close_fds:
-                    os.close(fd)
+                    # the parent's feeder may have closed it before the fork (a short input
+                    # written at once), its number then free or taken by one of our files
+                    if fd not in ours:
+                        try:
+                            os.close(fd)
+                        except OSError:
+                            pass
                 sys.stdout = io.TextIOWrapper(io.FileIO(1, "w", closefd=False),
                                               encoding="utf-8", line_buffering=False)
                 sys.stderr = io.TextIOWrapper(io.FileIO(2, "w", closefd=False),

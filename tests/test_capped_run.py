@@ -34,3 +34,18 @@ def test_run_forked_reports_growth_over_the_parent():
     r = run_forked(child)
     assert r.status == 0
     assert 140 < r.peak_mb < 200, r.peak_mb
+
+
+def test_run_forked_tolerates_a_close_fd_the_parent_already_closed():
+    """A feeder thread that writes a short input at once closes its pipe end before the fork;
+    the child must not fail on closing it again (it did: status 99 with an empty stderr, one
+    run in three of test_a_pipe_in_a_fork_of_every_kind). A high descriptor number stands for
+    it: closed, and not taken by the files run_forked opens."""
+    import os
+    rfd, wfd = os.pipe()
+    gone = os.dup2(wfd, 987)
+    os.close(gone)
+    os.close(wfd)
+    res = run_forked(lambda: 0, stdin_fd=rfd, close_fds=[gone])
+    os.close(rfd)
+    assert (res.status, res.err) == (0, "")
