@@ -130,17 +130,22 @@ def test_do_no_harm_in_replica_terms_and_what_the_plant_saw(live):
     assert live.run.digital[-1]["select"] == [0]
 
 
+def _multi_step_tune(**stress):
+    """The sustained online scenario with the two-step objective (and ``stress``): its run,
+    its one tune, the motor's analog channel, and the evaluations the tune answered (the
+    tune's and the confirmation's two)."""
+    res = scenarios.sustained(mode="online", small_step=0.2, late_weights=True, beta_shift=3,
+                              pso=dict(particles=3, iterations=2, seed=5), window=50, **stress)
+    tune, = res.run.tunes
+    return res, tune, res.bridge.analog[0], tune["evals_actual"] + 2
+
+
 def test_two_step_live_experiment_is_two_guarded_steps_per_evaluation_answered_with_the_sum():
     """``small_step`` with the live experiment: every evaluation dips to the guard's reference
     twice, released to the set point, then by the small step only; the tuner and the
     confirmation hear the sums of the two windows' counts."""
-    small = dict(pso=dict(particles=3, iterations=2, seed=5), window=50)
-    res = scenarios.sustained(mode="online", small_step=0.2, late_weights=True, beta_shift=3,
-                              **small)
-    tune, = res.run.tunes
-    motor = res.bridge.analog[0]
+    res, tune, motor, evaluations = _multi_step_tune()
     sp, d = motor.set_point, motor.test_step
-    evaluations = tune["evals_actual"] + 2               # the tune's, the confirmation's two
     assert tune["experiments"] == 2 * evaluations
     refs = [(c, round(v, 9)) for _, c, v in res.run.references]
     one = [(0, round(v, 9)) for v in (sp - d, sp, sp - d, sp - d + 0.2 * d, sp)]
@@ -167,13 +172,8 @@ def test_stressed_live_experiment_is_three_guarded_steps_per_evaluation():
     reference three times, released to the set point, then twice by the small step only (the
     third at the stressed gain); the tuner and the confirmation hear the sums of the three
     windows' counts."""
-    small = dict(pso=dict(particles=3, iterations=2, seed=5), window=50)
-    res = scenarios.sustained(mode="online", small_step=0.2, stress_gain=2.0,
-                              late_weights=True, beta_shift=3, **small)
-    tune, = res.run.tunes
-    motor = res.bridge.analog[0]
+    res, tune, motor, evaluations = _multi_step_tune(stress_gain=2.0)
     sp, d = motor.set_point, motor.test_step
-    evaluations = tune["evals_actual"] + 2               # the tune's, the confirmation's two
     assert tune["experiments"] == 3 * evaluations
     refs = [(c, round(v, 9)) for _, c, v in res.run.references]
     lo, up = sp - d, sp - d + 0.2 * d

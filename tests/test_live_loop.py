@@ -359,59 +359,43 @@ def test_smaller_test_step_scales_sensors_and_dip(evaluators):
 
 
 # ----------------------------------------------------------------------------- two-step objective
-def test_two_step_evaluation_is_the_replica_pair_from_a_long_guard():
+@pytest.mark.parametrize("stress_gain, codes", [
+    (None, [(6, 6, 6), (8, 7, 9), (3, 5, 4), (12, 3, 7)]),
+    (2.0, [(6, 6, 6), (8, 7, 9), (12, 3, 7)])], ids=["pair", "triple"])
+def test_live_evaluation_is_the_replica_experiments_from_a_long_guard(stress_gain, codes):
     """With the two-step objective every evaluation is two experiments under one guard
     policy: the test step from the guard's reference, then the same guard and a rise of the
-    small step only. From near rest (a long guard) each window is the replica's experiment:
-    the large step's and the small one's count, each exactly (measured tolerance: 1000 quiet
-    ticks end within 2e-5 of the step of rest; 400 are not enough for the small window,
-    where one late error tick weighs 4 x 8 counts)."""
-    ev = Evaluator("gyro", small_step=0.2, late_weights=True, beta_shift=3)
-    codes = [(6, 6, 6), (8, 7, 9), (3, 5, 4), (12, 3, 7)]
-    large = ev.fitness(np.array(codes)) - ev.small.fitness(np.array(codes))
-    small = ev.small.fitness(np.array(codes))
+    small step only; with a stress experiment (objective small-late3-x2) a third, the small
+    step again after the same guard at the normal gain, the window with the PID block's input
+    gain doubled. From near rest (a long guard) each window is the replica's experiment,
+    count for count (measured tolerance: 1000 quiet ticks end within 2e-5 of the step of rest;
+    400 are not enough for the small window, where one late error tick weighs 4 x 8 counts)."""
+    ev = Evaluator("gyro", small_step=0.2, stress_gain=stress_gain, late_weights=True,
+                   beta_shift=3)
+    c = np.array(codes)
+    extra = [ev.small.fitness(c)] + ([ev.stress.fitness(c)] if stress_gain else [])
+    if stress_gain:
+        assert not np.array_equal(extra[0], extra[1])   # the stress changes the counts
+    want = [ev.fitness(c) - sum(extra)] + extra           # per experiment, in window order
+    n = len(want)
     live = LiveLoopExperiment(ev, band=0.01 * _step(ev), guard_ticks=1000, guard_timeout=20000,
                               guard_codes="incumbent", incumbent=(5, 7, 5))
-    for c in codes:
-        live(c)
+    for code in codes:
+        live(code)
     recs = live.records
     assert [[p["count"] for p in r["parts"]] for r in recs] == \
-        [[int(a), int(b)] for a, b in zip(large, small)]
-    assert [r["fitness"] for r in recs] == [int(f) for f in ev.fitness(np.array(codes))]
+        [[int(w[k]) for w in want] for k in range(len(codes))]
+    assert [r["fitness"] for r in recs] == [int(f) for f in ev.fitness(c)]
     for r in recs:
-        assert r["experiments"] == 2 and r["valid"] and r["guard_codes"] == (5, 7, 5)
+        assert r["experiments"] == n and r["valid"] and r["guard_codes"] == (5, 7, 5)
         assert all(abs(p["start_error"]) < 1e-4 * _step(ev) for p in r["parts"])
         assert r["guard_ticks"] == sum(p["guard_ticks"] for p in r["parts"])
-        assert r["plant_s"] == pytest.approx((r["guard_ticks"] + 2 * ev.window_ticks)
+        assert r["plant_s"] == pytest.approx((r["guard_ticks"] + n * ev.window_ticks)
                                              * ev.tick_seconds)
-    assert live.summary()["experiments"] == 2 * len(codes)
-    # the small window rises by 0.2 of the step from the guard's reference: the dip is the
-    # test step in both, so the plant's largest deviation is that of the large experiment
+    assert live.summary()["experiments"] == n * len(codes)
+    # the small windows rise by 0.2 of the step from the guard's reference: the dip is the
+    # test step in all, so the plant's largest deviation is that of the large experiment
     assert live.small_delta == pytest.approx(0.2 * live.delta)
-
-
-def test_stressed_evaluation_is_the_replica_triple_from_a_long_guard():
-    """With a stress experiment (objective small-late3-x2) the third window is the replica's
-    stressed small step: the same guard at the normal gain, then the small rise with the PID
-    block's input gain doubled. From near rest each of the three counts is the replica's exactly."""
-    ev = Evaluator("gyro", small_step=0.2, stress_gain=2.0, late_weights=True, beta_shift=3)
-    codes = [(6, 6, 6), (8, 7, 9), (12, 3, 7)]
-    small = ev.small.fitness(np.array(codes))
-    stress = ev.stress.fitness(np.array(codes))
-    large = ev.fitness(np.array(codes)) - small - stress
-    assert not np.array_equal(small, stress)
-    live = LiveLoopExperiment(ev, band=0.01 * _step(ev), guard_ticks=1000, guard_timeout=20000,
-                              guard_codes="incumbent", incumbent=(5, 7, 5))
-    for c in codes:
-        live(c)
-    recs = live.records
-    assert [[p["count"] for p in r["parts"]] for r in recs] == \
-        [[int(a), int(b), int(c)] for a, b, c in zip(large, small, stress)]
-    assert [r["fitness"] for r in recs] == [int(f) for f in ev.fitness(np.array(codes))]
-    for r in recs:
-        assert r["experiments"] == 3 and r["valid"]
-        assert all(abs(p["start_error"]) < 1e-4 * _step(ev) for p in r["parts"])
-    assert live.summary()["experiments"] == 3 * len(codes)
 
 
 def test_two_step_time_out_in_either_experiment_answers_the_worst():
