@@ -38,7 +38,7 @@ FAULT_RETRY_T_O = 4
 #: The :class:`~hdl.live_experiment.LiveExperiment` parameters ``live_experiment`` may set,
 #: and the core's own ``guard_codes`` (who holds the loop during a guard).
 LIVE_EXPERIMENT_KEYS = ("guard_ticks", "guard_timeout", "trip_ticks", "guard_codes", "confirm",
-                        "invalidate_timeouts")
+                        "invalidate_timeouts", "small_guard_shift")
 #: ``live_experiment["guard_codes"]``: the channel's stored (incumbent) codes, or the best codes
 #: with integral action measured so far in this tune (a guard register beside the tuner).
 GUARD_CODES = ("incumbent", "best")
@@ -76,6 +76,8 @@ def _check_live_experiment(live, tuner, fitness):
         if not isinstance(flag, bool):
             raise TypeError(f"SwarmPidCore live_experiment {key} must be a bool, not {flag!r}")
         live[key] = flag
+    live["small_guard_shift"] = check_int("SwarmPidCore", "live_experiment small_guard_shift",
+                                          live.get("small_guard_shift", 0), 0, 4)
     return live
 
 
@@ -289,8 +291,12 @@ class SwarmPidCore(wiring.Component):
         and time-out), confirm it strictly.
         ``invalidate_timeouts=True``: an experiment whose guard timed out answers the tuner
         with the worst fitness (all ones), so it can neither become the best nor beat the
-        baseline (the confirmation re-measures a start whose own guard timed out). Only with
-        ``tuner="pso"`` and ``fitness="accumulator"``.
+        baseline (the confirmation re-measures a start whose own guard timed out).
+        ``small_guard_shift`` (0..4, default 0; needs ``two_step``): the guards before the
+        small and stress experiments wait ``guard_ticks << small_guard_shift`` quiet ticks and
+        time out after ``guard_timeout << small_guard_shift`` (their windows count a fraction
+        of the large step, so the large guard's residual weighs more; a confirmation's guards
+        stay the confirmation's). Only with ``tuner="pso"`` and ``fitness="accumulator"``.
 
     Attributes
     ----------
@@ -404,6 +410,9 @@ class SwarmPidCore(wiring.Component):
         if stress_step and not two_step:
             raise ValueError("SwarmPidCore stress_step needs two_step (the stress experiment "
                              "is the small step at the stressed gain)")
+        if live is not None and live["small_guard_shift"] and not two_step:
+            raise ValueError("SwarmPidCore live_experiment small_guard_shift needs two_step "
+                             "(it lengthens the small step's guards)")
         if two_step:
             if self._acc is None:
                 raise ValueError("SwarmPidCore two_step needs tuner='pso' and "
@@ -427,9 +436,12 @@ class SwarmPidCore(wiring.Component):
             self._confirm = TuneConfirmation(gain_bits, fitness_bits) if live.pop("confirm") \
                 else None
             self._invalidate_timeouts = live.pop("invalidate_timeouts")
-            # the confirmation's two guards are CONFIRM_LONG_SHIFT-fold longer (near rest)
+            # the confirmation's two guards are CONFIRM_LONG_SHIFT-fold longer (near rest);
+            # the small (and stress) steps' guards small_guard_shift-fold
+            small_shift = live.pop("small_guard_shift")
             self._live = LiveExperiment(fitness_bits=fitness_bits, **live,
-                                        long_shift=CONFIRM_LONG_SHIFT if self._confirm else 0)
+                                        long_shift=CONFIRM_LONG_SHIFT if self._confirm else 0,
+                                        small_shift=small_shift)
         self.t_o, self.settle, self.max_retunes = t_o, settle, max_retunes
         n, m, b = channels, pid_blocks, gain_bits
         members = {
@@ -496,13 +508,14 @@ class SwarmPidCore(wiring.Component):
     def live_experiment(self):
         """The live experiment's parameters with every default filled in (``guard_ticks``,
         ``guard_timeout``, ``trip_ticks``, ``guard_codes``, ``confirm``,
-        ``invalidate_timeouts``), or None when it is off."""
+        ``invalidate_timeouts``, ``small_guard_shift``), or None when it is off."""
         if self._live is None:
             return None
         params = {key: getattr(self._live, key) for key in LIVE_EXPERIMENT_KEYS[:3]}
         params["guard_codes"] = self._guard_codes
         params["confirm"] = self._confirm is not None
         params["invalidate_timeouts"] = self._invalidate_timeouts
+        params["small_guard_shift"] = self._live.small_shift
         return params
 
     @property
@@ -814,6 +827,8 @@ class SwarmPidCore(wiring.Component):
         # very experiment that was judged stuck clears it too.
         if self._confirm is not None:
             mod.d.comb += live.long.eq(self._confirm.active)
+        if live.small_shift:
+            mod.d.comb += live.small.eq(self._two.small)
         stuck_q = Signal(name="live_stuck_q")
         mod.d.sync += stuck_q.eq(live.stuck)
         set_ = Mux(live.stuck & ~stuck_q, one, 0)

@@ -85,11 +85,12 @@ class Phase(enum.Enum, shape=2):
     MEASURE = 2
 
 
-def _check_long_shift(owner, long_shift, guard_timeout):
-    """``long_shift`` in 0..4 with ``guard_timeout << long_shift`` within the counter's range."""
-    long_shift = _check_int(owner, "long_shift", long_shift, 0, 4)
+def _check_long_shift(owner, long_shift, guard_timeout, name="long_shift"):
+    """``long_shift`` (or ``small_shift``) in 0..4 with ``guard_timeout << shift`` within the
+    counter's range."""
+    long_shift = _check_int(owner, name, long_shift, 0, 4)
     if guard_timeout << long_shift > _GUARD_TIMEOUT_MAX:
-        raise ValueError(f"{owner} guard_timeout << long_shift must be at most "
+        raise ValueError(f"{owner} guard_timeout << {name} must be at most "
                          f"{_GUARD_TIMEOUT_MAX}, not {guard_timeout << long_shift}")
     return long_shift
 
@@ -135,19 +136,21 @@ class LiveExperimentModel:
                "guard_count", "timed_out", "stuck")
 
     def __init__(self, guard_ticks=16, guard_timeout=4096, trip_ticks=64, fitness_bits=16,
-                 long_shift=0):
+                 long_shift=0, small_shift=0):
         (self.guard_ticks, self.guard_timeout, self.trip_ticks,
          self.fitness_bits) = _check_params("LiveExperimentModel", guard_ticks, guard_timeout,
                                             trip_ticks, fitness_bits)
         self.long_shift = _check_long_shift("LiveExperimentModel", long_shift,
                                             self.guard_timeout)
+        self.small_shift = _check_long_shift("LiveExperimentModel", small_shift,
+                                             self.guard_timeout, "small_shift")
         self.reset()
 
     def reset(self):
         """Back to the reset state (IDLE, all counters and flags 0)."""
         self.phase = Phase.IDLE
         self.acc_start = self.guard_count = self.timed_out = self.stuck = 0
-        self._quiet = self._tripped = self._long = 0
+        self._quiet = self._tripped = self._shift = 0
 
     offset = property(lambda self: int(self.phase is Phase.GUARD))
     show_candidate = property(lambda self: int(self.phase is Phase.MEASURE))
@@ -163,10 +166,12 @@ class LiveExperimentModel:
             "guard_count": self.guard_count, "timed_out": self.timed_out, "stuck": self.stuck,
         }
 
-    def step(self, start=0, sample=0, out_of_band=0, acc_valid=0, acc_fitness=0, long=0):
+    def step(self, start=0, sample=0, out_of_band=0, acc_valid=0, acc_fitness=0, long=0,
+             small=0):
         """One clock: return :meth:`outputs` as seen in this cycle, then apply the edge.
         ``long`` (read with an accepted ``start``): this guard's quiet ticks and time-out
-        are ``2**long_shift`` times the parameters."""
+        are ``2**long_shift`` times the parameters; else ``small``: ``2**small_shift``
+        times."""
         out = self.outputs(acc_valid, acc_fitness)
         self.acc_start = 0
         if self.phase is Phase.IDLE:
@@ -174,10 +179,11 @@ class LiveExperimentModel:
                 self.phase = Phase.GUARD
                 self.guard_count = self.timed_out = self.stuck = 0
                 self._quiet = self._tripped = 0
-                self._long = int(bool(long) and self.long_shift > 0)
+                self._shift = self.long_shift if long and self.long_shift else \
+                    self.small_shift if small else 0
         elif self.phase is Phase.GUARD:
             if sample:
-                k = self.long_shift if self._long else 0
+                k = self._shift
                 g, tmo = self.guard_ticks << k, self.guard_timeout << k
                 n1 = self.guard_count + 1
                 tripped = self._tripped or bool(out_of_band)
@@ -222,6 +228,12 @@ class LiveExperiment(wiring.Component):
         ``guard_ticks << long_shift`` quiet ticks and times out after ``guard_timeout <<
         long_shift`` (the tune confirmation's guards: near-exact rest for two experiments);
         0 = no such input (the block as before).
+    small_shift : int
+        0..4. With ``small_shift`` > 0 a guard started while ``small`` is 1 (and ``long`` is
+        not) waits ``guard_ticks << small_shift`` quiet ticks and times out after
+        ``guard_timeout << small_shift`` (the guards before the two-step objective's small
+        and stress experiments, whose windows count a fraction of the large step: the large
+        guard's residual would be a larger share of what they measure); 0 = no such input.
 
     Attributes
     ----------
@@ -229,6 +241,9 @@ class LiveExperiment(wiring.Component):
         Strobe from the tuner's ``eval_start``: begin an experiment (ignored while ``busy``).
     long : In(1)
         ``long_shift`` > 0 only: read with an accepted ``start``, the guard is a long one.
+    small : In(1)
+        ``small_shift`` > 0 only: read with an accepted ``start``, the guard is a small
+        step's (``long`` wins).
     sample : In(1)
         The tuned channel's sample tick (strobe).
     out_of_band : In(1)
@@ -266,12 +281,14 @@ class LiveExperiment(wiring.Component):
     """
 
     def __init__(self, guard_ticks=16, guard_timeout=4096, trip_ticks=64, fitness_bits=16,
-                 long_shift=0):
+                 long_shift=0, small_shift=0):
         (self._guard_ticks, self._guard_timeout, self._trip_ticks,
          self._fitness_bits) = _check_params("LiveExperiment", guard_ticks, guard_timeout,
                                              trip_ticks, fitness_bits)
         self._long_shift = _check_long_shift("LiveExperiment", long_shift, self._guard_timeout)
-        longest = self._guard_timeout << self._long_shift
+        self._small_shift = _check_long_shift("LiveExperiment", small_shift,
+                                              self._guard_timeout, "small_shift")
+        longest = self._guard_timeout << max(self._long_shift, self._small_shift)
         members = {
             "start": In(1),
             "sample": In(1),
@@ -291,6 +308,8 @@ class LiveExperiment(wiring.Component):
         }
         if self._long_shift:
             members["long"] = In(1)
+        if self._small_shift:
+            members["small"] = In(1)
         super().__init__(members)
 
     guard_ticks = property(lambda self: self._guard_ticks)
@@ -298,11 +317,12 @@ class LiveExperiment(wiring.Component):
     trip_ticks = property(lambda self: self._trip_ticks)
     fitness_bits = property(lambda self: self._fitness_bits)
     long_shift = property(lambda self: self._long_shift)
+    small_shift = property(lambda self: self._small_shift)
 
     def model(self):
         """A fresh :class:`LiveExperimentModel` with these parameters."""
         return LiveExperimentModel(self._guard_ticks, self._guard_timeout, self._trip_ticks,
-                                   self._fitness_bits, self._long_shift)
+                                   self._fitness_bits, self._long_shift, self._small_shift)
 
     def elaborate(self, platform):
         m = Module()
@@ -317,21 +337,24 @@ class LiveExperiment(wiring.Component):
             self.fitness.eq(self.acc_fitness),
         ]
 
-        k = self._long_shift
-        quiet = Signal(range((g << k) + 1))   # saturating run of quiet ticks
+        k, ks = self._long_shift, self._small_shift
+        quiet = Signal(range((g << max(k, ks)) + 1))   # saturating run of quiet ticks
         tripped = Signal()                 # the comparator was out of band since start
         n = self.guard_count
         tripped_next = Signal()
         quiet_full = Signal()
         armed = Signal()
         stuck_now = Signal()
+        # the guard's own length: the parameters, or (long / small) 2**k times them
+        g_now, last_tick = g, self._guard_timeout - 1
+        if ks:
+            is_small = Signal(name="small_guard")
+            g_now = Mux(is_small, g << ks, g_now)
+            last_tick = Mux(is_small, (self._guard_timeout << ks) - 1, last_tick)
         if k:
-            # the guard's own length: the parameters, or (long) 2**k times them
             is_long = Signal(name="long_guard")
-            g_now = Mux(is_long, g << k, g)
-            last_tick = Mux(is_long, (self._guard_timeout << k) - 1, self._guard_timeout - 1)
-        else:
-            g_now, last_tick = g, self._guard_timeout - 1
+            g_now = Mux(is_long, g << k, g_now)
+            last_tick = Mux(is_long, (self._guard_timeout << k) - 1, last_tick)
         m.d.comb += [
             tripped_next.eq(tripped | self.out_of_band),
             # quiet + 1 reaches g (or stays there, saturated) on a quiet tick
@@ -355,6 +378,8 @@ class LiveExperiment(wiring.Component):
                                  tripped.eq(0), self.timed_out.eq(0), self.stuck.eq(0)]
                     if k:
                         m.d.sync += is_long.eq(self.long)
+                    if ks:
+                        m.d.sync += is_small.eq(self.small & ~self.long if k else self.small)
             with m.Case(Phase.GUARD):
                 with m.If(self.sample):
                     m.d.sync += [n.eq(n + 1), tripped.eq(tripped_next)]

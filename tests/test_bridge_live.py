@@ -44,7 +44,7 @@ def test_every_experiment_dips_the_reference_then_measures_from_its_release(live
     assert params == live_experiment_defaults(SMALL["window"], scenarios.DEFAULTS["settle"])
     assert params == {"guard_ticks": 200, "guard_timeout": 2000, "trip_ticks": 8,
                       "guard_codes": "best", "guard_band": 0.01, "confirm": True,
-                      "invalidate_timeouts": True}
+                      "invalidate_timeouts": True, "small_guard_shift": 0}
     tune, = run.tunes
     motor = b.analog[0]
     # the tuner's experiments, then the confirmation's two (start codes, result)
@@ -155,9 +155,17 @@ def test_two_step_live_experiment_is_two_guarded_steps_per_evaluation_answered_w
     sums = [min(a + b, 0xFFFF) for a, b in zip(counts[0::2], counts[1::2])]
     # the windows of a timed-out guard answer the worst: the P-only start codes' first guard
     ticks = [t for t, _, _ in res.run.references]
-    guards = [r - g for g, r in zip(ticks[0::5], ticks[1::5])] + \
-        [r - g for g, r in zip(ticks[2::5], ticks[3::5])]
-    assert tune["guard_ticks"] == sum(guards)
+    large = [r - g for g, r in zip(ticks[0::5], ticks[1::5])]
+    small = [r - g for g, r in zip(ticks[2::5], ticks[3::5])]
+    assert tune["guard_ticks"] == sum(large) + sum(small)
+    # the small steps' guards wait twice the quiet ticks (small_guard_shift 1), the
+    # confirmation's (the last two evaluations) four times, in both steps
+    live = res.bridge.live_experiment
+    assert live["small_guard_shift"] == 1 and res.bridge.core.live_experiment == {
+        k: v for k, v in live.items() if k != "guard_band"}
+    g = live["guard_ticks"]
+    assert min(small[:-2]) >= 2 * g and min(large[:-2]) < 2 * g
+    assert min(large[-2:] + small[-2:]) >= 4 * g
     assert tune["init_fitness"] == 0xFFFF and tune["guard_timeouts"] >= 1
     assert tune["best_fitness"] == min(sums[1:-2]) < 0xFFFF
     conf = tune["confirmation"]
@@ -285,7 +293,7 @@ def test_bridge_live_experiment_parameters():
     b = MixedSignalBridge(**SMALL)
     assert b.live_experiment == {"guard_ticks": 200, "guard_timeout": 2000, "trip_ticks": 8,
                                  "guard_codes": "best", "guard_band": 0.01, "confirm": True,
-                                 "invalidate_timeouts": True}
+                                 "invalidate_timeouts": True, "small_guard_shift": 0}
     # the rest band is the analog side's: the core gets the rest
     core_live = {k: v for k, v in b.live_experiment.items() if k != "guard_band"}
     assert b.core.live_experiment == core_live == b.core_params["live_experiment"]
@@ -295,7 +303,8 @@ def test_bridge_live_experiment_parameters():
                                            "guard_band": None}, **SMALL)
     assert b.live_experiment == {"guard_ticks": 4, "guard_timeout": 2000, "trip_ticks": 8,
                                  "guard_codes": "incumbent", "guard_band": None,
-                                 "confirm": True, "invalidate_timeouts": True}
+                                 "confirm": True, "invalidate_timeouts": True,
+                                 "small_guard_shift": 0}
     for kwargs in (dict(live_experiment=None), dict(mode="replica")):
         b = MixedSignalBridge(**kwargs, **SMALL)
         assert b.live_experiment is None and b.core.live_experiment is None
@@ -305,7 +314,8 @@ def test_bridge_live_experiment_parameters():
     assert live_experiment_defaults(8, 300) == {"guard_ticks": 300, "guard_timeout": 2000,
                                                 "trip_ticks": 8, "guard_codes": "best",
                                                 "guard_band": 0.01, "confirm": True,
-                                                "invalidate_timeouts": True}
+                                                "invalidate_timeouts": True,
+                                                "small_guard_shift": 0}
     assert live_experiment_defaults(4000, 16)["guard_timeout"] == 4000
     for band in (0, 1.5, "1%", True):
         with pytest.raises(ValueError, match=r"^MixedSignalBridge live_experiment guard_band "

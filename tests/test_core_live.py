@@ -308,6 +308,29 @@ def test_two_step_runs_each_evaluation_as_two_guarded_test_steps_answered_with_t
     assert trace[-1]["store"] == (want.codes if want.improved else INIT)
 
 
+@pytest.mark.parametrize("confirm", [False, True])
+def test_small_guard_shift_lengthens_the_small_steps_guards_only(confirm):
+    # small_guard_shift 1: the small step's guard waits 2 x guard_ticks quiet ticks; the
+    # confirmation's guards are its own (4 x), the small ones among them
+    trips = [1, 3, 2, 5]
+    live = dict(LIVE, guard_codes="best", small_guard_shift=1, confirm=confirm)
+    trace, requests = _run(_healthy(lambda e: trips[e % 4]), small_fitness=_small, live=live,
+                           cycles=12000)
+    want = PsoTunerModel(gain_bits=4, channels=3, **PSO).run(
+        lambda c: min(_fitness(c) + _small(c), 0xFFFF), INIT)
+    assert want.improved
+    guards = _guards(trace)
+    n_tune = 2 * len(want.requests)
+    assert requests[:n_tune:2] == list(want.requests)
+    assert len(guards) == n_tune + (4 if confirm else 0)
+    for k, (g0, ticks, timed_out) in enumerate(guards):
+        scale = 4 if k >= n_tune else 2 if k % 2 else 1
+        assert {r["small_step"] for r in trace[g0:g0 + ticks + 1]} == {k % 2}
+        assert (ticks, timed_out) == (trips[k % 4] + LIVE["guard_ticks"] * scale, 0), k
+    core = SwarmPidCore(live_experiment=live, two_step=True)
+    assert core.live_experiment["small_guard_shift"] == 1
+
+
 def test_two_step_time_out_in_either_experiment_answers_the_worst():
     # evaluation 1: its first experiment never settles; evaluation 3: its second one
     bad = {2, 7}
@@ -421,14 +444,20 @@ def test_the_dip_confuses_neither_the_control_box_nor_the_allocator():
      "tuner='pso', fitness='external'"),
     (dict(live_experiment=16), TypeError,
      "SwarmPidCore live_experiment must be None or a dict of LiveExperiment parameters "
-     "(guard_ticks, guard_timeout, trip_ticks, guard_codes, confirm, invalidate_timeouts), "
-     "not 16"),
+     "(guard_ticks, guard_timeout, trip_ticks, guard_codes, confirm, invalidate_timeouts, "
+     "small_guard_shift), not 16"),
     (dict(live_experiment=dict(fitness_bits=8)), ValueError,
      "SwarmPidCore live_experiment must not set 'fitness_bits': it follows the core's own "
      "parameter"),
     (dict(live_experiment=dict(window=8)), ValueError,
      "SwarmPidCore live_experiment has no parameter 'window' (it takes guard_ticks, "
-     "guard_timeout, trip_ticks, guard_codes, confirm, invalidate_timeouts)"),
+     "guard_timeout, trip_ticks, guard_codes, confirm, invalidate_timeouts, "
+     "small_guard_shift)"),
+    (dict(live_experiment=dict(small_guard_shift=5)), ValueError,
+     "SwarmPidCore live_experiment small_guard_shift must be an integer in 0..4, not 5"),
+    (dict(live_experiment=dict(small_guard_shift=1)), ValueError,
+     "SwarmPidCore live_experiment small_guard_shift needs two_step (it lengthens the small "
+     "step's guards)"),
     (dict(live_experiment=dict(confirm=1)), TypeError,
      "SwarmPidCore live_experiment confirm must be a bool, not 1"),
     (dict(live_experiment=dict(guard_codes="newest")), ValueError,
@@ -458,7 +487,7 @@ def test_ports_and_parameters():
     on = SwarmPidCore(channels=4, live_experiment=dict(guard_ticks=5))
     assert on.live_experiment == dict(guard_ticks=5, guard_timeout=4096, trip_ticks=64,
                                       guard_codes="incumbent", confirm=False,
-                                      invalidate_timeouts=False)
+                                      invalidate_timeouts=False, small_guard_shift=0)
     assert "confirm_active" not in members_of(on)
     conf = SwarmPidCore(live_experiment=dict(confirm=True))
     assert conf.live_experiment["confirm"] is True

@@ -449,6 +449,46 @@ def test_long_guards_rtl_matches_model_and_oracle(params, long_shift):
     assert lengths[0] and lengths[1] and max(lengths[1]) > timeout
 
 
+@pytest.mark.parametrize("params,long_shift,small_shift", [((2, 9, 3, 8), 2, 1),
+                                                            ((3, 12, 0, 16), 0, 2),
+                                                            ((1, 5, 4, 4), 1, 3)])
+def test_small_guards_rtl_matches_model_and_oracle(params, long_shift, small_shift):
+    # ``small`` read with an accepted start: that guard waits g << ks quiet ticks and times
+    # out after timeout << ks, unless ``long`` is high too (long wins)
+    dut = LiveExperiment(*params, long_shift=long_shift, small_shift=small_shift)
+    policy = RandomPolicy(11 + small_shift, 0.7, 0.04, 0.3, params[3])
+    rng = random.Random(small_shift)
+
+    def extra(cycle):
+        x = {"small": int(rng.random() < 0.5)}
+        if long_shift:
+            x["long"] = int(rng.random() < 0.3)
+        return x
+
+    rows = simulate(dut, policy, 6000, extra=extra)
+    model = dut.model()
+    for c, (inputs, got) in enumerate(rows):
+        assert got == model.step(**inputs), f"cycle {c}"
+    g, timeout, trip, _ = params
+    seen = set()
+    for start, after in experiments(rows):
+        guard = [r for r in after if r[1]["phase"] is GUARD]
+        if not guard or len(guard) == len(after):
+            continue
+        is_long, is_small = rows[start][0].get("long", 0), rows[start][0]["small"]
+        k = long_shift if is_long else small_shift if is_small else 0
+        oobs = [i["out_of_band"] for i, _ in guard if i["sample"]]
+        first = after[len(guard)][1]
+        assert (first["guard_count"], first["timed_out"], first["stuck"]) == guard_oracle(
+            g << k, timeout << k, trip, oobs)
+        seen.add((is_long, is_small, first["timed_out"]))
+    # each kind of guard ran, and a small one outlasted the plain time-out
+    assert {(0, 0), (0, 1)} <= {s[:2] for s in seen}
+    assert (0, 1, 1) in seen
+    if long_shift:
+        assert (1, 1) in {s[:2] for s in seen}
+
+
 def test_long_shift_validation():
     with pytest.raises(ValueError, match=r"^LiveExperiment long_shift must be an integer in "
                                          r"0\.\.4, not 5$"):
@@ -458,3 +498,11 @@ def test_long_shift_validation():
         LiveExperimentModel(guard_timeout=1 << 24, long_shift=1)
     assert "long" not in LiveExperiment().signature.members
     assert "long" in LiveExperiment(long_shift=2).signature.members
+    with pytest.raises(ValueError, match=r"^LiveExperiment small_shift must be an integer in "
+                                         r"0\.\.4, not -1$"):
+        LiveExperiment(small_shift=-1)
+    with pytest.raises(ValueError, match=r"^LiveExperiment guard_timeout << small_shift "
+                                         r"must be at most 16777216, not 33554432$"):
+        LiveExperiment(guard_timeout=1 << 23, small_shift=2)
+    assert "small" not in LiveExperiment(long_shift=2).signature.members
+    assert "small" in LiveExperiment(small_shift=1).signature.members

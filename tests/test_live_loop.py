@@ -398,6 +398,46 @@ def test_live_evaluation_is_the_replica_experiments_from_a_long_guard(stress_gai
     assert live.small_delta == pytest.approx(0.2 * live.delta)
 
 
+@pytest.mark.parametrize("scale", [1, 4])
+def test_small_guard_scale_lengthens_the_small_and_stress_guards_only(scale):
+    # the same loop, guard codes and codes: the large step's guard is the same; the small
+    # and stress steps' guards wait scale x guard_ticks quiet ticks (each guard is quiet
+    # from its trip on, so it ends exactly that many ticks after its last out-of-band tick)
+    ev = Evaluator("gyro", small_step=0.2, stress_gain=2.0, late_weights=True, beta_shift=3)
+    comps = []
+
+    def run(k):
+        comp = _Recording(WindowComparator(0.01 * _step(ev)))
+        comps.append(comp)
+        live = LiveLoopExperiment(ev, guard_ticks=100, guard_timeout=5000, comparator=comp,
+                                  guard_codes="incumbent", incumbent=(5, 7, 5),
+                                  small_guard_scale=k)
+        return live, live.experiment((8, 7, 9))
+
+    (_, base), (live, rec) = run(1), run(scale)
+    assert live.parameters()["small_guard_scale"] == scale
+    assert rec["parts"][0]["guard_ticks"] == base["parts"][0]["guard_ticks"]
+    bits = comps[1].bits
+    pos = 0
+    for p in rec["parts"]:
+        guard = bits[pos:pos + p["guard_ticks"]]
+        last_trip = max(i for i, b in enumerate(guard) if b)
+        want = 100 * (1 if p is rec["parts"][0] else scale)
+        assert not p["timed_out"] and p["guard_ticks"] - 1 - last_trip == want
+        pos += p["guard_ticks"] + ev.window_ticks
+
+
+def test_small_guard_scale_validation(evaluators):
+    ev = evaluators["gyro"]
+    for bad in (3, 0, 32, 2.0, True):
+        with pytest.raises(ValueError, match=f"^LiveLoopExperiment small_guard_scale must be "
+                                             f"one of 1, 2, 4, 8, 16, not {bad!r}$"):
+            LiveLoopExperiment(ev, small_guard_scale=bad)
+    with pytest.raises(ValueError, match="^LiveLoopExperiment guard_timeout x small_guard_scale "
+                                         "must be at most 16777216, not 32000000$"):
+        LiveLoopExperiment(ev, guard_timeout=2000000, small_guard_scale=16)
+
+
 def test_two_step_time_out_in_either_experiment_answers_the_worst():
     ev = Evaluator("gyro", small_step=0.2, late_weights=True, beta_shift=3)
 
@@ -411,9 +451,11 @@ def test_two_step_time_out_in_either_experiment_answers_the_worst():
 
     comp = SecondGuardStuckHigh(WindowComparator(0.01 * _step(ev)))
     live = LiveLoopExperiment(ev, guard_ticks=200, guard_timeout=700, comparator=comp,
-                              guard_codes="incumbent", incumbent=(5, 7, 5))
+                              guard_codes="incumbent", incumbent=(5, 7, 5),
+                              small_guard_scale=2)
     rec = live.experiment((5, 7, 5))
     first, second = rec["parts"]
-    assert not first["timed_out"] and second["timed_out"] and second["guard_ticks"] == 700
+    # the small step's guard times out after small_guard_scale x guard_timeout
+    assert not first["timed_out"] and second["timed_out"] and second["guard_ticks"] == 1400
     assert rec["timed_out"] and not rec["valid"] and rec["fitness"] == 0xFFFF
     assert rec["count"] == min(first["count"] + second["count"], 0xFFFF)

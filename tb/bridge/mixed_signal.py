@@ -84,10 +84,14 @@ __all__ = ["Event", "MixedSignalBridge", "BridgeRun", "live_experiment_defaults"
 #: numbers ``swarmpid tune --mode online`` uses (:data:`tb.studies.live_loop.DEFAULT_GUARD`,
 #: chosen on seeds 1..10 of the model's live loop; see benchmarks/bench_live_tuning.py).
 GUARD_TICKS, GUARD_TIMEOUT, GUARD_BAND = 200, 2000, 0.01
+#: With a two-step core, the small and stress steps' guards are ``2 ** SMALL_GUARD_SHIFT`` times
+#: longer: ``DEFAULT_GUARD["small_guard_scale"]`` of the live loop.
+SMALL_GUARD_SHIFT = 1
 
 
-def live_experiment_defaults(window, settle):
-    """The bridge's default live-experiment parameters (ticks of the evaluated channel).
+def live_experiment_defaults(window, settle, two_step=False):
+    """The bridge's default live-experiment parameters (ticks of the evaluated channel;
+    ``two_step``: the core runs the two-step objective).
 
     * ``guard_ticks`` = 200 quiet ticks in a rest band ``guard_band`` = 1 % of the test step
       (the comparator's window narrowed while the test offset is on,
@@ -110,13 +114,17 @@ def live_experiment_defaults(window, settle):
       answers the tuner with the worst fitness (the start's own, P-only, guard among them: the
       confirmation then compares it like for like).
 
+    * ``small_guard_shift`` = :data:`SMALL_GUARD_SHIFT` with ``two_step`` (else 0): the small
+      and stress steps' guards twice as long (:class:`~hdl.core.SwarmPidCore`).
+
     ``settle`` (the control box's quiet count) only bounds the guard from below.
     """
     guard = max(GUARD_TICKS, settle)
     timeout = max(GUARD_TIMEOUT, window, guard)
     return {"guard_ticks": guard, "guard_timeout": timeout, "trip_ticks": min(8, timeout),
             "guard_codes": "best", "guard_band": GUARD_BAND, "confirm": True,
-            "invalidate_timeouts": True}
+            "invalidate_timeouts": True,
+            "small_guard_shift": SMALL_GUARD_SHIFT if two_step else 0}
 
 
 @dataclass(frozen=True)
@@ -210,7 +218,8 @@ class MixedSignalBridge:
                  switch_regs=DEFAULT_SWITCH_REGS, stress_gain=None):
         if mode not in ("online", "replica"):
             raise ValueError(f"mode must be 'online' or 'replica', not {mode!r}")
-        live = self._live_parameters(live_experiment, mode, window, settle)
+        live = self._live_parameters(live_experiment, mode, window, settle,
+                                     small_step is not None)
         if small_step is not None and mode != "replica" and live is None:
             raise ValueError("MixedSignalBridge small_step needs mode='replica' or the live "
                              "experiment (its test offset is the small step's)")
@@ -269,10 +278,11 @@ class MixedSignalBridge:
         self.analog = None
 
     @staticmethod
-    def _live_parameters(live, mode, window, settle):
+    def _live_parameters(live, mode, window, settle, two_step):
         """``live_experiment`` normalised: a dict of all its parameters, or None."""
         if isinstance(live, str) and live == "default":
-            return live_experiment_defaults(window, settle) if mode == "online" else None
+            return live_experiment_defaults(window, settle, two_step) if mode == "online" \
+                else None
         if live is None:
             return None
         if not isinstance(live, dict):
@@ -281,7 +291,7 @@ class MixedSignalBridge:
         if mode != "online":
             raise ValueError(f"MixedSignalBridge live_experiment needs mode='online' (replica "
                              f"candidates never enter the live loop), not mode={mode!r}")
-        params = live_experiment_defaults(window, settle)
+        params = live_experiment_defaults(window, settle, two_step)
         params.update(live)
         band = params["guard_band"]
         if band is not None and (isinstance(band, bool) or not isinstance(band, (int, float))
@@ -293,8 +303,11 @@ class MixedSignalBridge:
     @property
     def experiment_ticks(self):
         """Most ticks one plant experiment can take: the window, plus the guard's timeout with
-        the live experiment (each plus the cycle of its hand-over)."""
-        guard = 0 if self.live_experiment is None else self.live_experiment["guard_timeout"] + 1
+        the live experiment, the small step's with ``small_guard_shift`` (each plus the
+        cycle of its hand-over)."""
+        live = self.live_experiment
+        guard = 0 if live is None else \
+            (live["guard_timeout"] << live.get("small_guard_shift", 0)) + 1
         return self.window + 1 + guard
 
     # -------------------------------------------------------------------------------------

@@ -115,7 +115,13 @@ STEPPERS = ("scalar", "exact")
 #: 1.10 and none worse, at ~0.7x / 0.8x / 1x the plant time of the last. ``trip_ticks`` is not
 #: tuned: the test step trips a healthy comparator on the first tick; 64 ticks of a stuck
 #: comparator end the guard blind after max(guard_ticks, 64) ticks.
-DEFAULT_GUARD = {"guard_ticks": 200, "guard_timeout": 2000, "trip_ticks": 64, "guard_band": 0.01}
+#: ``small_guard_scale`` (the guards before the two-step objective's small and stress
+#: experiments; no effect without them): chosen among 1, 2, 4 on seeds 1..10 (reset starts,
+#: ``small-late3-x2``) as the one that lost no plant: tunes at F/F_opt <= 1.10, motor /
+#: thermal / gyro, 0.50 / 0.20 / 1.00 with 1, 0.90 / 0.60 / 1.00 with 2 (plant time x1.15-1.27),
+#: 1.00 / 0.60 / 0.90 with 4 (x1.7-1.8).
+DEFAULT_GUARD = {"guard_ticks": 200, "guard_timeout": 2000, "trip_ticks": 64, "guard_band": 0.01,
+                 "small_guard_scale": 2}
 
 
 def _python_maps(loop):
@@ -279,6 +285,19 @@ def _check_int(name, value, lo, hi, what=None):
     return int(value)
 
 
+def _check_small_guard_scale(scale, guard_timeout):
+    """``small_guard_scale``: a power of two 1..16 (the core's shift 0..4) whose time-out
+    stays within the guard counter's 2**24."""
+    if isinstance(scale, bool) or not isinstance(scale, numbers.Integral) \
+            or scale not in (1, 2, 4, 8, 16):
+        raise ValueError(f"LiveLoopExperiment small_guard_scale must be one of 1, 2, 4, 8, "
+                         f"16, not {scale!r}")
+    if guard_timeout * scale > 1 << 24:
+        raise ValueError(f"LiveLoopExperiment guard_timeout x small_guard_scale must be at "
+                         f"most {1 << 24}, not {guard_timeout * scale}")
+    return int(scale)
+
+
 def check_guard_parameters(guard_ticks, guard_timeout, trip_ticks, step_fraction):
     """Validated ``(guard_ticks, guard_timeout, trip_ticks, step_fraction)``.
 
@@ -346,6 +365,13 @@ class LiveLoopExperiment:
     confirm_scale : int
         The confirmation's guards: quiet ticks and time-out multiplier, 1..64 (default 4, the
         core's ``guard_ticks << 2``).
+    small_guard_scale : {1, 2, 4, 8, 16}
+        The guards before the two-step objective's small and stress experiments: quiet ticks
+        and time-out multiplier (default ``DEFAULT_GUARD["small_guard_scale"]``; on the chip
+        ``2 ** live_experiment["small_guard_shift"]`` of the core). Their windows count a
+        fraction of the large step, so the large guard's residual is a larger share of what
+        they measure. Inside a confirmation every guard is the confirmation's
+        (``confirm_scale``).
 
     Attributes
     ----------
@@ -363,9 +389,12 @@ class LiveLoopExperiment:
                  trip_ticks=DEFAULT_GUARD["trip_ticks"], step_fraction=1.0, guard_band=None,
                  band=None,
                  guard_codes="best", incumbent=None, invalidate_timeouts=True,
-                 comparator=None, stepper="scalar", confirm="chip", confirm_scale=4):
+                 comparator=None, stepper="scalar", confirm="chip", confirm_scale=4,
+                 small_guard_scale=DEFAULT_GUARD["small_guard_scale"]):
         self.guard_ticks, self.guard_timeout, self.trip_ticks, self.step_fraction = \
             check_guard_parameters(guard_ticks, guard_timeout, trip_ticks, step_fraction)
+        self.small_guard_scale = _check_small_guard_scale(small_guard_scale,
+                                                          self.guard_timeout)
         if guard_codes not in GUARD_POLICIES:
             raise ValueError(f"LiveLoopExperiment guard_codes must be one of "
                              f"{', '.join(GUARD_POLICIES)}, not {guard_codes!r}")
@@ -376,7 +405,9 @@ class LiveLoopExperiment:
         ch = ev.channel
         self.loop = ev.loop
         self.protocol = LiveExperimentModel(self.guard_ticks, self.guard_timeout,
-                                            self.trip_ticks, ev.fitness_bits)
+                                            self.trip_ticks, ev.fitness_bits,
+                                            small_shift=self.small_guard_scale.bit_length()
+                                            - 1)
         full = ch.v_final - ch.v_initial
         self.v_set = float(ch.v_final)
         self.delta = full * self.step_fraction
@@ -481,16 +512,19 @@ class LiveLoopExperiment:
             return self.best[1]
         return self.incumbent if not self.records else codes
 
-    def _guard(self, codes):
-        """The guard phase: ``(ticks, timed_out, stuck, largest deviation)``.
+    def _guard(self, codes, small=False):
+        """The guard phase: ``(ticks, timed_out, stuck, largest deviation)``; ``small``: a
+        small step's guard (the protocol's ``small_shift``: ``small_guard_scale`` times the
+        quiet ticks and time-out).
 
         The loop is simulated in runs that end at the earliest tick at which the guard could
         end (a quiet run of ``guard_ticks`` after the last trip, the stuck verdict, or the
         time-out), so no run goes past the end of the guard."""
         p = self.protocol
-        p.step(start=1)
+        p.step(start=1, small=int(small))
         ref = self.v_set - self.delta
-        g, trip, tmo, d = p.guard_ticks, p.trip_ticks, p.guard_timeout, self.d
+        k = p.small_shift if small else 0
+        g, trip, tmo, d = p.guard_ticks << k, p.trip_ticks, p.guard_timeout << k, self.d
         n = quiet = 0
         tripped = stuck = False
         dev = 0.0
@@ -547,10 +581,10 @@ class LiveLoopExperiment:
         rises = [(self.delta, False), (self.small_delta, False)]
         if self.ev.stress is not None:
             rises.append((self.small_delta, True))
-        for rise, stressed in rises:
+        for i, (rise, stressed) in enumerate(rises):
             if rise is None:
                 continue
-            n, timed_out, stuck, dev_g = self._guard(gc)
+            n, timed_out, stuck, dev_g = self._guard(gc, small=i > 0)
             count, dev_m, start_error = self._measure(codes, rise, stressed)
             parts.append({"guard_ticks": n, "timed_out": timed_out, "stuck": stuck,
                           "count": count, "max_deviation": max(dev_g, dev_m),
@@ -611,4 +645,5 @@ class LiveLoopExperiment:
                 "guard_band": float(self.band) / abs(self.delta),
                 "guard_codes": self.guard_policy, "confirm": self.confirm_mode,
                 "confirm_scale": self.confirm_scale,
+                "small_guard_scale": self.small_guard_scale,
                 "invalidate_timeouts": self.invalidate_timeouts}

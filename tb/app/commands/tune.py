@@ -82,7 +82,7 @@ these keys (times in seconds, gains in V/V, 1/s, s; ``null`` for a time that nev
                    max}, timeouts, stuck, invalid (timed-out experiments, answered with the
                    saturated fitness), parameters {guard_ticks, guard_timeout, trip_ticks,
                    step_fraction, test_step_v, band_v, guard_band, guard_codes,
-                   invalidate_timeouts},
+                   confirm, confirm_scale, small_guard_scale, invalidate_timeouts},
                    proposed_codes (the tuner's result), tuner_improved, confirmation
                    {pairs: [{guard, start_fitness, proposed_fitness, valid}] (start and
                    result re-measured under the start's guard, then the result's), valid,
@@ -173,6 +173,10 @@ def add_arguments(parser):
     live.add_argument("--guard-band", type=float, default=DEFAULT_GUARD["guard_band"],
                       metavar="X", help="the guard's comparator band (quiet = at rest) as a "
                                         "fraction of the test step, in (0, 1)")
+    live.add_argument("--small-guard-scale", type=int, choices=(1, 2, 4, 8, 16),
+                      default=DEFAULT_GUARD["small_guard_scale"], metavar="K",
+                      help="the small and stress experiments' guards last K times the quiet "
+                           "ticks and time-out (1, 2, 4, 8, 16; two-step objectives only)")
     live.add_argument("--step-fraction", type=float, default=1.0, metavar="X",
                       help="test step as a fraction of the channel's step, in (0, 1]")
     live.add_argument("--guard-codes", choices=GUARD_POLICIES, default=GUARD_POLICIES[0],
@@ -217,6 +221,7 @@ _LIVE_DEFAULTS = {"guard_ticks": DEFAULT_GUARD["guard_ticks"],
                   "guard_timeout": DEFAULT_GUARD["guard_timeout"],
                   "trip_ticks": DEFAULT_GUARD["trip_ticks"], "step_fraction": 1.0,
                   "guard_band": DEFAULT_GUARD["guard_band"],
+                  "small_guard_scale": DEFAULT_GUARD["small_guard_scale"],
                   "guard_codes": GUARD_POLICIES[0], "no_confirm": False,
                   "confirm": CONFIRM_MODES[0]}
 
@@ -240,9 +245,12 @@ def _live_options(args):
         raise UsageError(f"--step-fraction must be in (0, 1], not {f:g}")
     if not 0 < args.guard_band < 1:
         raise UsageError(f"--guard-band must be in (0, 1), not {args.guard_band:g}")
+    if t * args.small_guard_scale > 1 << 24:
+        raise UsageError(f"--guard-timeout x --small-guard-scale must be at most 16777216, "
+                         f"not {t * args.small_guard_scale}")
     return {"guard_ticks": g, "guard_timeout": t, "trip_ticks": r, "step_fraction": f,
             "guard_band": args.guard_band, "guard_codes": args.guard_codes,
-            "confirm": args.confirm}
+            "confirm": args.confirm, "small_guard_scale": args.small_guard_scale}
 
 
 _TUNE_ONLY = ("mode", "engine", "seed", "particles", "iterations", "exhaustive", "baseline")

@@ -96,6 +96,9 @@ def add_core_arguments(parser):
                    help="with --live-guard: re-measure the start codes and the result back to "
                         "back before a claimed improvement is installed "
                         "(hdl/tune_confirmation.py)")
+    t.add_argument("--live-small-shift", type=int, metavar="K",
+                   help="with --live-guard and --two-step: the small (and stress) steps' "
+                        "guards wait 2**K times the quiet ticks and time-out, 0..4 (default 0)")
     t.add_argument("--live-invalidate", action="store_const", const=True, default=None,
                    help="with --live-guard: an experiment whose guard timed out answers the "
                         "tuner with the worst fitness")
@@ -126,18 +129,20 @@ def pso_from_args(args):
 
 def live_from_args(args):
     """``SwarmPidCore(live_experiment=...)`` from ``--live-guard/--live-timeout/--live-trip/
-    --live-guard-codes/--live-confirm/--live-invalidate``: None without ``--live-guard``.
+    --live-guard-codes/--live-confirm/--live-invalidate/--live-small-shift``: None without
+    ``--live-guard``.
 
     Raises
     ------
     tb.app.errors.UsageError
-        For ``--live-timeout``, ``--live-trip``, ``--live-guard-codes``, ``--live-confirm``
-        or ``--live-invalidate`` without ``--live-guard``.
+        For ``--live-timeout``, ``--live-trip``, ``--live-guard-codes``, ``--live-confirm``,
+        ``--live-invalidate`` or ``--live-small-shift`` without ``--live-guard``.
     """
     guard = getattr(args, "live_guard", None)
     opts = (("guard_timeout", "live_timeout"), ("trip_ticks", "live_trip"),
             ("guard_codes", "live_guard_codes"), ("confirm", "live_confirm"),
-            ("invalidate_timeouts", "live_invalidate"))
+            ("invalidate_timeouts", "live_invalidate"),
+            ("small_guard_shift", "live_small_shift"))
     extra = {key: getattr(args, opt, None) for key, opt in opts}
     if guard is None:
         given = [f"--{opt.replace('_', '-')}" for _, opt in opts
