@@ -36,7 +36,8 @@ import numpy as np  # noqa: E402
 
 from hdl.exhaustive_search import exhaustive_search  # noqa: E402
 from hdl.landscapes import standard_landscapes  # noqa: E402
-from hdl.pso_tuner import PSO_PRESETS, PsoTuner, PsoTunerModel  # noqa: E402
+from hdl.pso_tuner import (CYCLES_INIT_PARTICLE, CYCLES_SKIPPED_PARTICLE, PSO_PRESETS,  # noqa: E402
+                            PsoTuner, PsoTunerModel)
 from tests.test_pso_tuner import simulate_tuner  # noqa: E402
 
 
@@ -54,9 +55,9 @@ def cycles_per_iteration(particles_list=(1, 4, 16, 50, 64)):
                 c[iters] = res["cycles"]
             per_iter = (c[3] - c[1]) / 2
             print(f"   {p:>3} {latency:>7} {c[1] - 1:>7} {per_iter:>15.1f} {per_iter / p:>12.2f}")
-    # With skip_unmoved a particle that did not move costs 22 instead of 24 cycles and no window.
-    print("   (iteration 0 counts 10 cycles per particle; +1 cycle of done per tune;"
-          " a skipped particle costs 22)")
+    # With skip_unmoved a particle that did not move costs 25 instead of 27 cycles and no window.
+    print(f"   (iteration 0 counts {CYCLES_INIT_PARTICLE} cycles per particle; +1 cycle of done"
+          f" per tune; a skipped particle costs {CYCLES_SKIPPED_PARTICLE})")
 
 
 def simulation_speed():

@@ -112,12 +112,13 @@ Random numbers
 --------------
 One 16-bit :class:`~hdl.lfsr.Lfsr` (taps x^16+x^15+x^13+x^4+1) advances once per clock in the
 particle-generation and update states only (never while waiting for a fitness, so the sequence
-does not depend on the evaluation latency). With ``s(k)`` the LFSR value ``k`` cycles into a
-dimension's slot:
+does not depend on the evaluation latency): 2 steps per dimension while generating, 6 while
+updating. With ``s(k)`` the LFSR value ``k`` steps into a dimension's slot:
 
-- initialisation (2 cycles per dimension): random code ``s(0) & (2**B - 1)``, velocity
-  ``mulr(v_max_q, 2 * (s(0) >> 8) - 256)`` (uniform in ``[-v_max, +v_max * 254/256]``);
-- update (6 cycles per dimension): ``R1 = s(0) & 255``, ``R2 = (s(2) >> 8) & 255``.
+- initialisation (2 LFSR steps, 3 cycles per dimension): random code ``s(0) & (2**B - 1)``,
+  velocity ``mulr(v_max_q, 2 * (s(0) >> 8) - 256)`` (uniform in ``[-v_max, +v_max * 254/256]``);
+- update (6 LFSR steps, 7 cycles per dimension): ``R1 = s(0) & 255``, ``R2 = (s(2) >> 8) & 255``
+  (the RTL reads R2 one step early, from the LFSR's next state).
 
 The LFSR is not reloaded at ``start``: successive tunes draw fresh numbers (the model mirrors that
 by keeping its LFSR position across :meth:`PsoTunerModel.run` calls). Consecutive draws share
@@ -127,14 +128,15 @@ vs 86%, bowl 100% both), so the cheap schedule stays.
 
 Timing (clock cycles, excluding the fitness windows)
 ----------------------------------------------------
-Iteration 0: 10 cycles per particle. Later iterations: 24 cycles per evaluated particle (2 read +
-18 update + 1 candidate + 1 eval_start + 1 compare + 1 write back), 22 per skipped particle;
+Iteration 0: 13 cycles per particle (9 generate + 1 candidate + 1 eval_start + 1 compare + 1 write
+back). Later iterations: 27 cycles per evaluated particle (2 read + 21 update + 1 candidate + 1
+eval_start + 1 compare + 1 write back), 25 per skipped particle (no eval_start, no compare);
 the local phase 1 cycle to begin, 3 per neighbour tried (candidate, eval_start or memo answer,
 compare) and 1 per neighbour outside the code range; plus 1 cycle of ``done``. A fitness answered ``L`` cycles after ``eval_start`` adds ``L`` cycles.
 A memo hit costs what an evaluation does without the ``L`` (the lookup is made in the candidate
 cycle, answered in the eval_start cycle). With a memo, the baseline's compare waits
 (``memo_wait``) until the ``2**memo_bits``-cycle sweep begun at ``start`` is over: exactly
-``max(0, 2**memo_bits - 8 - L)`` cycles, none when the baseline experiment is longer than the
+``max(0, 2**memo_bits - 11 - L)`` cycles, none when the baseline experiment is longer than the
 sweep (on the chip, W ticks of d clocks each). :attr:`PsoResult.cycles` gives the model's count of the
 overhead cycles, without the fitness and memo waits.
 
@@ -156,7 +158,7 @@ from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
 from .fitness_memo import FitnessMemo, FitnessMemoModel, memo_max_bits
-from .lfsr import Lfsr, LfsrModel
+from .lfsr import Lfsr, LfsrModel, lfsr_mask
 from .signatures import tuner_port_signature
 from .validation import check_bool as _check_bool, check_code_triple as _check_code_triple
 from .validation import check_int as _check_int, check_real as _check_real
@@ -169,9 +171,9 @@ LFSR_WIDTH = 16
 _LFSR_PERIOD = (1 << LFSR_WIDTH) - 1
 
 # Cycles spent per particle outside the fitness wait (see the module docstring and the FSM).
-CYCLES_INIT_PARTICLE = 10
-CYCLES_UPDATE_PARTICLE = 24
-CYCLES_SKIPPED_PARTICLE = 22
+CYCLES_INIT_PARTICLE = 13
+CYCLES_UPDATE_PARTICLE = 27
+CYCLES_SKIPPED_PARTICLE = 25
 CYCLES_DONE = 1
 # The local phase: 1 cycle to begin, 3 per evaluated neighbour (candidate, eval_start or memo
 # answer, compare), 1 per neighbour outside the code range.
@@ -1129,7 +1131,7 @@ class PsoTuner(wiring.Component):
         s.stall = Signal(8)
         s.improved_iter = Signal()
         s.dim = Signal(range(3))
-        s.step = Signal(range(6))
+        s.step = Signal(range(7))
         s.nominal = Signal(range(cfg.max_slots + 1))
         s.actual = Signal(range(cfg.max_slots + 1))
         s.hits = Signal(range(cfg.max_slots + 1))
@@ -1156,18 +1158,26 @@ class PsoTuner(wiring.Component):
         vw = B + F + 1              # velocity width (signed); |v| <= v_max_q <= x_max_q
         aw = max(vw, 9) + 1         # multiplier operand A: v, pbest - x, R (0..255), v_max_q
         bw = 12                     # operand B: Q3.8 coefficient (<= 1024), c*R (<= 1020), 2R-256
-        # Shared multiplier with a registered, rescaled output.
+        # Shared multiplier with registered operands and a registered, rescaled output: the FSM
+        # drives the operand multiplexer (mul_a, mul_b) in one cycle, the operands are latched
+        # (ma, mb), and the product is in mr two cycles after the selection. The operand stage
+        # exists for timing (issue 14): without it the FSM state -> operand mux -> 14 x 12 LUT
+        # multiplier -> rounding path limited the UP5K to ~18 MHz. The FSM's schedule is laid
+        # out around the two-cycle latency (GEN 3 cycles, UPD 7 cycles per dimension).
         s.mul_a = Signal(signed(aw))
         s.mul_b = Signal(signed(bw))
+        s.ma = Signal(signed(aw))
+        s.mb = Signal(signed(bw))
         s.mr = Signal(signed(aw + 5))
         s.acc = Signal(signed(aw + 7))
-        m.d.sync += s.mr.eq((s.mul_a * s.mul_b + 128) >> 8)
+        m.d.sync += [s.ma.eq(s.mul_a), s.mb.eq(s.mul_b),
+                     s.mr.eq((s.ma * s.mb + 128) >> 8)]
 
         s.new_code = Signal(data.ArrayLayout(unsigned(B), 3))
         for d in range(3):
             m.d.comb += s.new_code[d].eq(self._round_code(s.cur.x[d]))
 
-        # Velocity/position update for the current dimension (used in update step 5).
+        # Velocity/position update for the current dimension (used in update step 6).
         x_d = s.cur.x[s.dim]
         s.total = Signal(signed(aw + 8))
         s.v_new = Signal(signed(vw))
@@ -1235,17 +1245,21 @@ class PsoTuner(wiring.Component):
                     m.d.comb += s.memo.clear.eq(1)
                 m.next = "GEN"
 
-        # Iteration 0: random code and velocity per dimension (2 cycles per dimension).
+        # Iteration 0: random code and velocity per dimension (3 cycles per dimension, the LFSR
+        # stepping in the first two). Step 0 takes the code and selects the velocity's product
+        # from s(0); step 1 waits for the multiplier; step 2 stores its result.
         with m.State("GEN"):
             m.d.comb += [
                 self.port.busy.eq(1),
-                s.lfsr.enable.eq(1),
+                s.lfsr.enable.eq(s.step != 2),
                 s.mul_a.eq(cfg.v_max_q),
                 s.mul_b.eq(_signed_unit(rand[8:16])),
             ]
             with m.If(s.step == 0):
                 code = Mux(s.particle == 0, s.init_r[s.dim], rand[:B])
                 m.d.sync += [s.cur.x[s.dim].eq(code << F), s.step.eq(1)]
+            with m.Elif(s.step == 1):
+                m.d.sync += s.step.eq(2)
             with m.Else():
                 m.d.sync += [s.cur.v[s.dim].eq(s.mr), s.step.eq(0)]
                 with m.If(s.dim == 2):
@@ -1380,25 +1394,32 @@ class PsoTuner(wiring.Component):
                 m.d.sync += s.old_code[d].eq(self._round_code(s.rd.data.x[d]))
             m.next = "UPD"
 
-        # Iterations >= 1: six cycles per dimension through the shared multiplier.
+        # Iterations >= 1: seven cycles per dimension through the shared multiplier, whose
+        # result is in mr two cycles after its operands are selected (the products of steps
+        # 0..4 arrive in steps 2..6). The LFSR steps in steps 0..5 (6 steps per dimension,
+        # as the model's schedule has it): step 0 sees s(0), step 1 sees s(1), so R2, the
+        # model's s(2) >> 8, is taken from the LFSR's next state.
+        rand_next = Mux(rand[0], (rand >> 1) ^ Const(lfsr_mask(LFSR_WIDTH), LFSR_WIDTH),
+                        rand >> 1)
         with m.State("UPD"):
-            m.d.comb += [self.port.busy.eq(1), s.lfsr.enable.eq(1)]
+            m.d.comb += [self.port.busy.eq(1), s.lfsr.enable.eq(s.step != 6)]
             with m.Switch(s.step):
                 with m.Case(0):     # c1 * R1
                     m.d.comb += [s.mul_a.eq(rand[:8]), s.mul_b.eq(cfg.c1_q)]
-                with m.Case(1):     # (c1 R1) * (pbest - x)
+                with m.Case(1):     # c2 * R2
+                    m.d.comb += [s.mul_a.eq(rand_next[8:16]), s.mul_b.eq(cfg.c2_q)]
+                with m.Case(2):     # (c1 R1) * (pbest - x)
                     m.d.comb += [s.mul_a.eq((pb_d << F) - x_d), s.mul_b.eq(s.mr)]
-                with m.Case(2):     # c2 * R2
-                    m.d.comb += [s.mul_a.eq(rand[8:16]), s.mul_b.eq(cfg.c2_q)]
-                    m.d.sync += s.acc.eq(s.mr)
                 with m.Case(3):     # (c2 R2) * (gbest - x)
                     m.d.comb += [s.mul_a.eq((gb_d << F) - x_d), s.mul_b.eq(s.mr)]
-                with m.Case(4):     # w * v
+                with m.Case(4):     # w * v; t1 arrives
                     m.d.comb += [s.mul_a.eq(v_d), s.mul_b.eq(cfg.w_q)]
+                    m.d.sync += s.acc.eq(s.mr)
+                with m.Case(5):     # t2 arrives
                     m.d.sync += s.acc.eq(s.acc + s.mr)
-                with m.Case(5):     # saturate v, then x
+                with m.Case(6):     # t0 arrives: saturate v, then x
                     m.d.sync += [s.cur.v[s.dim].eq(s.v_new), s.cur.x[s.dim].eq(s.x_new)]
-            with m.If(s.step == 5):
+            with m.If(s.step == 6):
                 m.d.sync += s.step.eq(0)
                 with m.If(s.dim == 2):
                     m.d.sync += s.dim.eq(0)

@@ -579,7 +579,7 @@ def test_memo_sweep_overlaps_the_baseline(memo_bits, latency):
 
     sim.add_testbench(bench)
     sim.run()
-    assert seen["wait"] == max(0, (1 << memo_bits) - 8 - latency)
+    assert seen["wait"] == max(0, (1 << memo_bits) - 11 - latency)
 
 
 @pytest.mark.parametrize("plant", ["motor", "thermal", "gyro"])

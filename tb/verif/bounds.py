@@ -9,7 +9,7 @@ L cycles after ``start`` (at most L), in cycles (derivation in :func:`hold_bound
     D = waiting_bound(N, M, H)                      cycles a requesting channel waits, at most
       = (H + 1) ceil((N - 1)/M) + [(N - 1) % M == 0]     (M < N)
 
-For the on-chip PSO tuner, L is at most ``10 P + 24 P (I - 1) + 1 + P I E`` with E the cycles
+For the on-chip PSO tuner, L is at most ``13 P + 27 P (I - 1) + 1 + P I E`` with E the cycles
 from an ``eval_start`` to its ``fitness_valid`` (:func:`pso_latency_bound`); with the fitness
 accumulator (window W ticks) ``E <= W d + 1`` (:func:`accumulator_latency`).
 
@@ -18,6 +18,7 @@ accumulator (window W ticks) ``E <= W d + 1`` (:func:`accumulator_latency`).
 """
 
 from hdl.allocator import waiting_bound
+from hdl.pso_tuner import CYCLES_INIT_PARTICLE, CYCLES_UPDATE_PARTICLE
 
 __all__ = ["queue_bound", "hold_bound", "service_bound", "pso_latency_bound",
            "accumulator_latency"]
@@ -66,7 +67,7 @@ def pso_latency_bound(particles, iterations, eval_latency, memo_bits=0, eval_bud
                       local_dirs=0, local_steps=1):
     """Longest ``start`` -> ``done`` time L (cycles) of the on-chip PSO tuner.
 
-    ``10 P + 24 P (I - 1) + 1 + X E + S``: 10 cycles per particle of iteration 0, 24 per
+    ``13 P + 27 P (I - 1) + 1 + X E + S``: 13 cycles per particle of iteration 0, 27 per
     particle update, one ``done`` cycle (the tuner's own cycles, :attr:`PsoResult.cycles` with
     every slot evaluated), plus ``E = eval_latency`` cycles from each ``eval_start`` to its
     ``fitness_valid`` for ``X = P I`` experiments (``min(P I, eval_budget)`` with a budget), plus
@@ -90,7 +91,8 @@ def pso_latency_bound(particles, iterations, eval_latency, memo_bits=0, eval_bud
     if local_dirs:
         experiments = eval_budget
         local = 1 + 3 * (eval_budget + 1) * (local_dirs * local_steps + 1)
-    return 10 * p + 24 * p * (i - 1) + 1 + local + experiments * eval_latency + sweep
+    return (CYCLES_INIT_PARTICLE * p + CYCLES_UPDATE_PARTICLE * p * (i - 1) + 1 + local
+            + experiments * eval_latency + sweep)
 
 
 def accumulator_latency(window, sample_div=1):
