@@ -55,7 +55,7 @@ def cycles_per_iteration(particles_list=(1, 4, 16, 50, 64)):
                 c[iters] = res["cycles"]
             per_iter = (c[3] - c[1]) / 2
             print(f"   {p:>3} {latency:>7} {c[1] - 1:>7} {per_iter:>15.1f} {per_iter / p:>12.2f}")
-    # With skip_unmoved a particle that did not move costs 25 instead of 27 cycles and no window.
+    # With skip_unmoved a particle that did not move costs 28 instead of 30 cycles and no window.
     print(f"   (iteration 0 counts {CYCLES_INIT_PARTICLE} cycles per particle; +1 cycle of done"
           f" per tune; a skipped particle costs {CYCLES_SKIPPED_PARTICLE})")
 

@@ -117,7 +117,7 @@ updating. With ``s(k)`` the LFSR value ``k`` steps into a dimension's slot:
 
 - initialisation (2 LFSR steps, 3 cycles per dimension): random code ``s(0) & (2**B - 1)``,
   velocity ``mulr(v_max_q, 2 * (s(0) >> 8) - 256)`` (uniform in ``[-v_max, +v_max * 254/256]``);
-- update (6 LFSR steps, 7 cycles per dimension): ``R1 = s(0) & 255``, ``R2 = (s(2) >> 8) & 255``
+- update (6 LFSR steps, 8 cycles per dimension): ``R1 = s(0) & 255``, ``R2 = (s(2) >> 8) & 255``
   (the RTL reads R2 one step early, from the LFSR's next state).
 
 The LFSR is not reloaded at ``start``: successive tunes draw fresh numbers (the model mirrors that
@@ -129,8 +129,8 @@ vs 86%, bowl 100% both), so the cheap schedule stays.
 Timing (clock cycles, excluding the fitness windows)
 ----------------------------------------------------
 Iteration 0: 13 cycles per particle (9 generate + 1 candidate + 1 eval_start + 1 compare + 1 write
-back). Later iterations: 27 cycles per evaluated particle (2 read + 21 update + 1 candidate + 1
-eval_start + 1 compare + 1 write back), 25 per skipped particle (no eval_start, no compare);
+back). Later iterations: 30 cycles per evaluated particle (2 read + 24 update + 1 candidate + 1
+eval_start + 1 compare + 1 write back), 28 per skipped particle (no eval_start, no compare);
 the local phase 1 cycle to begin, 3 per neighbour tried (candidate, eval_start or memo answer,
 compare) and 1 per neighbour outside the code range; plus 1 cycle of ``done``. A fitness answered ``L`` cycles after ``eval_start`` adds ``L`` cycles.
 A memo hit costs what an evaluation does without the ``L`` (the lookup is made in the candidate
@@ -172,8 +172,8 @@ _LFSR_PERIOD = (1 << LFSR_WIDTH) - 1
 
 # Cycles spent per particle outside the fitness wait (see the module docstring and the FSM).
 CYCLES_INIT_PARTICLE = 13
-CYCLES_UPDATE_PARTICLE = 27
-CYCLES_SKIPPED_PARTICLE = 25
+CYCLES_UPDATE_PARTICLE = 30
+CYCLES_SKIPPED_PARTICLE = 28
 CYCLES_DONE = 1
 # The local phase: 1 cycle to begin, 3 per evaluated neighbour (candidate, eval_start or memo
 # answer, compare), 1 per neighbour outside the code range.
@@ -1131,7 +1131,7 @@ class PsoTuner(wiring.Component):
         s.stall = Signal(8)
         s.improved_iter = Signal()
         s.dim = Signal(range(3))
-        s.step = Signal(range(7))
+        s.step = Signal(range(8))
         s.nominal = Signal(range(cfg.max_slots + 1))
         s.actual = Signal(range(cfg.max_slots + 1))
         s.hits = Signal(range(cfg.max_slots + 1))
@@ -1163,7 +1163,7 @@ class PsoTuner(wiring.Component):
         # (ma, mb), and the product is in mr two cycles after the selection. The operand stage
         # exists for timing (issue 14): without it the FSM state -> operand mux -> 14 x 12 LUT
         # multiplier -> rounding path limited the UP5K to ~18 MHz. The FSM's schedule is laid
-        # out around the two-cycle latency (GEN 3 cycles, UPD 7 cycles per dimension).
+        # out around the two-cycle latency (GEN 3 cycles, UPD 8 cycles per dimension).
         s.mul_a = Signal(signed(aw))
         s.mul_b = Signal(signed(bw))
         s.ma = Signal(signed(aw))
@@ -1177,16 +1177,16 @@ class PsoTuner(wiring.Component):
         for d in range(3):
             m.d.comb += s.new_code[d].eq(self._round_code(s.cur.x[d]))
 
-        # Velocity/position update for the current dimension (used in update step 6).
+        # Velocity/position update for the current dimension (used in update step 7). The sum
+        # t0 + t1 + t2 is complete in acc (registered) before it: adding the last product here
+        # put mr -> adder -> two saturations -> cur.x on the critical path (~24 MHz on the UP5K).
         x_d = s.cur.x[s.dim]
-        s.total = Signal(signed(aw + 8))
         s.v_new = Signal(signed(vw))
         s.x_sum = Signal(signed(vw + 1))
         s.x_new = Signal(unsigned(xw))
         m.d.comb += [
-            s.total.eq(s.acc + s.mr),
-            s.v_new.eq(Mux(s.total > cfg.v_max_q, cfg.v_max_q,
-                           Mux(s.total < -cfg.v_max_q, -cfg.v_max_q, s.total))),
+            s.v_new.eq(Mux(s.acc > cfg.v_max_q, cfg.v_max_q,
+                           Mux(s.acc < -cfg.v_max_q, -cfg.v_max_q, s.acc))),
             s.x_sum.eq(x_d + s.v_new),
             s.x_new.eq(Mux(s.x_sum < 0, 0, Mux(s.x_sum > cfg.x_max_q, cfg.x_max_q, s.x_sum))),
         ]
@@ -1394,15 +1394,16 @@ class PsoTuner(wiring.Component):
                 m.d.sync += s.old_code[d].eq(self._round_code(s.rd.data.x[d]))
             m.next = "UPD"
 
-        # Iterations >= 1: seven cycles per dimension through the shared multiplier, whose
-        # result is in mr two cycles after its operands are selected (the products of steps
-        # 0..4 arrive in steps 2..6). The LFSR steps in steps 0..5 (6 steps per dimension,
-        # as the model's schedule has it): step 0 sees s(0), step 1 sees s(1), so R2, the
-        # model's s(2) >> 8, is taken from the LFSR's next state.
+        # Iterations >= 1: eight cycles per dimension through the shared multiplier, whose
+        # result is in mr two cycles after its operands are selected: the products selected in
+        # steps 0..4 arrive in steps 2..6 and are summed in acc, step 7 saturates v and x. The
+        # LFSR steps in steps 0..5 (6 steps per dimension, as the model's schedule has it):
+        # step 0 sees s(0), step 1 sees s(1), so R2, the model's s(2) >> 8, is taken from the
+        # LFSR's next state.
         rand_next = Mux(rand[0], (rand >> 1) ^ Const(lfsr_mask(LFSR_WIDTH), LFSR_WIDTH),
                         rand >> 1)
         with m.State("UPD"):
-            m.d.comb += [self.port.busy.eq(1), s.lfsr.enable.eq(s.step != 6)]
+            m.d.comb += [self.port.busy.eq(1), s.lfsr.enable.eq(s.step < 6)]
             with m.Switch(s.step):
                 with m.Case(0):     # c1 * R1
                     m.d.comb += [s.mul_a.eq(rand[:8]), s.mul_b.eq(cfg.c1_q)]
@@ -1417,9 +1418,11 @@ class PsoTuner(wiring.Component):
                     m.d.sync += s.acc.eq(s.mr)
                 with m.Case(5):     # t2 arrives
                     m.d.sync += s.acc.eq(s.acc + s.mr)
-                with m.Case(6):     # t0 arrives: saturate v, then x
+                with m.Case(6):     # t0 arrives
+                    m.d.sync += s.acc.eq(s.acc + s.mr)
+                with m.Case(7):     # saturate v, then x
                     m.d.sync += [s.cur.v[s.dim].eq(s.v_new), s.cur.x[s.dim].eq(s.x_new)]
-            with m.If(s.step == 6):
+            with m.If(s.step == 7):
                 m.d.sync += s.step.eq(0)
                 with m.If(s.dim == 2):
                     m.d.sync += s.dim.eq(0)

@@ -9,7 +9,7 @@ L cycles after ``start`` (at most L), in cycles (derivation in :func:`hold_bound
     D = waiting_bound(N, M, H)                      cycles a requesting channel waits, at most
       = (H + 1) ceil((N - 1)/M) + [(N - 1) % M == 0]     (M < N)
 
-For the on-chip PSO tuner, L is at most ``13 P + 27 P (I - 1) + 1 + P I E`` with E the cycles
+For the on-chip PSO tuner, L is at most ``13 P + 30 P (I - 1) + 1 + P I E`` with E the cycles
 from an ``eval_start`` to its ``fitness_valid`` (:func:`pso_latency_bound`); with the fitness
 accumulator (window W ticks) ``E <= W d + 1`` (:func:`accumulator_latency`).
 
@@ -67,7 +67,7 @@ def pso_latency_bound(particles, iterations, eval_latency, memo_bits=0, eval_bud
                       local_dirs=0, local_steps=1):
     """Longest ``start`` -> ``done`` time L (cycles) of the on-chip PSO tuner.
 
-    ``13 P + 27 P (I - 1) + 1 + X E + S``: 13 cycles per particle of iteration 0, 27 per
+    ``13 P + 30 P (I - 1) + 1 + X E + S``: 13 cycles per particle of iteration 0, 30 per
     particle update, one ``done`` cycle (the tuner's own cycles, :attr:`PsoResult.cycles` with
     every slot evaluated), plus ``E = eval_latency`` cycles from each ``eval_start`` to its
     ``fitness_valid`` for ``X = P I`` experiments (``min(P I, eval_budget)`` with a budget), plus
