@@ -88,14 +88,16 @@ def test_stated_bounds_for_sixteen_channels():
     # The numbers quoted in the issue-8 report: N = 16, one tuner.
     # (a) the chip's default control box (t_o = 64 ticks, max_retunes = 3, one clock per tick)
     #     with the paper's PSO (P = 50, I = 50, every slot evaluated) and the fitness
-    #     accumulator's W = 256-tick window
+    #     accumulator's W = 256-tick window (the issue-8 report had L = 701 801 with 24 cycles
+    #     per particle update and 10 in iteration 0; issue 14's multiplier pipeline made them
+    #     30 and 13)
     L = pso_latency_bound(50, 50, accumulator_latency(256))
-    assert L == 701_801
-    assert queue_bound(1, L) == 1 and queue_bound(2, L) == 701_804
-    assert hold_bound(64, 3, 1, L) == 2_105_667
-    assert hold_bound(64, 3, 2, L) == 4_211_076
-    assert service_bound(16, 1, 64, 3, L) == 31_585_021
-    assert service_bound(16, 2, 64, 3, L) == 33_688_616
+    assert L == 716_651
+    assert queue_bound(1, L) == 1 and queue_bound(2, L) == 716_654
+    assert hold_bound(64, 3, 1, L) == 2_150_217
+    assert hold_bound(64, 3, 2, L) == 4_300_176
+    assert service_bound(16, 1, 64, 3, L) == 32_253_271
+    assert service_bound(16, 2, 64, 3, L) == 34_401_416
     # (b) the randomised tests below: t_o = 12, max_retunes = 2, tuner latency <= 20
     assert service_bound(16, 1, 12, 2, 20) == 15 * (2 + 36 + 2 * 22 + 1) + 1 == 1246
     assert service_bound(16, 2, 12, 2, 20) == 8 * (2 + 36 + 2 * (23 + 21) + 1) == 1016
