@@ -5,8 +5,9 @@ Every test runs the RTL core (on-chip PSO tuner, fitness accumulator) closed aro
 channels, with a fault injected by :class:`tb.studies.faults.FaultyChannel` through a bridge event.
 Bridge parameters are the scenario defaults with a small swarm (P = 4, I = 3, W = 50 ticks), so
 1 t.e. = 200 ticks, t_o = 600 ticks, max_retunes = 2, and a tune lasts at most
-L = 845 ticks (:func:`tb.verif.bounds.pso_latency_bound`); a block then holds one channel at
-most H = 3496 ticks and a disturbed channel waits at most D = 6995 ticks (N = 3, M = 1).
+L = 905 ticks (:func:`tb.verif.bounds.pso_latency_bound`); a block then holds one channel at
+most H = 3616 ticks and a disturbed channel waits at most D = 7235 ticks (N = 3, M = 1). (The
+tuner's pipelined multiplier added 60 ticks to L; before it 845, 3496, 6995.)
 """
 
 import control
@@ -96,7 +97,7 @@ def _analog_ok(run, bridge):
 def test_the_bounds_quoted_above():
     b = _bridge()
     assert b.time_equivalent == 200 and b.t_o_ticks == 600
-    assert _bounds(b) == (845, 3496, 6995)
+    assert _bounds(b) == (905, 3616, 7235)
 
 
 def test_fault_injection_is_transparent_without_a_fault():

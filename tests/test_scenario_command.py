@@ -55,10 +55,12 @@ def test_overload_scenario_runs_and_writes_waves_and_summary(tmp_path, retry, re
     assert ("in band" if recovers else "OUT OF BAND") in res.stdout.splitlines()[0]
     # faults, retries and tune times in the text (issue 17); on the chip's default core each
     # of a tune's experiments is answered 3 ticks later (2-flop synchroniser, switch
-    # registers): the plain core's tunes took 4.0, 4.2, 4.2 t.e. (4.0, 4.2 without a retry)
+    # registers). Before the tuner's pipelined multiplier (30 instead of 24 cycles per particle
+    # update, 13 instead of 10 in iteration 0) they took 4.1, 4.4, 4.4 t.e., and the plain
+    # core's 4.0, 4.2, 4.2 (4.0, 4.2 without a retry)
     assert res.stdout.splitlines()[0].split(", codes ")[0].endswith(
-        "3 tunes (1 improved; 4.1, 4.4, 4.4 t.e.)" if recovers else
-        "2 tunes (0 improved; 4.1, 4.4 t.e.)")
+        "3 tunes (1 improved; 4.4, 4.7, 4.7 t.e.)" if recovers else
+        "2 tunes (0 improved; 4.4, 4.7 t.e.)")
     assert res.stdout.splitlines()[0].endswith(
         "flagged faulty 1x, 1 retry" if recovers else "flagged faulty 1x, no retry, FAULTED")
     assert (motor["faults_raised"], motor["faults_cleared"], motor["retries"]) == (
