@@ -148,6 +148,11 @@ channels): paper 1273 LUT4 / 634 FF / 7 RAM40; ``fast`` 1184 LUT4 / 637 FF / 10 
 2048 entries 14, all 4096 codes 23). ``field`` 1364 LUT4 / 662 FF / 10 RAM40 against ``fast``'s
 1182 / 638 / 10 in the same tree: the local phase is ~175 LUT4 of it (the same swarm without it
 1189 LUT4; 6 directions 1333, 18 directions 1340).
+
+Fmax (``swarmpid verilog --report --fmax``, nextpnr-ice40 seed 1, 3 channels, paper preset): UP5K
+31.3 MHz, HX8K 76.4 MHz, 1271 LUT4 / 711 FF; before the multiplier's operand stage and the
+re-timed update (6 cycles per dimension then) 18.1 and 48.6 MHz, 1306 LUT4 / 686 FF. ``fast``:
+30.5 / 81.8 MHz (19.4 / 53.7 before).
 """
 
 from dataclasses import dataclass, field
