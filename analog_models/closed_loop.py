@@ -58,6 +58,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .circuit_controller import CircuitController
 from .discretise import split_delay, zoh, zoh_input_delay
 from .opamp import V_MID
 from .validation import (finite_number as _finite, positive_integer as _positive_int,
@@ -1014,8 +1015,9 @@ class ClosedLoop:
 
         Parameters
         ----------
-        controller : BatchedController
-            ``b`` candidates.
+        controller : BatchedController or CircuitController
+            ``b`` candidates: linear (only ``u`` and the states limited) or the op-amp
+            circuit with every stage on its rails.
         v_ref : float or array_like, shape (n_steps,)
             Reference voltage per sample (a step: a constant, with the plant starting elsewhere).
         n_steps : int
@@ -1048,9 +1050,10 @@ class ClosedLoop:
         -------
         LoopResult
         """
-        if not isinstance(controller, BatchedController):
-            raise TypeError("ClosedLoop controller must be a BatchedController, not "
-                            f"{controller!r}")
+        stages = isinstance(controller, CircuitController)
+        if not (stages or isinstance(controller, BatchedController)):
+            raise TypeError("ClosedLoop controller must be a BatchedController or a "
+                            f"CircuitController, not {controller!r}")
         n_steps = _positive_int("ClosedLoop", "n_steps", n_steps)
         bad = set(store) - {"v_meas", "e", "u", "v_act"}
         if bad:
@@ -1098,14 +1101,17 @@ class ClosedLoop:
         Xc = (np.zeros((nc, b)) if controller_state is None else np.ascontiguousarray(
             np.broadcast_to(np.asarray(controller_state, float), (b, nc)).T))
 
-        Acd, Bcd = controller.discretise(self.dt)
-        Acd = np.ascontiguousarray(Acd.transpose(1, 2, 0))     # (nc, nc, b)
-        Bcd = np.ascontiguousarray(Bcd.T)                       # (nc, b)
-        Cc = np.ascontiguousarray(controller.C.T)               # (nc, b)
-        Dc = controller.D.copy()
-        umin, umax = controller.u_min, controller.u_max
-        xmin = np.ascontiguousarray(np.clip(controller.x_min, -g, g).T)
-        xmax = np.ascontiguousarray(np.clip(controller.x_max, -g, g).T)
+        # the circuit's own step, every stage on its rails (CircuitController), or the linear
+        stepper = controller.stepper(self.dt, Xc.T) if stages else None
+        if not stages:
+            Acd, Bcd = controller.discretise(self.dt)
+            Acd = np.ascontiguousarray(Acd.transpose(1, 2, 0))     # (nc, nc, b)
+            Bcd = np.ascontiguousarray(Bcd.T)                       # (nc, b)
+            Cc = np.ascontiguousarray(controller.C.T)               # (nc, b)
+            Dc = controller.D.copy()
+            umin, umax = controller.u_min, controller.u_max
+            xmin = np.ascontiguousarray(np.clip(controller.x_min, -g, g).T)
+            xmax = np.ascontiguousarray(np.clip(controller.x_max, -g, g).T)
         plant = (_RingDelayState if _has_shift_delay_line(md) else _DenseState)(md, X, g)
         act, in_map, out_map = self._act, self.plant.input_map, self.plant.output_map
 
@@ -1136,13 +1142,16 @@ class ClosedLoop:
             else:
                 v = out_map(y)
             e = r[k] - v
-            u = Dc * e
-            for i in range(nc):
-                np.multiply(Cc[i], Xc[i], out=tmp)
-                u += tmp
-            np.maximum(u, umin, out=u)
-            np.minimum(u, umax, out=u)
-            if nc:
+            if stepper is not None:
+                u = stepper.step(e)
+            else:
+                u = Dc * e
+                for i in range(nc):
+                    np.multiply(Cc[i], Xc[i], out=tmp)
+                    u += tmp
+                np.maximum(u, umin, out=u)
+                np.minimum(u, umax, out=u)
+            if nc and stepper is None:
                 Xn = Bcd * e
                 if nc <= 3:                     # a few row operations beat einsum here
                     for i, j in pairs:
@@ -1165,7 +1174,8 @@ class ClosedLoop:
                 ra[k] = a
         t = np.arange(n_steps) * self.dt
         return LoopResult(t, np.array(r), *(None if x is None else x.T for x in (rv, re, ru, ra)),
-                          plant.final(n_steps).T.copy(), Xc.T.copy())
+                          plant.final(n_steps).T.copy(),
+                          stepper.states() if stepper is not None else Xc.T.copy())
 
     def step(self, controller, v_final, n_steps, *, v_initial=None, disturbance=None,
              store=("v_meas", "e", "u"), sensor_effects=()):

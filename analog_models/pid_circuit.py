@@ -786,6 +786,9 @@ class PidSimulator:
         self._phi_d = np.where(has_d, np.exp(-dt / tau), 1.0)
         self._tau = tau
         self._tau_s = np.where(has_d, p["tau_d_sat"], 1.0)
+        # a step that slews further than rail to rail never binds: skip the clamps (exact)
+        lo, hi = circuit.rails
+        self._slew_binds = circuit.opamp.slew_rate * dt < hi - lo
         self.reset(state)
 
     @staticmethod
@@ -881,12 +884,16 @@ class PidSimulator:
         z_d = self._n * v_cd + h_d          # = vos_d where Cd = 0 (n = 0)
         tgt_d = np.minimum(np.maximum(z_d, lo), hi)
         # slew: move towards the target by at most slew*dt (exactly the target when reachable)
-        vp = np.minimum(np.maximum(tgt_p, self._vp - slew), self._vp + slew)
-        vi = np.minimum(np.maximum(tgt_i, self._vi - slew), self._vi + slew)
-        vd = np.minimum(np.maximum(tgt_d, self._vd - slew), self._vd + slew)
         gd = c.derivative_summer_gain
-        tgt_u = np.minimum(np.maximum((3.0 + gd) * vos_s - (vp + vi + gd * vd), lo), hi)
-        u = np.minimum(np.maximum(tgt_u, self._u - slew), self._u + slew)
+        if self._slew_binds:
+            vp = np.minimum(np.maximum(tgt_p, self._vp - slew), self._vp + slew)
+            vi = np.minimum(np.maximum(tgt_i, self._vi - slew), self._vi + slew)
+            vd = np.minimum(np.maximum(tgt_d, self._vd - slew), self._vd + slew)
+            tgt_u = np.minimum(np.maximum((3.0 + gd) * vos_s - (vp + vi + gd * vd), lo), hi)
+            u = np.minimum(np.maximum(tgt_u, self._u - slew), self._u + slew)
+        else:
+            vp, vi, vd = tgt_p, tgt_i, tgt_d
+            u = np.minimum(np.maximum((3.0 + gd) * vos_s - (vp + vi + gd * vd), lo), hi)
         self._vp, self._vi, self._vd, self._u = vp, vi, vd, u
 
         # 5: integrator capacitor. Fast path: output inside the rails at both ends of the step

@@ -154,9 +154,23 @@ def test_closed_loop_pid_simulator_matches_spice(channel, codes, known, need_ngs
     _within(result["pid_simulator"], result["spice"])
 
 
+@pytest.mark.parametrize("channel, codes, known", [
+    pytest.param(*case, marks=() if case[:2] == ("motor", (15, 15, 15)) else pytest.mark.slow)
+    for case in LOOP_CASES], ids=[f"{c}-{','.join(map(str, k))}" for c, k, _ in LOOP_CASES])
+def test_closed_loop_saturating_model_matches_spice(channel, codes, known, need_ngspice,
+                                                    request):
+    # the fitness loop with every stage on its rails (Evaluator(controller="saturating"))
+    if known:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=known))
+    result = loop_check(channel, codes)
+    _within(result["saturating"], result["spice"])
+    assert result["saturating"]["max_dv"] <= 2.5e-3
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 15 item 1: the fitness loop's ClosedLoop ignores "
-                                       "stage saturation: overshoot 5.44 % vs SPICE 6.22 %")
+@pytest.mark.xfail(strict=True, reason="issue 15 item 1: the linear fitness model ignores stage "
+                                       "saturation: overshoot 5.44 % vs SPICE 6.22 % (the "
+                                       "'saturating' controller fixes it)")
 def test_closed_loop_fitness_model_matches_spice_at_the_motor_top_code(need_ngspice):
     result = loop_check("motor", (15, 15, 15))
     _within(result["closed_loop"], result["spice"])
@@ -166,5 +180,6 @@ def test_cli_plant_run_prints_the_three_loops(need_ngspice):
     proc = run_cli(["spice", "--channel", "motor", "--codes", "6,5,9", "--plant", "--run"],
                    ROOT)
     assert proc.returncode == 0, proc.stderr
-    for label in ("SPICE", "ClosedLoop (fitness)", "PidSimulator loop"):
+    for label in ("SPICE", "ClosedLoop (fitness)", "ClosedLoop (saturating)",
+                  "PidSimulator loop"):
         assert label in proc.stdout

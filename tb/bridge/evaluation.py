@@ -52,14 +52,18 @@ import numpy as np
 from scipy.signal import lfilter
 
 from analog_models.channels import GainRanges, all_channels, all_codes
+from analog_models.circuit_controller import CircuitController
 from analog_models.closed_loop import BatchedController, ideal_pid
 from analog_models.delta_sigma import AbsErrorSensor, OvershootSensor
 from analog_models.pid_circuit import PidCircuit
 from hdl.fitness_accumulator import weighted_error_count, window_fitness
 
-__all__ = ["Evaluator", "channel_preset", "CHANNEL_NAMES", "circuit_for"]
+__all__ = ["Evaluator", "channel_preset", "CHANNEL_NAMES", "CONTROLLERS", "circuit_for"]
 
 CHANNEL_NAMES = ("motor", "thermal", "gyro")
+
+#: The controller models an :class:`Evaluator` runs (its ``controller``).
+CONTROLLERS = ("circuit", "saturating", "ideal")
 
 
 def channel_preset(name):
@@ -105,8 +109,11 @@ class Evaluator:
         Ticks per evaluation window W (the accumulator's window).
     scenario : str or dict, optional
         A named disturbance of the channel (``Channel.scenarios``) or parameter changes.
-    controller : {"circuit", "ideal"}
-        The op-amp PID circuit model (default) or the ideal PID with derivative filter.
+    controller : {"circuit", "saturating", "ideal"}
+        The op-amp PID circuit's linear model with the summer and integrator limited
+        (default), the circuit time-stepped with every stage on its rails
+        (:class:`~analog_models.circuit_controller.CircuitController`, slower), or the ideal
+        PID with derivative filter.
     beta_shift, alpha_shift : int
         Fitness weights as shifts (0, 0: equal weights, the paper's).
     fitness_bits : int
@@ -164,8 +171,9 @@ class Evaluator:
             self.channel = self.channel.disturbed(self.scenario)
         if not isinstance(self.gain_bits, int) or not 2 <= self.gain_bits <= 8:
             raise ValueError(f"gain bits must be an integer in 2..8, not {self.gain_bits!r}")
-        if self.controller not in ("circuit", "ideal"):
-            raise ValueError(f"controller must be 'circuit' or 'ideal', not {self.controller!r}")
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"controller must be 'circuit', 'saturating' or 'ideal', not "
+                             f"{self.controller!r}")
         n_steps = self.channel.n_steps
         if not isinstance(self.window_ticks, int) or not 1 <= self.window_ticks <= n_steps:
             raise ValueError(f"window must be an integer in 1..{n_steps} ticks, "
@@ -173,7 +181,7 @@ class Evaluator:
         self.decimation = n_steps // self.window_ticks
         self.ranges = ranges_for_bits(self.channel.ranges, self.gain_bits)
         self.circuit = circuit_for(self.channel, self.gain_bits) \
-            if self.controller == "circuit" else None
+            if self.controller != "ideal" else None
         step = self.channel.v_final - self.channel.v_initial
         self.err_sensor = AbsErrorSensor(full_scale=abs(step))
         self.ovs_sensor = OvershootSensor(full_scale=abs(step) / 4)
@@ -250,6 +258,8 @@ class Evaluator:
 
     def controllers(self, codes):
         codes = np.atleast_2d(np.asarray(codes, dtype=int))
+        if self.controller == "saturating":
+            return CircuitController(self.circuit, codes, input_gain=self.loop_gain)
         if self.circuit is not None:
             ss = self.circuit.state_space(codes)
             c = BatchedController.from_state_space(ss, self.circuit.rails,

@@ -43,8 +43,9 @@ def make_evaluator(spec, *, gain_bits=4, kp_max=None, ki_max=None, kd_max=None, 
         See :func:`tb.studies.plants.parse_plant`.
     scenario : str, optional
         A named disturbance of the channel.
-    controller : {"circuit", "ideal"}
-        The op-amp PID circuit model or the ideal PID.
+    controller : {"circuit", "saturating", "ideal"}
+        The op-amp PID circuit's linear model, the circuit with every stage on its rails, or
+        the ideal PID (:class:`~tb.bridge.evaluation.Evaluator`).
     objective : str
         A fitness objective name (:func:`tb.studies.objectives.parse_objective`).
     sensor : dict, optional

@@ -387,8 +387,7 @@ class LiveLoopExperiment:
     def __init__(self, evaluator, *, guard_ticks=DEFAULT_GUARD["guard_ticks"],
                  guard_timeout=DEFAULT_GUARD["guard_timeout"],
                  trip_ticks=DEFAULT_GUARD["trip_ticks"], step_fraction=1.0, guard_band=None,
-                 band=None,
-                 guard_codes="best", incumbent=None, invalidate_timeouts=True,
+                 band=None, guard_codes="best", incumbent=None, invalidate_timeouts=True,
                  comparator=None, stepper="scalar", confirm="chip", confirm_scale=4,
                  small_guard_scale=DEFAULT_GUARD["small_guard_scale"]):
         self.guard_ticks, self.guard_timeout, self.trip_ticks, self.step_fraction = \
@@ -402,12 +401,14 @@ class LiveLoopExperiment:
             raise ValueError(f"LiveLoopExperiment stepper must be 'scalar' or 'exact', "
                              f"not {stepper!r}")
         self.ev = ev = evaluator
+        if stepper == "scalar" and getattr(ev, "controller", None) == "saturating":
+            raise ValueError("LiveLoopExperiment stepper 'scalar' steps the linear controller: "
+                             "use stepper='exact' with a 'saturating' evaluator")
         ch = ev.channel
         self.loop = ev.loop
-        self.protocol = LiveExperimentModel(self.guard_ticks, self.guard_timeout,
-                                            self.trip_ticks, ev.fitness_bits,
-                                            small_shift=self.small_guard_scale.bit_length()
-                                            - 1)
+        self.protocol = LiveExperimentModel(
+            self.guard_ticks, self.guard_timeout, self.trip_ticks, ev.fitness_bits,
+            small_shift=self.small_guard_scale.bit_length() - 1)
         full = ch.v_final - ch.v_initial
         self.v_set = float(ch.v_final)
         self.delta = full * self.step_fraction
@@ -461,7 +462,7 @@ class LiveLoopExperiment:
         if key not in self._loops:
             ev = self.ev.stress if stressed else self.ev
             ctrl = ev.controllers(np.array([codes]))
-            self._loops[key] = (ctrl, _ScalarLoop(self.loop, ctrl))
+            self._loops[key] = (ctrl, self.stepper == "scalar" and _ScalarLoop(self.loop, ctrl))
         return self._loops[key]
 
     def rest_at(self, v, codes):

@@ -37,6 +37,7 @@ import math
 
 import numpy as np
 
+from analog_models.circuit_controller import CircuitController
 from analog_models.closed_loop import BatchedController, step_metrics
 from analog_models.opamp import V_MID
 from tb.bridge.evaluation import channel_preset, circuit_for
@@ -179,11 +180,16 @@ def pid_simulator_loop(channel, circuit, codes, *, dt=None):
     return v_out
 
 
-def closed_loop_model(channel, circuit, codes):
-    """``v_meas`` of the fitness loop's model: :class:`ClosedLoop` with the ideal 2-state
-    state space and its hard integrator clamp (what :class:`Evaluator` runs)."""
-    ctrl = BatchedController.from_state_space(circuit.state_space(codes), circuit.rails,
-                                              *circuit.state_limits())
+def closed_loop_model(channel, circuit, codes, controller="circuit"):
+    """``v_meas`` of a fitness loop's model: :class:`ClosedLoop` with the ideal 2-state
+    state space and its hard integrator clamp (``controller="circuit"``, what
+    :class:`Evaluator` runs by default), or with every stage on its rails
+    (``"saturating"``: :class:`~analog_models.circuit_controller.CircuitController`)."""
+    if controller == "saturating":
+        ctrl = CircuitController(circuit, np.atleast_2d(codes))
+    else:
+        ctrl = BatchedController.from_state_space(circuit.state_space(codes), circuit.rails,
+                                                  *circuit.state_limits())
     return channel.step_response(ctrl).v_meas[0]
 
 
@@ -195,12 +201,14 @@ def _figures(t, v, channel):
 
 def loop_check(channel_name, codes):
     """Overshoot (%), 2 % settling time (s) and final ``v_meas`` (V) of the channel's step
-    experiment: SPICE, ``ClosedLoop`` (ideal state space) and ``PidSimulator`` in a loop.
+    experiment: SPICE, ``ClosedLoop`` (ideal state space; and with every stage on its rails)
+    and ``PidSimulator`` in a loop.
 
     Returns
     -------
     dict of str to dict
-        ``{"spice": ..., "closed_loop": ..., "pid_simulator": ...}``, each with
+        ``{"spice": ..., "closed_loop": ..., "saturating": ..., "pid_simulator": ...}``, each
+        with
         ``overshoot``, ``settling_time`` (``inf``: not within 2 % by the window's end),
         ``final``; the two models also with ``max_dv``, the largest ``|v_meas - v_spice|``
         (V) on the channel's sample grid.
@@ -213,10 +221,11 @@ def loop_check(channel_name, codes):
     t = np.arange(n) * ch.dt
     v_spice = np.interp(t + STEP_DELAY, data[:, 0], data[:, 1]) + V_MID
     v_cl = closed_loop_model(ch, c, codes)
+    v_sat = closed_loop_model(ch, c, codes, controller="saturating")
     v_ps = pid_simulator_loop(ch, c, codes)
     out = {"spice": _figures(t, v_spice, ch), "closed_loop": _figures(t, v_cl, ch),
-           "pid_simulator": _figures(t, v_ps, ch)}
-    for key, v in (("closed_loop", v_cl), ("pid_simulator", v_ps)):
+           "saturating": _figures(t, v_sat, ch), "pid_simulator": _figures(t, v_ps, ch)}
+    for key, v in (("closed_loop", v_cl), ("saturating", v_sat), ("pid_simulator", v_ps)):
         out[key]["max_dv"] = float(np.max(np.abs(v - v_spice)))
     return out
 
@@ -227,6 +236,7 @@ def loop_summary(channel_name, codes, result):
     lines = [f"{channel_name} codes {c}, step {channel_preset(channel_name).v_initial:g} -> "
              f"{channel_preset(channel_name).v_final:g} V:"]
     for key, label in (("spice", "SPICE"), ("closed_loop", "ClosedLoop (fitness)"),
+                       ("saturating", "ClosedLoop (saturating)"),
                        ("pid_simulator", "PidSimulator loop")):
         m = result[key]
         extra = (f", max |dv_meas - SPICE| {m['max_dv'] * 1e3:.3g} mV" if "max_dv" in m

@@ -73,6 +73,7 @@ import functools
 import numpy as np
 
 from analog_models.plant_family import HALVES, KINDS, plant_family
+from tb.bridge.evaluation import CONTROLLERS
 from hdl.pso_tuner import PSO_PRESETS
 from hdl.validation import check_code_triple
 from tb.io.progress import Progress
@@ -135,8 +136,10 @@ class SweepConfig:
         The family's half the family study runs (report ``test``; fit on ``fit``).
     presets : sequence of str
         The family study's tuner presets.
-    controller : {"circuit", "ideal"}
-        The op-amp PID circuit model (default) or the ideal PID (no realisability limits).
+    controller : {"circuit", "saturating", "ideal"}
+        The op-amp PID circuit's linear model (default), the circuit with every stage on its
+        rails (:class:`~analog_models.circuit_controller.CircuitController`), or the ideal
+        PID (no realisability limits).
     synth : bool
         Bits and memo studies: also synthesize the digital core
         (:class:`hdl.core.SwarmPidCore` with the preset's tuner at each bit count or memo
@@ -194,9 +197,9 @@ class SweepConfig:
         self.chunk = ints("chunk", (chunk,), 1, 100000)[0]
         least_bits = min(self.bits) if "bits" in studies else 4
         self.init_codes = check_code_triple("sweep", "init", init_codes, least_bits)
-        if controller not in ("circuit", "ideal"):
-            raise ValueError(f"sweep controller must be 'circuit' or 'ideal', not "
-                             f"{controller!r}")
+        if controller not in CONTROLLERS:
+            raise ValueError(f"sweep controller must be 'circuit', 'saturating' or 'ideal', "
+                             f"not {controller!r}")
         self.controller = controller
         self.synth = bool(synth)
         self.family_seed = ints("family seed", (family_seed,), 0, 2**63 - 1)[0]

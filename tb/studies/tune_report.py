@@ -203,6 +203,9 @@ def result_text(r):
                         else "")
                      + (f", + the same at {obj['stress_gain']:g}x the input gain (stress)"
                         if obj.get("stress_gain") else ""))
+    if r.get("controller") == "saturating":
+        lines.append("  PID model: the op-amp circuit with every stage on its rails "
+                     "(saturating)")
     lines += sensor_lines(r.get("sensor"))
     lines += [
         f"best codes (kp, ki, kd) = {tuple(r['codes'])}: {format_gains(r['gains'])}",

@@ -241,7 +241,7 @@ def _live_record(live, res, outcome, table, init, tune_records):
 def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1, gain_bits=4,
          kp_max=None, ki_max=None, kd_max=None, window=None, exhaustive=False, baselines=(),
          init_codes=DEFAULT_INIT, scenario=None, overrides=None, progress=None, live=None,
-         confirm=True, objective="paper", sensor=None):
+         confirm=True, objective="paper", sensor=None, controller="circuit"):
     """Tune one plant; returns the result record (the JSON object of ``swarmpid tune``).
 
     Parameters
@@ -281,6 +281,10 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
     sensor : dict, optional
         Sensor effects in the fitness experiment (:func:`tb.studies.fitness_modes.
         sensor_options`: the tachometer's ripple, white noise); ``mode="replica"`` only.
+    controller : {"circuit", "saturating"}
+        The PID model of the experiments (:class:`~tb.bridge.evaluation.Evaluator`): the
+        circuit's linear model, or every stage on its rails (``online`` mode then steps the
+        live loop with ``ClosedLoop.simulate``, the ``exact`` stepper; not ``online-square``).
 
     Returns
     -------
@@ -293,9 +297,16 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r}: choose model or rtl")
     prog = progress or Progress(None)
+    if controller not in ("circuit", "saturating"):
+        raise ValueError(f"unknown controller {controller!r}: choose circuit or saturating")
+    if controller == "saturating" and mode == "online-square":
+        raise ValueError("controller 'saturating' needs --mode replica or online (the "
+                         "square-wave loop steps the linear controller)")
     ev = make_evaluator(plant, gain_bits=gain_bits, kp_max=kp_max, ki_max=ki_max,
                         kd_max=kd_max, window=window, scenario=scenario, objective=objective,
-                        sensor=sensor)
+                        sensor=sensor, controller=controller)
+    if controller == "saturating" and mode == "online":
+        live = {"stepper": "exact", **(live or {})}
     if mode != "replica" and ev.effects:
         raise ValueError("sensor ripple and noise need --mode replica (the live loop's stepper "
                          "runs the averaged sensors)")
@@ -333,6 +344,7 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
                         "stress_gain": ev.stress_gain,
                         "experiments_per_evaluation": experiments_of(objective)}
     out["sensor"] = sensor_record(ev)
+    out["controller"] = controller
     # the result's F / F_opt whenever the full table exists (the baselines' yardstick too)
     out["quality"] = None if table is None else quality(replica_fit, int(table.min()))
     if exhaustive:

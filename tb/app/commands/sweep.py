@@ -25,6 +25,7 @@ import sys
 from tb.app.commands.options import (add_preset_argument, code_triple, int_list, plant_list,
                                      require_at_least_one)
 from tb.app.errors import UsageError
+from tb.bridge.evaluation import CONTROLLERS
 from tb.io.output_set import OutputSet
 from tb.io.progress import Progress
 from tb.studies.sweep import (DEFAULT_BITS, DEFAULT_FAMILY_PRESETS, DEFAULT_ITERATIONS,
@@ -132,9 +133,11 @@ def add_arguments(parser):
                              "optimum search and lazily simulated fitness)")
     parser.add_argument("--lazy-seeds", type=int, default=10, metavar="N",
                         help="seeds of the tuner runs above --table-max-bits")
-    parser.add_argument("--controller", choices=("circuit", "ideal"), default="circuit",
-                        help="PID model: the op-amp circuit, or the ideal PID (no on-chip "
-                             "R/C limits; the thermal channel's circuit needs >= 4 bits)")
+    parser.add_argument("--controller", choices=CONTROLLERS, default="circuit",
+                        help="PID model: the op-amp circuit's linear model, the circuit with "
+                             "every stage on its rails (saturating; ~1.2-1.6x the table time), "
+                             "or the ideal PID (no on-chip R/C limits; the thermal channel's "
+                             "circuit needs >= 4 bits)")
     parser.add_argument("--out", default="sweep-out", metavar="DIR",
                         help="output folder (created)")
     parser.add_argument("--jobs", type=int, metavar="N",

@@ -192,6 +192,11 @@ def add_arguments(parser):
                              "-x2/-x3/-x4 for a stress experiment at that input gain "
                              "(tb/studies/objectives.py; "
                              f"{CHOSEN} was chosen on the plant family's FIT half)")
+    parser.add_argument("--controller", choices=("circuit", "saturating"), default="circuit",
+                        help="the PID model of the fitness experiments: the op-amp circuit's "
+                             "linear model, or the circuit with every stage on its rails "
+                             "(saturating: closer to SPICE at high codes, ~1.2-1.6x the "
+                             "table time; replica and online modes)")
     parser.add_argument("--sensor-ripple", action="store_true",
                         help="put the sensor's ripple into the fitness experiment (the motor's "
                              "2-pulse tachometer: 0.32 V peak-to-peak; replica mode)")
@@ -265,6 +270,9 @@ def _run_evaluate(args):
             raise UsageError(f"--{k} does not apply to --evaluate (no tune runs)")
     if not 2 <= args.gain_bits <= 8:
         raise UsageError(f"--gain-bits must be in 2..8, not {args.gain_bits}")
+    if args.controller != "circuit":
+        raise UsageError("--controller saturating does not apply to --evaluate (its linear "
+                         "check needs the linear model)")
     record = evaluate_codes(args.plant, args.evaluate, scenario=args.scenario,
                             gain_bits=args.gain_bits, kp_max=args.kp_max, ki_max=args.ki_max,
                             kd_max=args.kd_max, window=args.window, objective=args.objective,
@@ -283,7 +291,8 @@ def _plot(args, what, entries):
     ev = make_evaluator(args.plant, gain_bits=args.gain_bits, kp_max=args.kp_max,
                         ki_max=args.ki_max, kd_max=args.kd_max, window=args.window,
                         objective=args.objective, sensor=args.sensor,
-                        scenario=None if args.scenario in (None, "all") else args.scenario)
+                        scenario=None if args.scenario in (None, "all") else args.scenario,
+                        controller=args.controller)
     name = args.plant if args.plant in CHANNEL_NAMES else "tf"
     return write_loop_figure(ev, entries, os.path.join(args.plot, f"{what}_{name}.png"),
                              f"swarmpid tune {args.plant}")
@@ -329,7 +338,7 @@ def run(args):
                   overrides={"particles": args.particles, "iterations": args.iterations,
                              "memo_bits": args.memo_bits, "eval_budget": args.eval_budget},
                   progress=progress, live=live, confirm=not args.no_confirm,
-                  objective=args.objective, sensor=args.sensor)
+                  objective=args.objective, sensor=args.sensor, controller=args.controller)
     if args.plot:
         entries = [("result", record["codes"])]
         if "exhaustive" in record and record["exhaustive"]["codes"] != record["codes"]:

@@ -1,0 +1,90 @@
+"""The fitness table on the stage-saturating circuit model against the linear one (issue 15).
+
+For each channel and objective: the time of a full 4-bit fitness table (4096 candidates, every
+experiment of the objective) with ``Evaluator(controller="circuit")`` (the ideal 2-state
+state space, only the summer and integrator limited) and ``controller="saturating"`` (every
+stage on its rails: :class:`analog_models.circuit_controller.CircuitController`), the two run
+back to back in this process (best of ``--repeat``), their ratio; how many codes' fitness
+changes, the optimum of each table, and where the linear table's optima land on the saturating
+one. With ``--seeds N`` also the presets' hit rates on each table from reset, (15, 15, 15) and
+random start codes (seeds 21 .. 20 + N, the held-out seeds of the README's tables).
+
+Run: ``python benchmarks/bench_saturating_fitness.py [--objectives paper,small-late3-x2]
+[--repeat 2] [--seeds 20] [--presets fast,field]``.
+"""
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+import numpy as np  # noqa: E402
+
+from tb.studies.fitness_modes import make_evaluator  # noqa: E402
+from tb.studies.tuner_runs import run_tuner, tuner_kwargs  # noqa: E402
+
+CHANNELS = ("motor", "thermal", "gyro")
+
+
+def _table(plant, objective, controller, repeat):
+    best, table = float("inf"), None
+    for _ in range(repeat):
+        ev = make_evaluator(plant, objective=objective, controller=controller)
+        t0 = time.perf_counter()
+        table = ev.table().reshape(16, 16, 16)
+        best = min(best, time.perf_counter() - t0)
+    return best, table
+
+
+def _starts(seed):
+    rnd = tuple(int(x) for x in np.random.default_rng(1000 + seed).integers(0, 16, 3))
+    return {"reset": (0, 0, 0), "15": (15, 15, 15), "random": rnd}
+
+
+def _hits(table, preset, seeds):
+    fopt = table.min()
+    out = {}
+    for kind in ("reset", "15", "random"):
+        q = []
+        for s in seeds:
+            res = run_tuner(tuner_kwargs(preset, 4, s), lambda c: int(table[tuple(c)]),
+                            _starts(s)[kind])
+            q.append(table[tuple(res.codes)] / fopt)
+        q = np.array(q)
+        out[kind] = (float(np.mean(q == 1)), float(np.mean(q <= 1.10)))
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--objectives", default="paper,small-late3-x2")
+    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--seeds", type=int, default=0, help="tuner seeds per start (0: none)")
+    ap.add_argument("--presets", default="fast,field")
+    args = ap.parse_args(argv)
+    seeds = range(21, 21 + args.seeds)
+    for objective in args.objectives.split(","):
+        print(f"objective {objective}")
+        for plant in CHANNELS:
+            t_lin, lin = _table(plant, objective, "circuit", args.repeat)
+            t_sat, sat = _table(plant, objective, "saturating", args.repeat)
+            opt_lin = [tuple(map(int, c)) for c in np.argwhere(lin == lin.min())]
+            opt_sat = [tuple(map(int, c)) for c in np.argwhere(sat == sat.min())]
+            on_sat = sorted({round(float(sat[c] / sat.min()), 3) for c in opt_lin})
+            print(f"  {plant:8s} table {t_lin:6.2f} s -> {t_sat:6.2f} s ({t_sat / t_lin:.2f}x); "
+                  f"{int((lin != sat).sum())} of 4096 codes change; optimum F {int(lin.min())} "
+                  f"({len(opt_lin)} codes, e.g. {opt_lin[0]}) -> F {int(sat.min())} "
+                  f"({len(opt_sat)} codes, e.g. {opt_sat[0]}); the linear optima score "
+                  f"F/F_opt {on_sat} on the saturating table", flush=True)
+            for preset in (args.presets.split(",") if args.seeds else ()):
+                for name, table in (("linear", lin), ("saturating", sat)):
+                    h = _hits(table, preset, seeds)
+                    cells = ", ".join(f"{k} {v[0]:.2f}/{v[1]:.2f}" for k, v in h.items())
+                    print(f"    {preset:6s} {name:10s} hit/within-1.10 ({len(seeds)} seeds): "
+                          f"{cells}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
