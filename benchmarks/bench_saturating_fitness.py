@@ -7,7 +7,9 @@ stage on its rails: :class:`analog_models.circuit_controller.CircuitController`)
 back to back in this process (best of ``--repeat``), their ratio; how many codes' fitness
 changes, the optimum of each table, and where the linear table's optima land on the saturating
 one. With ``--seeds N`` also the presets' hit rates on each table from reset, (15, 15, 15) and
-random start codes (seeds 21 .. 20 + N, the held-out seeds of the README's tables).
+random start codes (seeds 21 .. 20 + N, the held-out seeds of the README's tables). Then the
+live loop (``LiveLoopExperiment``, scalar stepper): the same eight live experiments on each
+model, back to back, best of ``--repeat``, and their ratio.
 
 Run: ``python benchmarks/bench_saturating_fitness.py [--objectives paper,small-late3-x2]
 [--repeat 2] [--seeds 20] [--presets fast,field]``.
@@ -23,6 +25,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 import numpy as np  # noqa: E402
 
 from tb.studies.fitness_modes import make_evaluator  # noqa: E402
+from tb.studies.live_loop import LiveLoopExperiment  # noqa: E402
 from tb.studies.tuner_runs import run_tuner, tuner_kwargs  # noqa: E402
 
 CHANNELS = ("motor", "thermal", "gyro")
@@ -57,6 +60,21 @@ def _hits(table, preset, seeds):
     return out
 
 
+LIVE_CODES = [(15, 15, 15), (6, 6, 6), (2, 9, 14), (9, 1, 12), (15, 0, 15), (3, 4, 5),
+              (11, 5, 11), (8, 8, 8)]
+
+
+def _live(plant, controller, repeat):
+    best = float("inf")
+    for _ in range(repeat):
+        live = LiveLoopExperiment(make_evaluator(plant, controller=controller))
+        t0 = time.perf_counter()
+        for c in LIVE_CODES:
+            live(c)
+        best = min(best, time.perf_counter() - t0)
+    return best, live.stepper
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--objectives", default="paper,small-late3-x2")
@@ -84,6 +102,12 @@ def main(argv=None):
                     cells = ", ".join(f"{k} {v[0]:.2f}/{v[1]:.2f}" for k, v in h.items())
                     print(f"    {preset:6s} {name:10s} hit/within-1.10 ({len(seeds)} seeds): "
                           f"{cells}", flush=True)
+    print("live loop, 8 experiments (guard + window), scalar stepper")
+    for plant in CHANNELS:
+        t_lin, _ = _live(plant, "circuit", args.repeat)
+        t_sat, stepper = _live(plant, "saturating", args.repeat)
+        print(f"  {plant:8s} {t_lin:6.2f} s -> {t_sat:6.2f} s ({t_sat / t_lin:.2f}x, "
+              f"{stepper} stepper)", flush=True)
 
 
 if __name__ == "__main__":

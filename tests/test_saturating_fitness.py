@@ -14,6 +14,7 @@ from analog_models.circuit_controller import CircuitController
 from analog_models.closed_loop import BatchedController, ClosedLoop
 from analog_models.pid_circuit import PidCircuit
 from tb.bridge.evaluation import Evaluator, channel_preset, circuit_for
+from tb.studies.fitness_modes import make_evaluator
 from tb.studies.live_loop import LiveLoopExperiment
 from tests.cli_server import run_cli
 
@@ -133,10 +134,6 @@ def test_controller_validation_messages():
     with pytest.raises(TypeError, match=r"^ClosedLoop controller must be a BatchedController "
                                         r"or a CircuitController, not 3$"):
         loop.simulate(3, 2.5, 10)
-    with pytest.raises(ValueError, match=r"^LiveLoopExperiment stepper 'scalar' steps the "
-                                         r"linear controller: use stepper='exact' with a "
-                                         r"'saturating' evaluator$"):
-        LiveLoopExperiment(Evaluator("motor", controller="saturating"))
 
 
 def test_take_and_equilibrium_shapes():
@@ -173,3 +170,43 @@ def test_tune_cli_saturating(tmp_path):
         assert proc.returncode == 2
         assert proc.stderr.strip().splitlines() == [f"swarmpid tune: error: {msg}"]
         assert proc.stdout == ""
+
+
+@pytest.mark.parametrize("name", ["motor", "thermal", "gyro"])
+def test_live_scalar_stepper_steps_the_circuit_as_the_exact_one(name):
+    """The live loop's scalar stepper runs PidSimulator's step on floats: the same guards and
+    counts as ``ClosedLoop.simulate`` with the CircuitController, voltages to rounding, over
+    codes that rail the P and D stages (15, 15, 15), (15, 0, 15) and the two-step objective's
+    stressed experiment (input gain 2)."""
+    ev = make_evaluator(name, controller="saturating", objective="small-late3-x2")
+    codes = [(15, 15, 15), (6, 6, 6), (2, 9, 14), (15, 0, 15), (0, 0, 0)]
+    runs = {}
+    for stepper in ("scalar", "exact"):
+        live = LiveLoopExperiment(ev, stepper=stepper)
+        assert live.stepper == stepper
+        for c in codes:
+            live(c)
+        runs[stepper] = live.records
+    assert len(runs["scalar"]) == len(codes)
+    for a, b in zip(runs["scalar"], runs["exact"]):
+        for key in ("fitness", "count", "guard_ticks", "timed_out", "stuck", "guard_codes"):
+            assert a[key] == b[key], key
+        assert a["max_deviation"] == pytest.approx(b["max_deviation"], abs=1e-12)
+        assert a["start_error"] == pytest.approx(b["start_error"], abs=1e-12)
+    # the saturating loop is not the linear one at the top code (else this test shows nothing;
+    # on the thermal channel no stage reaches a rail, test_without_stage_rails_...)
+    if name == "thermal":
+        return
+    lin = LiveLoopExperiment(make_evaluator(name, objective="small-late3-x2"))
+    lin((15, 15, 15))
+    assert lin.records[0]["max_deviation"] != pytest.approx(runs["exact"][0]["max_deviation"],
+                                                            abs=1e-9)
+
+
+def test_live_scalar_stepper_falls_back_where_slew_binds():
+    ev = Evaluator("motor", controller="saturating")
+    assert LiveLoopExperiment(ev).stepper == "scalar"
+    lo, hi = ev.circuit.rails
+    # an op-amp that slews less than rail to rail in one sample: its outputs are states
+    ev.circuit.opamp.slew_rate = 0.5 * (hi - lo) / ev.loop.dt
+    assert LiveLoopExperiment(ev).stepper == "exact"

@@ -95,9 +95,11 @@ import numbers
 import numpy as np
 
 from analog_models.afe import Afe
+from analog_models.circuit_controller import CircuitController
 from analog_models.closed_loop import LinearActuator, Plant, SensedPlant, Sensor
 from analog_models.comparator import WindowComparator
 from analog_models.delta_sigma import AbsErrorSensor, OvershootSensor
+from analog_models.pid_circuit import _pwa_advance
 from analog_models.thermal import ThermalPlant
 from hdl.live_experiment import LiveExperimentModel, Phase
 
@@ -175,7 +177,11 @@ class _ScalarLoop:
 
     The recursion of :meth:`ClosedLoop.simulate` for a batch of one (same order of the maps,
     rails, state limits and state guard), on the lifted plant state ``X`` (plant states and
-    delay line) and the controller state ``Xc``.
+    delay line) and the controller state ``Xc``. The controller is a
+    :class:`~analog_models.closed_loop.BatchedController` (linear, ``u`` and states clipped) or
+    a :class:`CircuitController` without binding slew (the
+    :class:`~analog_models.pid_circuit.PidSimulator` step: every stage on its rails, the
+    capacitors' railed segments solved by the simulator's own piecewise-affine solution).
     """
 
     def __init__(self, loop, controller):
@@ -202,6 +208,11 @@ class _ScalarLoop:
         self.Ad = [[float(a) for a in row] for row in md.Ad]
         self.Bd = [float(b) for b in md.Bd]
         self.Cd = [float(c) for c in md.Cd]
+        self.g = float(loop.state_guard)
+        self.circuit = None
+        if isinstance(controller, CircuitController):
+            self._circuit_constants(controller, loop.dt)
+            return
         Acd, Bcd = controller.discretise(loop.dt)
         self.nc = nc = controller.n_states
         self.Acd = [[float(Acd[0, i, j]) for j in range(nc)] for i in range(nc)]
@@ -210,9 +221,72 @@ class _ScalarLoop:
         self.Dc = float(controller.D[0])
         self.umin, self.umax = float(controller.u_min[0]), float(controller.u_max[0])
         g = loop.state_guard
-        self.g = float(g)
         self.xmin = [float(v) for v in np.clip(controller.x_min[0], -g, g)]
         self.xmax = [float(v) for v in np.clip(controller.x_max[0], -g, g)]
+
+    def _circuit_constants(self, controller, dt):
+        """The per-code constants of :class:`~analog_models.pid_circuit.PidSimulator`'s step
+        for a batch-1 :class:`CircuitController` (the same floats, so the same results)."""
+        if controller.batch != 1:
+            raise ValueError(f"the scalar stepper needs a batch of 1, not {controller.batch}")
+        sim = controller.stepper(dt)._sim
+        if sim._slew_binds:
+            # the stage outputs would be states of their own; the exact stepper has them
+            raise ValueError("the scalar stepper cannot step a circuit whose slew binds "
+                             f"(slew_rate x dt < rail span at dt = {dt:g} s): use "
+                             "stepper='exact'")
+        c = controller.circuit
+        lo, hi = c.rails
+        vos_p, vos_i, vos_d, vos_s = c.offsets
+        gd = c.derivative_summer_gain
+        self.nc = 2
+        self.circuit = sim
+        self.k = {"GAIN": controller.input_gain, "LO": lo, "HI": hi, "C0P": sim._c0_p[0],
+                  "KP": sim._kp[0], "VOSI": vos_i, "VOSD": vos_d, "H0D": sim._h0_d[0],
+                  "NN": sim._n[0], "GD": gd, "K3": (3.0 + gd) * vos_s,
+                  "ATT": c.integrator_attenuation, "KDT": sim._k_dt[0], "PHI": sim._phi_d[0]}
+        self.has_d = bool(sim._has_d[0])
+        k, tau, tau_s, n = sim._k[:1], sim._tau[:1], sim._tau_s[:1], sim._n[:1]
+
+        def railed_i(z_i, ae):
+            # PidSimulator's exact piecewise-affine step of the integrator capacitor
+            a_x = np.stack([-k, np.zeros_like(k), -k])
+            b_x = np.stack([k * (ae - lo), k * (ae - vos_i), k * (ae - hi)])
+            return float(vos_i - _pwa_advance(np.array([z_i]), dt, lo, hi, a_x,
+                                              -(a_x * vos_i + b_x))[0])
+
+        def railed_d(z_d, e, h_d):
+            a_x = np.stack([-1.0 / tau_s, -1.0 / tau, -1.0 / tau_s])
+            b_x = np.stack([(e - lo) / tau_s, (e - vos_d) / tau, (e - hi) / tau_s])
+            c_z = n * b_x - a_x * h_d
+            return float(((_pwa_advance(np.array([z_d]), dt, lo, hi, a_x, c_z) - h_d) / n)[0])
+
+        self.railed = (railed_i, railed_d)
+
+    def _circuit_lines(self, const):
+        """PidSimulator's step (no slew) on floats: ``u`` from ``e``, then ``c0, c1`` (the
+        integrator and derivative capacitor voltages) advanced; same operations, same order."""
+        for name, value in self.k.items():
+            const(name, value)
+        lines = ["g = e * GAIN" if self.k["GAIN"] != 1.0 else "g = e",
+                 "g = _min(_max(g, LO), HI)",
+                 "vp = _min(_max(C0P - KP * g, LO), HI)",
+                 "zi = VOSI - c0",
+                 "vi = _min(_max(zi, LO), HI)",
+                 "hd = H0D - NN * g",
+                 "zd = NN * c1 + hd",
+                 "vd = _min(_max(zd, LO), HI)",
+                 "u = _min(_max(K3 - (vp + vi + GD * vd), LO), HI)",
+                 "ae = ATT * g",
+                 "n0 = c0 + KDT * (ae - VOSI)",
+                 "ze = VOSI - n0",
+                 "if not (LO < zi < HI and LO <= ze <= HI): n0 = railed_i(zi, ae)",
+                 "tg = g - VOSD",
+                 "n1 = tg + (c1 - tg) * PHI"]
+        if self.has_d:
+            lines += ["ze = NN * n1 + hd",
+                      "if not (LO < zd < HI and LO <= ze <= HI): n1 = railed_d(zd, g, hd)"]
+        return lines + ["c0, c1 = n0, n1"]
 
     def _compile(self):
         """The sample loop as straight-line Python for these matrices (zero terms dropped:
@@ -230,21 +304,25 @@ class _ScalarLoop:
 
         xs = [f"x{i}" for i in range(N)]
         cs = [f"c{i}" for i in range(nc)]
-        dc = const("DC", self.Dc)
         body = [
             f"y = {dot([(f'CD{i}', self.Cd[i], xs[i]) for i in range(N)], '0.0')}",
             f"v = out_map(y + {const('COUT', self.c_out)})",
             "e = ref - v",
-            f"u = {dot([(f'CC{i}', self.Cc[i], cs[i]) for i in range(nc)], dc + ' * e')}",
-            f"u = _min(_max(u, {const('UMIN', self.umin)}), {const('UMAX', self.umax)})",
         ]
-        for i in range(nc):
-            expr = dot([(f"AC{i}_{j}", self.Acd[i][j], cs[j]) for j in range(nc)],
-                       f"{const(f'BC{i}', self.Bcd[i])} * e")
-            body.append(f"n{i} = _min(_max({expr}, {const(f'XMIN{i}', self.xmin[i])}), "
-                        f"{const(f'XMAX{i}', self.xmax[i])})")
-        if nc:
-            body.append(f"{', '.join(cs)} = {', '.join(f'n{i}' for i in range(nc))}")
+        if self.circuit is not None:
+            body += self._circuit_lines(const)
+        else:
+            dc = const("DC", self.Dc)
+            body += [
+                f"u = {dot([(f'CC{i}', self.Cc[i], cs[i]) for i in range(nc)], dc + ' * e')}",
+                f"u = _min(_max(u, {const('UMIN', self.umin)}), {const('UMAX', self.umax)})"]
+            for i in range(nc):
+                expr = dot([(f"AC{i}_{j}", self.Acd[i][j], cs[j]) for j in range(nc)],
+                           f"{const(f'BC{i}', self.Bcd[i])} * e")
+                body.append(f"n{i} = _min(_max({expr}, {const(f'XMIN{i}', self.xmin[i])}), "
+                            f"{const(f'XMAX{i}', self.xmax[i])})")
+            if nc:
+                body.append(f"{', '.join(cs)} = {', '.join(f'n{i}' for i in range(nc))}")
         body.append("p = in_map(act(u))")
         const("G", self.g)
         const("NG", -self.g)
@@ -257,11 +335,15 @@ class _ScalarLoop:
         body.append("vs[k] = v; es[k] = e; us[k] = u")
         state = xs + cs
         args = ", ".join(state + ["ref", "n", "out_map", "act", "in_map", "vs", "es", "us"]
-                         + [f"{name}={name}" for name in k] + ["_min=min", "_max=max"])
+                         + [f"{name}={name}" for name in k] + ["_min=min", "_max=max"]
+                         + (["railed_i=railed_i", "railed_d=railed_d"] if self.circuit
+                            is not None else []))
         src = (f"def run({args}):\n    for k in range(n):\n"
                + "".join(f"        {line}\n" for line in body)
                + f"    return ({', '.join(state)}{',' if len(state) == 1 else ''})\n")
         ns = dict(k)
+        if self.circuit is not None:
+            ns["railed_i"], ns["railed_d"] = self.railed
         exec(compile(src, "<live_loop scalar stepper>", "exec"), ns)   # noqa: S102
         return ns["run"]
 
@@ -353,6 +435,10 @@ class LiveLoopExperiment:
         Replaces the window comparator (``run(v_meas, v_ref, dt, state=, return_state=)``
         and ``initial_state(shape, dt)``, as :class:`WindowComparator`), e.g. a faulty one.
     stepper : {"scalar", "exact"}
+        ``"scalar"`` (default): the batch-1 scalar copy of the loop (module docstring), for
+        the linear controller and for a ``"saturating"`` evaluator's circuit step alike
+        (that one falls back to ``"exact"`` where the op-amps' slew binds, ``slew_rate x dt``
+        under the rail span: no preset channel). ``"exact"``: ``ClosedLoop.simulate``.
     confirm : {"chip", "pairs"}
         How :func:`~tb.studies.live_confirmation.confirm` checks a result before it is
         installed. ``"chip"`` (default): as the core's
@@ -401,9 +487,6 @@ class LiveLoopExperiment:
             raise ValueError(f"LiveLoopExperiment stepper must be 'scalar' or 'exact', "
                              f"not {stepper!r}")
         self.ev = ev = evaluator
-        if stepper == "scalar" and getattr(ev, "controller", None) == "saturating":
-            raise ValueError("LiveLoopExperiment stepper 'scalar' steps the linear controller: "
-                             "use stepper='exact' with a 'saturating' evaluator")
         ch = ev.channel
         self.loop = ev.loop
         self.protocol = LiveExperimentModel(
@@ -442,6 +525,11 @@ class LiveLoopExperiment:
         self.confirm_scale = _check_int("confirm_scale", confirm_scale, 1, 64)
         self.guard_policy = guard_codes
         self.invalidate_timeouts = bool(invalidate_timeouts)
+        if stepper == "scalar" and getattr(ev, "controller", None) == "saturating":
+            lo, hi = ev.circuit.rails
+            if ev.circuit.opamp.slew_rate * ev.loop.dt < hi - lo:
+                # the op-amps' slew makes their outputs states the scalar step does not carry
+                stepper = "exact"
         self.stepper = stepper
         self.d, self.w = ev.decimation, ev.window_ticks
         self.tick_seconds = ev.tick_seconds

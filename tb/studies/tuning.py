@@ -283,8 +283,8 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
         sensor_options`: the tachometer's ripple, white noise); ``mode="replica"`` only.
     controller : {"circuit", "saturating"}
         The PID model of the experiments (:class:`~tb.bridge.evaluation.Evaluator`): the
-        circuit's linear model, or every stage on its rails (``online`` mode then steps the
-        live loop with ``ClosedLoop.simulate``, the ``exact`` stepper; not ``online-square``).
+        circuit's linear model, or every stage on its rails (``online`` mode too: the live
+        loop's scalar stepper runs the circuit's step; not ``online-square``).
 
     Returns
     -------
@@ -305,8 +305,6 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
     ev = make_evaluator(plant, gain_bits=gain_bits, kp_max=kp_max, ki_max=ki_max,
                         kd_max=kd_max, window=window, scenario=scenario, objective=objective,
                         sensor=sensor, controller=controller)
-    if controller == "saturating" and mode == "online":
-        live = {"stepper": "exact", **(live or {})}
     if mode != "replica" and ev.effects:
         raise ValueError("sensor ripple and noise need --mode replica (the live loop's stepper "
                          "runs the averaged sensors)")
