@@ -903,12 +903,7 @@ class PidSimulator:
         z_end = vos_i - v_ci_new
         bad = ~((z_i > lo) & (z_i < hi) & (z_end >= lo) & (z_end <= hi))
         if bad.any():
-            k = self._k[bad]
-            aeb = ae[bad]
-            a_x = np.stack([-k, np.zeros_like(k), -k])
-            b_x = np.stack([k * (aeb - lo), k * (aeb - vos_i), k * (aeb - hi)])
-            c_z = -(a_x * vos_i + b_x)
-            v_ci_new[bad] = vos_i - _pwa_advance(z_i[bad], dt, lo, hi, a_x, c_z)
+            v_ci_new[bad] = self.railed_integrator(bad, z_i[bad], ae[bad])
 
         # 5: derivative capacitor (only where Cd > 0), z = N v_cd + h_d
         tgt = e - vos_d
@@ -916,13 +911,63 @@ class PidSimulator:
         z_end = self._n * v_cd_new + h_d
         bad = self._has_d & ~((z_d > lo) & (z_d < hi) & (z_end >= lo) & (z_end <= hi))
         if bad.any():
-            tau = self._tau[bad]
-            tau_s = self._tau_s[bad]
-            eb = e[bad]
-            g = self._n[bad]
-            hb = h_d[bad]
-            a_x = np.stack([-1.0 / tau_s, -1.0 / tau, -1.0 / tau_s])
-            b_x = np.stack([(eb - lo) / tau_s, (eb - vos_d) / tau, (eb - hi) / tau_s])
-            c_z = g * b_x - a_x * hb
-            v_cd_new[bad] = (_pwa_advance(z_d[bad], dt, lo, hi, a_x, c_z) - hb) / g
+            v_cd_new[bad] = self.railed_derivative(bad, z_d[bad], e[bad], h_d[bad])
         self._v_ci, self._v_cd = v_ci_new, v_cd_new
+
+    def railed_integrator(self, index, z_i, ae):
+        """The integrator capacitor's voltage after one step in which its stage output is on a
+        rail at the start or the end (exact piecewise-affine solution, boundary crossings
+        included).
+
+        Parameters
+        ----------
+        index : index array or boolean mask
+            The batch members.
+        z_i : numpy.ndarray
+            Their unclipped integrator outputs ``vos_i - v_ci`` at the start of the step.
+        ae : numpy.ndarray
+            Their attenuated inputs ``alpha e`` (``e`` as the step sees it, clipped).
+
+        Returns
+        -------
+        numpy.ndarray
+            ``v_ci`` at the end of the step.
+        """
+        lo, hi = self.circuit.rails
+        vos_i = self.circuit.offsets[1]
+        k = self._k[index]
+        a_x = np.stack([-k, np.zeros_like(k), -k])
+        b_x = np.stack([k * (ae - lo), k * (ae - vos_i), k * (ae - hi)])
+        c_z = -(a_x * vos_i + b_x)
+        return vos_i - _pwa_advance(z_i, self.dt, lo, hi, a_x, c_z)
+
+    def railed_derivative(self, index, z_d, e, h_d):
+        """The derivative capacitor's voltage after one step in which the D stage's output is
+        on a rail at the start or the end (it then charges through ``Rs' + Rd``); as
+        :meth:`railed_integrator`, with ``z_d = N v_cd + h_d`` the D stage's unclipped output
+        and ``h_d = vos_d (1 + N) - N e`` (``index`` only members with ``Cd > 0``)."""
+        lo, hi = self.circuit.rails
+        vos_d = self.circuit.offsets[2]
+        tau, tau_s, g = self._tau[index], self._tau_s[index], self._n[index]
+        a_x = np.stack([-1.0 / tau_s, -1.0 / tau, -1.0 / tau_s])
+        b_x = np.stack([(e - lo) / tau_s, (e - vos_d) / tau, (e - hi) / tau_s])
+        c_z = g * b_x - a_x * h_d
+        return (_pwa_advance(z_d, self.dt, lo, hi, a_x, c_z) - h_d) / g
+
+    @property
+    def slew_binds(self):
+        """Whether the op-amps' slew can bind in one step (``slew_rate x dt`` under the rail
+        span): then the stage outputs are states of their own, else the capacitor voltages
+        are the whole state (the step skips the slew clamps, exactly)."""
+        return self._slew_binds
+
+    def step_constants(self, index=0):
+        """The per-code constants of one batch member's step, as floats (for a scalar copy of
+        the step that must give the same floats): ``c0_p = vos_p (1 + Kp)``, ``kp``,
+        ``h0_d = vos_d (1 + N)``, ``n`` (the D stage's ``N``), ``k_dt`` (the integrator's
+        ``dt / (Ri' Ci)``), ``phi_d`` (its derivative capacitor's ``exp(-dt / tau_d)``, 1 where
+        ``Cd = 0``) and ``has_d``."""
+        return {"c0_p": float(self._c0_p[index]), "kp": float(self._kp[index]),
+                "h0_d": float(self._h0_d[index]), "n": float(self._n[index]),
+                "k_dt": float(self._k_dt[index]), "phi_d": float(self._phi_d[index]),
+                "has_d": bool(self._has_d[index])}

@@ -82,11 +82,11 @@ largest deviation of ``v_meas`` from the set point (every analog sample), guard 
 time-outs and stuck flags. :func:`tb.studies.live_confirmation.confirm` is the final
 like-for-like check (start codes and winner re-measured back to back).
 
-Simulation: the loop is stepped by a batch-1 scalar copy of
-:meth:`ClosedLoop.simulate <analog_models.closed_loop.ClosedLoop.simulate>` (the same
-recursion, maps and clips, on Python floats; agrees with it to rounding, ~1e-15 V, tested),
-~6x faster than the batched stepper at batch 1; ``stepper="exact"`` runs ``ClosedLoop.simulate``
-itself.
+Simulation: the loop is stepped by :class:`~analog_models.scalar_loop.ScalarLoop`, a batch-1
+scalar copy of :meth:`ClosedLoop.simulate <analog_models.closed_loop.ClosedLoop.simulate>` (the
+same recursion, maps and clips, on Python floats; agrees with it to rounding, ~1e-15 V, tested),
+~6x faster than the batched stepper at batch 1, for the linear and the stage-saturating PID
+model alike; ``stepper="exact"`` runs ``ClosedLoop.simulate`` itself.
 """
 
 import math
@@ -94,13 +94,9 @@ import numbers
 
 import numpy as np
 
-from analog_models.afe import Afe
-from analog_models.circuit_controller import CircuitController
-from analog_models.closed_loop import LinearActuator, Plant, SensedPlant, Sensor
 from analog_models.comparator import WindowComparator
 from analog_models.delta_sigma import AbsErrorSensor, OvershootSensor
-from analog_models.pid_circuit import _pwa_advance
-from analog_models.thermal import ThermalPlant
+from analog_models.scalar_loop import ScalarLoop
 from hdl.live_experiment import LiveExperimentModel, Phase
 
 __all__ = ["LiveLoopExperiment", "GUARD_POLICIES", "CONFIRM_MODES", "STEPPERS", "DEFAULT_GUARD"]
@@ -124,239 +120,6 @@ STEPPERS = ("scalar", "exact")
 #: 1.00 / 0.60 / 0.90 with 4 (x1.7-1.8).
 DEFAULT_GUARD = {"guard_ticks": 200, "guard_timeout": 2000, "trip_ticks": 64, "guard_band": 0.01,
                  "small_guard_scale": 2}
-
-
-def _python_maps(loop):
-    """Pure-Python ``(output_map, actuator, input_map)`` of ``loop`` when its maps are the
-    library's plain ones (sensor clip, AFE, linear actuator, identity or heater input), checked
-    to give the very same floats as the numpy maps on probe points; else None. (A numpy ufunc
-    on one float costs ~1 us: these maps are most of a scalar sample's time.)"""
-    plant, a = loop.plant, loop.actuator
-    if type(plant).output_map is not SensedPlant.output_map or \
-            type(plant).input_map is not SensedPlant.input_map or \
-            type(a).apply is not LinearActuator.apply:
-        return None
-    sensor, afe, inner = plant.sensor, plant.afe, plant.plant
-    if sensor is not None and type(sensor).output_map is not Sensor.output_map:
-        return None
-    if afe is not None and type(afe).apply is not Afe.apply:
-        return None
-    s_lo, s_hi = (-math.inf, math.inf) if sensor is None else map(float, sensor.output_range)
-    a_g, a_o, a_lo, a_hi = (float(afe.gain), float(afe.offset), float(afe.v_min),
-                            float(afe.v_max)) if afe is not None else (1.0, 0.0, -math.inf,
-                                                                       math.inf)
-    g, o, lo, hi = float(a.gain), float(a.offset), float(a.v_min), float(a.v_max)
-
-    def out_map(y):
-        y = min(max(y, s_lo), s_hi)
-        return min(max(a_g * y + a_o, a_lo), a_hi) if afe is not None else y
-
-    def act(u):
-        return min(max(g * u + o, lo), hi)
-
-    if type(inner).input_map is Plant.input_map:
-        def in_map(v):
-            return v
-    elif type(inner).input_map is ThermalPlant.input_map and inner.pwm_supply is None:
-        r = float(inner.heater_resistance)
-
-        def in_map(v):
-            return v * v / r
-    else:
-        return None
-    probe = np.concatenate([np.linspace(-12.0, 12.0, 481), [0.0, 1e-3, -1e-3, 2.5]])
-    for fast, ref in ((out_map, plant.output_map), (act, a.apply), (in_map, plant.input_map)):
-        want = np.asarray(ref(probe), dtype=float)
-        if not np.array_equal(np.array([fast(float(x)) for x in probe]), want):
-            return None
-    return out_map, act, in_map
-
-
-class _ScalarLoop:
-    """One controller's closed loop stepped sample by sample on Python floats.
-
-    The recursion of :meth:`ClosedLoop.simulate` for a batch of one (same order of the maps,
-    rails, state limits and state guard), on the lifted plant state ``X`` (plant states and
-    delay line) and the controller state ``Xc``. The controller is a
-    :class:`~analog_models.closed_loop.BatchedController` (linear, ``u`` and states clipped) or
-    a :class:`CircuitController` without binding slew (the
-    :class:`~analog_models.pid_circuit.PidSimulator` step: every stage on its rails, the
-    capacitors' railed segments solved by the simulator's own piecewise-affine solution).
-    """
-
-    def __init__(self, loop, controller):
-        md = loop.model
-        self.loop = loop
-        a = loop.actuator
-        # the maps ClosedLoop uses (numpy, on one float), or their pure-Python equals
-        self.out_map, self.in_map = loop.plant.output_map, loop.plant.input_map
-        self.act = a.apply if hasattr(a, "apply") else a.averaged if hasattr(a, "averaged") \
-            else a
-        fast = _python_maps(loop)
-        if fast is not None:
-            self.out_map, self.act, self.in_map = fast
-        else:
-            om, ac, im = self.out_map, self.act, self.in_map
-            self.out_map = lambda y: float(om(y))
-            self.act = lambda u: float(ac(u))
-            self.in_map = lambda v: float(im(v))
-        self._fn = None
-        self.N, self.n = md.n_states, md.n_plant
-        w = loop.plant.nominal_disturbance()
-        self.c_state = [float(c) for c in md.Ed @ w + md.gd]
-        self.c_out = float(md.Fd @ w + md.y0)
-        self.Ad = [[float(a) for a in row] for row in md.Ad]
-        self.Bd = [float(b) for b in md.Bd]
-        self.Cd = [float(c) for c in md.Cd]
-        self.g = float(loop.state_guard)
-        self.circuit = None
-        if isinstance(controller, CircuitController):
-            self._circuit_constants(controller, loop.dt)
-            return
-        Acd, Bcd = controller.discretise(loop.dt)
-        self.nc = nc = controller.n_states
-        self.Acd = [[float(Acd[0, i, j]) for j in range(nc)] for i in range(nc)]
-        self.Bcd = [float(b) for b in Bcd[0]]
-        self.Cc = [float(c) for c in controller.C[0]]
-        self.Dc = float(controller.D[0])
-        self.umin, self.umax = float(controller.u_min[0]), float(controller.u_max[0])
-        g = loop.state_guard
-        self.xmin = [float(v) for v in np.clip(controller.x_min[0], -g, g)]
-        self.xmax = [float(v) for v in np.clip(controller.x_max[0], -g, g)]
-
-    def _circuit_constants(self, controller, dt):
-        """The per-code constants of :class:`~analog_models.pid_circuit.PidSimulator`'s step
-        for a batch-1 :class:`CircuitController` (the same floats, so the same results)."""
-        if controller.batch != 1:
-            raise ValueError(f"the scalar stepper needs a batch of 1, not {controller.batch}")
-        sim = controller.stepper(dt)._sim
-        if sim._slew_binds:
-            # the stage outputs would be states of their own; the exact stepper has them
-            raise ValueError("the scalar stepper cannot step a circuit whose slew binds "
-                             f"(slew_rate x dt < rail span at dt = {dt:g} s): use "
-                             "stepper='exact'")
-        c = controller.circuit
-        lo, hi = c.rails
-        vos_p, vos_i, vos_d, vos_s = c.offsets
-        gd = c.derivative_summer_gain
-        self.nc = 2
-        self.circuit = sim
-        self.k = {"GAIN": controller.input_gain, "LO": lo, "HI": hi, "C0P": sim._c0_p[0],
-                  "KP": sim._kp[0], "VOSI": vos_i, "VOSD": vos_d, "H0D": sim._h0_d[0],
-                  "NN": sim._n[0], "GD": gd, "K3": (3.0 + gd) * vos_s,
-                  "ATT": c.integrator_attenuation, "KDT": sim._k_dt[0], "PHI": sim._phi_d[0]}
-        self.has_d = bool(sim._has_d[0])
-        k, tau, tau_s, n = sim._k[:1], sim._tau[:1], sim._tau_s[:1], sim._n[:1]
-
-        def railed_i(z_i, ae):
-            # PidSimulator's exact piecewise-affine step of the integrator capacitor
-            a_x = np.stack([-k, np.zeros_like(k), -k])
-            b_x = np.stack([k * (ae - lo), k * (ae - vos_i), k * (ae - hi)])
-            return float(vos_i - _pwa_advance(np.array([z_i]), dt, lo, hi, a_x,
-                                              -(a_x * vos_i + b_x))[0])
-
-        def railed_d(z_d, e, h_d):
-            a_x = np.stack([-1.0 / tau_s, -1.0 / tau, -1.0 / tau_s])
-            b_x = np.stack([(e - lo) / tau_s, (e - vos_d) / tau, (e - hi) / tau_s])
-            c_z = n * b_x - a_x * h_d
-            return float(((_pwa_advance(np.array([z_d]), dt, lo, hi, a_x, c_z) - h_d) / n)[0])
-
-        self.railed = (railed_i, railed_d)
-
-    def _circuit_lines(self, const):
-        """PidSimulator's step (no slew) on floats: ``u`` from ``e``, then ``c0, c1`` (the
-        integrator and derivative capacitor voltages) advanced; same operations, same order."""
-        for name, value in self.k.items():
-            const(name, value)
-        lines = ["g = e * GAIN" if self.k["GAIN"] != 1.0 else "g = e",
-                 "g = _min(_max(g, LO), HI)",
-                 "vp = _min(_max(C0P - KP * g, LO), HI)",
-                 "zi = VOSI - c0",
-                 "vi = _min(_max(zi, LO), HI)",
-                 "hd = H0D - NN * g",
-                 "zd = NN * c1 + hd",
-                 "vd = _min(_max(zd, LO), HI)",
-                 "u = _min(_max(K3 - (vp + vi + GD * vd), LO), HI)",
-                 "ae = ATT * g",
-                 "n0 = c0 + KDT * (ae - VOSI)",
-                 "ze = VOSI - n0",
-                 "if not (LO < zi < HI and LO <= ze <= HI): n0 = railed_i(zi, ae)",
-                 "tg = g - VOSD",
-                 "n1 = tg + (c1 - tg) * PHI"]
-        if self.has_d:
-            lines += ["ze = NN * n1 + hd",
-                      "if not (LO < zd < HI and LO <= ze <= HI): n1 = railed_d(zd, g, hd)"]
-        return lines + ["c0, c1 = n0, n1"]
-
-    def _compile(self):
-        """The sample loop as straight-line Python for these matrices (zero terms dropped:
-        adding ``0.0 * x`` changes no float), the constants bound as default arguments."""
-        N, nc = self.N, self.nc
-        k = {}
-
-        def const(name, value):
-            k[name] = float(value)
-            return name
-
-        def dot(terms, start):
-            parts = [start] + [f"{const(c, a)} * {x}" for c, a, x in terms if a != 0.0]
-            return " + ".join(parts)
-
-        xs = [f"x{i}" for i in range(N)]
-        cs = [f"c{i}" for i in range(nc)]
-        body = [
-            f"y = {dot([(f'CD{i}', self.Cd[i], xs[i]) for i in range(N)], '0.0')}",
-            f"v = out_map(y + {const('COUT', self.c_out)})",
-            "e = ref - v",
-        ]
-        if self.circuit is not None:
-            body += self._circuit_lines(const)
-        else:
-            dc = const("DC", self.Dc)
-            body += [
-                f"u = {dot([(f'CC{i}', self.Cc[i], cs[i]) for i in range(nc)], dc + ' * e')}",
-                f"u = _min(_max(u, {const('UMIN', self.umin)}), {const('UMAX', self.umax)})"]
-            for i in range(nc):
-                expr = dot([(f"AC{i}_{j}", self.Acd[i][j], cs[j]) for j in range(nc)],
-                           f"{const(f'BC{i}', self.Bcd[i])} * e")
-                body.append(f"n{i} = _min(_max({expr}, {const(f'XMIN{i}', self.xmin[i])}), "
-                            f"{const(f'XMAX{i}', self.xmax[i])})")
-            if nc:
-                body.append(f"{', '.join(cs)} = {', '.join(f'n{i}' for i in range(nc))}")
-        body.append("p = in_map(act(u))")
-        const("G", self.g)
-        const("NG", -self.g)
-        for i in range(N):
-            expr = dot([(f"AD{i}_{j}", self.Ad[i][j], xs[j]) for j in range(N)], "0.0")
-            expr += f" + {const(f'BD{i}', self.Bd[i])} * p + {const(f'CS{i}', self.c_state[i])}"
-            body.append(f"t{i} = _min(_max({expr}, NG), G)")
-        # (one state: "x0 = t0"; a trailing comma would unpack a float)
-        body.append(f"{', '.join(xs)} = {', '.join(f't{i}' for i in range(N))}")
-        body.append("vs[k] = v; es[k] = e; us[k] = u")
-        state = xs + cs
-        args = ", ".join(state + ["ref", "n", "out_map", "act", "in_map", "vs", "es", "us"]
-                         + [f"{name}={name}" for name in k] + ["_min=min", "_max=max"]
-                         + (["railed_i=railed_i", "railed_d=railed_d"] if self.circuit
-                            is not None else []))
-        src = (f"def run({args}):\n    for k in range(n):\n"
-               + "".join(f"        {line}\n" for line in body)
-               + f"    return ({', '.join(state)}{',' if len(state) == 1 else ''})\n")
-        ns = dict(k)
-        if self.circuit is not None:
-            ns["railed_i"], ns["railed_d"] = self.railed
-        exec(compile(src, "<live_loop scalar stepper>", "exec"), ns)   # noqa: S102
-        return ns["run"]
-
-    def run(self, X, Xc, ref, n_steps):
-        """``n_steps`` samples at reference ``ref`` from ``(X, Xc)``: ``(v, e, u, X, Xc)``
-        (three float arrays of ``n_steps`` samples, the final states as lists)."""
-        if self._fn is None:
-            self._fn = self._compile()
-        vs, es, us = [0.0] * n_steps, [0.0] * n_steps, [0.0] * n_steps
-        state = self._fn(*[float(x) for x in X], *[float(x) for x in Xc], float(ref),
-                         n_steps, self.out_map, self.act, self.in_map, vs, es, us)
-        return (np.array(vs), np.array(es), np.array(us), list(state[:self.N]),
-                list(state[self.N:]))
 
 
 def _check_int(name, value, lo, hi, what=None):
@@ -550,7 +313,7 @@ class LiveLoopExperiment:
         if key not in self._loops:
             ev = self.ev.stress if stressed else self.ev
             ctrl = ev.controllers(np.array([codes]))
-            self._loops[key] = (ctrl, self.stepper == "scalar" and _ScalarLoop(self.loop, ctrl))
+            self._loops[key] = (ctrl, self.stepper == "scalar" and ScalarLoop(self.loop, ctrl))
         return self._loops[key]
 
     def rest_at(self, v, codes):
