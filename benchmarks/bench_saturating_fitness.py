@@ -9,7 +9,9 @@ changes, the optimum of each table, and where the linear table's optima land on 
 one. With ``--seeds N`` also the presets' hit rates on each table from reset, (15, 15, 15) and
 random start codes (seeds 21 .. 20 + N, the held-out seeds of the README's tables). Then the
 live loop (``LiveLoopExperiment``, scalar stepper): the same eight live experiments on each
-model, back to back, best of ``--repeat``, and their ratio.
+model, back to back, best of ``--repeat``, and their ratio. With ``--bridge`` also the demo's
+sustained-disturbance scenario (online, live experiment) through the mixed-signal bridge on
+each model: wall time, the tune's result and the replica fitness of its codes.
 
 Run: ``python benchmarks/bench_saturating_fitness.py [--objectives paper,small-late3-x2]
 [--repeat 2] [--seeds 20] [--presets fast,field]``.
@@ -81,6 +83,7 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--seeds", type=int, default=0, help="tuner seeds per start (0: none)")
     ap.add_argument("--presets", default="fast,field")
+    ap.add_argument("--bridge", action="store_true", help="also the sustained bridge scenario")
     args = ap.parse_args(argv)
     seeds = range(21, 21 + args.seeds)
     for objective in args.objectives.split(","):
@@ -108,6 +111,27 @@ def main(argv=None):
         t_sat, stepper = _live(plant, "saturating", args.repeat)
         print(f"  {plant:8s} {t_lin:6.2f} s -> {t_sat:6.2f} s ({t_sat / t_lin:.2f}x, "
               f"{stepper} stepper)", flush=True)
+    if args.bridge:
+        _bridge()
+
+
+def _bridge():
+    import warnings
+
+    from tb.app import scenarios
+    warnings.filterwarnings("ignore")
+    print("bridge: the demo's sustained scenario (online, live experiment)")
+    for controller in ("circuit", "saturating"):
+        t0 = time.perf_counter()
+        res = scenarios.sustained(mode="online", controller=controller)
+        wall = time.perf_counter() - t0
+        for t in res.run.tunes:
+            ev = res.bridge.evaluators[t["channel"]]
+            codes = [tuple(t["init_codes"]), tuple(t["result_codes"])]
+            f = [int(x) for x in ev.fitness(np.array(codes))]
+            print(f"  {controller:10s} {wall:6.1f} s, {res.run.ticks} ticks; tune on "
+                  f"{res.bridge.names[t['channel']]}: {codes[0]} -> {codes[1]}, replica F "
+                  f"(this model, nominal plant) {f[0]} -> {f[1]}", flush=True)
 
 
 if __name__ == "__main__":

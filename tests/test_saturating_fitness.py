@@ -210,3 +210,41 @@ def test_live_scalar_stepper_falls_back_where_slew_binds():
     # an op-amp that slews less than rail to rail in one sample: its outputs are states
     ev.circuit.opamp.slew_rate = 0.5 * (hi - lo) / ev.loop.dt
     assert LiveLoopExperiment(ev).stepper == "exact"
+
+
+@pytest.mark.parametrize("name, codes", [("motor", (15, 15, 15)), ("gyro", (15, 0, 15)),
+                                         ("thermal", (6, 6, 6))])
+def test_bridge_channel_steps_the_circuit_as_closed_loop_simulate(name, codes):
+    """The bridge's live channel with the saturating model: its fast path (ScalarLoop) and
+    ``ClosedLoop.simulate`` give the same samples to rounding through a connect, the test
+    offset, the stressed small step, a code change and a disconnect."""
+    from tb.bridge.analog_channel import AnalogChannel
+    runs = []
+    for fast in (True, False):
+        ch = AnalogChannel(Evaluator(name, window_ticks=50, controller="saturating"), fast=fast)
+        ch.set_codes(codes)
+        assert isinstance(ch.controller, CircuitController)
+        ch.set_offset(True)
+        parts = [ch.advance(30)[0]]
+        ch.set_offset(False, 0.3, 2.0)
+        assert ch.controller.input_gain == 2.0
+        parts.append(ch.advance(40)[0])
+        ch.set_codes((3, 4, 5))
+        parts.append(ch.advance(20)[0])
+        ch.set_codes(None)
+        parts.append(ch.advance(10)[0])
+        runs.append(np.concatenate(parts))
+    np.testing.assert_allclose(runs[0], runs[1], rtol=0, atol=1e-12)
+    # the test step moves the loop (the comparison is not of two constant traces)
+    assert np.ptp(runs[0]) > 0.1 * abs(ch.channel.v_final - ch.channel.v_initial)
+
+
+def test_bridge_controller_option():
+    from tb.bridge.mixed_signal import MixedSignalBridge
+    b = MixedSignalBridge(controller="saturating", pso=dict(particles=4, iterations=3),
+                          window=50)
+    assert [ev.controller for ev in b.evaluators] == ["saturating"] * 3
+    assert MixedSignalBridge(**b.init_args).controller == "saturating"
+    with pytest.raises(ValueError, match=r"^MixedSignalBridge controller must be 'circuit' or "
+                                         r"'saturating', not 'ideal'$"):
+        MixedSignalBridge(controller="ideal")

@@ -120,6 +120,16 @@ events = [
     assert a.events[1] == (5.0, 2, "drag")           # sorted by time; channel by name -> index
 
 
+def test_controller_key_reaches_the_bridge(tmp_path):
+    spec = load_scenario(_write(tmp_path, OVERLOAD))
+    spec.discard()
+    assert spec.bridge["controller"] == "circuit"
+    spec = load_scenario(_write(tmp_path, {**OVERLOAD, "controller": "saturating"}))
+    assert spec.built.controller == "saturating"
+    assert [ev.controller for ev in spec.built.evaluators] == ["saturating"] * 3
+    spec.discard()
+
+
 def test_check_validates_and_writes_nothing(tmp_path):
     out = tmp_path / "out"
     res = _cli(_write(tmp_path, OVERLOAD), "--check", "--out", str(out))
@@ -174,6 +184,8 @@ BAD = [
      "events[0].disturbance: must be a scenario name"),
     ('{"events": [], "duration": 5, "settle": 100000}',
      "parameters: ControlBox settle must be an integer in 1..t_o"),
+    ('{"events": [], "duration": 5, "controller": "ideal"}',
+     "controller: must be circuit or saturating, not 'ideal'"),
     ('{"events": [,], "duration": 5}', "not valid JSON: Expecting value at line 1, column 13"),
     ("\xff\xfe", "not UTF-8 text"),
 ]

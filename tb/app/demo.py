@@ -233,7 +233,8 @@ def _summary(results):
             served = any(d["select"][0] >> i & 1 for d in res.run.digital)
             before = scenarios.SLUGGISH
             after = tunes[-1]["result_codes"] if tunes else before
-            ev = Evaluator(ch.name, window_ticks=b.window, scenario=scen)
+            ev = Evaluator(ch.name, window_ticks=b.window, scenario=scen,
+                           controller=b.controller)
             m_before, m_after = ev.metrics(before), ev.metrics(after)
             g_before = [float(x) for x in ev.gains(np.array(before))]
             g_after = [float(x) for x in ev.gains(np.array(after))]
@@ -350,6 +351,7 @@ def _run_into(outs, mode, overrides):
                "pso": results["sustained"].bridge.pso_params,
                "input_sync": results["sustained"].bridge.core_params["input_sync"],
                "switch_regs": results["sustained"].bridge.core_params["switch_regs"],
+               "controller": results["sustained"].bridge.controller,
                "momentary_tuner_called": results["momentary"].notes["tuner_called"],
                "sustained_live_experiment": results["sustained"].bridge.live_experiment,
                "sustained_fitness": results["sustained"].notes["fitness"],
@@ -378,6 +380,8 @@ def run_demo(out_dir, mode="online", overrides=None):
     chip = (f"{core['input_sync']}-flop synchronisers" if core["input_sync"]
             else "no synchronisers") + (", registered switches" if core["switch_regs"]
                                         else ", unregistered switches")
+    if results["sustained"].bridge.controller == "saturating":
+        chip += ", PID stages on their rails"
     print(f"swarmpid demo: the paper's experiment (N=3 channels, M=1 PID block, one PSO tuner, "
           f"{chip}; 1 time equivalent = {results['sustained'].te} ticks, t_o = 3 t.e.)")
     _print_table(summary["rows"], results["sustained"].te)

@@ -25,6 +25,8 @@ key                 meaning
 ``switch_regs``     ``true`` (default, as the chip has them): the analog switches are driven
                     from flip-flops, a tick after the logic decides; ``false``: from the
                     logic's nets (the plain core)
+``controller``      the PID blocks' model: ``circuit`` (default, the circuit's linear model)
+                    or ``saturating`` (every op-amp stage on its rails)
 ``initial_gains``   one ``[kp, ki, kd]`` for all channels or one per channel (default
                     ``[2, 0, 0]``: the demo's sluggish P-only codes)
 ``events``          list of ``{"at": T, "channel": NAME_OR_INDEX, "disturbance": D}``: at
@@ -61,7 +63,7 @@ __all__ = ["ScenarioFileError", "ScenarioSpec", "load_scenario", "run_scenario"]
 
 _KEYS = {"name", "channels", "pid_blocks", "mode", "preset", "pso", "window", "t_o",
          "fault_retry", "settle", "max_retunes", "input_sync", "switch_regs",
-         "initial_gains", "events", "duration"}
+         "controller", "initial_gains", "events", "duration"}
 _CHANNELS = ("motor", "thermal", "gyro")
 #: longest run accepted, in t.e. (a typo of 1e6 would otherwise run for days)
 MAX_DURATION = 1000.0
@@ -300,6 +302,10 @@ def _bridge_params(path, data, n):
     if not isinstance(regs, bool):
         _fail(path, "switch_regs", f"must be true or false, not {_show(regs)}")
     bridge["switch_regs"] = regs
+    controller = data.get("controller", "circuit")
+    if controller not in ("circuit", "saturating"):
+        _fail(path, "controller", f"must be circuit or saturating, not {_show(controller)}")
+    bridge["controller"] = controller
     return bridge
 
 
@@ -499,5 +505,5 @@ def run_scenario(spec, *, backend="amaranth", vcd=None, progress=False):
     core = b.core_params
     notes = {"time_equivalent_ticks": te, "ticks": run.ticks, "wall": run.wall,
              "input_sync": core["input_sync"], "switch_regs": core["switch_regs"],
-             "channels": per, "tunes": run.tunes}
+             "controller": b.controller, "channels": per, "tunes": run.tunes}
     return scenarios.ScenarioResult(spec.name, b, run, events, notes)

@@ -24,8 +24,10 @@ to that tolerance and makes idle channels free.
 import numpy as np
 
 from analog_models.affine_stepper import AffineLoopStepper
-from analog_models.closed_loop import BatchedController
+from analog_models.circuit_controller import CircuitController
+from analog_models.closed_loop import BatchedController, LoopResult
 from analog_models.comparator import WindowComparator
+from analog_models.scalar_loop import ScalarLoop
 
 __all__ = ["AnalogChannel", "hold_controller"]
 
@@ -66,7 +68,10 @@ class AnalogChannel:
     fast : bool
         Step the loop with :class:`~analog_models.affine_stepper.AffineLoopStepper` (affine
         blocks where the loop is affine, checked, exact steps elsewhere; agrees with the exact
-        stepper to ~1e-13 V) instead of ``ClosedLoop.simulate`` alone.
+        stepper to ~1e-13 V) instead of ``ClosedLoop.simulate`` alone; a PID block of an
+        evaluator with ``controller="saturating"`` (every stage on its rails, not affine) with
+        :class:`~analog_models.scalar_loop.ScalarLoop` (equal to ``ClosedLoop.simulate`` to
+        rounding) unless the op-amps' slew binds.
     test_step : float, optional
         The live experiment's test step (V): while the offset is on, ``v_ref`` is
         ``set_point - test_step``. Default the channel's replica step ``v_final -
@@ -172,6 +177,8 @@ class AnalogChannel:
         in :meth:`tb.bridge.evaluation.Evaluator.controllers`; states and rails kept)."""
         c = self.ev.controllers(np.array([codes]))
         if self.gain != 1.0:
+            if isinstance(c, CircuitController):
+                return CircuitController(c.circuit, c.codes, input_gain=c.input_gain * self.gain)
             c.B = c.B * self.gain
             c.D = c.D * self.gain
         return c
@@ -263,7 +270,10 @@ class AnalogChannel:
         if ticks <= 0:
             return None
         d = self.decimation
-        if self.fast:
+        if self.fast and isinstance(self.controller, CircuitController) and \
+                not self._slew_binds():
+            res = self._scalar_run(ticks * d)
+        elif self.fast and not isinstance(self.controller, CircuitController):
             if self._stepper is None:
                 self._stepper = AffineLoopStepper(self.loop, self.controller, self.v_ref)
             res = self._stepper.simulate(ticks * d, self.x[0], self.p_prev, self.xc)
@@ -296,6 +306,22 @@ class AnalogChannel:
                               u.tolist()))
         self.tick += ticks
         return vm, e, u, oob
+
+    def _slew_binds(self):
+        lo, hi = self.ev.circuit.rails
+        return self.ev.circuit.opamp.slew_rate * self.loop.dt < hi - lo
+
+    def _scalar_run(self, n):
+        """``n`` samples of the stage-saturating circuit in the loop by
+        :class:`~analog_models.scalar_loop.ScalarLoop` (``ClosedLoop.simulate``'s recursion on
+        floats, equal to it to rounding), as a :class:`LoopResult` of a batch of one."""
+        if self._stepper is None:
+            self._stepper = ScalarLoop(self.loop, self.controller)
+        md = self.loop.model
+        X = md.lift(self.x[0], self.p_prev)
+        v, e, u, X, xc = self._stepper.run(X, self.xc[0], self.v_ref, n)
+        return LoopResult(None, None, v[None, :], e[None, :], u[None, :], None,
+                          np.array([X]), np.array([xc]))
 
     def window_bits(self, ticks, record=None, direction=None):
         """Advance a whole evaluation window; return the sensor bit streams (err, ovs).

@@ -112,6 +112,7 @@ class CouplingLoop:
         self.two_step = bool(params.get("two_step"))
         self.small_step = bridge.small_step
         self.stress_gain = bridge.stress_gain
+        self.controller = bridge.controller
         self.stressed = self.two_step and bool(params.get("stress_step"))
         #: two-step core: windows opened so far, mod 2 (each evaluation is a large step's
         #: window, then a small step's; mod 3 with the stressed small step's third); with
@@ -295,7 +296,8 @@ class CouplingLoop:
         if key not in self.replica_tables:
             ev = Evaluator(self.names[chan], window_ticks=self.window, scenario=scenario,
                            small_step=self.small_step if small else None,
-                           stress_gain=self.stress_gain if stress else None)
+                           stress_gain=self.stress_gain if stress else None,
+                           controller=self.controller)
             part = ev.stress if stress else ev.small if small else ev
             self.replica_tables[key] = part.bit_table()
         eb, ob = self.replica_tables[key]

@@ -203,6 +203,11 @@ class MixedSignalBridge:
         The core drives the analog switches from flip-flops (``SwarmPidCore(switch_regs=)``;
         default True, as the chip has them; False: from the logic's nets): the banks take
         each code one tick later, and so does every answer.
+    controller : {"circuit", "saturating"}
+        The PID blocks' model in the live loops and the replica experiments
+        (:class:`~tb.bridge.evaluation.Evaluator`): the circuit's linear model (default) or
+        every stage on its rails (closer to SPICE where stages rail; the live loops then run
+        :class:`~analog_models.scalar_loop.ScalarLoop`, not the affine stepper).
     clock_period : float
         Seconds per clock cycle on the VCD's time axis (on the cocotb backends also the
         simulator's clock period, so it must be a multiple of 4 ps there).
@@ -215,9 +220,14 @@ class MixedSignalBridge:
                  initial_gains=None, clock_period=1e-6, progress=False, fault_retry=None,
                  live_experiment="default", beta_shift=0, late_weights=False,
                  small_step=None, input_sync=DEFAULT_INPUT_SYNC,
-                 switch_regs=DEFAULT_SWITCH_REGS, stress_gain=None):
+                 switch_regs=DEFAULT_SWITCH_REGS, stress_gain=None, controller="circuit"):
         if mode not in ("online", "replica"):
             raise ValueError(f"mode must be 'online' or 'replica', not {mode!r}")
+        if controller not in ("circuit", "saturating"):
+            raise ValueError(f"MixedSignalBridge controller must be 'circuit' or "
+                             f"'saturating', not {controller!r}")
+        #: the PID blocks' model, "circuit" (linear) or "saturating"
+        self.controller = controller
         live = self._live_parameters(live_experiment, mode, window, settle,
                                      small_step is not None)
         if small_step is not None and mode != "replica" and live is None:
@@ -242,14 +252,15 @@ class MixedSignalBridge:
                                live_experiment=None if live is None else dict(live),
                                beta_shift=beta_shift, late_weights=late_weights,
                                small_step=small_step, input_sync=input_sync,
-                               switch_regs=switch_regs, stress_gain=stress_gain)
+                               switch_regs=switch_regs, stress_gain=stress_gain,
+                               controller=controller)
         self.mode = mode
         #: the core's live-experiment parameters (ticks), or None when it is off
         self.live_experiment = live
         self.names = tuple(channels)
         self.evaluators = [Evaluator(name, window_ticks=window, beta_shift=beta_shift,
                                      late_weights=late_weights, small_step=small_step,
-                                     stress_gain=stress_gain)
+                                     stress_gain=stress_gain, controller=controller)
                            for name in self.names]
         self.window = window
         params = pso_preset(preset, **(pso or {}))

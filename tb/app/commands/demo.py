@@ -36,6 +36,11 @@ def add_arguments(parser):
                              "--particles and --iterations)")
     add_backend_argument(parser)
     add_chip_arguments(parser)
+    parser.add_argument("--controller", choices=("circuit", "saturating"), default="circuit",
+                        help="the PID blocks' model in the live loops and the fitness "
+                             "experiments: the circuit's linear model (default) or every "
+                             "op-amp stage on its rails (saturating: closer to SPICE at high "
+                             "codes, ~1.2-1.5x the analog time)")
     parser.add_argument("--full-vcd", action="store_true",
                         help="keep the bridge harness's bit player (bench.top.player, "
                              "2 bits per window tick) in the VCD files")
@@ -52,6 +57,8 @@ def run(args):
                  "pso": dict(particles=args.particles, iterations=args.iterations,
                              seed=args.seed),
                  "input_sync": args.input_sync, "switch_regs": args.switch_regs}
+    if args.controller != "circuit":
+        overrides["controller"] = args.controller
     if args.backend != "amaranth":
         overrides["backend"] = args.backend
     if getattr(args, "full_vcd", False):
