@@ -11,7 +11,7 @@ def _row(**kw):
            "gains_after": [2.0, 30.0, 0.0], "window_ticks": 250, "fitness_before": 480,
            "fitness_after": 37, "iae_before": 0.5, "iae_after": 0.01, "overshoot_before": 0.0,
            "overshoot_after": 3.25, "tuning_te": 12.0, "evaluations": 99, "guard_share": 0.5,
-           "afe_power_adaptive_uW": None, "afe_power_fixed_uW": None, "warnings": []}
+           "warnings": []}
     row.update(kw)
     return row
 

@@ -26,11 +26,11 @@ from fractions import Fraction
 
 import numpy as np
 
-from analog_models.opamp import OpAmp
 from tb.app import figures, scenarios
 from tb.bridge.evaluation import Evaluator
 from tb.io.atomic import atomic_write
-from tb.studies.linear_check import top_code_warning
+from tb.studies.linear_check import linear_check, top_code_warning
+from tb.studies.power_budget import budget_lines, run_budget
 from tb.studies.tune_report import fitness_maximum, metrics_record, step_warnings
 from tb.io.output_set import OutputSet
 from tb.io.progress import Progress
@@ -220,7 +220,6 @@ def result_warnings(ev, codes, metrics):
 
 def _summary(results):
     rows = []
-    opamp = OpAmp()
     scenario_of = {"momentary": {0: "load"}, "sustained": {0: "load"},
                    "contention": {0: "load", 1: "draught", 2: "drag"}}
     for name, res in results.items():
@@ -238,11 +237,6 @@ def _summary(results):
             m_before, m_after = ev.metrics(before), ev.metrics(after)
             g_before = [float(x) for x in ev.gains(np.array(before))]
             g_after = [float(x) for x in ev.gains(np.array(after))]
-            samples = res.run.analog[i]
-            vm = np.array([x[1] for x in samples]) if samples else np.zeros(0)
-            dt = ch.tick_seconds
-            p_adapt = float(opamp.supply_power(vm, dt, adaptive=True)) if len(vm) > 2 else None
-            p_fixed = float(opamp.supply_power(vm, dt, adaptive=False)) if len(vm) > 2 else None
             f_before, f_after = (int(f) for f in ev.fitness(np.array([before, after])))
             rows.append({
                 "scenario": name, "channel": ch.name, "event": scen,
@@ -265,11 +259,30 @@ def _summary(results):
                 else 0.0,
                 "max_deviation_V": max((t.get("max_deviation", 0.0) for t in tunes),
                                        default=0.0),
-                "afe_power_adaptive_uW": None if p_adapt is None else p_adapt * 1e6,
-                "afe_power_fixed_uW": None if p_fixed is None else p_fixed * 1e6,
                 "waiting_ticks": res.notes.get("waiting_ticks", {}).get(ch.name),
             })
     return rows
+
+
+def _budgets(results, outs):
+    """Per scenario, :func:`tb.studies.power_budget.run_budget` of its run (each channel's
+    loop crossover at the codes it holds at the end, from the linear check; the core's
+    toggles from its VCD, staged in ``outs``)."""
+    crossover = {}
+    out = {}
+    for name, res in results.items():
+        b, run = res.bridge, res.run
+        f_loop = []
+        for i, ev in enumerate(b.evaluators):
+            codes = tuple(run.digital[-1]["store"][i]) if run.digital else scenarios.SLUGGISH
+            key = (ev.channel.name, codes)
+            if key not in crossover:
+                wc = linear_check(ev, codes)["crossover_rad_s"]
+                # no gain crossover (a loop gain under 1 everywhere): the tick rate / 100
+                crossover[key] = wc / (2 * np.pi) if wc else 0.01 / ev.tick_seconds
+            f_loop.append(crossover[key])
+        out[name] = run_budget(b, run, f_loop, outs.stage(os.path.basename(res.notes["vcd"])))
+    return out
 
 
 def _print_table(rows, te):
@@ -283,8 +296,7 @@ def table_lines(rows, te):
     """The lines :func:`_print_table` prints."""
     head = (f"{'scenario':<11}{'channel':<9}{'event':<9}{'tier':<14}{'codes':<25}"
             f"{'Kp, Ki, Kd after':<26}{'F before->after':<17}{'IAE before->after':<22}"
-            f"{'OS% b->a':<14}{'tune t.e.':>9}{'evals':>7}{'guard%':>7}"
-            f"{'AFE uW adapt/fixed':>20}")
+            f"{'OS% b->a':<14}{'tune t.e.':>9}{'evals':>7}{'guard%':>7}")
     lines = [head, "-" * len(head)]
     for r in rows:
         codes = f"{tuple(r['codes_before'])}->{tuple(r['codes_after'])}"
@@ -293,12 +305,10 @@ def table_lines(rows, te):
         fit = f"{r['fitness_before']}->{r['fitness_after']}"
         iae = f"{r['iae_before']:.3g}->{r['iae_after']:.3g}"
         os_ = f"{r['overshoot_before']:.1f}->{r['overshoot_after']:.1f}"
-        pw = ("-" if r["afe_power_adaptive_uW"] is None else
-              f"{r['afe_power_adaptive_uW']:.1f}/{r['afe_power_fixed_uW']:.1f}")
         lines.append(f"{r['scenario']:<11}{r['channel']:<9}{r['event']:<9}{r['tier']:<14}"
                      f"{codes:<25}{gains:<26}{fit:<17}{iae:<22}{os_:<14}"
                      f"{r['tuning_te']:>9.1f}{r['evaluations']:>7}"
-                     f"{100 * r['guard_share']:>7.0f}{pw:>20}")
+                     f"{100 * r['guard_share']:>7.0f}")
     windows = sorted({r["window_ticks"] for r in rows})
     for w in windows:
         lines.append(
@@ -344,6 +354,8 @@ def _run_into(outs, mode, overrides):
     progress.note("figures ...")
     figures = [outs.final(os.path.basename(p)) for p in _figures(results, outs.new)]
     rows = _summary(results)
+    progress.note("power budget ...")
+    budgets = _budgets(results, outs)
     wall = time.perf_counter() - start
     summary = {"rows": rows, "wall_seconds": wall,
                "time_equivalent_ticks": results["sustained"].te,
@@ -356,6 +368,7 @@ def _run_into(outs, mode, overrides):
                "sustained_live_experiment": results["sustained"].bridge.live_experiment,
                "sustained_fitness": results["sustained"].notes["fitness"],
                "sustained_guard_share": results["sustained"].notes["guard_share"],
+               "power_budget": budgets,
                "contention_order": results["contention"].notes["order"],
                "contention_waiting_ticks": results["contention"].notes["waiting_ticks"],
                "files": [p for r in results.values()
@@ -385,6 +398,12 @@ def run_demo(out_dir, mode="online", overrides=None):
     print(f"swarmpid demo: the paper's experiment (N=3 channels, M=1 PID block, one PSO tuner, "
           f"{chip}; 1 time equivalent = {results['sustained'].te} ticks, t_o = 3 t.e.)")
     _print_table(summary["rows"], results["sustained"].te)
+    print()
+    for line in budget_lines(summary["power_budget"]):
+        print(line)
+    print("adaptive: each op-amp biased for the bandwidth its stage must keep (weak inversion: "
+          "GBW ~ bias), at least 1 % of its 17 uA; fixed: 17 uA each; comparators alike in "
+          "both; load power excluded (tb/studies/power_budget.py)")
     print()
     print(f"momentary pulse: tuner called: {summary['momentary_tuner_called']}")
     sus = results["sustained"]
