@@ -127,6 +127,7 @@ def test_bits_study_adds_the_lut_count_of_the_core():
     res = run_sweep(SweepConfig(studies=("bits",), plants=("gyro",), seeds=2, bits=(2,)),
                     jobs=1)
     (row,) = res["summary"]["bits"]
+    assert "error" not in res["synth"][2], res["synth"][2]
     assert row["lut4"] > 0 and row["ff"] > 0 and row["ram40"] >= 0
     assert res["synth"][2]["lut4"] == row["lut4"]
 

@@ -27,6 +27,13 @@ def test_synthesis_retries_a_silent_abc9_crash_with_dff(tmp_path):
     with pytest.raises(RuntimeError) as info:
         synthesis.run_synth(loud, tmp_path, "synth_ice40 {fallback} -top x", 10)
     assert str(info.value) == "yosys synth_ice40 failed: ERROR: no such module"
+    # a silent failure with -dff too is tried once more (the WebAssembly Yosys, once, under
+    # load); the third call succeeds here
+    flaky = tmp_path / "flaky"
+    once = _fake_yosys(tmp_path, f'echo x >> {flaky}\n'
+                                 f'[ "$(wc -l < {flaky})" -ge 3 ] && exit 0\nexit 1\n')
+    assert synthesis.run_synth(once, tmp_path, "synth_ice40 {fallback} -top x", 10) == "-dff"
+    assert len(flaky.read_text().splitlines()) == 3
     silent = _fake_yosys(tmp_path, "exit 1\n")
     with pytest.raises(RuntimeError) as info:
         synthesis.run_synth(silent, tmp_path, "synth_ice40 {fallback} -top x", 10)

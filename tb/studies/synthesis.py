@@ -46,9 +46,11 @@ ABC9_FALLBACK = "-dff"
 
 def run_synth(yosys, work, script, timeout):
     """Run a ``synth_ice40`` script (``{fallback}`` in it: where an option may go); on a
-    silent failure (the ABC9 crash) once more with :data:`ABC9_FALLBACK`. Returns the
+    silent failure (the ABC9 crash) once more with :data:`ABC9_FALLBACK`, and on a second
+    silent failure a third time with it (the full suite once saw the WebAssembly Yosys exit
+    without a word with the fallback too, on a core that synthesised alone). Returns the
     option the successful run took (``""`` or the fallback)."""
-    for extra in ("", ABC9_FALLBACK):
+    for extra in ("", ABC9_FALLBACK, ABC9_FALLBACK):
         proc = subprocess.run(yosys + ["-q", "-p", script.format(fallback=extra)], cwd=work,
                               capture_output=True, text=True, timeout=timeout)
         if proc.returncode == 0:

@@ -38,7 +38,7 @@ def add_arguments(parser):
     add_chip_arguments(parser)
     parser.add_argument("--controller", choices=("circuit", "saturating"), default="circuit",
                         help="the PID blocks' model in the live loops and the fitness "
-                             "experiments: the circuit's linear model (default) or every "
+                             "experiments: the circuit's linear model or every "
                              "op-amp stage on its rails (saturating: closer to SPICE at high "
                              "codes, ~1.2-1.5x the analog time)")
     parser.add_argument("--full-vcd", action="store_true",

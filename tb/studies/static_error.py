@@ -1,0 +1,84 @@
+"""Steady-state error of a channel's loop from its op-amps' input offset and bias current.
+
+With integral action the loop comes to rest where the integrator's input current is zero. The
+integrator stage sees the error through its attenuator (``alpha``, Thevenin resistance
+``R_th``) and its switched conductance ``G_i``, so at rest ``G_tot (alpha e - vos_i) =
+I_b`` with ``G_tot = G_i / (1 + G_i R_th)``::
+
+    e_ss = (vos_i + I_b / G_tot) / alpha
+
+The other stages' offsets (P, D, summer) are absorbed by the integrator (its capacitor takes
+whatever voltage holds the output); only the integrator's own offset and bias current remain,
+both divided by the attenuation. That is the price of the attenuator that keeps resistors
+on chip (10 MOhm and less): ``alpha = 1e-3`` turns the OPA333's 10 uV maximum offset into
+10 mV of error. Bias current is not in the time-stepped models; it enters as the equivalent
+offset ``I_b / G_tot`` here (worst case: both of one sign).
+
+Sources: OPA333 (TI datasheet): input offset 2 uV typical, 10 uV maximum; input bias current
++-70 pA typical, +-200 pA maximum (25 C).
+"""
+
+import numpy as np
+
+from analog_models.pid_circuit import PidCircuit
+from tb.bridge.evaluation import Evaluator, ranges_for_bits
+
+__all__ = ["OFFSET_MAX", "BIAS_TYPICAL", "BIAS_MAX", "static_error", "design",
+           "static_error_rows"]
+
+#: OPA333: input offset voltage, maximum (V).
+OFFSET_MAX = 10e-6
+#: OPA333: input bias current, typical and maximum (A).
+BIAS_TYPICAL = 70e-12
+BIAS_MAX = 200e-12
+
+
+def static_error(circuit, codes, offset=OFFSET_MAX, bias_current=BIAS_TYPICAL):
+    """``|e_ss|`` (V) of a loop with integral action at ``codes`` (module docstring), the
+    integrator's offset and bias current of one sign; ``inf`` without integral action
+    (ki code 0: the loop keeps a proportional error that no offset sets)."""
+    g = float(circuit.ri_bank.conductance(np.array([int(codes[1])]))[0])
+    if g <= 0:
+        return float("inf")
+    g_tot = g / (1.0 + g * circuit.attenuator_thevenin)
+    return (abs(offset) + abs(bias_current) / g_tot) / circuit.integrator_attenuation
+
+
+def design(channel, max_resistance, gain_bits=4, **kwargs):
+    """The channel's PID circuit with resistors up to ``max_resistance`` (``circuit_for``'s
+    rule otherwise); raises ``ValueError`` where the ranges cannot be built so."""
+    r = ranges_for_bits(channel.ranges, gain_bits)
+    return PidCircuit.design_for_ranges(*r.maxima, gain_bits,
+                                        derivative_hf_gain=channel.derivative_n,
+                                        max_resistance=max_resistance, **kwargs)
+
+
+def static_error_rows(names=("motor", "thermal", "gyro"), codes=None,
+                      max_resistances=(10e9, 10e6)):
+    """Per channel and design: the largest part, the attenuation and ``e_ss`` at ``codes``
+    (default each channel's replica optimum) and at ki code 1 (the smallest conductance), as
+    a share of the comparator band (10 % of the step)."""
+    rows = []
+    for name in names:
+        ev = Evaluator(name)
+        ch = ev.channel
+        at = codes.get(name) if codes else None
+        if at is None:
+            table = ev.table().reshape((16, 16, 16))
+            at = tuple(int(c) for c in np.argwhere(table == table.min())[0])
+        band = 0.1 * abs(ch.v_final - ch.v_initial)
+        for r_max in max_resistances:
+            try:
+                c = design(ch, r_max)
+            except ValueError as exc:
+                rows.append({"channel": name, "max_resistance": r_max, "error": str(exc)})
+                continue
+            comp = c.components()
+            largest = max(comp[k] for k in ("r1", "r2_unit", "ri_unit", "rd", "rs", "r_sum"))
+            e_opt = static_error(c, at)
+            e_low = static_error(c, (at[0], 1, at[2]))
+            rows.append({"channel": name, "max_resistance": r_max, "codes": list(at),
+                         "largest_resistor": largest, "alpha": c.integrator_attenuation,
+                         "problems": c.realism_problems(), "e_ss": e_opt, "e_ss_ki1": e_low,
+                         "band": band, "e_ss_max_bias": static_error(c, at, bias_current=BIAS_MAX)})
+    return rows

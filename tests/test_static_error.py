@@ -1,0 +1,50 @@
+"""tb/studies/static_error.py: the steady-state error an integrator's offset leaves, against the
+stage-saturating circuit model in a closed loop run to rest (an independent simulation of the
+same physics: PidSimulator's offsets in every stage)."""
+
+import numpy as np
+import pytest
+
+from analog_models.circuit_controller import CircuitController
+from tb.bridge.evaluation import channel_preset
+from tb.studies.static_error import OFFSET_MAX, design, static_error, static_error_rows
+
+
+@pytest.mark.parametrize("name, r_max, vos_i", [("gyro", 10e9, 2e-3), ("motor", 10e6, 20e-6),
+                                                ("gyro", 10e6, -30e-6)])
+def test_offset_error_is_the_integrator_offset_over_the_attenuation(name, r_max, vos_i):
+    ch = channel_preset(name)
+    # every stage offset: only the integrator's may remain at rest
+    offsets = [3e-3, vos_i, -2e-3, 1e-3]
+    c = design(ch, r_max, offsets=offsets)
+    codes = (6, 6, 6)
+    loop = ch.closed_loop()
+    res = loop.simulate(CircuitController(c, codes), ch.v_final, 16 * ch.n_steps,
+                        x0=loop.plant.operating_point(output=ch.v_final).x[None, :],
+                        store=("e",))
+    e_end = float(np.mean(res.e[0, -ch.n_steps // 10:]))
+    want = vos_i / c.integrator_attenuation
+    assert e_end == pytest.approx(want, rel=0.02, abs=1e-7)
+    # the closed form without bias current, and the sign-free worst case with it
+    assert static_error(c, codes, offset=vos_i, bias_current=0.0) == pytest.approx(abs(want))
+    assert static_error(c, codes) > static_error(c, codes, bias_current=0.0) == \
+        pytest.approx(OFFSET_MAX / c.integrator_attenuation)
+
+
+def test_bias_current_error_is_the_current_through_the_integrator_resistance():
+    c = design(channel_preset("motor"), 10e9)
+    g = float(c.ri_bank.conductance(np.array([1]))[0])
+    r_tot = 1 / g + c.attenuator_thevenin
+    assert static_error(c, (6, 1, 6), offset=0.0, bias_current=70e-12) == \
+        pytest.approx(70e-12 * r_tot / c.integrator_attenuation)
+    assert static_error(c, (6, 0, 6)) == float("inf")
+
+
+def test_rows_name_the_thermal_exception_and_the_buildable_designs():
+    rows = static_error_rows(codes={"motor": (6, 6, 6), "thermal": (2, 6, 2),
+                                    "gyro": (5, 7, 5)})
+    by = {(r["channel"], r["max_resistance"]): r for r in rows}
+    assert "kd_max must be realisable" in by[("thermal", 10e6)]["error"]
+    for name in ("motor", "gyro"):
+        assert by[(name, 10e6)]["problems"] == [] and by[(name, 10e9)]["problems"]
+        assert by[(name, 10e6)]["largest_resistor"] <= 10e6
