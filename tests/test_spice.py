@@ -146,23 +146,13 @@ def _within(model, spice):
 @pytest.mark.parametrize("channel, codes, known", [
     pytest.param(*case, marks=() if case[:2] == ("motor", (15, 15, 15)) else pytest.mark.slow)
     for case in LOOP_CASES], ids=[f"{c}-{','.join(map(str, k))}" for c, k, _ in LOOP_CASES])
-def test_closed_loop_pid_simulator_matches_spice(channel, codes, known, need_ngspice,
-                                                 request):
+def test_closed_loop_circuit_models_match_spice(channel, codes, known, need_ngspice, request):
+    """PidSimulator in a sample-by-sample loop, and the fitness loop with every stage on its
+    rails (Evaluator(controller="saturating")), against one ngspice run."""
     if known:
         request.applymarker(pytest.mark.xfail(strict=True, reason=known))
     result = loop_check(channel, codes)
     _within(result["pid_simulator"], result["spice"])
-
-
-@pytest.mark.parametrize("channel, codes, known", [
-    pytest.param(*case, marks=() if case[:2] == ("motor", (15, 15, 15)) else pytest.mark.slow)
-    for case in LOOP_CASES], ids=[f"{c}-{','.join(map(str, k))}" for c, k, _ in LOOP_CASES])
-def test_closed_loop_saturating_model_matches_spice(channel, codes, known, need_ngspice,
-                                                    request):
-    # the fitness loop with every stage on its rails (Evaluator(controller="saturating"))
-    if known:
-        request.applymarker(pytest.mark.xfail(strict=True, reason=known))
-    result = loop_check(channel, codes)
     _within(result["saturating"], result["spice"])
     assert result["saturating"]["max_dv"] <= 2.5e-3
 
