@@ -73,6 +73,11 @@ class OpAmp:
     offset : float
         Input offset voltage (V), added to the non-inverting input. Default 0 (nominal part);
         OPA333 maximum is 10 uV -- pass e.g. ``10e-6`` for a worst-case study.
+    input_bias_current : float
+        Current into each input pin (A), ``|I_b| <= 1 uA``. Default 0 (nominal part). The
+        OPA333 datasheet gives +-70 pA typical, +-200 pA maximum at 25 C (most of it the
+        packaged part's input ESD-diode leakage); see :class:`~analog_models.pid_circuit.
+        PidSimulator` for where it acts in the PID stages.
     quiescent_current : float
         Supply current with the fixed (static) bias (A). Default 17 uA (OPA333 typical). The
         fixed bias is sized to support the full slew rate ``slew_rate`` at all times.
@@ -90,7 +95,8 @@ class OpAmp:
 
     Attributes
     ----------
-    a0, gbw, slew_rate, headroom, offset, quiescent_current, bias_floor, bias_margin, v_dd : float
+    a0, gbw, slew_rate, headroom, offset, input_bias_current, quiescent_current, bias_floor, \
+bias_margin, v_dd : float
         The parameters above.
     v_mid : float
         Signal ground ``v_dd / 2`` (V).
@@ -111,12 +117,12 @@ class OpAmp:
     ValueError
         If a parameter is out of range (``a0 > 1``, ``gbw``, ``slew_rate``,
         ``quiescent_current`` > 0, ``0 <= headroom < v_dd/2``, ``|offset| <= 0.1 V``,
-        ``0 < bias_floor <= 1``, ``bias_margin >= 1``, ``1.8 <= v_dd <= 5.5``).
+        ``|input_bias_current| <= 1e-6 A``, ``0 < bias_floor <= 1``, ``bias_margin >= 1``, ``1.8 <= v_dd <= 5.5``).
     """
 
     def __init__(self, a0=10.0 ** (130.0 / 20.0), gbw=350e3, slew_rate=0.16e6, headroom=0.05,
                  offset=0.0, quiescent_current=17e-6, bias_floor=0.1, bias_margin=2.0,
-                 v_dd=V_DD):
+                 v_dd=V_DD, input_bias_current=0.0):
         o = "OpAmp"
         self.v_dd = _check_real(o, "v_dd", v_dd, minimum=1.8, maximum=5.5)
         self.a0 = _check_real(o, "a0", a0, minimum=1.0, min_open=True)
@@ -125,6 +131,8 @@ class OpAmp:
         self.headroom = _check_real(o, "headroom", headroom, minimum=0.0,
                                     maximum=self.v_dd / 2, max_open=True)
         self.offset = _check_real(o, "offset", offset, minimum=-0.1, maximum=0.1)
+        self.input_bias_current = _check_real(o, "input_bias_current", input_bias_current,
+                                              minimum=-1e-6, maximum=1e-6)
         self.quiescent_current = _check_real(o, "quiescent_current", quiescent_current,
                                              minimum=0.0, min_open=True)
         self.bias_floor = _check_real(o, "bias_floor", bias_floor, minimum=0.0, maximum=1.0,
@@ -140,6 +148,7 @@ class OpAmp:
     def __repr__(self):
         return (f"OpAmp(a0={self.a0:g}, gbw={self.gbw:g}, slew_rate={self.slew_rate:g}, "
                 f"headroom={self.headroom:g}, offset={self.offset:g}, "
+                f"input_bias_current={self.input_bias_current:g}, "
                 f"quiescent_current={self.quiescent_current:g})")
 
     # ---------------------------------------------------------------- closed-form helpers

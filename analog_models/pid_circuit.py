@@ -196,6 +196,12 @@ class PidCircuit:
         Op-amp model of all four stages. Default :class:`OpAmp` () (OPA333-class).
     offsets : sequence of 4 float, optional
         Input offsets (V) of the P, I, D and summer op-amps; default ``opamp.offset`` each.
+    bias_currents : sequence of 4 float, optional
+        Currents (A) into the inverting inputs of the P, I, D and summer op-amps (their
+        non-inverting inputs sit at ``V_MID``, where a bias current does nothing); default
+        ``opamp.input_bias_current`` each. Any other constant current into one of those
+        nodes (a switch's junction leakage, a switched-capacitor resistor's charge injection)
+        adds to it. Where each acts: :class:`PidSimulator`.
     mismatch_sigma : float
         Unit-element mismatch of the three banks (relative sigma, 0..0.2). Default 0.
     resistor_process, capacitor_process : float
@@ -223,6 +229,7 @@ class PidCircuit:
     resistor_process, capacitor_process, mismatch_sigma : float
     opamp : OpAmp
     offsets : numpy.ndarray, shape (4,)
+    bias_currents : numpy.ndarray, shape (4,)
     rails : tuple of float
         ``(u_min, u_max)`` relative to ``V_MID`` (V) -- the op-amp output swing,
         (-2.45, 2.45) V by default. Every stage output is limited to it.
@@ -239,7 +246,7 @@ class PidCircuit:
     ValueError
         Values out of range (non-positive components, ``gain_bits`` outside 2..8,
         ``integrator_attenuation`` outside (0, 1], ``offsets`` not 4 finite values within
-        +-0.1 V, process factors outside [0.5, 2]).
+        +-0.1 V, ``bias_currents`` not 4 finite values within +-1 uA, process factors outside [0.5, 2]).
     """
 
     def __init__(self, gain_bits=4, *, r1=100e3, r2_unit=100e3, ri_unit=10e6, ci=100e-12,
@@ -247,7 +254,7 @@ class PidCircuit:
                  cd_unit=100e-12, rs=1e6, derivative_summer_gain=1.0, r_sum=100e3,
                  r_switch=500.0, opamp=None,
                  offsets=None, mismatch_sigma=0.0, resistor_process=1.0, capacitor_process=1.0,
-                 seed=None, rng=None):
+                 seed=None, rng=None, bias_currents=None):
         o = "PidCircuit"
         self.gain_bits = _check_int(o, "gain_bits", gain_bits, minimum=2, maximum=8)
         self.max_code = (1 << self.gain_bits) - 1
@@ -290,6 +297,17 @@ class PidCircuit:
             raise ValueError(f"PidCircuit offsets must be 4 finite values within +-0.1 V, not "
                              f"{_fmt(offsets)}")
         self.offsets = off
+        if bias_currents is None:
+            bias_currents = [opamp.input_bias_current] * 4
+        try:
+            ib = np.asarray(bias_currents, dtype=float)
+        except (TypeError, ValueError):
+            raise TypeError(f"PidCircuit bias_currents must be 4 real numbers, not "
+                            f"{_fmt(bias_currents)}") from None
+        if ib.shape != (4,) or not np.all(np.isfinite(ib)) or np.any(np.abs(ib) > 1e-6):
+            raise ValueError(f"PidCircuit bias_currents must be 4 finite values within +-1e-06 "
+                             f"A, not {_fmt(bias_currents)}")
+        self.bias_currents = ib
         sigma = _check_real(o, "mismatch_sigma", mismatch_sigma, minimum=0.0, maximum=0.2)
         self.mismatch_sigma = sigma
         gen = _make_rng(o, seed, rng)
@@ -734,6 +752,14 @@ class PidSimulator:
        wind-up of a digital integrator) -- and the derivative capacitor charges through
        ``Rs' + Rd``: ``dv_cd/dt = (e - v_rail - v_cd)/((Rs'+Rd) Cd)``.
 
+    Bias currents ``I_b`` (:attr:`PidCircuit.bias_currents`, into each stage's inverting
+    input) add ``I_b R2`` to ``v_p``, ``I_b Rd`` to ``v_d`` and ``I_b R_sum`` to ``u`` (the
+    current flows through the feedback resistor), and take ``I_b / Ci`` from the integrator
+    capacitor's rate, railed or not: ``dv_ci/dt = (alpha e - vos_i)/(Ri' Ci) - I_b/Ci`` (at
+    ki code 0 the capacitor then ramps at ``I_b / Ci`` until its stage rails -- the model has
+    no reset switch across ``Ci``). While the D stage is railed its capacitor charges towards
+    ``e + I_b Rd - v_rail``.
+
     The slewed outputs do not feed back into the capacitor currents (slewing is ~15 us for a
     full swing, negligible at the loops' time scales). Without saturation or slewing, the
     outputs equal the ZOH discretisation of the ideal :meth:`PidCircuit.state_space` exactly
@@ -772,16 +798,22 @@ class PidSimulator:
         self.clip_input = bool(clip_input)
         self._p = p = circuit.code_parameters(codes)
         self.batch = p["kp"].shape[0]
-        vos_p, vos_i, vos_d, _ = circuit.offsets
+        vos_p, vos_i, vos_d, vos_s = circuit.offsets
+        ib_p, ib_i, ib_d, ib_s = circuit.bias_currents
         has_d = p["has_d"]
         tau = np.where(has_d, p["tau_d"], 1.0)
-        # per-code constants of the step
+        # per-code constants of the step (a zero bias current adds exactly 0.0 to each)
         self._kp = p["kp"]
-        self._c0_p = vos_p * (1.0 + p["kp"])
+        self._c0_p = vos_p * (1.0 + p["kp"]) + ib_p * p["r2"]
         self._k = p["k_int"]
         self._k_dt = p["k_int"] * dt
+        self._ib_ci = ib_i / circuit.ci
+        self._ib_dt = ib_i * dt / circuit.ci
         self._n = p["n_hf"]
-        self._h0_d = vos_d * (1.0 + p["n_hf"])
+        self._rd_ib = ib_d * circuit.rd
+        self._h0_d = vos_d * (1.0 + p["n_hf"]) + self._rd_ib
+        gd = circuit.derivative_summer_gain
+        self._k3 = (3.0 + gd) * vos_s + ib_s * circuit.r_sum
         self._has_d = has_d
         self._phi_d = np.where(has_d, np.exp(-dt / tau), 1.0)
         self._tau = tau
@@ -798,11 +830,13 @@ class PidSimulator:
         v_cd = np.broadcast_to(np.asarray(v_cd, dtype=float), (nb,)).copy()
         lo, hi = circuit.rails
         vos_p, vos_i, vos_d, vos_s = circuit.offsets
-        vp = np.clip(vos_p * (1.0 + p["kp"]), lo, hi)
+        ib_p, _, ib_d, ib_s = circuit.bias_currents
+        vp = np.clip(vos_p * (1.0 + p["kp"]) + ib_p * p["r2"], lo, hi)
         vi = np.clip(vos_i - v_ci, lo, hi)
-        vd = np.clip(np.where(p["has_d"], vos_d + p["n_hf"] * (v_cd + vos_d), vos_d), lo, hi)
+        vd = np.clip(np.where(p["has_d"], vos_d + p["n_hf"] * (v_cd + vos_d), vos_d)
+                     + ib_d * circuit.rd, lo, hi)
         gd = circuit.derivative_summer_gain
-        u = np.clip((3.0 + gd) * vos_s - (vp + vi + gd * vd), lo, hi)
+        u = np.clip((3.0 + gd) * vos_s + ib_s * circuit.r_sum - (vp + vi + gd * vd), lo, hi)
         return PidState(v_ci, v_cd, np.stack([vp, vi, vd, u], axis=-1))
 
     def _check_state(self, state):
@@ -889,17 +923,17 @@ class PidSimulator:
             vp = np.minimum(np.maximum(tgt_p, self._vp - slew), self._vp + slew)
             vi = np.minimum(np.maximum(tgt_i, self._vi - slew), self._vi + slew)
             vd = np.minimum(np.maximum(tgt_d, self._vd - slew), self._vd + slew)
-            tgt_u = np.minimum(np.maximum((3.0 + gd) * vos_s - (vp + vi + gd * vd), lo), hi)
+            tgt_u = np.minimum(np.maximum(self._k3 - (vp + vi + gd * vd), lo), hi)
             u = np.minimum(np.maximum(tgt_u, self._u - slew), self._u + slew)
         else:
             vp, vi, vd = tgt_p, tgt_i, tgt_d
-            u = np.minimum(np.maximum((3.0 + gd) * vos_s - (vp + vi + gd * vd), lo), hi)
+            u = np.minimum(np.maximum(self._k3 - (vp + vi + gd * vd), lo), hi)
         self._vp, self._vi, self._vd, self._u = vp, vi, vd, u
 
         # 5: integrator capacitor. Fast path: output inside the rails at both ends of the step
         # (the linear-mode path is monotone, so it stayed inside); else the exact PWA solution.
         ae = c.integrator_attenuation * e
-        v_ci_new = v_ci + self._k_dt * (ae - vos_i)
+        v_ci_new = v_ci + self._k_dt * (ae - vos_i) - self._ib_dt
         z_end = vos_i - v_ci_new
         bad = ~((z_i > lo) & (z_i < hi) & (z_end >= lo) & (z_end <= hi))
         if bad.any():
@@ -936,8 +970,9 @@ class PidSimulator:
         lo, hi = self.circuit.rails
         vos_i = self.circuit.offsets[1]
         k = self._k[index]
+        ib = self._ib_ci
         a_x = np.stack([-k, np.zeros_like(k), -k])
-        b_x = np.stack([k * (ae - lo), k * (ae - vos_i), k * (ae - hi)])
+        b_x = np.stack([k * (ae - lo) - ib, k * (ae - vos_i) - ib, k * (ae - hi) - ib])
         c_z = -(a_x * vos_i + b_x)
         return vos_i - _pwa_advance(z_i, self.dt, lo, hi, a_x, c_z)
 
@@ -950,7 +985,8 @@ class PidSimulator:
         vos_d = self.circuit.offsets[2]
         tau, tau_s, g = self._tau[index], self._tau_s[index], self._n[index]
         a_x = np.stack([-1.0 / tau_s, -1.0 / tau, -1.0 / tau_s])
-        b_x = np.stack([(e - lo) / tau_s, (e - vos_d) / tau, (e - hi) / tau_s])
+        e_r = e + self._rd_ib           # railed: the bias current flows through Rs' and Rd
+        b_x = np.stack([(e_r - lo) / tau_s, (e - vos_d) / tau, (e_r - hi) / tau_s])
         c_z = g * b_x - a_x * h_d
         return (_pwa_advance(z_d, self.dt, lo, hi, a_x, c_z) - h_d) / g
 
@@ -963,11 +999,13 @@ class PidSimulator:
 
     def step_constants(self, index=0):
         """The per-code constants of one batch member's step, as floats (for a scalar copy of
-        the step that must give the same floats): ``c0_p = vos_p (1 + Kp)``, ``kp``,
-        ``h0_d = vos_d (1 + N)``, ``n`` (the D stage's ``N``), ``k_dt`` (the integrator's
-        ``dt / (Ri' Ci)``), ``phi_d`` (its derivative capacitor's ``exp(-dt / tau_d)``, 1 where
-        ``Cd = 0``) and ``has_d``."""
+        the step that must give the same floats): ``c0_p = vos_p (1 + Kp) + I_b,p R2``,
+        ``kp``, ``h0_d = vos_d (1 + N) + I_b,d Rd``, ``n`` (the D stage's ``N``), ``k_dt``
+        (the integrator's ``dt / (Ri' Ci)``), ``ib_dt`` (its bias current's ``I_b,i dt /
+        Ci``), ``k3`` (the summer's ``(3 + G_d) vos_s + I_b,s R_sum``), ``phi_d`` (the
+        derivative capacitor's ``exp(-dt / tau_d)``, 1 where ``Cd = 0``) and ``has_d``."""
         return {"c0_p": float(self._c0_p[index]), "kp": float(self._kp[index]),
                 "h0_d": float(self._h0_d[index]), "n": float(self._n[index]),
-                "k_dt": float(self._k_dt[index]), "phi_d": float(self._phi_d[index]),
+                "k_dt": float(self._k_dt[index]), "ib_dt": float(self._ib_dt),
+                "k3": float(self._k3), "phi_d": float(self._phi_d[index]),
                 "has_d": bool(self._has_d[index])}

@@ -134,15 +134,16 @@ class ScalarLoop:
                              f"dt under the rail span at dt = {dt:g} s)")
         c = controller.circuit
         lo, hi = c.rails
-        _, vos_i, vos_d, vos_s = c.offsets
+        _, vos_i, vos_d, _ = c.offsets
         gd = c.derivative_summer_gain
         kc = sim.step_constants(0)
         self.nc = 2
         self.circuit = sim
         self.k = {"GAIN": controller.input_gain, "LO": lo, "HI": hi, "C0P": kc["c0_p"],
                   "KP": kc["kp"], "VOSI": vos_i, "VOSD": vos_d, "H0D": kc["h0_d"],
-                  "NN": kc["n"], "GD": gd, "K3": (3.0 + gd) * vos_s,
-                  "ATT": c.integrator_attenuation, "KDT": kc["k_dt"], "PHI": kc["phi_d"]}
+                  "NN": kc["n"], "GD": gd, "K3": kc["k3"],
+                  "ATT": c.integrator_attenuation, "KDT": kc["k_dt"], "IBDT": kc["ib_dt"],
+                  "PHI": kc["phi_d"]}
         self.has_d = kc["has_d"]
         one = np.zeros(1, dtype=int)
 
@@ -170,7 +171,7 @@ class ScalarLoop:
                  "vd = _min(_max(zd, LO), HI)",
                  "u = _min(_max(K3 - (vp + vi + GD * vd), LO), HI)",
                  "ae = ATT * g",
-                 "n0 = c0 + KDT * (ae - VOSI)",
+                 "n0 = c0 + KDT * (ae - VOSI) - IBDT",
                  "ze = VOSI - n0",
                  "if not (LO < zi < HI and LO <= ze <= HI): n0 = railed_i(zi, ae)",
                  "tg = g - VOSD",

@@ -203,6 +203,30 @@ def test_live_scalar_stepper_steps_the_circuit_as_the_exact_one(name):
                                                             abs=1e-9)
 
 
+@pytest.mark.parametrize("name", ["motor", "gyro"])
+def test_live_scalar_stepper_keeps_offsets_and_bias_currents(name):
+    """With every stage's offset and the OPA333's maximum bias current (200 pA) the scalar
+    stepper is still the exact one, and the currents move the measurements (not vacuous)."""
+    runs = {}
+    codes = [(15, 15, 15), (6, 6, 6), (3, 1, 9)]
+    for stepper, ib in (("scalar", 200e-12), ("exact", 200e-12), ("exact", 0.0)):
+        ev = make_evaluator(name, controller="saturating")
+        ev.circuit = circuit_for(ev.channel, offsets=[10e-6, -10e-6, 5e-6, 10e-6],
+                                 bias_currents=[ib] * 4)
+        live = LiveLoopExperiment(ev, stepper=stepper)
+        for c in codes:
+            live(c)
+        runs[stepper, ib] = live.records
+    for a, b in zip(runs["scalar", 200e-12], runs["exact", 200e-12]):
+        for key in ("fitness", "count", "guard_ticks", "timed_out", "stuck", "guard_codes"):
+            assert a[key] == b[key], key
+        assert a["max_deviation"] == pytest.approx(b["max_deviation"], abs=1e-12)
+        assert a["start_error"] == pytest.approx(b["start_error"], abs=1e-12)
+    moved = [abs(a["start_error"] - b["start_error"])
+             for a, b in zip(runs["exact", 200e-12], runs["exact", 0.0])]
+    assert max(moved) > 1e-4
+
+
 def test_live_scalar_stepper_falls_back_where_slew_binds():
     ev = Evaluator("motor", controller="saturating")
     assert LiveLoopExperiment(ev).stepper == "scalar"

@@ -93,6 +93,21 @@ def test_open_loop_matches_the_behavioural_model(channel, codes, known, need_ngs
     assert result.max_du <= TOLERANCE, result.summary()
 
 
+@pytest.mark.parametrize("channel, codes", [("motor", (8, 4, 0)), ("thermal", (5, 6, 4)),
+                                            ("gyro", (2, 3, 0))])
+def test_open_loop_with_offsets_and_bias_currents_matches_spice(channel, codes, need_ngspice):
+    # the OPA333's maximum offset (10 uV) and bias current (200 pA) into every stage: the
+    # currents flow through GOhm-class feedback and integrator resistors, so they move u by
+    # 0.28-4.9 V; model and SPICE must move together
+    ch = channel_preset(channel)
+    biased = open_loop_check(channel, codes, circuit=circuit_for(
+        ch, offsets=[10e-6] * 4, bias_currents=[200e-12] * 4))
+    plain = open_loop_check(channel, codes, circuit=circuit_for(ch, offsets=[10e-6] * 4))
+    assert biased.max_du <= TOLERANCE, biased.summary()
+    assert max(abs(biased.u_spice - plain.u_spice)) > 0.1
+    assert max(abs(biased.u_model - plain.u_model)) > 0.1
+
+
 def test_cli_writes_the_netlist_and_rejects_bad_codes(tmp_path):
     out = tmp_path / "m.cir"
     # forked after the CLI's common start-up (tests/cli_server.py)

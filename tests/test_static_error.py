@@ -1,6 +1,6 @@
-"""tb/studies/static_error.py: the steady-state error an integrator's offset leaves, against the
-stage-saturating circuit model in a closed loop run to rest (an independent simulation of the
-same physics: PidSimulator's offsets in every stage)."""
+"""tb/studies/static_error.py: the steady-state error an integrator's offset and bias current
+leave, against the stage-saturating circuit model in a closed loop run to rest (an independent
+simulation of the same physics: PidSimulator's offsets and bias currents in every stage)."""
 
 import numpy as np
 import pytest
@@ -29,6 +29,33 @@ def test_offset_error_is_the_integrator_offset_over_the_attenuation(name, r_max,
     assert static_error(c, codes, offset=vos_i, bias_current=0.0) == pytest.approx(abs(want))
     assert static_error(c, codes) > static_error(c, codes, bias_current=0.0) == \
         pytest.approx(OFFSET_MAX / c.integrator_attenuation)
+
+
+@pytest.mark.parametrize("name, r_max, vos_i, i_b", [("gyro", 10e6, 10e-6, 70e-12),
+                                                     ("motor", 10e6, -5e-6, -200e-12),
+                                                     ("motor", 10e9, 0.0, 70e-12)])
+def test_bias_current_error_at_rest_matches_the_closed_form(name, r_max, vos_i, i_b):
+    ch = channel_preset(name)
+    # a bias current into every stage: the P, D and summer ones shift their outputs (I_b R),
+    # which the integrator absorbs; its own remains as I_b / G_tot at its input
+    c = design(ch, r_max, offsets=[1e-3, vos_i, -1e-3, 0.0], bias_currents=[i_b] * 4)
+    codes = (6, 6, 6)
+    loop = ch.closed_loop()
+    res = loop.simulate(CircuitController(c, codes), ch.v_final, 16 * ch.n_steps,
+                        x0=loop.plant.operating_point(output=ch.v_final).x[None, :],
+                        store=("e",))
+    e_end = float(np.mean(res.e[0, -ch.n_steps // 10:]))
+    g = float(c.ri_bank.conductance(np.array([codes[1]]))[0])
+    g_tot = g / (1 + g * c.attenuator_thevenin)
+    want = (vos_i + i_b / g_tot) / c.integrator_attenuation
+    assert abs(i_b / g_tot) > 2 * abs(vos_i)       # the bias current's share dominates
+    assert e_end == pytest.approx(want, rel=0.02)
+    # the closed form is the worst case of the two signs: equal where they agree
+    worst = static_error(c, codes, offset=vos_i, bias_current=i_b)
+    if vos_i * i_b >= 0:
+        assert worst == pytest.approx(abs(want), rel=1e-9)
+    else:
+        assert worst > abs(want)
 
 
 def test_bias_current_error_is_the_current_through_the_integrator_resistance():

@@ -14,9 +14,10 @@ given codes element by element, from the circuit's own values:
   ``alpha R_att``) when ``alpha < 1``, ``Ci``, ``Rs``, ``Rd``, the summer's ``R_sum`` and
   ``R_sum / G_d``;
 * four op-amp macromodels (:func:`opamp_subcircuit`) with the model's ``A0``, GBW, slew rate,
-  rails and each stage's offset. :class:`analog_models.opamp.OpAmp` has no input bias current,
-  so the macromodel has none either (a current source is written with 0 A, where a datasheet
-  value would go).
+  rails, each stage's offset and the current into its inverting input
+  (:attr:`~analog_models.pid_circuit.PidCircuit.bias_currents`; 0 A by default, the OPA333's
+  datasheet gives +-70 pA typical, +-200 pA maximum). The non-inverting inputs sit at
+  ``V_MID``, where a bias current changes nothing; the macromodel writes 0 A there.
 
 Voltages are relative to ``V_MID``: ``V_MID`` is the SPICE ground (node 0). With the signal
 ground at 2.5 V absolute, ngspice's ``gmin`` (a conductance from every node to node 0) leaks
@@ -73,7 +74,7 @@ def _f(x):
     return f"{float(x):.10g}"
 
 
-def opamp_subcircuit(name, opamp, offset):
+def opamp_subcircuit(name, opamp, offset, bias_current=0.0):
     """An ngspice subcircuit ``name inp inn out`` of :class:`analog_models.opamp.OpAmp`.
 
     The model's ``dv_o/dt = omega_p (A0 (v_plus - v_minus + v_os) - v_o)``, slew-limited to
@@ -82,7 +83,7 @@ def opamp_subcircuit(name, opamp, offset):
     conductance (:data:`RAIL_STIFFNESS`) stops ``x`` at the rails without winding up, so the
     output leaves a rail as soon as the input asks it to (as the behavioural stage does). The
     output is ``x`` through a voltage source (zero output impedance, as in the model); the
-    inputs draw no current.
+    inverting input draws ``bias_current`` (A, into the pin), the non-inverting none.
 
     Parameters
     ----------
@@ -90,6 +91,8 @@ def opamp_subcircuit(name, opamp, offset):
     opamp : analog_models.opamp.OpAmp
     offset : float
         Input offset (V), added to the non-inverting input.
+    bias_current : float
+        Current into the inverting input (A).
 
     Returns
     -------
@@ -106,9 +109,10 @@ def opamp_subcircuit(name, opamp, offset):
         f"Bx 0 x I = {_f(STATE_CAPACITANCE)}*({slewed} - {clamp})",
         f"Cx x 0 {_f(STATE_CAPACITANCE)}",
         "Eo out 0 x 0 1",
-        "* input bias current: the behavioural model has none",
+        f"* input bias current into the inverting input {bias_current:g} A (the non-inverting "
+        f"input sits at V_MID)",
         "Ibp inp 0 0",
-        "Ibn inn 0 0",
+        f"Ibn inn 0 {_f(bias_current)}",
         f".ends {name}",
     ])
 
@@ -169,8 +173,8 @@ def pid_block_lines(circuit, codes, *, v_ci=0.0):
     c = circuit
     lines = ["* " + ", ".join(f"{k} {val:g}" for k, val in c.components().items())]
     names = ("oa_p", "oa_i", "oa_d", "oa_s")
-    for name, off in zip(names, c.offsets):
-        lines.append(opamp_subcircuit(name, c.opamp, off))
+    for name, off, ib in zip(names, c.offsets, c.bias_currents):
+        lines.append(opamp_subcircuit(name, c.opamp, off, ib))
     lines += ["* P stage: R1 in, R2 bank feedback", f"R1 e pm {_f(c.r1)}"]
     lines += _bank_p(c, kp, "pm", "vp")
     lines.append("XP 0 pm vp oa_p")

@@ -11,8 +11,10 @@ The other stages' offsets (P, D, summer) are absorbed by the integrator (its cap
 whatever voltage holds the output); only the integrator's own offset and bias current remain,
 both divided by the attenuation. That is the price of the attenuator that keeps resistors
 on chip (10 MOhm and less): ``alpha = 1e-3`` turns the OPA333's 10 uV maximum offset into
-10 mV of error. Bias current is not in the time-stepped models; it enters as the equivalent
-offset ``I_b / G_tot`` here (worst case: both of one sign).
+10 mV of error. The bias current enters as the equivalent offset ``I_b / G_tot`` (worst case
+here: both of one sign); the time-stepped circuit has both (``PidCircuit(offsets=...,
+bias_currents=...)``, :class:`~analog_models.pid_circuit.PidSimulator`), and its loop at rest
+gives this figure (``tests/test_static_error.py``).
 
 Sources: OPA333 (TI datasheet): input offset 2 uV typical, 10 uV maximum; input bias current
 +-70 pA typical, +-200 pA maximum (25 C).

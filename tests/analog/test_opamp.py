@@ -106,6 +106,8 @@ def test_supply_current_is_vectorised():
     ({"v_dd": 12}, ValueError, "OpAmp v_dd must be a number in [1.8, 5.5], not 12"),
     ({"bias_floor": 0}, ValueError, "OpAmp bias_floor must be a number in (0, 1], not 0"),
     ({"offset": True}, TypeError, "OpAmp offset must be a real number, not True"),
+    ({"input_bias_current": 2e-6}, ValueError,
+     "OpAmp input_bias_current must be a number in [-1e-06, 1e-06], not 2e-06"),
 ])
 def test_validation_messages(kwargs, exc, msg):
     with pytest.raises(exc) as info:

@@ -256,6 +256,48 @@ def test_offsets_give_expected_quiescent_output():
     np.testing.assert_allclose(resp.u[:, -1], expect, atol=1e-15)
 
 
+def test_bias_currents_shift_each_stage_and_ramp_the_integrator():
+    # e = 0, no offsets, I_b into every inverting input: v_p = I_b R2, v_d = I_b Rd,
+    # v_i = I_b t / Ci (the current comes through Ci from the output), u = I_b R_sum - sum
+    i_b = 150e-12
+    pid = PidCircuit(bias_currents=[i_b] * 4, derivative_summer_gain=10.0)
+    codes = [[4, 3, 3], [4, 0, 3]]
+    dt, n = 1e-3, 200
+    resp = pid.simulate(np.zeros(n), dt, codes)
+    r2 = pid.code_parameters(codes)["r2"]
+    t = np.arange(n) * dt
+    np.testing.assert_allclose(resp.v_p, (i_b * r2)[:, None] + 0 * t, rtol=1e-12)
+    np.testing.assert_allclose(resp.v_d, i_b * pid.rd + 0 * resp.v_d, rtol=1e-12)
+    np.testing.assert_allclose(resp.v_i, np.broadcast_to(i_b * t / pid.ci, (2, n)),
+                               rtol=1e-9, atol=1e-15)
+    gd = pid.derivative_summer_gain
+    np.testing.assert_allclose(resp.u, i_b * pid.r_sum - (resp.v_p + resp.v_i + gd * resp.v_d),
+                               rtol=1e-12, atol=1e-15)
+    # ki code 0 (no input resistor): the ramp goes on to the rail and stays there
+    lo, hi = pid.rails
+    t_rail = hi * pid.ci / i_b
+    late = pid.simulate(np.zeros(int(1.5 * t_rail / 0.01)), 0.01, [0, 0, 0])
+    k = int(round(t_rail / 0.01))
+    assert late.v_i[0, k - 2] < hi and late.v_i[0, k + 2] == hi == late.v_i[0, -1]
+
+
+def test_bias_current_into_the_integrator_is_an_input_of_minus_ib_over_g():
+    # with a resistor in, I_b acts as the input alpha e = -I_b / G_tot (railed or not):
+    # the same circuit driven by that input without bias current gives the same run
+    i_b = 80e-12
+    with_ib = PidCircuit(bias_currents=[0.0, i_b, 0.0, 0.0])
+    plain = PidCircuit()
+    codes = [0, 5, 0]
+    g = float(plain.ri_bank.conductance(np.array([5]))[0])
+    g_tot = g / (1 + g * plain.attenuator_thevenin)
+    e = np.concatenate([np.zeros(50), np.full(300, 0.4), np.full(300, -0.5)])
+    a = with_ib.simulate(e, 1e-3, codes)
+    b = plain.simulate(e - i_b / g_tot / plain.integrator_attenuation, 1e-3, codes,
+                       clip_input=False)
+    assert np.max(a.v_i) == pytest.approx(plain.rails[1])     # it rails, and leaves the rail
+    np.testing.assert_allclose(a.v_i, b.v_i, atol=1e-12)
+
+
 def _inverting(zf_over_zi, a_s):
     """Closed-loop gain of an inverting stage with op-amp gain A(s): -(Zf/Zi)/(1+(1+Zf/Zi)/A)."""
     return -zf_over_zi / (1 + (1 + zf_over_zi) / a_s)
@@ -384,6 +426,10 @@ def test_mismatch_monte_carlo_is_seeded_and_scales_gains():
      "PidCircuit opamp must be an OpAmp, not 'fast'"),
     (lambda: PidCircuit(offsets=[0, 0, 0]), ValueError,
      "PidCircuit offsets must be 4 finite values within +-0.1 V, not [0, 0, 0]"),
+    (lambda: PidCircuit(bias_currents=[0, 2e-6, 0, 0]), ValueError,
+     "PidCircuit bias_currents must be 4 finite values within +-1e-06 A, not [0, 2e-06, 0, 0]"),
+    (lambda: PidCircuit(bias_currents="none"), TypeError,
+     "PidCircuit bias_currents must be 4 real numbers, not 'none'"),
     (lambda: PidCircuit().gains([1, 2, 16]), ValueError,
      "PidCircuit codes must be integers in 0..15, not 16"),
     (lambda: PidCircuit().gains([1, 2]), ValueError,
