@@ -47,10 +47,12 @@ Interfaces for the closed-loop simulation
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
 
+from .switched_capacitor_resistor import SwitchedCapacitorResistor
 from .banks import (IC_CAPACITOR_RANGE, IC_RESISTOR_RANGE, SwitchedCapacitorBank,
                     SwitchedConductanceBank, SwitchedResistorBank)
 from .opamp import OpAmp
@@ -202,6 +204,14 @@ class PidCircuit:
         ``opamp.input_bias_current`` each. Any other constant current into one of those
         nodes (a switch's junction leakage, a switched-capacitor resistor's charge injection)
         adds to it. Where each acts: :class:`PidSimulator`.
+    switched_capacitor_clock : float, optional
+        Build every one of ``ri_unit``, ``rd``, ``rs`` above 10 MOhm (the poly resistor's
+        limit) as a :class:`~analog_models.switched_capacitor_resistor.
+        SwitchedCapacitorResistor` at this clock (Hz), the way a chip builds GOhm resistances.
+        They are time-stepped as their averaged resistance (the same element values); their
+        error currents (switch leakage, charge injection) add to the I and D stages' node
+        currents (:attr:`node_currents`), and :meth:`realism_problems` checks them instead of
+        the resistor range. Default None: ideal resistors whatever their value.
     mismatch_sigma : float
         Unit-element mismatch of the three banks (relative sigma, 0..0.2). Default 0.
     resistor_process, capacitor_process : float
@@ -230,6 +240,13 @@ class PidCircuit:
     opamp : OpAmp
     offsets : numpy.ndarray, shape (4,)
     bias_currents : numpy.ndarray, shape (4,)
+    switched_capacitors : dict of str to SwitchedCapacitorResistor
+        The elements built as switched-capacitor resistors (empty without
+        ``switched_capacitor_clock``).
+    node_currents : numpy.ndarray, shape (4,)
+        The constant currents out of each stage's inverting-input node (A): the bias currents
+        plus the switched-capacitor resistors' error currents (the Ri bank's at the I stage,
+        ``Rd``'s at the D stage). What :class:`PidSimulator` and the SPICE netlist use.
     rails : tuple of float
         ``(u_min, u_max)`` relative to ``V_MID`` (V) -- the op-amp output swing,
         (-2.45, 2.45) V by default. Every stage output is limited to it.
@@ -254,7 +271,7 @@ class PidCircuit:
                  cd_unit=100e-12, rs=1e6, derivative_summer_gain=1.0, r_sum=100e3,
                  r_switch=500.0, opamp=None,
                  offsets=None, mismatch_sigma=0.0, resistor_process=1.0, capacitor_process=1.0,
-                 seed=None, rng=None, bias_currents=None):
+                 seed=None, rng=None, bias_currents=None, switched_capacitor_clock=None):
         o = "PidCircuit"
         self.gain_bits = _check_int(o, "gain_bits", gain_bits, minimum=2, maximum=8)
         self.max_code = (1 << self.gain_bits) - 1
@@ -331,11 +348,33 @@ class PidCircuit:
         self.lsb = PidGains(kp_max / m, ki_max / m, kd_max / m)
         # placeholder pole (rad/s) for the unused derivative state when Cd = 0 (code 0)
         self._tau_placeholder = (self.rs + self.r_switch) * cd_unit
+        self.switched_capacitors = {}
+        self.switched_capacitor_clock = None
+        if switched_capacitor_clock is not None:
+            f_sc = _check_real(o, "switched_capacitor_clock", switched_capacitor_clock,
+                               minimum=0.0, min_open=True)
+            self.switched_capacitor_clock = f_sc
+            # the Ri bank: one cell per unit, each with its switch junction on the node
+            for name, value, switches in (("ri_unit", ri_unit, m), ("rd", self.rd, 2),
+                                          ("rs", self.rs, 2)):
+                if value > IC_RESISTOR_RANGE[1]:
+                    self.switched_capacitors[name] = SwitchedCapacitorResistor(
+                        value, f_sc, switches=switches)
+        node = self.bias_currents.copy()
+        sc = self.switched_capacitors
+        if "ri_unit" in sc:
+            # every cell's junction leaks; every cell injects (worst case: all switched in)
+            ri = sc["ri_unit"]
+            node[1] += ri.switches * ri.switch_leakage + m * ri.injected_charge * ri.clock
+        if "rd" in sc:
+            node[2] += sc["rd"].error_current
+        self.node_currents = node
 
     # ------------------------------------------------------------------ design helper
     @classmethod
     def design_for_ranges(cls, kp_max, ki_max, kd_max, gain_bits=4, *, derivative_hf_gain=10.0,
-                          r_switch=500.0, max_resistance=None, **kwargs):
+                          r_switch=500.0, max_resistance=None, min_integrator_capacitance=None,
+                          **kwargs):
         """Choose unit R/C values so that the top code of each bank gives the wanted maximum.
 
         Rules (all values are then checked against :data:`IC_RESISTOR_RANGE` =
@@ -349,7 +388,12 @@ class PidCircuit:
           ci in (100, 10, 1) pF, then ci = 1 nF with alpha in (1, 0.1, 0.01, 1e-3), then
           alpha = 1e-4 (smallest capacitor area first, big attenuation last) -- for which
           ``ri_unit = max_code (alpha/(ci ki_max) - R_th) - r_switch`` lies in 1 kOhm..10 MOhm
-          and the top-code input resistance is >= 10 kOhm (load on the error amplifier).
+          and the top-code input resistance is >= 10 kOhm (load on the error amplifier), and
+          whose top-code time constant ``R_top Ci`` is at least 100 / (2 pi GBW): a
+          finite-GBW op-amp integrates ``alpha e`` less the input ``(dv/dt) / (2 pi GBW)`` it
+          needs to ramp, a Ki lower by ``1 / (1 + 1 / (2 pi GBW R Ci))`` (2.1 % with
+          ``alpha = 1e-3``, ``Ci`` = 100 pF, ``R`` = 208 kOhm, measured in SPICE), which the
+          quasi-static op-amps of :class:`PidSimulator` leave out; the rule keeps it <= 1 %.
           ``alpha < 1`` only when needed: it multiplies the integrator's input-referred offset
           by ``1/alpha`` (2 uV typical OPA333 offset -> 2 mV at ``alpha = 1e-3``). The slowest
           realisable top code is ``Ki_max = 1e-4 * max_code / (1 nF * 10 MOhm) = 0.15 /s``
@@ -381,7 +425,13 @@ class PidCircuit:
             Upper bound (ohm) used instead of 10 MOhm, e.g. ``10e9`` to allow MOS
             pseudo-resistors or switched-capacitor resistors for a slow (thermal) channel.
             Values above 10 MOhm are then reported by :meth:`realism_problems` -- they are not
-            plain poly resistors, and their model here is an ideal linear resistor.
+            plain poly resistors -- unless ``switched_capacitor_clock`` (a constructor
+            keyword) builds them as switched-capacitor resistors.
+        min_integrator_capacitance : float, optional
+            Skip the ``(alpha, ci)`` candidates with ``ci`` below it (F). A larger ``Ci`` needs
+            a smaller ``Ri`` for the same ``Ki``, and the static error a constant node current
+            leaves is ``I / (Ki Ci)`` whatever ``alpha``: the slow channel's switched-capacitor
+            design takes 1 nF for that.
         **kwargs
             Passed to the constructor (``opamp``, ``offsets``, ``mismatch_sigma``, ``seed``,
             ``rng``, ``r_sum``, ``attenuator_resistance``, process factors). Component keywords
@@ -434,12 +484,26 @@ class PidCircuit:
         candidates = ([(a, c) for a in (1.0, 0.1, 0.01, 1e-3) for c in small_c]
                       + [(a, 1e-9) for a in (1.0, 0.1, 0.01, 1e-3)]
                       + [(1e-4, c) for c in small_c + (1e-9,)])
-        for alpha, ci in candidates:
-            r_th = alpha * (1.0 - alpha) * r_att
-            riu = m * (alpha / (ci * ki_max) - r_th) - r_switch
-            r_top = (riu + r_switch) / m + r_th
-            if r_lo <= riu <= r_hi and r_top >= 10e3:
-                chosen = (alpha, ci, riu)
+        if min_integrator_capacitance is not None:
+            c_min = _check_real(o, "min_integrator_capacitance", min_integrator_capacitance,
+                                minimum=0.0, min_open=True)
+            candidates = [(a, c) for a, c in candidates if c >= c_min]
+        opamp = kwargs.get("opamp") or OpAmp()
+        tau_min = 100.0 / (2.0 * math.pi * opamp.gbw) if isinstance(opamp, OpAmp) else 0.0
+        # R_top Ci = alpha / Ki_max whatever Ci: where the ladder above misses the GBW rule,
+        # the half-decade attenuations between its steps may meet it; where nothing does, the
+        # first design meeting the other rules is taken and realism_problems() names it
+        between = [(a, c) for a in (0.3, 0.03, 3e-3, 3e-4) for c in small_c + (1e-9,)
+                   if min_integrator_capacitance is None or c >= min_integrator_capacitance]
+        for pool, t_min in ((candidates, tau_min), (between, tau_min), (candidates, 0.0)):
+            for alpha, ci in pool:
+                r_th = alpha * (1.0 - alpha) * r_att
+                riu = m * (alpha / (ci * ki_max) - r_th) - r_switch
+                r_top = (riu + r_switch) / m + r_th
+                if r_lo <= riu <= r_hi and r_top >= 10e3 and r_top * ci >= t_min:
+                    chosen = (alpha, ci, riu)
+                    break
+            if chosen:
                 break
         if chosen is None:
             raise ValueError(f"PidCircuit ki_max must be realisable with on-chip components "
@@ -480,18 +544,36 @@ class PidCircuit:
         }
 
     def realism_problems(self):
-        """List of components outside the on-chip ranges (empty list = IC-realistic)."""
+        """List of components outside the on-chip ranges (empty list = IC-realistic).
+
+        A resistor built as a switched-capacitor resistor (``switched_capacitor_clock``) is
+        checked as one instead: its sampling capacitor, its clock, and the clock against the
+        fastest pole it sets (the integrator's at the top Ki code, ``Ci Ri_unit / max_code``;
+        the derivative pole at Kd code 1, ``Rs' Cd_unit``, for ``Rs`` and ``Rd``). An
+        integrator faster than ``100 / (2 pi GBW)`` at the top code is named too: its Ki is
+        more than 1 % below the model's (see :meth:`design_for_ranges`)."""
         r_lo, r_hi = IC_RESISTOR_RANGE
         c_lo, c_hi = IC_CAPACITOR_RANGE
         out = []
+        fastest = {"ri_unit": self.ci * (self.ri_bank.unit + self.r_switch) / self.max_code,
+                   "rd": (self.rs + self.r_switch) * self.cd_bank.unit}
+        fastest["rs"] = fastest["rd"]
         for name in ("r1", "r2_unit", "ri_unit", "rd", "rs", "r_sum"):
             v = self.components()[name]
-            if not r_lo <= v <= r_hi:
+            if name in self.switched_capacitors:
+                out += self.switched_capacitors[name].realism_problems(fastest[name], name)
+            elif not r_lo <= v <= r_hi:
                 out.append(f"{name} = {v:g} ohm outside {r_lo:g}..{r_hi:g}")
         for name in ("ci", "cd_unit"):
             v = self.components()[name]
             if not c_lo <= v <= c_hi:
                 out.append(f"{name} = {v:g} F outside {c_lo:g}..{c_hi:g}")
+        tau = self.ci * ((self.ri_bank.unit + self.r_switch) / self.max_code
+                         + self.attenuator_thevenin)
+        w_t = self.opamp.omega_t
+        if tau * w_t < 100.0:
+            out.append(f"integrator R_top Ci = {tau:.3g} s under 100 / (2 pi GBW): Ki "
+                       f"{100.0 / (1.0 + tau * w_t):.2g} % low at the top code (not modelled)")
         return out
 
     # ------------------------------------------------------------------ per-code quantities
@@ -752,8 +834,8 @@ class PidSimulator:
        wind-up of a digital integrator) -- and the derivative capacitor charges through
        ``Rs' + Rd``: ``dv_cd/dt = (e - v_rail - v_cd)/((Rs'+Rd) Cd)``.
 
-    Bias currents ``I_b`` (:attr:`PidCircuit.bias_currents`, into each stage's inverting
-    input) add ``I_b R2`` to ``v_p``, ``I_b Rd`` to ``v_d`` and ``I_b R_sum`` to ``u`` (the
+    Bias currents ``I_b`` (:attr:`PidCircuit.node_currents`: each op-amp's inverting-input
+    bias current, plus the error currents of switched-capacitor resistors on that node) add ``I_b R2`` to ``v_p``, ``I_b Rd`` to ``v_d`` and ``I_b R_sum`` to ``u`` (the
     current flows through the feedback resistor), and take ``I_b / Ci`` from the integrator
     capacitor's rate, railed or not: ``dv_ci/dt = (alpha e - vos_i)/(Ri' Ci) - I_b/Ci`` (at
     ki code 0 the capacitor then ramps at ``I_b / Ci`` until its stage rails -- the model has
@@ -799,7 +881,7 @@ class PidSimulator:
         self._p = p = circuit.code_parameters(codes)
         self.batch = p["kp"].shape[0]
         vos_p, vos_i, vos_d, vos_s = circuit.offsets
-        ib_p, ib_i, ib_d, ib_s = circuit.bias_currents
+        ib_p, ib_i, ib_d, ib_s = circuit.node_currents
         has_d = p["has_d"]
         tau = np.where(has_d, p["tau_d"], 1.0)
         # per-code constants of the step (a zero bias current adds exactly 0.0 to each)
@@ -830,7 +912,7 @@ class PidSimulator:
         v_cd = np.broadcast_to(np.asarray(v_cd, dtype=float), (nb,)).copy()
         lo, hi = circuit.rails
         vos_p, vos_i, vos_d, vos_s = circuit.offsets
-        ib_p, _, ib_d, ib_s = circuit.bias_currents
+        ib_p, _, ib_d, ib_s = circuit.node_currents
         vp = np.clip(vos_p * (1.0 + p["kp"]) + ib_p * p["r2"], lo, hi)
         vi = np.clip(vos_i - v_ci, lo, hi)
         vd = np.clip(np.where(p["has_d"], vos_d + p["n_hf"] * (v_cd + vos_d), vos_d)

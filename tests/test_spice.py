@@ -18,6 +18,7 @@ import pytest
 from tb.bridge.evaluation import channel_preset, circuit_for
 from tb.studies.spice import ngspice_missing, open_loop_check, open_loop_netlist
 from tb.studies.spice_loop import loop_check, loop_netlist
+from tb.studies.static_error import chip_design
 from tests.cli_server import ROOT, run_cli
 
 TOLERANCE = 10e-3   # V, issue 15
@@ -108,6 +109,25 @@ def test_open_loop_with_offsets_and_bias_currents_matches_spice(channel, codes, 
     assert max(abs(biased.u_model - plain.u_model)) > 0.1
 
 
+CHIP_CASES = [("thermal", (5, 6, 4), None), ("thermal", (15, 15, 15), None),
+              ("motor", (8, 4, 0), None), ("motor", (6, 6, 6), None), ("gyro", (2, 3, 0), None),
+              ("gyro", (5, 7, 5), "44.5 mV, 0.66 ms after the large step ends: v_d 4.1 mV "
+                                  "apart, times the summer's G_d = 10 of the poly design")]
+
+
+@pytest.mark.parametrize("channel, codes, known", CHIP_CASES,
+                         ids=[f"{c}-{','.join(map(str, k))}" for c, k, _ in CHIP_CASES])
+def test_open_loop_of_the_chip_designs_matches_spice(channel, codes, known, need_ngspice,
+                                                     request):
+    # the buildable designs (tb.studies.static_error.chip_design): poly 10 MOhm for the motor
+    # and gyro, switched-capacitor resistors (their averaged resistance and node currents)
+    # with a 1 nF integrator for the thermal channel
+    if known:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=known))
+    result = open_loop_check(channel, codes, circuit=chip_design(channel, offsets=[10e-6] * 4))
+    assert result.max_du <= TOLERANCE, result.summary()
+
+
 def test_cli_writes_the_netlist_and_rejects_bad_codes(tmp_path):
     out = tmp_path / "m.cir"
     # forked after the CLI's common start-up (tests/cli_server.py)
@@ -119,6 +139,27 @@ def test_cli_writes_the_netlist_and_rejects_bad_codes(tmp_path):
         proc = run_cli(run + ["--codes", codes], ROOT)
         assert proc.returncode == 2
         assert len(proc.stderr.splitlines()) == 1 and message in proc.stderr
+
+
+def test_cli_writes_the_chip_design_with_its_currents(tmp_path):
+    out = tmp_path / "t.cir"
+    proc = run_cli(["spice", "--channel", "thermal", "--codes", "2,6,2", "--parts", "chip",
+                    "--bias-current", "70e-12", "-o", str(out)], ROOT)
+    assert proc.returncode == 0, proc.stderr
+    c = chip_design("thermal", bias_currents=[70e-12] * 4)
+    assert out.read_text() == open_loop_netlist("thermal", (2, 6, 2), circuit=c)
+    text = out.read_text()
+    assert "CI im vi 1e-09" in text
+    # the integrator's inverting input carries the bias plus the switched capacitors' currents
+    assert f"Ibn inn 0 {float(c.node_currents[1]):.10g}" in text
+    assert c.node_currents[1] > 70e-12
+    for bad in ("1e-3", "inf"):
+        proc = run_cli(["spice", "--bias-current", bad, "-o", str(tmp_path / "x.cir")], ROOT)
+        assert proc.returncode == 2
+        assert proc.stderr.strip().splitlines() == [
+            f"swarmpid spice: error: --bias-current must be a finite current within +-1e-06 A, "
+            f"not {float(bad):g}"]
+        assert not (tmp_path / "x.cir").exists()
 
 
 def test_cli_run_prints_the_difference_and_where(need_ngspice):

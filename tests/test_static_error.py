@@ -7,7 +7,8 @@ import pytest
 
 from analog_models.circuit_controller import CircuitController
 from tb.bridge.evaluation import channel_preset
-from tb.studies.static_error import OFFSET_MAX, design, static_error, static_error_rows
+from tb.studies.static_error import (OFFSET_MAX, chip_design, chip_node_current, chip_rows,
+                                     design, static_error, static_error_rows)
 
 
 @pytest.mark.parametrize("name, r_max, vos_i", [("gyro", 10e9, 2e-3), ("motor", 10e6, 20e-6),
@@ -75,3 +76,35 @@ def test_rows_name_the_thermal_exception_and_the_buildable_designs():
     for name in ("motor", "gyro"):
         assert by[(name, 10e6)]["problems"] == [] and by[(name, 10e9)]["problems"]
         assert by[(name, 10e6)]["largest_resistor"] <= 10e6
+
+
+def test_chip_designs_are_buildable_and_hold_the_set_point_inside_the_band():
+    rows = chip_rows(codes={"motor": (6, 6, 6), "thermal": (2, 6, 2), "gyro": (5, 7, 5)})
+    by = {r["channel"]: r for r in rows}
+    for name, r in by.items():
+        assert r["problems"] == [], name
+        assert r["e_ss_chip"] < r["band"], name
+        big = [k for k in ("r1", "r2_unit", "ri_unit", "rd", "rs", "r_sum")
+               if r["components"][k] > 10e6]
+        assert sorted(big) == sorted(r["switched_capacitors"]), name
+    assert by["motor"]["switched_capacitors"] == by["gyro"]["switched_capacitors"] == {}
+    assert set(by["thermal"]["switched_capacitors"]) == {"ri_unit", "rd", "rs"}
+    # with the packaged part's typical bias current the thermal channel misses its band
+    assert by["thermal"]["e_ss_opa333"] > by["thermal"]["band"]
+
+
+def test_thermal_chip_design_at_rest_leaves_the_node_current_over_ki_ci():
+    ch = channel_preset("thermal")
+    c = chip_design(ch)
+    codes = (2, 6, 2)
+    loop = ch.closed_loop()
+    res = loop.simulate(CircuitController(c, codes), ch.v_final, 16 * ch.n_steps,
+                        x0=loop.plant.operating_point(output=ch.v_final).x[None, :],
+                        store=("e",))
+    e_end = float(np.mean(res.e[0, -ch.n_steps // 10:]))
+    ki = float(c.gains(codes).ki[0])
+    want = chip_node_current(c) / (ki * c.ci)
+    assert want > 1e-3                               # millivolts: the check can fail
+    assert e_end == pytest.approx(want, rel=0.01)
+    assert static_error(c, codes, offset=0.0, bias_current=chip_node_current(c)) == \
+        pytest.approx(want, rel=1e-9)

@@ -173,7 +173,7 @@ def pid_block_lines(circuit, codes, *, v_ci=0.0):
     c = circuit
     lines = ["* " + ", ".join(f"{k} {val:g}" for k, val in c.components().items())]
     names = ("oa_p", "oa_i", "oa_d", "oa_s")
-    for name, off, ib in zip(names, c.offsets, c.bias_currents):
+    for name, off, ib in zip(names, c.offsets, c.node_currents):
         lines.append(opamp_subcircuit(name, c.opamp, off, ib))
     lines += ["* P stage: R1 in, R2 bank feedback", f"R1 e pm {_f(c.r1)}"]
     lines += _bank_p(c, kp, "pm", "vp")

@@ -199,7 +199,7 @@ def _figures(t, v, channel):
             "final": float(v[-1])}
 
 
-def loop_check(channel_name, codes):
+def loop_check(channel_name, codes, *, circuit=None):
     """Overshoot (%), 2 % settling time (s) and final ``v_meas`` (V) of the channel's step
     experiment: SPICE, ``ClosedLoop`` (ideal state space; and with every stage on its rails)
     and ``PidSimulator`` in a loop.
@@ -211,10 +211,11 @@ def loop_check(channel_name, codes):
         with
         ``overshoot``, ``settling_time`` (``inf``: not within 2 % by the window's end),
         ``final``; the two models also with ``max_dv``, the largest ``|v_meas - v_spice|``
-        (V) on the channel's sample grid.
+        (V) on the channel's sample grid. ``circuit``: the PID circuit (default
+        ``circuit_for`` of the channel).
     """
     ch = channel_preset(channel_name)
-    c = circuit_for(ch)
+    c = circuit_for(ch) if circuit is None else circuit
     name = "loop_out.txt"
     data = run_ngspice(loop_netlist(channel_name, codes, output=name, circuit=c), name)
     n = ch.n_steps

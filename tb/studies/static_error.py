@@ -18,15 +18,24 @@ gives this figure (``tests/test_static_error.py``).
 
 Sources: OPA333 (TI datasheet): input offset 2 uV typical, 10 uV maximum; input bias current
 +-70 pA typical, +-200 pA maximum (25 C).
+
+**On chip** (:func:`chip_design`, :func:`chip_node_current`) the op-amps' inputs are internal
+gates without the packaged part's ESD diodes, so their bias current is negligible; what flows
+out of the integrator's node is the junction leakage of the Ri bank's switches and, where the
+resistors are switched capacitors, their charge injection
+(:mod:`analog_models.switched_capacitor_resistor`: chosen process figures, not datasheet
+values). Since ``alpha G_tot = Ki Ci``, a node current ``I`` leaves ``I / (Ki Ci)``
+whatever the attenuation: the slow channel takes a larger ``Ci``.
 """
 
 import numpy as np
 
 from analog_models.pid_circuit import PidCircuit
+from analog_models.switched_capacitor_resistor import SWITCH_LEAKAGE
 from tb.bridge.evaluation import Evaluator, ranges_for_bits
 
-__all__ = ["OFFSET_MAX", "BIAS_TYPICAL", "BIAS_MAX", "static_error", "design",
-           "static_error_rows"]
+__all__ = ["OFFSET_MAX", "BIAS_TYPICAL", "BIAS_MAX", "CHIP_DESIGNS", "static_error", "design",
+           "chip_design", "chip_node_current", "static_error_rows", "chip_rows"]
 
 #: OPA333: input offset voltage, maximum (V).
 OFFSET_MAX = 10e-6
@@ -53,6 +62,64 @@ def design(channel, max_resistance, gain_bits=4, **kwargs):
     return PidCircuit.design_for_ranges(*r.maxima, gain_bits,
                                         derivative_hf_gain=channel.derivative_n,
                                         max_resistance=max_resistance, **kwargs)
+
+
+#: How each preset channel is built from parts a chip has (every part passes
+#: ``realism_problems()``): plain poly resistors up to 10 MOhm for the motor and gyro (the
+#: attenuator and the summer's D gain make up the range), switched-capacitor resistors at a
+#: 1 kHz clock with a 1 nF integrator capacitor for the thermal channel's 0.45 /s Ki and 90 s
+#: Kd (no poly design exists: ``design(thermal, 10e6)`` raises). The 1 kHz clock is the
+#: slowest of the decades 1 kHz, 10 kHz, 100 kHz that keeps 100x over the fastest pole
+#: (716 Hz); a slower clock injects less charge.
+CHIP_DESIGNS = {
+    "motor": {"max_resistance": 10e6},
+    "gyro": {"max_resistance": 10e6},
+    "thermal": {"max_resistance": 10e9, "switched_capacitor_clock": 1e3,
+                "min_integrator_capacitance": 1e-9},
+}
+
+
+def chip_design(name, **kwargs):
+    """The preset channel ``name`` as :data:`CHIP_DESIGNS` builds it (``kwargs`` to the
+    constructor: offsets, bias currents, mismatch)."""
+    ch = Evaluator(name).channel if isinstance(name, str) else name
+    spec = dict(CHIP_DESIGNS[ch.name])
+    return design(ch, spec.pop("max_resistance"), **spec, **kwargs)
+
+
+def chip_node_current(circuit):
+    """The constant current (A) out of the integrator's node on chip: the switched-capacitor
+    resistors' leakage and injection where the Ri bank is built so (the circuit's
+    ``node_currents``), else one junction leakage per Ri bank switch, plus any op-amp bias
+    current the circuit carries."""
+    if "ri_unit" in circuit.switched_capacitors:
+        return float(circuit.node_currents[1])
+    return float(circuit.node_currents[1]) + circuit.max_code * SWITCH_LEAKAGE
+
+
+def chip_rows(names=("motor", "thermal", "gyro"), codes=None):
+    """Per channel, its :func:`chip_design`: the parts (switched-capacitor elements with their
+    capacitor and clock), ``realism_problems()``, the node current and ``e_ss`` at ``codes``
+    (default each channel's replica optimum) on chip and with the OPA333's typical bias."""
+    rows = []
+    for name in names:
+        ev = Evaluator(name)
+        ch = ev.channel
+        at = codes.get(name) if codes else None
+        if at is None:
+            table = ev.table().reshape((16, 16, 16))
+            at = tuple(int(c) for c in np.argwhere(table == table.min())[0])
+        c = chip_design(ch)
+        i_node = chip_node_current(c)
+        rows.append({
+            "channel": name, "codes": list(at), "components": c.components(),
+            "switched_capacitors": {k: {"resistance": v.resistance, "capacitance": v.capacitance,
+                                        "clock": v.clock}
+                                    for k, v in c.switched_capacitors.items()},
+            "problems": c.realism_problems(), "node_current": i_node,
+            "e_ss_chip": static_error(c, at, bias_current=i_node),
+            "e_ss_opa333": static_error(c, at), "band": 0.1 * abs(ch.v_final - ch.v_initial)})
+    return rows
 
 
 def static_error_rows(names=("motor", "thermal", "gyro"), codes=None,

@@ -298,6 +298,21 @@ def test_bias_current_into_the_integrator_is_an_input_of_minus_ib_over_g():
     np.testing.assert_allclose(a.v_i, b.v_i, atol=1e-12)
 
 
+def test_design_keeps_the_integrator_slow_against_the_opamp_gbw():
+    # a finite-GBW integrator needs the input (dv/dt) / omega_t to ramp: Ki is low by
+    # 1 / (1 + 1 / (omega_t R Ci)); the design keeps R_top Ci >= 100 / omega_t (<= 1 %)
+    kw = dict(derivative_hf_gain=10.0, max_resistance=10e6)
+    slow = PidCircuit.design_for_ranges(22.5, 120.0, 0.075, **kw)
+    fast = PidCircuit.design_for_ranges(22.5, 120.0, 0.075, opamp=OpAmp(gbw=35e6), **kw)
+    for c in (slow, fast):
+        r_top = (c.ri_bank.unit + c.r_switch) / c.max_code + c.attenuator_thevenin
+        assert r_top * c.ci >= 100 / c.opamp.omega_t
+        assert c.gain_max.ki == pytest.approx(120.0, rel=1e-9)
+    # with 350 kHz the 100 pF / alpha 1e-3 design (8.3 us) is refused: 1 nF and alpha 0.01
+    assert (slow.ci, slow.integrator_attenuation) == (1e-9, 0.01)
+    assert (fast.ci, fast.integrator_attenuation) == (100e-12, 1e-3)
+
+
 def _inverting(zf_over_zi, a_s):
     """Closed-loop gain of an inverting stage with op-amp gain A(s): -(Zf/Zi)/(1+(1+Zf/Zi)/A)."""
     return -zf_over_zi / (1 + (1 + zf_over_zi) / a_s)

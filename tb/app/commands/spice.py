@@ -21,16 +21,25 @@ thermal: heater, heat capacity, thermal resistance, AD22100 lag; gyro: geared mo
 rate-gyro filter) and the averaged PWM driver; ``--run`` then prints overshoot, 2 % settling
 time and final value of SPICE, of the fitness loop's ``ClosedLoop`` and of ``PidSimulator`` in
 a loop.
+
+``--parts chip`` writes the design a chip could be built from
+(:func:`tb.studies.static_error.chip_design`: poly resistors up to 10 MOhm for the motor and
+gyro; switched-capacitor resistors, shown as their averaged resistance with their leakage and
+charge injection as node currents, and a 1 nF integrator for the thermal channel) instead of
+the fitness model's (resistors up to 10 GOhm). ``--bias-current`` puts a current into every
+op-amp's inverting input (OPA333: 70 pA typical, 200 pA maximum).
 """
 
+import math
 import sys
 
 from tb.app.errors import UsageError
-from tb.bridge.evaluation import CHANNEL_NAMES
+from tb.bridge.evaluation import CHANNEL_NAMES, channel_preset, circuit_for
 from tb.io.atomic import atomic_write
 from tb.studies.spice import ngspice_missing, ngspice_version, open_loop_check, \
     open_loop_netlist
 from tb.studies.spice_loop import loop_check, loop_netlist, loop_summary
+from tb.studies.static_error import chip_design
 
 
 def add_arguments(parser):
@@ -43,6 +52,11 @@ def add_arguments(parser):
                              "and the averaged PWM driver: the step experiment")
     parser.add_argument("-o", "--output", metavar="FILE", default="-",
                         help="netlist file ('-': standard output)")
+    parser.add_argument("--parts", choices=("model", "chip"), default="model",
+                        help="the fitness model's design (resistors to 10 GOhm; default) or "
+                             "the buildable one (poly to 10 MOhm, switched capacitors)")
+    parser.add_argument("--bias-current", type=float, default=0.0, metavar="AMPS",
+                        help="current into each op-amp's inverting input (default 0)")
     parser.add_argument("--run", action="store_true",
                         help="run ngspice -b and print the difference to the behavioural model")
 
@@ -58,9 +72,22 @@ def _codes(text):
     return codes
 
 
+def _circuit(args):
+    ib = args.bias_current
+    if not (math.isfinite(ib) and abs(ib) <= 1e-6):
+        raise UsageError(f"--bias-current must be a finite current within +-1e-06 A, not "
+                         f"{ib:g}")
+    kwargs = {"bias_currents": [ib] * 4}
+    if args.parts == "chip":
+        return chip_design(args.channel, **kwargs)
+    return circuit_for(channel_preset(args.channel), **kwargs)
+
+
 def run(args):
     codes = _codes(args.codes)
-    text = (loop_netlist if args.plant else open_loop_netlist)(args.channel, codes)
+    circuit = _circuit(args)
+    text = (loop_netlist if args.plant else open_loop_netlist)(args.channel, codes,
+                                                               circuit=circuit)
     if args.output == "-":
         if not args.run:
             sys.stdout.write(text)
@@ -73,7 +100,8 @@ def run(args):
             raise UsageError(f"--run: {missing}")
         print(f"{ngspice_version()}")
         if args.plant:
-            print("\n".join(loop_summary(args.channel, codes, loop_check(args.channel, codes))))
+            print("\n".join(loop_summary(args.channel, codes,
+                                         loop_check(args.channel, codes, circuit=circuit))))
         else:
-            print(open_loop_check(args.channel, codes).summary())
+            print(open_loop_check(args.channel, codes, circuit=circuit).summary())
     return 0
