@@ -13,8 +13,13 @@ model, back to back, best of ``--repeat``, and their ratio. With ``--bridge`` al
 sustained-disturbance scenario (online, live experiment) through the mixed-signal bridge on
 each model: wall time, the tune's result and the replica fitness of its codes.
 
+``--against chip`` compares, on the saturating model, the fitness model's design
+(``parts="model"``: resistors to 10 GOhm) with parts a chip has (``parts="chip"``:
+:func:`tb.bridge.evaluation.chip_circuit_for`) instead: the same tables, hit rates and live
+loop figures (no bridge).
+
 Run: ``python benchmarks/bench_saturating_fitness.py [--objectives paper,small-late3-x2]
-[--repeat 2] [--seeds 20] [--presets fast,field]``.
+[--repeat 2] [--seeds 20] [--presets fast,field] [--against chip]``.
 """
 
 import argparse
@@ -33,10 +38,15 @@ from tb.studies.tuner_runs import run_tuner, tuner_kwargs  # noqa: E402
 CHANNELS = ("motor", "thermal", "gyro")
 
 
-def _table(plant, objective, controller, repeat):
+#: the two models each comparison runs: (label, controller, parts)
+PAIRS = {"saturating": (("linear", "circuit", "model"), ("saturating", "saturating", "model")),
+         "chip": (("model", "saturating", "model"), ("chip", "saturating", "chip"))}
+
+
+def _table(plant, objective, controller, repeat, parts="model"):
     best, table = float("inf"), None
     for _ in range(repeat):
-        ev = make_evaluator(plant, objective=objective, controller=controller)
+        ev = make_evaluator(plant, objective=objective, controller=controller, parts=parts)
         t0 = time.perf_counter()
         table = ev.table().reshape(16, 16, 16)
         best = min(best, time.perf_counter() - t0)
@@ -66,10 +76,10 @@ LIVE_CODES = [(15, 15, 15), (6, 6, 6), (2, 9, 14), (9, 1, 12), (15, 0, 15), (3, 
               (11, 5, 11), (8, 8, 8)]
 
 
-def _live(plant, controller, repeat):
+def _live(plant, controller, repeat, parts="model"):
     best = float("inf")
     for _ in range(repeat):
-        live = LiveLoopExperiment(make_evaluator(plant, controller=controller))
+        live = LiveLoopExperiment(make_evaluator(plant, controller=controller, parts=parts))
         t0 = time.perf_counter()
         for c in LIVE_CODES:
             live(c)
@@ -84,34 +94,38 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, default=0, help="tuner seeds per start (0: none)")
     ap.add_argument("--presets", default="fast,field")
     ap.add_argument("--bridge", action="store_true", help="also the sustained bridge scenario")
+    ap.add_argument("--against", choices=tuple(PAIRS), default="saturating",
+                    help="what to compare: the linear model with the saturating one "
+                         "(default), or the model's parts with a chip's (both saturating)")
     args = ap.parse_args(argv)
     seeds = range(21, 21 + args.seeds)
+    (a_name, a_ctrl, a_parts), (b_name, b_ctrl, b_parts) = PAIRS[args.against]
     for objective in args.objectives.split(","):
-        print(f"objective {objective}")
+        print(f"objective {objective}: {a_name} -> {b_name}")
         for plant in CHANNELS:
-            t_lin, lin = _table(plant, objective, "circuit", args.repeat)
-            t_sat, sat = _table(plant, objective, "saturating", args.repeat)
+            t_lin, lin = _table(plant, objective, a_ctrl, args.repeat, a_parts)
+            t_sat, sat = _table(plant, objective, b_ctrl, args.repeat, b_parts)
             opt_lin = [tuple(map(int, c)) for c in np.argwhere(lin == lin.min())]
             opt_sat = [tuple(map(int, c)) for c in np.argwhere(sat == sat.min())]
             on_sat = sorted({round(float(sat[c] / sat.min()), 3) for c in opt_lin})
             print(f"  {plant:8s} table {t_lin:6.2f} s -> {t_sat:6.2f} s ({t_sat / t_lin:.2f}x); "
                   f"{int((lin != sat).sum())} of 4096 codes change; optimum F {int(lin.min())} "
                   f"({len(opt_lin)} codes, e.g. {opt_lin[0]}) -> F {int(sat.min())} "
-                  f"({len(opt_sat)} codes, e.g. {opt_sat[0]}); the linear optima score "
-                  f"F/F_opt {on_sat} on the saturating table", flush=True)
+                  f"({len(opt_sat)} codes, e.g. {opt_sat[0]}); the {a_name} optima score "
+                  f"F/F_opt {on_sat} on the {b_name} table", flush=True)
             for preset in (args.presets.split(",") if args.seeds else ()):
-                for name, table in (("linear", lin), ("saturating", sat)):
+                for name, table in ((a_name, lin), (b_name, sat)):
                     h = _hits(table, preset, seeds)
                     cells = ", ".join(f"{k} {v[0]:.2f}/{v[1]:.2f}" for k, v in h.items())
                     print(f"    {preset:6s} {name:10s} hit/within-1.10 ({len(seeds)} seeds): "
                           f"{cells}", flush=True)
     print("live loop, 8 experiments (guard + window), scalar stepper")
     for plant in CHANNELS:
-        t_lin, _ = _live(plant, "circuit", args.repeat)
-        t_sat, stepper = _live(plant, "saturating", args.repeat)
+        t_lin, _ = _live(plant, a_ctrl, args.repeat, a_parts)
+        t_sat, stepper = _live(plant, b_ctrl, args.repeat, b_parts)
         print(f"  {plant:8s} {t_lin:6.2f} s -> {t_sat:6.2f} s ({t_sat / t_lin:.2f}x, "
               f"{stepper} stepper)", flush=True)
-    if args.bridge:
+    if args.bridge and args.against == "saturating":
         _bridge()
 
 

@@ -213,6 +213,33 @@ def test_closed_loop_circuit_models_match_spice(channel, codes, known, need_ngsp
     assert result["saturating"]["max_dv"] <= 2.5e-3
 
 
+CHIP_LOOP_CASES = [("motor", (6, 6, 6), None), ("motor", (15, 15, 15), None),
+                   ("gyro", (5, 7, 5), None),
+                   ("gyro", (15, 15, 15), "2 % settling 10.6 ms vs SPICE 8.6 ms (overshoot "
+                                          "2.54 vs 2.44 %: the tail grazes the band)"),
+                   ("thermal", (5, 6, 4), None), ("thermal", (15, 15, 15), None)]
+
+
+@pytest.mark.parametrize("channel, codes, known", [
+    pytest.param(*case, marks=() if case[:2] == ("thermal", (5, 6, 4)) else pytest.mark.slow)
+    for case in CHIP_LOOP_CASES],
+    ids=[f"{c}-{','.join(map(str, k))}" for c, k, _ in CHIP_LOOP_CASES])
+def test_closed_loop_of_the_chip_designs_matches_spice(channel, codes, known, need_ngspice,
+                                                       request):
+    """The buildable designs with their node currents (the thermal channel's switched
+    capacitors: 0.77 pA at the integrator) in the loop: the saturating model carries them,
+    the linear one does not (thermal (5, 6, 4): it settles 5 s early, 2 mV off SPICE)."""
+    if known:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=known))
+    result = loop_check(channel, codes, circuit=chip_design(channel))
+    _within(result["pid_simulator"], result["spice"])
+    _within(result["saturating"], result["spice"])
+    assert result["saturating"]["max_dv"] <= 2.5e-3
+    if (channel, codes) == ("thermal", (5, 6, 4)):
+        with pytest.raises(AssertionError):
+            _within(result["closed_loop"], result["spice"])
+
+
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="issue 15 item 1: the linear fitness model ignores stage "
                                        "saturation: overshoot 5.44 % vs SPICE 6.22 % (the "

@@ -56,14 +56,24 @@ from analog_models.circuit_controller import CircuitController
 from analog_models.closed_loop import BatchedController, ideal_pid
 from analog_models.delta_sigma import AbsErrorSensor, OvershootSensor
 from analog_models.pid_circuit import PidCircuit
+from analog_models.switched_capacitor_resistor import SWITCH_LEAKAGE
 from hdl.fitness_accumulator import weighted_error_count, window_fitness
 
-__all__ = ["Evaluator", "channel_preset", "CHANNEL_NAMES", "CONTROLLERS", "circuit_for"]
+__all__ = ["Evaluator", "channel_preset", "CHANNEL_NAMES", "CONTROLLERS", "PARTS", "circuit_for",
+           "chip_circuit_for", "SWITCHED_CAPACITOR_CLOCKS"]
 
 CHANNEL_NAMES = ("motor", "thermal", "gyro")
 
 #: The controller models an :class:`Evaluator` runs (its ``controller``).
 CONTROLLERS = ("circuit", "saturating", "ideal")
+
+#: The PID circuit designs an :class:`Evaluator` runs (its ``parts``): :func:`circuit_for` or
+#: :func:`chip_circuit_for`.
+PARTS = ("model", "chip")
+
+#: The switched-capacitor clocks :func:`chip_circuit_for` tries, slowest first (a slower
+#: clock injects less charge).
+SWITCHED_CAPACITOR_CLOCKS = (1e3, 1e4, 1e5)
 
 
 def channel_preset(name):
@@ -95,6 +105,55 @@ def circuit_for(channel, gain_bits=4, **kwargs):
                                         max_resistance=10e9, **kwargs)
 
 
+def chip_circuit_for(channel, gain_bits=4, **kwargs):
+    """The channel's PID circuit from parts a chip has: ``realism_problems()`` empty.
+
+    Rule: plain poly resistors up to 10 MOhm where the ranges can be built so (the attenuator
+    and the summer's D gain make up the range; the motor and gyro); else the GOhm elements
+    as switched-capacitor resistors at the slowest clock of :data:`SWITCHED_CAPACITOR_CLOCKS`
+    that keeps 100x over their fastest pole, with an integrator capacitor of at least 1 nF
+    (a node current ``I`` leaves ``I / (Ki Ci)`` of static error: with 100 pF the thermal
+    channel's injection, 0.77 pA, would leave 43 mV against its 34 mV band). The integrator's
+    node carries the junction leakage of the Ri bank's switches (one per unit cell,
+    :data:`~analog_models.switched_capacitor_resistor.SWITCH_LEAKAGE`) -- in the
+    switched-capacitor design with their charge injection (:attr:`PidCircuit.node_currents`);
+    the op-amps' own inputs are internal gates (``bias_currents`` adds to that).
+
+    Raises
+    ------
+    ValueError
+        ``"no buildable PID circuit for <name>: ..."`` where neither design exists.
+    """
+    r = ranges_for_bits(channel.ranges, gain_bits)
+    kp_max, ki_max, kd_max = r.maxima
+    args = (kp_max, ki_max, kd_max, gain_bits)
+    extra = np.zeros(4)
+    extra[1] = ((1 << gain_bits) - 1) * SWITCH_LEAKAGE
+    ib = np.asarray(kwargs.pop("bias_currents", np.zeros(4)), dtype=float)
+    why = []
+    try:
+        c = PidCircuit.design_for_ranges(*args, derivative_hf_gain=channel.derivative_n,
+                                         bias_currents=ib + extra, **kwargs)
+        if not c.realism_problems():
+            return c
+        why.append("poly: " + "; ".join(c.realism_problems()))
+    except ValueError as exc:
+        why.append(f"poly: {exc}")
+    for clock in SWITCHED_CAPACITOR_CLOCKS:
+        try:
+            c = PidCircuit.design_for_ranges(*args, derivative_hf_gain=channel.derivative_n,
+                                             max_resistance=10e9, switched_capacitor_clock=clock,
+                                             min_integrator_capacitance=1e-9, bias_currents=ib,
+                                             **kwargs)
+        except ValueError as exc:
+            why.append(f"switched capacitors: {exc}")
+            break
+        if not c.realism_problems():
+            return c
+        why.append(f"{clock:g} Hz: " + "; ".join(c.realism_problems()))
+    raise ValueError(f"no buildable PID circuit for {channel.name}: {' | '.join(why)}")
+
+
 @dataclass
 class Evaluator:
     """Fitness of gain codes on one channel, as the chip would measure it (replica mode).
@@ -114,6 +173,12 @@ class Evaluator:
         (default), the circuit time-stepped with every stage on its rails
         (:class:`~analog_models.circuit_controller.CircuitController`, slower), or the ideal
         PID with derivative filter.
+    parts : {"model", "chip"}
+        The circuit's design: :func:`circuit_for` (resistors to 10 GOhm, ideal; default, what
+        every figure of the README was measured on) or :func:`chip_circuit_for` (parts a chip
+        has: poly resistors to 10 MOhm, switched-capacitor resistors for the slow channel,
+        with their node currents -- which only the ``"saturating"`` controller simulates; the
+        linear one, like the offsets, leaves them out).
     beta_shift, alpha_shift : int
         Fitness weights as shifts (0, 0: equal weights, the paper's).
     fitness_bits : int
@@ -150,6 +215,7 @@ class Evaluator:
     window_ticks: int = 250
     scenario: object = None
     controller: str = "circuit"
+    parts: str = "model"
     beta_shift: int = 0
     alpha_shift: int = 0
     fitness_bits: int = 16
@@ -180,7 +246,12 @@ class Evaluator:
                              f"not {self.window_ticks!r}")
         self.decimation = n_steps // self.window_ticks
         self.ranges = ranges_for_bits(self.channel.ranges, self.gain_bits)
-        self.circuit = circuit_for(self.channel, self.gain_bits) \
+        if self.parts not in PARTS:
+            raise ValueError(f"parts must be 'model' or 'chip', not {self.parts!r}")
+        if self.parts == "chip" and self.controller == "ideal":
+            raise ValueError("parts 'chip' needs a circuit controller, not 'ideal'")
+        design = chip_circuit_for if self.parts == "chip" else circuit_for
+        self.circuit = design(self.channel, self.gain_bits) \
             if self.controller != "ideal" else None
         step = self.channel.v_final - self.channel.v_initial
         self.err_sensor = AbsErrorSensor(full_scale=abs(step))

@@ -30,7 +30,8 @@ WINDOW_TICKS = 250
 
 
 def make_evaluator(spec, *, gain_bits=4, kp_max=None, ki_max=None, kd_max=None, window=None,
-                   scenario=None, controller="circuit", objective="paper", sensor=None):
+                   scenario=None, controller="circuit", objective="paper", sensor=None,
+                   parts="model"):
     """:class:`Evaluator` for a plant spec.
 
     Parameters
@@ -48,6 +49,8 @@ def make_evaluator(spec, *, gain_bits=4, kp_max=None, ki_max=None, kd_max=None, 
         the ideal PID (:class:`~tb.bridge.evaluation.Evaluator`).
     objective : str
         A fitness objective name (:func:`tb.studies.objectives.parse_objective`).
+    parts : {"model", "chip"}
+        The circuit's design (:class:`~tb.bridge.evaluation.Evaluator`).
     sensor : dict, optional
         Sensor effects in the experiment (:func:`sensor_options`): ``ripple`` (bool),
         ``noise_rms`` (V), ``noise_seed``; default none (the averaged sensor).
@@ -66,7 +69,8 @@ def make_evaluator(spec, *, gain_bits=4, kp_max=None, ki_max=None, kd_max=None, 
         raise ValueError(f"unknown scenario {scenario!r} for {ch.name}: known {known}")
     sensor = sensor_options(sensor)
     return Evaluator(ch, gain_bits=gain_bits, window_ticks=min(WINDOW_TICKS, ch.n_steps),
-                     scenario=scenario, controller=controller, **parse_objective(objective),
+                     scenario=scenario, controller=controller, parts=parts,
+                     **parse_objective(objective),
                      sensor_ripple=sensor["ripple"], sensor_noise=sensor["noise_rms"],
                      noise_seed=sensor["noise_seed"])
 

@@ -31,10 +31,9 @@ whatever the attenuation: the slow channel takes a larger ``Ci``.
 import numpy as np
 
 from analog_models.pid_circuit import PidCircuit
-from analog_models.switched_capacitor_resistor import SWITCH_LEAKAGE
-from tb.bridge.evaluation import Evaluator, ranges_for_bits
+from tb.bridge.evaluation import Evaluator, channel_preset, chip_circuit_for, ranges_for_bits
 
-__all__ = ["OFFSET_MAX", "BIAS_TYPICAL", "BIAS_MAX", "CHIP_DESIGNS", "static_error", "design",
+__all__ = ["OFFSET_MAX", "BIAS_TYPICAL", "BIAS_MAX", "static_error", "design",
            "chip_design", "chip_node_current", "static_error_rows", "chip_rows"]
 
 #: OPA333: input offset voltage, maximum (V).
@@ -64,37 +63,19 @@ def design(channel, max_resistance, gain_bits=4, **kwargs):
                                         max_resistance=max_resistance, **kwargs)
 
 
-#: How each preset channel is built from parts a chip has (every part passes
-#: ``realism_problems()``): plain poly resistors up to 10 MOhm for the motor and gyro (the
-#: attenuator and the summer's D gain make up the range), switched-capacitor resistors at a
-#: 1 kHz clock with a 1 nF integrator capacitor for the thermal channel's 0.45 /s Ki and 90 s
-#: Kd (no poly design exists: ``design(thermal, 10e6)`` raises). The 1 kHz clock is the
-#: slowest of the decades 1 kHz, 10 kHz, 100 kHz that keeps 100x over the fastest pole
-#: (716 Hz); a slower clock injects less charge.
-CHIP_DESIGNS = {
-    "motor": {"max_resistance": 10e6},
-    "gyro": {"max_resistance": 10e6},
-    "thermal": {"max_resistance": 10e9, "switched_capacitor_clock": 1e3,
-                "min_integrator_capacitance": 1e-9},
-}
-
-
 def chip_design(name, **kwargs):
-    """The preset channel ``name`` as :data:`CHIP_DESIGNS` builds it (``kwargs`` to the
-    constructor: offsets, bias currents, mismatch)."""
-    ch = Evaluator(name).channel if isinstance(name, str) else name
-    spec = dict(CHIP_DESIGNS[ch.name])
-    return design(ch, spec.pop("max_resistance"), **spec, **kwargs)
+    """The preset channel ``name`` (or a channel) from parts a chip has
+    (:func:`tb.bridge.evaluation.chip_circuit_for`; ``kwargs`` to the constructor: offsets,
+    bias currents, mismatch)."""
+    ch = channel_preset(name) if isinstance(name, str) else name
+    return chip_circuit_for(ch, **kwargs)
 
 
 def chip_node_current(circuit):
-    """The constant current (A) out of the integrator's node on chip: the switched-capacitor
-    resistors' leakage and injection where the Ri bank is built so (the circuit's
-    ``node_currents``), else one junction leakage per Ri bank switch, plus any op-amp bias
-    current the circuit carries."""
-    if "ri_unit" in circuit.switched_capacitors:
-        return float(circuit.node_currents[1])
-    return float(circuit.node_currents[1]) + circuit.max_code * SWITCH_LEAKAGE
+    """The constant current (A) out of the integrator's node: the circuit's
+    ``node_currents[1]`` (bias current, the Ri bank's junction leakage, switched-capacitor
+    injection)."""
+    return float(circuit.node_currents[1])
 
 
 def chip_rows(names=("motor", "thermal", "gyro"), codes=None):

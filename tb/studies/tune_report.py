@@ -206,6 +206,9 @@ def result_text(r):
     if r.get("controller") == "saturating":
         lines.append("  PID model: the op-amp circuit with every stage on its rails "
                      "(saturating)")
+    if r.get("parts") == "chip":
+        lines.append("  parts: a chip's (poly resistors to 10 MOhm, switched-capacitor "
+                     "resistors where longer time constants need them)")
     lines += sensor_lines(r.get("sensor"))
     lines += [
         f"best codes (kp, ki, kd) = {tuple(r['codes'])}: {format_gains(r['gains'])}",

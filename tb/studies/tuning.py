@@ -241,7 +241,7 @@ def _live_record(live, res, outcome, table, init, tune_records):
 def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1, gain_bits=4,
          kp_max=None, ki_max=None, kd_max=None, window=None, exhaustive=False, baselines=(),
          init_codes=DEFAULT_INIT, scenario=None, overrides=None, progress=None, live=None,
-         confirm=True, objective="paper", sensor=None, controller="circuit"):
+         confirm=True, objective="paper", sensor=None, controller="circuit", parts="model"):
     """Tune one plant; returns the result record (the JSON object of ``swarmpid tune``).
 
     Parameters
@@ -285,6 +285,9 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
         The PID model of the experiments (:class:`~tb.bridge.evaluation.Evaluator`): the
         circuit's linear model, or every stage on its rails (``online`` mode too: the live
         loop's scalar stepper runs the circuit's step; not ``online-square``).
+    parts : {"model", "chip"}
+        The circuit's design (:class:`~tb.bridge.evaluation.Evaluator`): resistors to 10 GOhm,
+        or parts a chip has (:func:`~tb.bridge.evaluation.chip_circuit_for`).
 
     Returns
     -------
@@ -304,7 +307,7 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
                          "square-wave loop steps the linear controller)")
     ev = make_evaluator(plant, gain_bits=gain_bits, kp_max=kp_max, ki_max=ki_max,
                         kd_max=kd_max, window=window, scenario=scenario, objective=objective,
-                        sensor=sensor, controller=controller)
+                        sensor=sensor, controller=controller, parts=parts)
     if mode != "replica" and ev.effects:
         raise ValueError("sensor ripple and noise need --mode replica (the live loop's stepper "
                          "runs the averaged sensors)")
@@ -343,6 +346,7 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
                         "experiments_per_evaluation": experiments_of(objective)}
     out["sensor"] = sensor_record(ev)
     out["controller"] = controller
+    out["parts"] = parts
     # the result's F / F_opt whenever the full table exists (the baselines' yardstick too)
     out["quality"] = None if table is None else quality(replica_fit, int(table.min()))
     if exhaustive:

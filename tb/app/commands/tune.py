@@ -42,6 +42,9 @@ these keys (times in seconds, gains in V/V, 1/s, s; ``null`` for a time that nev
                    fitness experiment (--sensor-ripple, --sensor-noise; effects lists the
                    ones the channel's sensor has: ChargePumpRipple for the tachometer,
                    SensorNoise); all off by default (the averaged sensors)
+  controller       the PID model of the experiments: circuit (linear) or saturating
+  parts            the circuit's design: model (resistors to 10 GOhm) or chip (--parts chip:
+                   tb.bridge.evaluation.chip_circuit_for)
   improved         the codes changed: fitness < init_fitness; in online mode only when the
                    final confirmation (start and result re-measured back to back) agreed,
                    unless --no-confirm
@@ -197,6 +200,11 @@ def add_arguments(parser):
                              "linear model, or the circuit with every stage on its rails "
                              "(saturating: closer to SPICE at high codes, ~1.2-1.6x the "
                              "table time; replica and online modes)")
+    parser.add_argument("--parts", choices=("model", "chip"), default="model",
+                        help="the PID circuit's design: the fitness model's (resistors to "
+                             "10 GOhm, default) or parts a chip has (poly to 10 MOhm, "
+                             "switched-capacitor resistors for the thermal channel; their "
+                             "leakage and injection with --controller saturating)")
     parser.add_argument("--sensor-ripple", action="store_true",
                         help="put the sensor's ripple into the fitness experiment (the motor's "
                              "2-pulse tachometer: 0.32 V peak-to-peak; replica mode)")
@@ -273,6 +281,9 @@ def _run_evaluate(args):
     if args.controller != "circuit":
         raise UsageError("--controller saturating does not apply to --evaluate (its linear "
                          "check needs the linear model)")
+    if args.parts != "model":
+        raise UsageError("--parts chip does not apply to --evaluate (its linear check is of "
+                         "the fitness model's design)")
     record = evaluate_codes(args.plant, args.evaluate, scenario=args.scenario,
                             gain_bits=args.gain_bits, kp_max=args.kp_max, ki_max=args.ki_max,
                             kd_max=args.kd_max, window=args.window, objective=args.objective,
@@ -292,7 +303,7 @@ def _plot(args, what, entries):
                         ki_max=args.ki_max, kd_max=args.kd_max, window=args.window,
                         objective=args.objective, sensor=args.sensor,
                         scenario=None if args.scenario in (None, "all") else args.scenario,
-                        controller=args.controller)
+                        controller=args.controller, parts=args.parts)
     name = args.plant if args.plant in CHANNEL_NAMES else "tf"
     return write_loop_figure(ev, entries, os.path.join(args.plot, f"{what}_{name}.png"),
                              f"swarmpid tune {args.plant}")
@@ -338,7 +349,8 @@ def run(args):
                   overrides={"particles": args.particles, "iterations": args.iterations,
                              "memo_bits": args.memo_bits, "eval_budget": args.eval_budget},
                   progress=progress, live=live, confirm=not args.no_confirm,
-                  objective=args.objective, sensor=args.sensor, controller=args.controller)
+                  objective=args.objective, sensor=args.sensor, controller=args.controller,
+                  parts=args.parts)
     if args.plot:
         entries = [("result", record["codes"])]
         if "exhaustive" in record and record["exhaustive"]["codes"] != record["codes"]:

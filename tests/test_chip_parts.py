@@ -1,0 +1,77 @@
+"""The fitness experiment on parts a chip has (``Evaluator(parts="chip")``,
+:func:`tb.bridge.evaluation.chip_circuit_for`): every preset channel buildable, the node
+currents of the design in the saturating model, and the command line."""
+
+import json
+
+import numpy as np
+import pytest
+
+from analog_models.switched_capacitor_resistor import SWITCH_LEAKAGE
+from tb.bridge.evaluation import Evaluator, channel_preset, chip_circuit_for, circuit_for
+from tb.studies.plants import parse_plant
+from tests.cli_server import ROOT, run_cli
+
+
+@pytest.mark.parametrize("name, switched", [("motor", set()), ("gyro", set()),
+                                            ("thermal", {"ri_unit", "rd", "rs"})])
+def test_every_preset_channel_is_buildable_with_the_same_top_gains(name, switched):
+    ch = channel_preset(name)
+    chip, model = chip_circuit_for(ch), circuit_for(ch)
+    assert chip.realism_problems() == [] and model.realism_problems() != []
+    assert set(chip.switched_capacitors) == switched
+    for a, b in zip(chip.gain_max, model.gain_max):
+        assert a == pytest.approx(b, rel=1e-9)
+    # poly parts everywhere but the switched capacitors
+    for k in ("r1", "r2_unit", "ri_unit", "rd", "rs", "r_sum"):
+        assert chip.components()[k] <= 10e6 or k in switched
+    # the integrator node: one junction leakage per Ri cell, plus injection where switched
+    m = chip.max_code
+    if switched:
+        assert chip.node_currents[1] > m * SWITCH_LEAKAGE
+    else:
+        assert chip.node_currents[1] == pytest.approx(m * SWITCH_LEAKAGE)
+
+
+def test_a_range_no_chip_can_build_is_refused_with_the_reason():
+    ch = parse_plant("tf:1;1000,1", kd_max=2000.0)
+    with pytest.raises(ValueError) as info:
+        chip_circuit_for(ch)
+    msg = str(info.value)
+    assert msg.startswith("no buildable PID circuit for tf:1;1000,1: poly: ")
+    assert "| switched capacitors: " in msg and "\n" not in msg
+
+
+def test_evaluator_parts_validation():
+    with pytest.raises(ValueError, match=r"^parts must be 'model' or 'chip', not 'asic'$"):
+        Evaluator("motor", parts="asic")
+    with pytest.raises(ValueError, match=r"^parts 'chip' needs a circuit controller"):
+        Evaluator("motor", parts="chip", controller="ideal")
+
+
+def test_node_currents_act_in_the_saturating_model_only():
+    # the thermal chip design's 0.77 pA at the integrator: the saturating loop settles off the
+    # set point by I / (Ki Ci) (4.25 mV at (2, 6, 2)); the linear model has no such input
+    sat = Evaluator("thermal", controller="saturating", parts="chip")
+    lin = Evaluator("thermal", parts="chip")
+    codes = np.array([(2, 6, 2)])
+    e_sat = sat.channel.v_final - sat.step_response(codes).v_meas[0, -1]
+    e_lin = lin.channel.v_final - lin.step_response(codes).v_meas[0, -1]
+    c = sat.circuit
+    want = c.node_currents[1] / (c.gains((2, 6, 2)).ki[0] * c.ci)
+    assert abs(e_lin) < 0.1 * want
+    # the window ends before the loop is fully at rest: most of the way there
+    assert 0.6 * want < e_sat < 1.05 * want
+
+
+def test_tune_cli_takes_chip_parts_and_records_them():
+    proc = run_cli(["tune", "--plant", "gyro", "--parts", "chip", "--controller", "saturating",
+                    "--json", "--quiet"], ROOT)
+    assert proc.returncode == 0, proc.stderr
+    rec = json.loads(proc.stdout)
+    assert rec["parts"] == "chip" and rec["controller"] == "saturating"
+    proc = run_cli(["tune", "--plant", "gyro", "--parts", "chip", "--evaluate", "5,7,5"], ROOT)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "swarmpid tune: error: --parts chip does not apply to --evaluate (its linear check is "
+        "of the fitness model's design)"]
