@@ -49,6 +49,14 @@ def test_evaluator_parts_validation():
         Evaluator("motor", parts="chip", controller="ideal")
 
 
+def test_the_small_and_stress_experiments_run_on_the_same_parts():
+    ev = Evaluator("thermal", controller="saturating", parts="chip", small_step=0.2,
+                   stress_gain=2.0)
+    for part in (ev.small, ev.stress):
+        assert part.parts == "chip" and part.circuit.switched_capacitors
+        assert part.circuit.components() == ev.circuit.components()
+
+
 def test_node_currents_act_in_the_saturating_model_only():
     # the thermal chip design's 0.77 pA at the integrator: the saturating loop settles off the
     # set point by I / (Ki Ci) (4.25 mV at (2, 6, 2)); the linear model has no such input
@@ -75,3 +83,28 @@ def test_tune_cli_takes_chip_parts_and_records_them():
     assert proc.stderr.strip().splitlines() == [
         "swarmpid tune: error: --parts chip does not apply to --evaluate (its linear check is "
         "of the fitness model's design)"]
+
+
+def test_bridge_parts_option_and_a_live_channel_on_the_thermal_chip():
+    from tb.bridge.analog_channel import AnalogChannel
+    from tb.bridge.mixed_signal import MixedSignalBridge
+    b = MixedSignalBridge(parts="chip", controller="saturating",
+                          pso=dict(particles=4, iterations=3), window=50)
+    assert [ev.parts for ev in b.evaluators] == ["chip"] * 3
+    assert MixedSignalBridge(**b.init_args).parts == "chip"
+    with pytest.raises(ValueError, match=r"^MixedSignalBridge parts must be 'model' or "
+                                         r"'chip', not 'asic'$"):
+        MixedSignalBridge(parts="asic")
+    # the live channel's fast path (ScalarLoop) carries the switched capacitors' node
+    # currents exactly as ClosedLoop.simulate does
+    runs = []
+    for fast in (True, False):
+        ch = AnalogChannel(Evaluator("thermal", window_ticks=50, controller="saturating",
+                                     parts="chip"), fast=fast)
+        ch.set_codes((5, 6, 4))
+        ch.set_offset(True)
+        parts = [ch.advance(40)[0]]
+        ch.set_offset(False)
+        parts.append(ch.advance(40)[0])
+        runs.append(np.concatenate(parts))
+    np.testing.assert_allclose(runs[0], runs[1], rtol=0, atol=1e-12)

@@ -130,6 +130,18 @@ def test_controller_key_reaches_the_bridge(tmp_path):
     spec.discard()
 
 
+def test_parts_key_reaches_the_bridge(tmp_path):
+    spec = load_scenario(_write(tmp_path, OVERLOAD))
+    spec.discard()
+    assert spec.bridge["parts"] == "model"
+    spec = load_scenario(_write(tmp_path, {**OVERLOAD, "parts": "chip",
+                                           "controller": "saturating"}))
+    assert spec.built.parts == "chip"
+    assert [ev.parts for ev in spec.built.evaluators] == ["chip"] * 3
+    assert all(ev.circuit.realism_problems() == [] for ev in spec.built.evaluators)
+    spec.discard()
+
+
 def test_check_validates_and_writes_nothing(tmp_path):
     out = tmp_path / "out"
     res = _cli(_write(tmp_path, OVERLOAD), "--check", "--out", str(out))
@@ -186,6 +198,8 @@ BAD = [
      "parameters: ControlBox settle must be an integer in 1..t_o"),
     ('{"events": [], "duration": 5, "controller": "ideal"}',
      "controller: must be circuit or saturating, not 'ideal'"),
+    ('{"events": [], "duration": 5, "parts": "asic"}',
+     "parts: must be model or chip, not 'asic'"),
     ('{"events": [,], "duration": 5}', "not valid JSON: Expecting value at line 1, column 13"),
     ("\xff\xfe", "not UTF-8 text"),
 ]

@@ -233,7 +233,7 @@ def _summary(results):
             before = scenarios.SLUGGISH
             after = tunes[-1]["result_codes"] if tunes else before
             ev = Evaluator(ch.name, window_ticks=b.window, scenario=scen,
-                           controller=b.controller)
+                           controller=b.controller, parts=b.parts)
             m_before, m_after = ev.metrics(before), ev.metrics(after)
             g_before = [float(x) for x in ev.gains(np.array(before))]
             g_after = [float(x) for x in ev.gains(np.array(after))]
@@ -364,6 +364,7 @@ def _run_into(outs, mode, overrides):
                "input_sync": results["sustained"].bridge.core_params["input_sync"],
                "switch_regs": results["sustained"].bridge.core_params["switch_regs"],
                "controller": results["sustained"].bridge.controller,
+               "parts": results["sustained"].bridge.parts,
                "momentary_tuner_called": results["momentary"].notes["tuner_called"],
                "sustained_live_experiment": results["sustained"].bridge.live_experiment,
                "sustained_fitness": results["sustained"].notes["fitness"],
@@ -395,6 +396,8 @@ def run_demo(out_dir, mode="online", overrides=None):
                                         else ", unregistered switches")
     if results["sustained"].bridge.controller == "saturating":
         chip += ", PID stages on their rails"
+    if results["sustained"].bridge.parts == "chip":
+        chip += ", a chip's parts"
     print(f"swarmpid demo: the paper's experiment (N=3 channels, M=1 PID block, one PSO tuner, "
           f"{chip}; 1 time equivalent = {results['sustained'].te} ticks, t_o = 3 t.e.)")
     _print_table(summary["rows"], results["sustained"].te)

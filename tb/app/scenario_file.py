@@ -27,6 +27,8 @@ key                 meaning
                     logic's nets (the plain core)
 ``controller``      the PID blocks' model: ``circuit`` (default, the circuit's linear model)
                     or ``saturating`` (every op-amp stage on its rails)
+``parts``           the PID blocks' design: ``model`` (default, resistors to 10 GOhm) or
+                    ``chip`` (parts a chip has: poly to 10 MOhm, switched capacitors)
 ``initial_gains``   one ``[kp, ki, kd]`` for all channels or one per channel (default
                     ``[2, 0, 0]``: the demo's sluggish P-only codes)
 ``events``          list of ``{"at": T, "channel": NAME_OR_INDEX, "disturbance": D}``: at
@@ -63,7 +65,7 @@ __all__ = ["ScenarioFileError", "ScenarioSpec", "load_scenario", "run_scenario"]
 
 _KEYS = {"name", "channels", "pid_blocks", "mode", "preset", "pso", "window", "t_o",
          "fault_retry", "settle", "max_retunes", "input_sync", "switch_regs",
-         "controller", "initial_gains", "events", "duration"}
+         "controller", "parts", "initial_gains", "events", "duration"}
 _CHANNELS = ("motor", "thermal", "gyro")
 #: longest run accepted, in t.e. (a typo of 1e6 would otherwise run for days)
 MAX_DURATION = 1000.0
@@ -306,6 +308,10 @@ def _bridge_params(path, data, n):
     if controller not in ("circuit", "saturating"):
         _fail(path, "controller", f"must be circuit or saturating, not {_show(controller)}")
     bridge["controller"] = controller
+    parts = data.get("parts", "model")
+    if parts not in ("model", "chip"):
+        _fail(path, "parts", f"must be model or chip, not {_show(parts)}")
+    bridge["parts"] = parts
     return bridge
 
 
@@ -505,5 +511,6 @@ def run_scenario(spec, *, backend="amaranth", vcd=None, progress=False):
     core = b.core_params
     notes = {"time_equivalent_ticks": te, "ticks": run.ticks, "wall": run.wall,
              "input_sync": core["input_sync"], "switch_regs": core["switch_regs"],
-             "controller": b.controller, "channels": per, "tunes": run.tunes}
+             "controller": b.controller, "parts": b.parts, "channels": per,
+             "tunes": run.tunes}
     return scenarios.ScenarioResult(spec.name, b, run, events, notes)

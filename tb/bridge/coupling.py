@@ -113,6 +113,7 @@ class CouplingLoop:
         self.small_step = bridge.small_step
         self.stress_gain = bridge.stress_gain
         self.controller = bridge.controller
+        self.parts = bridge.parts
         self.stressed = self.two_step and bool(params.get("stress_step"))
         #: two-step core: windows opened so far, mod 2 (each evaluation is a large step's
         #: window, then a small step's; mod 3 with the stressed small step's third); with
@@ -297,7 +298,7 @@ class CouplingLoop:
             ev = Evaluator(self.names[chan], window_ticks=self.window, scenario=scenario,
                            small_step=self.small_step if small else None,
                            stress_gain=self.stress_gain if stress else None,
-                           controller=self.controller)
+                           controller=self.controller, parts=self.parts)
             part = ev.stress if stress else ev.small if small else ev
             self.replica_tables[key] = part.bit_table()
         eb, ob = self.replica_tables[key]

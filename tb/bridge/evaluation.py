@@ -288,6 +288,7 @@ class Evaluator:
             small = replace(ch, v_final=ch.v_initial + f * (ch.v_final - ch.v_initial))
             self._small = Evaluator(small, gain_bits=self.gain_bits,
                                     window_ticks=self.window_ticks, controller=self.controller,
+                                    parts=self.parts,
                                     beta_shift=self.beta_shift, alpha_shift=self.alpha_shift,
                                     fitness_bits=self.fitness_bits,
                                     late_weights=self.late_weights,

@@ -208,6 +208,11 @@ class MixedSignalBridge:
         (:class:`~tb.bridge.evaluation.Evaluator`): the circuit's linear model (default) or
         every stage on its rails (closer to SPICE where stages rail; the live loops then run
         :class:`~analog_models.scalar_loop.ScalarLoop`, not the affine stepper).
+    parts : {"model", "chip"}
+        The PID blocks' design (:class:`~tb.bridge.evaluation.Evaluator`): the fitness
+        model's (resistors to 10 GOhm; default) or parts a chip has
+        (:func:`~tb.bridge.evaluation.chip_circuit_for`; its node currents act with
+        ``controller="saturating"``).
     clock_period : float
         Seconds per clock cycle on the VCD's time axis (on the cocotb backends also the
         simulator's clock period, so it must be a multiple of 4 ps there).
@@ -220,14 +225,20 @@ class MixedSignalBridge:
                  initial_gains=None, clock_period=1e-6, progress=False, fault_retry=None,
                  live_experiment="default", beta_shift=0, late_weights=False,
                  small_step=None, input_sync=DEFAULT_INPUT_SYNC,
-                 switch_regs=DEFAULT_SWITCH_REGS, stress_gain=None, controller="circuit"):
+                 switch_regs=DEFAULT_SWITCH_REGS, stress_gain=None, controller="circuit",
+                 parts="model"):
         if mode not in ("online", "replica"):
             raise ValueError(f"mode must be 'online' or 'replica', not {mode!r}")
         if controller not in ("circuit", "saturating"):
             raise ValueError(f"MixedSignalBridge controller must be 'circuit' or "
                              f"'saturating', not {controller!r}")
+        if parts not in ("model", "chip"):
+            raise ValueError(f"MixedSignalBridge parts must be 'model' or 'chip', not "
+                             f"{parts!r}")
         #: the PID blocks' model, "circuit" (linear) or "saturating"
         self.controller = controller
+        #: the PID blocks' design, "model" or "chip"
+        self.parts = parts
         live = self._live_parameters(live_experiment, mode, window, settle,
                                      small_step is not None)
         if small_step is not None and mode != "replica" and live is None:
@@ -253,14 +264,15 @@ class MixedSignalBridge:
                                beta_shift=beta_shift, late_weights=late_weights,
                                small_step=small_step, input_sync=input_sync,
                                switch_regs=switch_regs, stress_gain=stress_gain,
-                               controller=controller)
+                               controller=controller, parts=parts)
         self.mode = mode
         #: the core's live-experiment parameters (ticks), or None when it is off
         self.live_experiment = live
         self.names = tuple(channels)
         self.evaluators = [Evaluator(name, window_ticks=window, beta_shift=beta_shift,
                                      late_weights=late_weights, small_step=small_step,
-                                     stress_gain=stress_gain, controller=controller)
+                                     stress_gain=stress_gain, controller=controller,
+                                     parts=parts)
                            for name in self.names]
         self.window = window
         params = pso_preset(preset, **(pso or {}))

@@ -41,6 +41,10 @@ def add_arguments(parser):
                              "experiments: the circuit's linear model or every "
                              "op-amp stage on its rails (saturating: closer to SPICE at high "
                              "codes, ~1.2-1.5x the analog time)")
+    parser.add_argument("--parts", choices=("model", "chip"), default="model",
+                        help="the PID blocks' design: the fitness model's (resistors to "
+                             "10 GOhm) or parts a chip has (poly to 10 MOhm, switched "
+                             "capacitors for the thermal channel)")
     parser.add_argument("--full-vcd", action="store_true",
                         help="keep the bridge harness's bit player (bench.top.player, "
                              "2 bits per window tick) in the VCD files")
@@ -59,6 +63,8 @@ def run(args):
                  "input_sync": args.input_sync, "switch_regs": args.switch_regs}
     if args.controller != "circuit":
         overrides["controller"] = args.controller
+    if args.parts != "model":
+        overrides["parts"] = args.parts
     if args.backend != "amaranth":
         overrides["backend"] = args.backend
     if getattr(args, "full_vcd", False):
