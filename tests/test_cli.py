@@ -300,3 +300,20 @@ def test_report_of_the_default_core(capsys):
     out = capsys.readouterr().out
     figures = dict(line.strip().rsplit(None, 1) for line in out.splitlines()[1:6])
     assert int(figures["LUT4"]) > 1000 and int(figures["RAM40 (4 kbit)"]) >= 1
+
+
+@pytest.mark.parametrize("argv, heavy", [(["--version"], False), (["--help"], False),
+                                         (["waves", "--help"], False), ([], False),
+                                         (["tune", "--help"], True)])
+def test_start_up_imports_only_the_command_it_runs(argv, heavy):
+    # a command's module brings numpy, scipy and Amaranth (~2 s, 110 MB); the top-level
+    # help, --version and the VCD inspector need none of them
+    code = ("import sys\nfrom tb.app.cli import main\n"
+            "try:\n    main(sys.argv[1:])\nexcept SystemExit:\n    pass\n"
+            "print('LOADED', sorted(m for m in ('scipy', 'amaranth') if m in sys.modules))")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    proc = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True,
+                          text=True, cwd=root, timeout=120)
+    loaded = proc.stdout.rsplit("LOADED", 1)[1].strip()
+    assert loaded == ("['amaranth', 'scipy']" if heavy else "[]"), proc.stdout[-300:]
+    assert "usage: swarmpid" in proc.stdout + proc.stderr or argv == ["--version"]

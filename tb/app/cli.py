@@ -46,8 +46,16 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
-def build_parser():
+def build_parser(only=None):
     """The ``swarmpid`` argument parser, one sub-parser per entry of :data:`COMMANDS`.
+
+    Parameters
+    ----------
+    only : collection of str, optional
+        Import and fill in only these commands' sub-parsers (the others are listed, with
+        their one-line help, but take no arguments): a command's module brings numpy,
+        scipy and Amaranth with it (~2 s, 110 MB), which ``swarmpid --version``,
+        ``swarmpid --help`` and ``swarmpid waves`` do not need. Default: every command.
 
     Returns
     -------
@@ -62,12 +70,24 @@ def build_parser():
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name, (module, help_text) in COMMANDS.items():
+        if only is not None and name not in only:
+            sub.add_parser(name, help=help_text)
+            continue
         mod = importlib.import_module(f"tb.app.commands.{module}")
         p = sub.add_parser(name, help=help_text, description=mod.__doc__.strip().splitlines()[0],
                            formatter_class=HelpFormatter)
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run, _prog=p.prog)
     return parser
+
+
+def _command_of(argv):
+    """The sub-command ``argv`` names: its first word that is not an option (the top-level
+    parser has only ``--help`` and ``--version``), or None."""
+    for word in argv:
+        if not word.startswith("-"):
+            return word
+    return None
 
 
 def version():
@@ -126,8 +146,9 @@ def main(argv=None):
         error; no arguments at all print the help on stderr and return 2), 130 when
         interrupted, 143 on SIGTERM, 129 on SIGHUP.
     """
-    parser = build_parser()
-    if not (sys.argv[1:] if argv is None else argv):
+    words = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(only={_command_of(words)} & set(COMMANDS))
+    if not words:
         # bare `swarmpid`: a usage error like any missing argument (status 2), but with the
         # whole help, which lists the commands, instead of one line
         parser.print_help(sys.stderr)
