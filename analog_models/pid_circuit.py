@@ -495,7 +495,8 @@ class PidCircuit:
         # first design meeting the other rules is taken and realism_problems() names it
         between = [(a, c) for a in (0.3, 0.03, 3e-3, 3e-4) for c in small_c + (1e-9,)
                    if min_integrator_capacitance is None or c >= min_integrator_capacitance]
-        for pool, t_min in ((candidates, tau_min), (between, tau_min), (candidates, 0.0)):
+        for pool, t_min in ((candidates, tau_min), (between, tau_min), (candidates, 0.0),
+                            (between, 0.0)):
             for alpha, ci in pool:
                 r_th = alpha * (1.0 - alpha) * r_att
                 riu = m * (alpha / (ci * ki_max) - r_th) - r_switch

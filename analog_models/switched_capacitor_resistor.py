@@ -73,7 +73,8 @@ class SwitchedCapacitorResistor:
     clock : float
         Switching frequency ``f_sc`` (Hz), > 0; ``C_s = 1 / (clock * resistance)``.
     switches : int
-        Switch junctions on the node it feeds, 1..64. Default 2 (one cell's two switches).
+        Switch junctions on the node it feeds, 1..255 (a bank of up to 8 bits). Default 2 (one
+        cell's two switches).
     switch_leakage : float
         Leakage of each (A), >= 0. Default :data:`SWITCH_LEAKAGE`.
     injected_charge : float
@@ -100,7 +101,7 @@ class SwitchedCapacitorResistor:
         pos = dict(minimum=0.0, min_open=True)
         self.resistance = _check_real(o, "resistance", resistance, **pos)
         self.clock = _check_real(o, "clock", clock, **pos)
-        self.switches = _check_int(o, "switches", switches, minimum=1, maximum=64)
+        self.switches = _check_int(o, "switches", switches, minimum=1, maximum=255)
         self.switch_leakage = _check_real(o, "switch_leakage", switch_leakage, minimum=0.0)
         self.injected_charge = _check_real(o, "injected_charge", injected_charge, minimum=0.0)
         self.capacitance = 1.0 / (self.clock * self.resistance)

@@ -15,10 +15,12 @@ def _hold(mb):
 
 
 def test_run_cli_reports_the_child_not_a_big_parent():
-    alone = run_cli(["--help"])
+    # a command's help: the CLI with a command's imports (numpy, scipy, Amaranth); the
+    # top-level --help imports none of them (~17 MB)
+    alone = run_cli(["tune", "--help"])
     held = _hold(400)
     try:
-        beside = run_cli(["--help"])
+        beside = run_cli(["tune", "--help"])
     finally:
         del held
     assert alone.status == beside.status == 0

@@ -108,3 +108,11 @@ def test_bridge_parts_option_and_a_live_channel_on_the_thermal_chip():
         parts.append(ch.advance(40)[0])
         runs.append(np.concatenate(parts))
     np.testing.assert_allclose(runs[0], runs[1], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("bits", [5, 7, 8])
+def test_wider_banks_of_the_thermal_chip_have_a_junction_per_cell(bits):
+    # an 8-bit Ri bank has 255 cells on the integrator's node
+    c = chip_circuit_for(channel_preset("thermal"), bits)
+    assert c.realism_problems() == []
+    assert c.switched_capacitors["ri_unit"].switches == (1 << bits) - 1

@@ -63,7 +63,7 @@ def test_realism_names_capacitor_clock_and_pole():
     ({"resistance": 1e9, "clock": "fast"}, TypeError,
      "SwitchedCapacitorResistor clock must be a real number, not 'fast'"),
     ({"resistance": 1e9, "clock": 1e3, "switches": 0}, ValueError,
-     "SwitchedCapacitorResistor switches must be an integer in 1..64, not 0"),
+     "SwitchedCapacitorResistor switches must be an integer in 1..255, not 0"),
 ])
 def test_validation_messages(kwargs, exc, msg):
     with pytest.raises(exc) as info:

@@ -53,10 +53,10 @@ def add_arguments(parser):
     parser.add_argument("-o", "--output", metavar="FILE", default="-",
                         help="netlist file ('-': standard output)")
     parser.add_argument("--parts", choices=("model", "chip"), default="model",
-                        help="the fitness model's design (resistors to 10 GOhm; default) or "
-                             "the buildable one (poly to 10 MOhm, switched capacitors)")
+                        help="the fitness model's design (resistors to 10 GOhm) or the "
+                             "buildable one (poly to 10 MOhm, switched capacitors)")
     parser.add_argument("--bias-current", type=float, default=0.0, metavar="AMPS",
-                        help="current into each op-amp's inverting input (default 0)")
+                        help="current into each op-amp's inverting input")
     parser.add_argument("--run", action="store_true",
                         help="run ngspice -b and print the difference to the behavioural model")
 

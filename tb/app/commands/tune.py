@@ -202,7 +202,7 @@ def add_arguments(parser):
                              "table time; replica and online modes)")
     parser.add_argument("--parts", choices=("model", "chip"), default="model",
                         help="the PID circuit's design: the fitness model's (resistors to "
-                             "10 GOhm, default) or parts a chip has (poly to 10 MOhm, "
+                             "10 GOhm) or parts a chip has (poly to 10 MOhm, "
                              "switched-capacitor resistors for the thermal channel; their "
                              "leakage and injection with --controller saturating)")
     parser.add_argument("--sensor-ripple", action="store_true",
