@@ -148,6 +148,21 @@ def _pwa_advance(z, dt, lo, hi, a, c):
     return z
 
 
+def _four_per_stage(name, values, default, limit, unit):
+    """One value per stage (P, I, D, summer) as a float array, ``default`` each when None;
+    each finite and within ``+-limit``."""
+    if values is None:
+        values = [default] * 4
+    try:
+        out = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise TypeError(f"PidCircuit {name} must be 4 real numbers, not {_fmt(values)}") from None
+    if out.shape != (4,) or not np.all(np.isfinite(out)) or np.any(np.abs(out) > limit):
+        raise ValueError(f"PidCircuit {name} must be 4 finite values within +-{limit:g} "
+                         f"{unit}, not {_fmt(values)}")
+    return out
+
+
 class PidCircuit:
     """Op-amp PID of Fig. 3 with B-bit switched banks for Kp, Ki, Kd.
 
@@ -303,28 +318,9 @@ class PidCircuit:
         if not isinstance(opamp, OpAmp):
             raise TypeError(f"PidCircuit opamp must be an OpAmp, not {_fmt(opamp)}")
         self.opamp = opamp
-        if offsets is None:
-            offsets = [opamp.offset] * 4
-        try:
-            off = np.asarray(offsets, dtype=float)
-        except (TypeError, ValueError):
-            raise TypeError(f"PidCircuit offsets must be 4 real numbers, not "
-                            f"{_fmt(offsets)}") from None
-        if off.shape != (4,) or not np.all(np.isfinite(off)) or np.any(np.abs(off) > 0.1):
-            raise ValueError(f"PidCircuit offsets must be 4 finite values within +-0.1 V, not "
-                             f"{_fmt(offsets)}")
-        self.offsets = off
-        if bias_currents is None:
-            bias_currents = [opamp.input_bias_current] * 4
-        try:
-            ib = np.asarray(bias_currents, dtype=float)
-        except (TypeError, ValueError):
-            raise TypeError(f"PidCircuit bias_currents must be 4 real numbers, not "
-                            f"{_fmt(bias_currents)}") from None
-        if ib.shape != (4,) or not np.all(np.isfinite(ib)) or np.any(np.abs(ib) > 1e-6):
-            raise ValueError(f"PidCircuit bias_currents must be 4 finite values within +-1e-06 "
-                             f"A, not {_fmt(bias_currents)}")
-        self.bias_currents = ib
+        self.offsets = _four_per_stage("offsets", offsets, opamp.offset, 0.1, "V")
+        self.bias_currents = _four_per_stage("bias_currents", bias_currents,
+                                             opamp.input_bias_current, 1e-6, "A")
         sigma = _check_real(o, "mismatch_sigma", mismatch_sigma, minimum=0.0, maximum=0.2)
         self.mismatch_sigma = sigma
         gen = _make_rng(o, seed, rng)

@@ -11,6 +11,16 @@ from tb.studies.static_error import (OFFSET_MAX, chip_design, chip_node_current,
                                      design, static_error, static_error_rows)
 
 
+def _error_at_rest(ch, circuit, codes):
+    """The error the saturating circuit leaves in the channel's loop started at the set point
+    and run 16 windows (its mean over the last tenth of a window)."""
+    loop = ch.closed_loop()
+    res = loop.simulate(CircuitController(circuit, codes), ch.v_final, 16 * ch.n_steps,
+                        x0=loop.plant.operating_point(output=ch.v_final).x[None, :],
+                        store=("e",))
+    return float(np.mean(res.e[0, -ch.n_steps // 10:]))
+
+
 @pytest.mark.parametrize("name, r_max, vos_i", [("gyro", 10e9, 2e-3), ("motor", 10e6, 20e-6),
                                                 ("gyro", 10e6, -30e-6)])
 def test_offset_error_is_the_integrator_offset_over_the_attenuation(name, r_max, vos_i):
@@ -19,11 +29,7 @@ def test_offset_error_is_the_integrator_offset_over_the_attenuation(name, r_max,
     offsets = [3e-3, vos_i, -2e-3, 1e-3]
     c = design(ch, r_max, offsets=offsets)
     codes = (6, 6, 6)
-    loop = ch.closed_loop()
-    res = loop.simulate(CircuitController(c, codes), ch.v_final, 16 * ch.n_steps,
-                        x0=loop.plant.operating_point(output=ch.v_final).x[None, :],
-                        store=("e",))
-    e_end = float(np.mean(res.e[0, -ch.n_steps // 10:]))
+    e_end = _error_at_rest(ch, c, codes)
     want = vos_i / c.integrator_attenuation
     assert e_end == pytest.approx(want, rel=0.02, abs=1e-7)
     # the closed form without bias current, and the sign-free worst case with it
@@ -41,11 +47,7 @@ def test_bias_current_error_at_rest_matches_the_closed_form(name, r_max, vos_i, 
     # which the integrator absorbs; its own remains as I_b / G_tot at its input
     c = design(ch, r_max, offsets=[1e-3, vos_i, -1e-3, 0.0], bias_currents=[i_b] * 4)
     codes = (6, 6, 6)
-    loop = ch.closed_loop()
-    res = loop.simulate(CircuitController(c, codes), ch.v_final, 16 * ch.n_steps,
-                        x0=loop.plant.operating_point(output=ch.v_final).x[None, :],
-                        store=("e",))
-    e_end = float(np.mean(res.e[0, -ch.n_steps // 10:]))
+    e_end = _error_at_rest(ch, c, codes)
     g = float(c.ri_bank.conductance(np.array([codes[1]]))[0])
     g_tot = g / (1 + g * c.attenuator_thevenin)
     want = (vos_i + i_b / g_tot) / c.integrator_attenuation
@@ -97,11 +99,7 @@ def test_thermal_chip_design_at_rest_leaves_the_node_current_over_ki_ci():
     ch = channel_preset("thermal")
     c = chip_design(ch)
     codes = (2, 6, 2)
-    loop = ch.closed_loop()
-    res = loop.simulate(CircuitController(c, codes), ch.v_final, 16 * ch.n_steps,
-                        x0=loop.plant.operating_point(output=ch.v_final).x[None, :],
-                        store=("e",))
-    e_end = float(np.mean(res.e[0, -ch.n_steps // 10:]))
+    e_end = _error_at_rest(ch, c, codes)
     ki = float(c.gains(codes).ki[0])
     want = chip_node_current(c) / (ki * c.ci)
     assert want > 1e-3                               # millivolts: the check can fail

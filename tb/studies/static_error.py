@@ -78,18 +78,24 @@ def chip_node_current(circuit):
     return float(circuit.node_currents[1])
 
 
+def _channel_and_codes(name, codes):
+    """The preset channel ``name`` and the codes to report: ``codes[name]`` if given, else its
+    replica optimum (the first of the optimal codes of its 4-bit table)."""
+    ev = Evaluator(name)
+    at = codes.get(name) if codes else None
+    if at is None:
+        table = ev.table().reshape((16, 16, 16))
+        at = tuple(int(c) for c in np.argwhere(table == table.min())[0])
+    return ev.channel, at
+
+
 def chip_rows(names=("motor", "thermal", "gyro"), codes=None):
     """Per channel, its :func:`chip_design`: the parts (switched-capacitor elements with their
     capacitor and clock), ``realism_problems()``, the node current and ``e_ss`` at ``codes``
     (default each channel's replica optimum) on chip and with the OPA333's typical bias."""
     rows = []
     for name in names:
-        ev = Evaluator(name)
-        ch = ev.channel
-        at = codes.get(name) if codes else None
-        if at is None:
-            table = ev.table().reshape((16, 16, 16))
-            at = tuple(int(c) for c in np.argwhere(table == table.min())[0])
+        ch, at = _channel_and_codes(name, codes)
         c = chip_design(ch)
         i_node = chip_node_current(c)
         rows.append({
@@ -110,12 +116,7 @@ def static_error_rows(names=("motor", "thermal", "gyro"), codes=None,
     a share of the comparator band (10 % of the step)."""
     rows = []
     for name in names:
-        ev = Evaluator(name)
-        ch = ev.channel
-        at = codes.get(name) if codes else None
-        if at is None:
-            table = ev.table().reshape((16, 16, 16))
-            at = tuple(int(c) for c in np.argwhere(table == table.min())[0])
+        ch, at = _channel_and_codes(name, codes)
         band = 0.1 * abs(ch.v_final - ch.v_initial)
         for r_max in max_resistances:
             try:
