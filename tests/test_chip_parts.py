@@ -116,3 +116,23 @@ def test_wider_banks_of_the_thermal_chip_have_a_junction_per_cell(bits):
     c = chip_circuit_for(channel_preset("thermal"), bits)
     assert c.realism_problems() == []
     assert c.switched_capacitors["ri_unit"].switches == (1 << bits) - 1
+
+
+def test_sweep_runs_on_chip_parts_and_names_the_widths_they_cannot_build():
+    from tb.studies.sweep import SweepConfig
+    from tb.studies.sweep_tasks import cached_evaluator, model_key, realisable
+    cfg = SweepConfig(studies=("bits",), plants=("thermal",), bits=(3, 4), parts="chip",
+                      controller="saturating")
+    assert cfg.model == model_key("saturating", "chip") == "saturating+chip"
+    assert SweepConfig(studies=("bits",)).model == "circuit"
+    ev = cached_evaluator("thermal", 4, cfg.model)
+    assert (ev.parts, ev.controller) == ("chip", "saturating")
+    assert ev.circuit.switched_capacitors
+    assert realisable("thermal", 4, cfg.model) is None
+    assert realisable("thermal", 3, cfg.model).startswith("no buildable PID circuit for thermal")
+    for kwargs, msg in (({"parts": "asic"}, "sweep parts must be 'model' or 'chip', not 'asic'"),
+                        ({"parts": "chip", "controller": "ideal"},
+                         "sweep parts 'chip' needs the circuit or saturating controller")):
+        with pytest.raises(ValueError) as info:
+            SweepConfig(studies=("bits",), **kwargs)
+        assert str(info.value) == msg

@@ -82,7 +82,7 @@ from tb.studies.executors import execute
 from tb.studies.sweep_outputs import csv_texts, write_outputs
 from tb.studies.sweep_summary import family_kinds, label_family_runs, summarise, summary_text
 from tb.studies.sweep_tasks import (LOCAL_RADIUS, flat_index_codes, local_optimum_task,
-                                    realisable, runs_task, synth_task, table_task,
+                                    model_key, realisable, runs_task, synth_task, table_task,
                                     tie_metrics_task)
 from tb.studies.synthesis import find_yosys
 from tb.studies.tuner_runs import DEFAULT_INIT, check_preset
@@ -140,6 +140,10 @@ class SweepConfig:
         The op-amp PID circuit's linear model (default), the circuit with every stage on its
         rails (:class:`~analog_models.circuit_controller.CircuitController`), or the ideal
         PID (no realisability limits).
+    parts : {"model", "chip"}
+        The circuit's design (:class:`~tb.bridge.evaluation.Evaluator`): resistors to 10 GOhm
+        (default) or parts a chip has (:func:`~tb.bridge.evaluation.chip_circuit_for`; a bit
+        count that no chip design realises is reported as not realisable).
     synth : bool
         Bits and memo studies: also synthesize the digital core
         (:class:`hdl.core.SwarmPidCore` with the preset's tuner at each bit count or memo
@@ -159,7 +163,7 @@ class SweepConfig:
                  memo_bits=DEFAULT_MEMO_BITS, fixed_iterations=50,
                  table_max_bits=6, lazy_seeds=10, chunk=25, init_codes=DEFAULT_INIT,
                  controller="circuit", synth=True, family_seed=2026, family_size=48,
-                 half="test", presets=DEFAULT_FAMILY_PRESETS):
+                 half="test", presets=DEFAULT_FAMILY_PRESETS, parts="model"):
         def ints(name, values, lo, hi):
             values = tuple(values)
             if not values:
@@ -201,6 +205,13 @@ class SweepConfig:
             raise ValueError(f"sweep controller must be 'circuit', 'saturating' or 'ideal', "
                              f"not {controller!r}")
         self.controller = controller
+        if parts not in ("model", "chip"):
+            raise ValueError(f"sweep parts must be 'model' or 'chip', not {parts!r}")
+        if parts == "chip" and controller == "ideal":
+            raise ValueError("sweep parts 'chip' needs the circuit or saturating controller")
+        self.parts = parts
+        #: the PID model of every evaluator (:func:`tb.studies.sweep_tasks.model_key`)
+        self.model = model_key(controller, parts)
         self.synth = bool(synth)
         self.family_seed = ints("family seed", (family_seed,), 0, 2**63 - 1)[0]
         self.family_size = ints("family size", (family_size,), 2 * len(KINDS), 100000)[0]
@@ -296,7 +307,7 @@ def _no_optimum(method):
 def _needed_pairs(cfg, planned):
     """The (plant, bits) pairs with a full table and those searched locally (above
     ``table_max_bits``), and the optima of the pairs whose circuit cannot be built."""
-    ctl = cfg.controller
+    ctl = cfg.model
     order = {p: i for i, p in enumerate(cfg.plant_order())}
     pairs = sorted({(j[0], j[1]) for js in planned.values() for j in js},
                    key=lambda pb: (order[pb[0]], pb[1]))
@@ -420,7 +431,7 @@ def _study_runs(cfg, study, jobs, optima, tables, run, prog):
         for k in range(0, len(seeds), cfg.chunk):
             rjobs.append((study, plant, b, preset, p, it, seeds[k:k + cfg.chunk],
                           cfg.init_codes, table, optima[(plant, b)]["fitness"],
-                          cfg.controller, over))
+                          cfg.model, over))
     prog.note(f"study {study}: {len(rjobs)} tasks")
     res = run(runs_task, rjobs, label=f"{study} tasks")
     return [r for part in res for r in part]
@@ -451,7 +462,7 @@ def run_sweep(cfg, *, jobs=None, scheduler=None, progress=None):
         presets, seeds and start codes).
     """
     prog = progress or Progress(None)
-    ctl = cfg.controller
+    ctl = cfg.model
     run = functools.partial(execute, jobs=jobs, scheduler=scheduler, progress=prog)
     planned = plan(cfg)
     table_pairs, lazy_pairs, optima = _needed_pairs(cfg, planned)

@@ -131,7 +131,7 @@ def summarise(study, rows, optima, cfg, planned=()):
         groups.setdefault(key, []).append(r)
     out = _unrun_rows(study, optima, planned)
     for key, rs in groups.items():
-        out.append(_configuration_row(study, key, rs, optima[key[:2]], cfg.controller))
+        out.append(_configuration_row(study, key, rs, optima[key[:2]], cfg.model))
     order = {p: i for i, p in enumerate(cfg.plants)}
     out.sort(key=lambda r: (order.get(r["plant"], 0), r["bits"], r["preset"], r["particles"],
                             r["iterations"], r["memo_bits"]))

@@ -18,7 +18,7 @@ from tb.studies.synthesis import synth_ice40_report
 from tb.studies.tuner_runs import (convergence_iteration, distinct, evals_to_best, quality,
                                    tuner_kwargs)
 
-__all__ = ["cached_evaluator", "realisable", "table_task", "LazyFitness", "local_optimum_task",
+__all__ = ["model_key", "cached_evaluator", "realisable", "table_task", "LazyFitness", "local_optimum_task",
            "tie_metrics_task", "synth_task", "runs_task", "flat_index_codes", "LOCAL_RADIUS"]
 
 #: Local optimum search box: +- codes per gain.
@@ -27,13 +27,21 @@ LOCAL_RADIUS = 4
 _EVALUATORS = {}
 
 
+def model_key(controller, parts="model"):
+    """The one string that names a sweep's PID model in its tasks: the controller, with
+    ``+chip`` for a chip's parts (``"saturating+chip"``)."""
+    return controller if parts == "model" else f"{controller}+{parts}"
+
+
 def cached_evaluator(plant, bits, controller="circuit"):
     """One :class:`~tb.bridge.evaluation.Evaluator` per (plant, bits, controller) per process
     (:func:`tb.studies.fitness_modes.make_evaluator`), so a worker builds it once for all the
-    tasks it runs."""
+    tasks it runs; ``controller`` is a :func:`model_key`."""
     key = (plant, bits, controller)
     if key not in _EVALUATORS:
-        _EVALUATORS[key] = make_evaluator(plant, gain_bits=bits, controller=controller)
+        ctl, _, parts = controller.partition("+")
+        _EVALUATORS[key] = make_evaluator(plant, gain_bits=bits, controller=ctl,
+                                          parts=parts or "model")
     return _EVALUATORS[key]
 
 

@@ -138,6 +138,11 @@ def add_arguments(parser):
                              "every stage on its rails (saturating; ~1.2-1.6x the table time), "
                              "or the ideal PID (no on-chip R/C limits; the thermal channel's "
                              "circuit needs >= 4 bits)")
+    parser.add_argument("--parts", choices=("model", "chip"), default="model",
+                        help="the PID circuit's design: the fitness model's (resistors to "
+                             "10 GOhm) or parts a chip has (poly to 10 MOhm, switched "
+                             "capacitors; bit counts no such design builds are reported as "
+                             "not realisable)")
     parser.add_argument("--out", default="sweep-out", metavar="DIR",
                         help="output folder (created)")
     parser.add_argument("--jobs", type=int, metavar="N",
@@ -170,7 +175,7 @@ def run(args):
                       memo_bits=args.memo_bits,
                       fixed_iterations=args.fixed_iterations,
                       table_max_bits=args.table_max_bits, lazy_seeds=args.lazy_seeds,
-                      controller=args.controller, synth=not args.no_synth,
+                      controller=args.controller, parts=args.parts, synth=not args.no_synth,
                       init_codes=args.init, family_seed=args.family_seed,
                       family_size=args.family_size, half=args.half, presets=args.presets)
     sets = _files(cfg.studies, not args.no_plots)
