@@ -83,7 +83,7 @@ def test_readme_command_lines_parse(argv, capsys):
     for word in argv:           # a repository file it names exists
         if word.split("/")[0] in REPO_DIRS and "/" in word:
             assert (ROOT / word).exists(), word
-    if getattr(args, "plant", None):
+    if isinstance(getattr(args, "plant", None), str):      # spice's --plant is a flag
         from tb.studies.plants import parse_plant
         parse_plant(args.plant)
 
