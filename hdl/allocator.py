@@ -23,6 +23,10 @@ __all__ = ["MAX_CHANNELS", "Allocator", "AllocatorModel", "waiting_bound"]
 #: Largest number of channels the allocator supports (the paper's experiment has sixteen).
 MAX_CHANNELS = 16
 
+#: Largest number of PID blocks whose grants come from ranks (``Allocator._ranked_grants``);
+#: one block, or more than this, use the chained pickers (the same grants either way).
+RANKED_MAX_BLOCKS = 4
+
 
 def _is_int(value):
     return isinstance(value, int) and not isinstance(value, bool)
@@ -235,6 +239,22 @@ def _lowest_one(value):
     return (value & (~value + 1))[:width]
 
 
+def _any_of(terms):
+    """OR of 1-bit values (0 for none)."""
+    out = Const(0, 1)
+    for t in terms:
+        out = out | t
+    return out
+
+
+def _all_of(terms):
+    """AND of 1-bit values (1 for none)."""
+    out = Const(1, 1)
+    for t in terms:
+        out = out & t
+    return out
+
+
 def _encode(onehot, width):
     """Binary index of a one-hot (or zero) vector: bit k is the OR of the lines whose index has
     bit k set."""
@@ -389,20 +409,10 @@ class Allocator(wiring.Component):
         upper = Signal(n)
         m.d.comb += upper.eq((Const((1 << n) - 1, n) << self.pointer)[:n])
 
-        # One rotating priority picker per block, chained: each block sees the waiting channels
-        # that the blocks below it did not take. (Few intermediate signals on purpose: the
-        # Python simulator re-evaluates the combinational logic once per level of them.)
-        remaining = waiting
-        grants = []
-        for b in range(nb):
-            rem = Signal(n, name=f"remaining_{b}")
-            m.d.comb += rem.eq(remaining)
-            rem_upper = rem & upper
-            grant = Signal(n, name=f"grant_{b}")
-            m.d.comb += grant.eq(Mux(busy[b], 0, Mux(rem_upper.any(), _lowest_one(rem_upper),
-                                                      _lowest_one(rem))))
-            grants.append(grant)
-            remaining = rem & ~grant
+        # M = 1 has no chain; above RANKED_MAX_BLOCKS the rank logic grows as M^2 N
+        grants = (self._ranked_grants(m, waiting, upper, busy)
+                  if 1 < nb <= RANKED_MAX_BLOCKS else self._chained_pickers(m, waiting, upper,
+                                                                            busy))
 
         for b in range(nb):
             granted = grants[b].any()
@@ -421,3 +431,82 @@ class Allocator(wiring.Component):
                 m.d.sync += self.pointer.eq(Mux(index == n - 1, 0, index + 1))
 
         return m
+
+    def _ranked_grants(self, m, waiting, upper, busy):
+        """The grants of :meth:`_chained_pickers` without the chain (M > 1): each waiting
+        channel's rank in the round-robin order (how many waiting channels come before it,
+        saturated at M) from two parallel-prefix counts, and free block b takes the channel
+        whose rank is the number of free blocks below b. The same grants, in log2(N) levels
+        of small gates instead of M chained N-bit pickers (the 16x4 core's critical path).
+
+        Counts are thermometer codes (bit k-1 set: at least k), so a saturating sum is an
+        AND-OR of a few bits (no adders, no carry chains): ``(a + b >= k) = OR over i of
+        (a >= i) & (b >= k - i)``."""
+        n, nb = self._channels, self._pid_blocks
+        cap = nb
+
+        def at_least(t, k):
+            return Const(1, 1) if k == 0 else t[k - 1]
+
+        def sat_add(a, b, name):
+            out = Signal(cap, name=name)
+            m.d.comb += out.eq(Cat(*[
+                _any_of([at_least(a, i) & at_least(b, k - i) for i in range(k + 1)])
+                for k in range(1, cap + 1)]))
+            return out
+
+        def exclusive_counts(bits, name):
+            # Kogge-Stone over thermometer codes: counts at or below each position, shifted
+            level = [Cat(bits[j], Const(0, cap - 1)) for j in range(n)]
+            d = 1
+            while d < n:
+                level = [level[j] if j < d else sat_add(level[j], level[j - d],
+                                                        f"{name}_{d}_{j}")
+                         for j in range(n)]
+                d *= 2
+            return [Const(0, cap)] + level[:-1], level[-1]
+
+        ex_a, total_a = exclusive_counts(waiting & upper, "rank_a")
+        ex_b, _ = exclusive_counts(waiting & ~upper, "rank_b")
+        ranks = []
+        for j in range(n):
+            r = Signal(cap, name=f"rank_{j}")
+            m.d.comb += r.eq(Mux(upper[j], ex_a[j], sat_add(total_a, ex_b[j], f"rank_b_{j}")))
+            ranks.append(r)
+        grants = []
+        for b in range(nb):
+            # rank == the number of free blocks below b: one term per way the lower blocks
+            # can be busy or free
+            terms = []
+            for pattern in range(1 << b):
+                free_below = b - bin(pattern).count("1")
+                busy_match = _all_of([busy[k] if (pattern >> k) & 1 else ~busy[k]
+                                      for k in range(b)])
+                terms.append((busy_match, free_below))
+            grant = Signal(n, name=f"grant_{b}")
+            bits_b = []
+            for j in range(n):
+                is_rank = _any_of([match & at_least(ranks[j], k) & ~at_least(ranks[j], k + 1)
+                                   for match, k in terms])
+                bits_b.append(~busy[b] & waiting[j] & is_rank)
+            m.d.comb += grant.eq(Cat(*bits_b))
+            grants.append(grant)
+        return grants
+
+    def _chained_pickers(self, m, waiting, upper, busy):
+        """One rotating priority picker per block, chained: each block sees the waiting channels
+        that the blocks below it did not take. (Few intermediate signals on purpose: the
+        Python simulator re-evaluates the combinational logic once per level of them.)"""
+        n, nb = self._channels, self._pid_blocks
+        remaining = waiting
+        grants = []
+        for b in range(nb):
+            rem = Signal(n, name=f"remaining_{b}")
+            m.d.comb += rem.eq(remaining)
+            rem_upper = rem & upper
+            grant = Signal(n, name=f"grant_{b}")
+            m.d.comb += grant.eq(Mux(busy[b], 0, Mux(rem_upper.any(), _lowest_one(rem_upper),
+                                                      _lowest_one(rem))))
+            grants.append(grant)
+            remaining = rem & ~grant
+        return grants
