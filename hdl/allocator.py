@@ -11,6 +11,8 @@ disturbance has occurred"; the arbitration and timing below are chosen here and 
 :class:`Allocator`.
 """
 
+import itertools
+
 from amaranth.hdl import Cat, Const, Module, Mux, Signal
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
@@ -255,6 +257,11 @@ def _all_of(terms):
     return out
 
 
+def _subsets(items, size):
+    """Every subset of ``items`` with ``size`` members, as tuples."""
+    return list(itertools.combinations(items, size))
+
+
 def _encode(onehot, width):
     """Binary index of a one-hot (or zero) vector: bit k is the OR of the lines whose index has
     bit k set."""
@@ -288,8 +295,10 @@ class Allocator(wiring.Component):
     while a channel waits and M blocks give M times the throughput); the rotating pointer makes
     the service order independent of channel numbers (a fixed priority would let low-numbered
     channels starve high-numbered ones); giving the lowest free blocks first is deterministic and
-    costs nothing. The hardware is M chained N-bit rotating priority pickers, which is small for
-    N <= 16.
+    costs nothing. The hardware for one block, or more than four, is M chained N-bit rotating
+    priority pickers, which is small for N <= 16; for 2..4 blocks the same grants come from
+    each waiting channel's rank in the order (parallel-prefix counts), with the order kept as
+    a mask register, because the chain set the clock of the 16-channel, 4-block core.
 
     Cycle semantics
     ---------------
@@ -356,6 +365,11 @@ class Allocator(wiring.Component):
         Per block, the index of the channel on it (0 when free). Registered.
     pointer : Signal(range(max(N, 2)))
         The round-robin pointer (not a port; for observation by testbenches).
+    order_mask : Signal(N) or None
+        With 2..4 blocks, the register the round-robin order is kept in: ones from the pointer
+        up, or all zeros for pointer 0 after a grant to channel N - 1 (the same order as all
+        ones); :attr:`pointer` is decoded from it. ``None`` otherwise (the pointer is the
+        register).
 
     Raises
     ------
@@ -379,6 +393,9 @@ class Allocator(wiring.Component):
             "channel": Out(data.ArrayLayout(_channel_shape(channels), pid_blocks)),
         })
         self.pointer = Signal(_channel_shape(channels))
+        # 2..RANKED_MAX_BLOCKS blocks keep the order as a mask (see elaborate)
+        self.order_mask = (Signal(channels, init=(1 << channels) - 1, name="order_mask")
+                           if 1 < pid_blocks <= RANKED_MAX_BLOCKS else None)
 
     @property
     def channels(self):
@@ -405,30 +422,49 @@ class Allocator(wiring.Component):
         waiting = Signal(n)
         m.d.comb += waiting.eq(self.request & ~occupied)
 
-        # Channels at or above the pointer come first in the round-robin order.
-        upper = Signal(n)
-        m.d.comb += upper.eq((Const((1 << n) - 1, n) << self.pointer)[:n])
-
-        # M = 1 has no chain; above RANKED_MAX_BLOCKS the rank logic grows as M^2 N
-        grants = (self._ranked_grants(m, waiting, upper, busy)
-                  if 1 < nb <= RANKED_MAX_BLOCKS else self._chained_pickers(m, waiting, upper,
-                                                                            busy))
+        # Channels at or above the pointer come first in the round-robin order. M = 1 has no
+        # chain; above RANKED_MAX_BLOCKS the rank logic grows as M^2 N.
+        ranked = 1 < nb <= RANKED_MAX_BLOCKS
+        if ranked:
+            # the order is kept as its mask (ones from the pointer up), so neither a shifter
+            # at the start of the cycle nor an encoder and incrementer at its end lies on the
+            # path through the ranks; the pointer is decoded from the mask for observation
+            upper = self.order_mask
+            m.d.comb += self.pointer.eq(_encode(upper & ~(upper << 1)[:n], index_width))
+        else:
+            upper = Signal(n)
+            m.d.comb += upper.eq((Const((1 << n) - 1, n) << self.pointer)[:n])
+        if ranked:
+            grants, granted = self._ranked_grants(m, waiting, upper, busy)
+        else:
+            grants = self._chained_pickers(m, waiting, upper, busy)
+            granted = [grants[b].any() for b in range(nb)]
 
         for b in range(nb):
-            granted = grants[b].any()
-            m.d.sync += self.assign[b].eq(granted)
+            m.d.sync += self.assign[b].eq(granted[b])
+            if ranked:
+                # a free block's grant is its next select (zero without one), so no OR over
+                # the grant lines decides whether the registers load
+                with m.If(busy[b]):
+                    with m.If(self.release[b]):
+                        m.d.sync += [self.select[b].eq(0), self.channel[b].eq(0)]
+                with m.Else():
+                    m.d.sync += [self.select[b].eq(grants[b]),
+                                 self.channel[b].eq(_encode(grants[b], index_width))]
+                continue
             with m.If(busy[b]):
                 with m.If(self.release[b]):
                     m.d.sync += [self.select[b].eq(0), self.channel[b].eq(0)]
-            with m.Elif(granted):
+            with m.Elif(granted[b]):
                 m.d.sync += [self.select[b].eq(grants[b]),
                              self.channel[b].eq(_encode(grants[b], index_width))]
 
-        # The last block that got a grant holds the last channel in round-robin order.
-        for b in range(nb):
-            with m.If(grants[b].any()):
-                index = _encode(grants[b], index_width)
-                m.d.sync += self.pointer.eq(Mux(index == n - 1, 0, index + 1))
+        if not ranked:
+            # The last block that got a grant holds the last channel in round-robin order.
+            for b in range(nb):
+                with m.If(grants[b].any()):
+                    index = _encode(grants[b], index_width)
+                    m.d.sync += self.pointer.eq(Mux(index == n - 1, 0, index + 1))
 
         return m
 
@@ -467,13 +503,35 @@ class Allocator(wiring.Component):
             return [Const(0, cap)] + level[:-1], level[-1]
 
         ex_a, total_a = exclusive_counts(waiting & upper, "rank_a")
-        ex_b, _ = exclusive_counts(waiting & ~upper, "rank_b")
+        ex_b, total_b = exclusive_counts(waiting & ~upper, "rank_b")
         ranks = []
         for j in range(n):
             r = Signal(cap, name=f"rank_{j}")
             m.d.comb += r.eq(Mux(upper[j], ex_a[j], sat_add(total_a, ex_b[j], f"rank_b_{j}")))
             ranks.append(r)
-        grants = []
+
+        # The order moves past the channel granted last: channel j is past it when at least
+        # G = min(free blocks, waiting channels) waiting channels come before j in the
+        # present order. From the ranks (every channel's, waiting or not) and the free count,
+        # which the busy registers give early, so the pointer adds no levels after the grants.
+        free = [~busy[k] for k in range(nb)]
+        free_count = [_any_of([_all_of([free[k] for k in chosen])
+                               for chosen in _subsets(range(nb), c)]) for c in range(nb + 1)]
+        total = sat_add(total_a, total_b, "waiting_count")
+
+        def at_least_free(t):
+            # t >= the number of free blocks (thermometer t, free_count[c]: at least c free)
+            return _any_of([free_count[c] & ~(free_count[c + 1] if c < nb else Const(0, 1))
+                            & at_least(t, c) for c in range(nb + 1)])
+
+        # the grants wrap past channel N - 1 when the channels at or above the pointer are
+        # fewer than the free blocks and some channel below it waits
+        wrap = ~at_least_free(total_a) & total_b[0]
+        after = Cat(*[at_least_free(ranks[j]) | (ranks[j] == total) for j in range(n)])
+        with m.If(free_count[1] & total[0]):
+            # an empty mask is pointer 0 again: every channel then counts as "below" it
+            m.d.sync += upper.eq(Mux(wrap, upper | after, upper & after))
+        grants, granted = [], []
         for b in range(nb):
             # rank == the number of free blocks below b: one term per way the lower blocks
             # can be busy or free
@@ -483,6 +541,9 @@ class Allocator(wiring.Component):
                 busy_match = _all_of([busy[k] if (pattern >> k) & 1 else ~busy[k]
                                       for k in range(b)])
                 terms.append((busy_match, free_below))
+            # granted when more channels wait than there are free blocks below b
+            granted.append(~busy[b] & _any_of([match & at_least(total, k + 1)
+                                               for match, k in terms]))
             grant = Signal(n, name=f"grant_{b}")
             bits_b = []
             for j in range(n):
@@ -491,7 +552,7 @@ class Allocator(wiring.Component):
                 bits_b.append(~busy[b] & waiting[j] & is_rank)
             m.d.comb += grant.eq(Cat(*bits_b))
             grants.append(grant)
-        return grants
+        return grants, granted
 
     def _chained_pickers(self, m, waiting, upper, busy):
         """One rotating priority picker per block, chained: each block sees the waiting channels

@@ -318,6 +318,29 @@ def test_several_grants_per_cycle_lowest_free_blocks_round_robin():
     assert model.pointer == 2
 
 
+def test_ranked_allocator_keeps_the_order_as_a_mask():
+    # 4 channels, 2 blocks: ones from the pointer up; a grant to channel 3 wraps to the empty
+    # mask (pointer 0, the same order as all ones), grants to 0 and 1 leave channels 2..3
+    assert Allocator(4, 1).order_mask is None and Allocator(16, 5).order_mask is None
+    dut = Allocator(4, 2)
+    seen = []
+    steps = [(0b1000, 0), (0, 0b01), (0b0011, 0), (0, 0)]
+
+    async def bench(ctx):
+        for request, release in steps:
+            seen.append((ctx.get(dut.order_mask), ctx.get(dut.pointer)))
+            ctx.set(dut.request, request)
+            ctx.set(dut.release, release)
+            await ctx.tick()
+        seen.append((ctx.get(dut.order_mask), ctx.get(dut.pointer)))
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(bench)
+    sim.run()
+    assert seen == [(0b1111, 0), (0b0000, 0), (0b0000, 0), (0b1100, 2), (0b1100, 2)]
+
+
 def test_round_robin_pointer_passes_the_last_grant():
     # N=3, M=1, all request, each served for 1 cycle: order 0, 1, 2, 0, ...
     order = []

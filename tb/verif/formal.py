@@ -102,7 +102,9 @@ def allocator_properties(p, a):
     * ``lowest_free_blocks_first[a,b]``: a block is granted only if every lower free block is;
     * ``work_conserving``: the number of grants in a cycle is min(free blocks, waiting channels)
       of the cycle before;
-    * helper ``inv_pointer_in_range``: the round-robin pointer is a valid channel index.
+    * helper ``inv_pointer_in_range``: the round-robin pointer is a valid channel index;
+    * helper ``inv_order_mask_is_a_suffix`` (2..4 blocks): the order mask is ones from the
+      pointer up, or empty.
 
     Covers: every block busy; a block switching to a different channel (through a free
     cycle); a cycle with a grant while another channel keeps waiting (contention).
@@ -122,6 +124,10 @@ def allocator_properties(p, a):
     last_sel = [Signal(n, name=f"last_select{b}") for b in range(nb)]
 
     p.check("inv_pointer_in_range", a.pointer < n)
+    if a.order_mask is not None:
+        # ones from the pointer up (or none): the mask the ranked grants order channels by
+        mask = a.order_mask
+        p.check("inv_order_mask_is_a_suffix", ((mask << 1)[:n] & ~mask) == 0)
     for b in range(nb):
         busy = a.busy[b]
         p.check(f"one_channel_per_block[{b}]", _at_most_one(sel[b]))
