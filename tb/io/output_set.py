@@ -52,8 +52,11 @@ import json
 import os
 import shutil
 import signal
+import sys
 import tempfile
 import threading
+
+from .legacy_temp import remove_legacy_temp_folders
 
 __all__ = ["HIDDEN", "OutputBusy", "OutputSet", "OutputSetError"]
 
@@ -178,7 +181,9 @@ class OutputSet:
 
     def prepare(self, names):
         """Check that each output name can be replaced, before any work; remove the ``.part``
-        files an older version of the tool left for these names (``.NAME.*.part``).
+        files an older version of the tool left for these names (``.NAME.*.part``) and the
+        temporary folders versions before output sets left in the system temp folder
+        (:mod:`tb.io.legacy_temp`; one line on stderr says so).
 
         Raises
         ------
@@ -196,6 +201,12 @@ class OutputSet:
             if entry.endswith(".part") and any(entry.startswith(w) for w in wanted):
                 with contextlib.suppress(OSError):
                     os.unlink(os.path.join(self.out, entry))
+        # and what versions before output sets left in the system temp folder
+        removed, size = remove_legacy_temp_folders()
+        if removed:
+            print(f"removed {removed} temporary folder{'s' * (removed > 1)} "
+                  f"({size / 1e6:.1f} MB of VCDs) an older swarmpid left in "
+                  f"{tempfile.gettempdir()}", file=sys.stderr)
 
     def stage(self, name):
         """Where the run writes output ``name`` (inside the staging folder)."""
