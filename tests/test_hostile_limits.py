@@ -13,6 +13,7 @@ import re
 import math
 import time
 
+import numpy as np
 import pytest
 
 import tb.studies.executors as executors
@@ -78,6 +79,37 @@ def test_physical_extremes_pass_the_dry_step(tmp_path):
     # a load the motor cannot hold is a scenario (out of band, rails), not an error
     spec = load_scenario(_file(tmp_path, _event({"load_torque": 1e3})))
     spec.discard()
+
+
+def test_check_sees_a_plant_that_drifts_past_the_state_guard_after_the_dry_run(tmp_path):
+    """A slowly diverging plant: under a 1e10 N m drag the gyro's state is still below the
+    loop's 1e12 guard after the dry run's ticks and pinned at it 200 ticks later (a run that
+    stays finite, and means nothing); its equilibrium at the rail says so up front."""
+    from tb.bridge.analog_channel import AnalogChannel
+    from tb.bridge.evaluation import Evaluator
+    dist = {"disturbance_torque": 1e10}
+    ch = AnalogChannel(Evaluator("gyro"))
+    ch.set_codes((5, 5, 5))
+    ch.set_scenario(dist)
+    ch.advance(DRY_TICKS)
+    guard = ch.loop.state_guard
+    assert np.max(np.abs(ch.x)) < guard / 2
+    ch.advance(200)
+    assert np.max(np.abs(ch.x)) == guard
+    path = _file(tmp_path, _event(dist, "gyro"))
+    err = _error(_run(["scenario", path, "--check"], tmp_path))
+    assert err == (f"swarmpid scenario: error: {path}: events[0].disturbance: the gyro plant "
+                   f"under {{'disturbance_torque': 10000000000.0}} would settle beyond the "
+                   f"model's state guard (1e+12) with its input at the -6 V rail, so a long "
+                   f"run would stop being physical; give physical values")
+
+
+def test_check_refuses_a_plant_without_loss(tmp_path):
+    # heat capacity x thermal resistance overflows: the pole -1/(R C) is 0, an integrator
+    path = _file(tmp_path, _event({"heat_capacity": 1e200, "thermal_resistance": 1e200},
+                                  "thermal"))
+    err = _error(_run(["scenario", path, "--check"], tmp_path))
+    assert err.endswith("is not open-loop stable (a pole at 0 /s); give physical values"), err
 
 
 PARSING = [

@@ -410,6 +410,7 @@ def _dry_run(path, bridge, gains, firsts):
     take fail here, naming the event, not as NaN after the whole simulation."""
     for k, idx, dist in firsts:
         ev = bridge.evaluators[idx]
+        where = f"events[{k}].disturbance"
         why = None
         try:
             with _strict_floats():
@@ -427,11 +428,37 @@ def _dry_run(path, bridge, gains, firsts):
         except (ArithmeticError, RuntimeWarning) as exc:
             why = _first(exc)
         except ValueError as exc:
-            _fail(path, f"events[{k}].disturbance", f"{_show(dist)}: {_first(exc)}")
+            _fail(path, where, f"{_show(dist)}: {_first(exc)}")
         if why is not None:
-            _fail(path, f"events[{k}].disturbance",
-                  f"the {ev.channel.name} loop does not stay finite under {_show(dist)} in a "
-                  f"{DRY_TICKS}-tick dry run ({why}); give physical values")
+            _fail(path, where, f"the {ev.channel.name} loop does not stay finite under "
+                  f"{_show(dist)} in a {DRY_TICKS}-tick dry run ({why}); give physical values")
+        _check_run_long(path, where, ev.channel.name, ch.loop, dist)
+
+
+def _check_run_long(path, where, name, loop, dist):
+    """What the dry run cannot see: where the plant goes in a run of any length. Its dynamics
+    are linear with static input and output maps and its input is held between the rails, so
+    if it is open-loop stable its state stays near the span of its equilibria under the two
+    rails, whatever the controller does; those must lie inside the loop's ``state_guard``
+    (1e12, never reached by physical values), else a run would pin its state at the guard
+    (a slowly diverging plant: finite for the dry run's few ticks, nonsense later)."""
+    plant = loop.plant
+    poles = plant.linear_model().poles()
+    worst = max(p.real for p in poles)
+    if worst >= 0:
+        _fail(path, where, f"the {name} plant under {_show(dist)} is not open-loop stable (a "
+              f"pole at {worst + 0.0:.3g} /s); give physical values")
+    for rail in plant.input_range:
+        try:
+            with _strict_floats():
+                x = plant.operating_point(actuator=rail).x
+                ok = bool(np.all(np.abs(x) < loop.state_guard))
+        except (ArithmeticError, RuntimeWarning):
+            ok = False
+        if not ok:
+            _fail(path, where, f"the {name} plant under {_show(dist)} would settle beyond the "
+                  f"model's state guard ({loop.state_guard:g}) with its input at the {rail:g} V "
+                  f"rail, so a long run would stop being physical; give physical values")
 
 
 def _event_channel(path, where, ch, channels):

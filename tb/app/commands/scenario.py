@@ -16,7 +16,9 @@ installed and faults; which channel holds each PID block when:
 :func:`tb.app.figures.channels_figure`) into ``--out``, and prints one line per channel with
 the same. The whole file is checked before anything runs,
 with a short dry run of each channel's loop under every disturbance (values that overflow fail
-here, not after the simulation); ``--check`` stops there. The four files replace an earlier
+here, not after the simulation) and a look at where each disturbed plant settles with its input
+at either rail (a plant that would drift out of the models' range later in the run fails
+too); ``--check`` stops there. The four files replace an earlier
 run's of the same name as one set (:mod:`tb.io.output_set`): an interrupted or failed run
 leaves them as they were, and a second run into the same ``--out`` is refused while one runs.
 """
