@@ -53,7 +53,9 @@ def run_verilator_tests(dat_dir, jobs=0, tests=CROSS_SIM_TESTS, select="verilato
     env = dict(os.environ, **{COVERAGE_ENV: str(Path(dat_dir).resolve())})
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *tests,
            "-k", select]
-    cmd += ["-n", str(jobs)] if jobs else ["-p", "no:xdist"]
+    # "-n 0" rather than leaving xdist out: the project's addopts pass "--dist", which only
+    # xdist knows
+    cmd += ["-n", str(jobs)]
     t0 = time.perf_counter()
     status = subprocess.run(cmd, cwd=REPO, env=env).returncode
     return status, time.perf_counter() - t0
@@ -194,6 +196,10 @@ def main(argv=None):
         if not args.reuse_data:
             shutil.rmtree(dat_dir, ignore_errors=True)
             status, test_seconds = run_verilator_tests(dat_dir, args.jobs)
+            if status and not any(dat_dir.glob("*.dat")):
+                print(f"the cross-simulation tests failed before writing coverage data "
+                      f"(pytest exit status {status})", file=sys.stderr)
+                return 1
         summary = verilator_summary(dat_dir, out)
         print(f"Verilator coverage of the core: line {summary.line}, toggle {summary.toggle}")
     report = render_report(campaign, summary, test_seconds, _tool_versions(),
