@@ -10,7 +10,8 @@ bit vectors to the resources that the build added to the platform, one pin per b
 from amaranth.hdl import Elaboratable, Module
 from amaranth.lib import io
 
-__all__ = ["BoardPins", "IN_RESOURCE", "OUT_RESOURCE", "STROBE_RESOURCE", "LED_RESOURCE"]
+__all__ = ["BoardPins", "IN_RESOURCE", "OUT_RESOURCE", "STROBE_RESOURCE", "LED_RESOURCE",
+           "UART_RESOURCE"]
 
 #: Platform resource names, one resource number per bit: ``comparator`` i carries
 #: ``BoardTop.comparators[i]``, ``switch`` j ``BoardTop.switches[j]``, ``sample_clock`` m
@@ -19,6 +20,8 @@ IN_RESOURCE = "comparator"
 OUT_RESOURCE = "switch"
 STROBE_RESOURCE = "strobe"
 LED_RESOURCE = "led"
+#: The board's own serial port (its USB bridge): ``BoardTop.uart_tx`` drives its ``tx``.
+UART_RESOURCE = "uart"
 
 
 class BoardPins(Elaboratable):
@@ -63,4 +66,8 @@ class BoardPins(Elaboratable):
             buf = io.Buffer("o", platform.request(LED_RESOURCE, i, dir="-"))
             m.submodules[f"led_{i}"] = buf
             m.d.comb += buf.o.eq(top.leds[i])
+        if hasattr(top, "uart_tx"):
+            uart = platform.request(UART_RESOURCE, 0, dir="-")
+            m.submodules.uart_tx = buf = io.Buffer("o", uart.tx)
+            m.d.comb += buf.o.eq(top.uart_tx)
         return m

@@ -11,6 +11,9 @@ from amaranth.hdl import Cat, Module, Signal, Value
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
+from .tune_reporter import TuneReporter
+from .uart_transmitter import UartTransmitter
+
 __all__ = ["BoardTop", "COMPARATOR_PORTS", "SWITCH_PORTS", "DEFAULT_BLINK_BIT"]
 
 #: Core inputs that come from comparators on the analog side, in pin order.
@@ -63,6 +66,10 @@ class BoardTop(wiring.Component):
         there is one, is on while the tuner runs.
     blink_bit : int
         The faulted-LED blink toggles every ``2**blink_bit`` clocks, 1..31.
+    uart_divisor : int or None
+        Clocks per bit of a serial line that reports every finished tune
+        (:class:`~hdl.tune_reporter.TuneReporter`; 104 for 115 200 baud at 12 MHz), or
+        ``None`` for no serial line.
 
     Attributes
     ----------
@@ -89,6 +96,8 @@ class BoardTop(wiring.Component):
         port).
     led_names : list of str
         Per LED, what it shows.
+    uart_tx : Out(1)
+        The tune reports' serial line, idle high (present only with ``uart_divisor``).
 
     Raises
     ------
@@ -96,7 +105,7 @@ class BoardTop(wiring.Component):
         For a core that a board cannot drive, or ``leds``/``blink_bit`` out of range.
     """
 
-    def __init__(self, core, leds=0, blink_bit=DEFAULT_BLINK_BIT):
+    def __init__(self, core, leds=0, blink_bit=DEFAULT_BLINK_BIT, uart_divisor=None):
         if getattr(core, "tuner_kind", None) != "pso" or \
                 getattr(core, "fitness_kind", None) != "accumulator":
             raise ValueError("BoardTop needs a core with tuner='pso' and fitness='accumulator' "
@@ -111,7 +120,9 @@ class BoardTop(wiring.Component):
         if not isinstance(blink_bit, int) or isinstance(blink_bit, bool) or \
                 not 1 <= blink_bit <= 31:
             raise ValueError(f"BoardTop blink_bit must be an integer in 1..31, not {blink_bit!r}")
-        self.core, self.blink_bit = core, blink_bit
+        if uart_divisor is not None:
+            UartTransmitter(uart_divisor)          # the divisor's checks and message
+        self.core, self.blink_bit, self.uart_divisor = core, blink_bit, uart_divisor
         self.input_names = self._names(COMPARATOR_PORTS)
         self.output_names = self._names(SWITCH_PORTS)
         self.strobe_names = [("strobe", m, 0, f"block {m} modulator clock: a 1-clock pulse "
@@ -129,6 +140,8 @@ class BoardTop(wiring.Component):
                    "strobes": Out(core.pid_blocks + 1)}
         if leds:
             members["leds"] = Out(leds)
+        if uart_divisor is not None:
+            members["uart_tx"] = Out(1, init=1)
         super().__init__(members)
 
     def _names(self, ports):
@@ -157,6 +170,13 @@ class BoardTop(wiring.Component):
             m.d.comb += bit.eq(self.comparators[i])
         for i, bit in enumerate(self._flat(self.output_names)):
             m.d.comb += self.switches[i].eq(bit)
+        if self.uart_divisor is not None:
+            m.submodules.tune_reporter = rep = TuneReporter(
+                core.gain_bits, len(core.best_fitness), self.uart_divisor)
+            m.d.comb += [getattr(rep, name).eq(getattr(core, name)) for name in (
+                "tuner_busy", "eval_channel", "init_fitness", "best_fitness", "result_kp",
+                "result_ki", "result_kd", "improved")]
+            m.d.comb += self.uart_tx.eq(rep.tx)
         select = Value.cast(core.select)
         n = core.channels
         for blk in range(core.pid_blocks):

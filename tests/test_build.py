@@ -39,6 +39,8 @@ def _pcf_pins(pcf):
     out = {}
     for m in re.finditer(r"^set_io (\w+?)_(\d+)__io (\S+)$", pcf, re.M):
         out[m.group(1), int(m.group(2))] = m.group(3)
+    for m in re.finditer(r"^set_io uart_(\d+)__tx__io (\S+)$", pcf, re.M):
+        out["uart_tx", int(m.group(1))] = m.group(2)        # the board's own serial port
     return out
 
 
@@ -77,8 +79,19 @@ def test_pin_map_covers_every_core_port_once_on_distinct_free_pins(board, core_k
     by_row = {(r.kind, r.index): r.fpga_pin for r in plan.rows if r.kind != "clock"
               and r.kind != "reset"}
     assert {k: v for k, v in pcf.items()
-            if k[0] in ("comparator", "switch", "strobe", "led")} == by_row
+            if k[0] in ("comparator", "switch", "strobe", "led", "uart_tx")} == by_row
+    # the tune reports go out on the board's USB serial port
+    assert [r.kind for r in plan.rows].count("uart_tx") == 1 and hasattr(plan.top, "uart_tx")
     assert len(rows) == len(plan.top.input_names) + len(plan.top.output_names)
+
+
+def test_wrapper_with_the_uart_report_has_its_serial_line():
+    top = BoardTop(_core(), leds=2, uart_divisor=104)
+    assert re.search(r"output uart_tx", to_verilog(top, name="board_top"))
+    assert not hasattr(BoardTop(_core()), "uart_tx")
+    with pytest.raises(ValueError, match="UartTransmitter divisor must be an integer in "
+                                         "2..65535, not 1"):
+        BoardTop(_core(), uart_divisor=1)
 
 
 def test_wrapper_verilog_generates_with_flat_ports():
@@ -171,8 +184,9 @@ def test_pins_only_writes_the_pin_map_and_constraints(tmp_path, capsys):
     assert sorted(os.listdir(out)) == [".swarmpid", "pinmap.csv", "pinmap.md", "swarmpid.pcf"]
     csv_lines = (out / "pinmap.csv").read_text().splitlines()
     assert csv_lines[0].startswith("kind,index,direction,core_port")
-    # clock, reset button, 2 LEDs, 5 comparators, 15 switches, modulator clock, window start
-    assert len(csv_lines) == 1 + 1 + 1 + 2 + 5 + 15 + 2
+    # clock, reset button, 2 LEDs, the tune reports' serial line, 5 comparators, 15 switches,
+    # modulator clock, window start
+    assert len(csv_lines) == 1 + 1 + 1 + 2 + 1 + 5 + 15 + 2
     assert "| comparator 0 | in | out_of_band | 0 | 0 | pmod 0 pin 1 | 4 |" in \
         (out / "pinmap.md").read_text()
     assert capsys.readouterr().err == ""

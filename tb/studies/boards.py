@@ -13,7 +13,8 @@ import dataclasses
 
 from amaranth.build import Attrs, Pins, Resource
 
-from hdl.board_pins import STROBE_RESOURCE, IN_RESOURCE, LED_RESOURCE, OUT_RESOURCE, BoardPins
+from hdl.board_pins import (STROBE_RESOURCE, IN_RESOURCE, LED_RESOURCE, OUT_RESOURCE,
+                             UART_RESOURCE, BoardPins)
 from hdl.board_top import BoardTop
 
 __all__ = ["BOARDS", "Board", "BoardPlan", "PinRow", "board_names", "free_pins", "plan_board"]
@@ -69,6 +70,9 @@ BOARDS = {
         "ice40_hx8k_b_evn", "ICE40HX8KBEVNPlatform", (("j", 2), ("j", 3), ("j", 4), ("j", 1))),
 }
 
+
+#: Baud rate of the tune reports on the board's USB serial port (8N1).
+UART_BAUD = 115200
 
 def board_names():
     """The known board names, sorted."""
@@ -163,6 +167,14 @@ def _board_rows(platform, board, top):
     for i, text in enumerate(top.led_names):
         rows.append(PinRow("led", i, "out", "", "", "", "on board", pin_of(LED_RESOURCE, i),
                            f"LED {i}: {text}"))
+    if hasattr(top, "uart_tx"):
+        res = platform.resources[UART_RESOURCE, 0]
+        tx = next(sub for sub in res.ios if sub.name == "tx")
+        fpga = " ".join(n for p in _pins_of(tx.ios) for n in p.map_names(mapping, res))
+        rate = platform.default_clk_frequency / top.uart_divisor
+        rows.append(PinRow("uart_tx", 0, "out", "", "", "", "on board (USB serial)", fpga,
+                           f"tune reports: one ASCII line per finished tune, {rate:.0f} baud "
+                           f"8N1 ({UART_BAUD} asked; docs/prototype.md)"))
     return rows
 
 
@@ -191,7 +203,10 @@ def plan_board(core, board_name):
     board = BOARDS[board_name]
     platform = board.platform()
     n_leds = sum(1 for name, _ in platform.resources if name == LED_RESOURCE)
-    top = BoardTop(core, leds=min(n_leds, core.channels + 1))
+    has_uart = (UART_RESOURCE, 0) in platform.resources
+    top = BoardTop(core, leds=min(n_leds, core.channels + 1),
+                   uart_divisor=(round(platform.default_clk_frequency / UART_BAUD)
+                                 if has_uart else None))
     pins = free_pins(platform, board.connectors)
     need = len(top.input_names) + len(top.output_names) + len(top.strobe_names)
     if need > len(pins):
