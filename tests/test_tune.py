@@ -400,8 +400,14 @@ def test_the_pso_row_of_the_baseline_table_has_its_quality_without_exhaustive(ca
     # with --exhaustive the same number as the exhaustive line's
     rec2 = tune("gyro", seed=1, exhaustive=True, overrides={"particles": 6, "iterations": 4})
     assert rec2["quality"] == rec2["exhaustive"]["quality"]
+    # and the result's own lines say it, with the optimum it is measured against
+    assert rec["fitness_optimum"] == int(gyro_table.min())
+    assert (f"  F/F_opt {rec['quality']:.3f}: the best of all 4096 codes scores "
+            f"{int(gyro_table.min())} (replica metric; 1.000 = an optimal code)") in lines
 
 
 def test_no_table_no_quality():
     rec = tune("gyro", gain_bits=7, overrides={"particles": 3, "iterations": 1})
-    assert rec["quality"] is None
+    assert rec["quality"] is None and rec["fitness_optimum"] is None
+    from tb.studies.tune_report import result_text
+    assert "F/F_opt" not in result_text(rec)

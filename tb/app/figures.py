@@ -497,15 +497,18 @@ def _fitness_panel(axis, result, starts, fits):
         if out.any():
             axis.plot(t[:n][out], f[out], "x", ms=6, mew=1.5, color="C3", gid="timed-out",
                       label=None if labelled else
-                      "guard timed out (the tuner was answered the worst fitness)")
+                      "guard timed out: measured, but the tuner was told the worst fitness")
             labelled = True
         seen = np.where(out, np.inf, f)
         best = np.minimum.accumulate(seen)
         axis.step(t[:n], np.where(np.isfinite(best), best, np.nan), where="post", color="C3",
                   label="best so far" if k == 0 else None, gid="best-so-far")
         if n_conf:
-            axis.plot(t[n:], per_tune[n:], "s", ms=5, color="C1",
-                      label="confirmation (start codes, result)" if k == 0 else None)
+            # the confirmation re-measures the start codes, then the tuner's result
+            axis.plot(t[n:n + 1], per_tune[n:n + 1], "s", ms=5, color="C1",
+                      label="confirmation: start codes" if k == 0 else None)
+            axis.plot(t[n + 1:], per_tune[n + 1:], "D", ms=5, color="C2",
+                      label="confirmation: result" if k == 0 else None)
         k += len(per_tune)
     axis.grid(alpha=0.3)
     axis.legend(fontsize=7)

@@ -48,6 +48,9 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
             # the option that is in effect, not True/False
             on, off = action.option_strings[:2]
             return f"{action.help} (default: {on if action.default else off})"
+        if isinstance(action.default, (tuple, list)) and "%(default)" not in (action.help or ""):
+            # a list option's default as the user would type it, not as a Python tuple
+            return f"{action.help} (default: {','.join(str(v) for v in action.default)})"
         return super()._get_help_string(action)
 
     def _format_text(self, text):

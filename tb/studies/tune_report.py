@@ -76,6 +76,15 @@ def _fitness_lines(r):
     ]
 
 
+def _quality_lines(r):
+    """F / F_opt of the result whenever the full fitness table was computed."""
+    if r.get("quality") is None or r.get("fitness_optimum") is None:
+        return []
+    n = 1 << (3 * r["gain_bits"])
+    return [f"  F/F_opt {r['quality']:.3f}: the best of all {n} codes scores "
+            f"{r['fitness_optimum']} (replica metric; 1.000 = an optimal code)"]
+
+
 def _fmt_s(x):
     if x is None:
         return "never"
@@ -217,6 +226,7 @@ def result_text(r):
                                        is not None else "")
         + f", start {tuple(r['init_codes'])} fitness {r['init_fitness']}, "
           f"improved {'yes' if r['improved'] else 'no'}",
+        *_quality_lines(r),
         *_fitness_lines(r),
         f"  step response: {format_metrics(r['metrics'])}",
         f"  small-signal check (linear, no rails): {format_linear(r['linear'])}",

@@ -349,6 +349,7 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
     out["parts"] = parts
     # the result's F / F_opt whenever the full table exists (the baselines' yardstick too)
     out["quality"] = None if table is None else quality(replica_fit, int(table.min()))
+    out["fitness_optimum"] = None if table is None else int(table.min())
     if exhaustive:
         out["exhaustive"] = _exhaustive_record(ev, table, gain_bits, replica_fit)
     if baselines:

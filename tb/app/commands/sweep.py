@@ -167,6 +167,11 @@ def run(args):
     if args.jobs is not None and args.scheduler:
         raise UsageError("give either --jobs or --scheduler, not both")
     require_at_least_one(args, ("particles", "iterations"))
+    if args.presets is not DEFAULT_FAMILY_PRESETS and "family" not in studies:
+        # given but unused would look like a choice the run honoured
+        raise UsageError("--presets chooses the tuner presets of the family study, which "
+                         "--study does not include; the presets study always compares every "
+                         "preset")
     for p in args.plants:
         parse_plant(p)          # one-line error for an unknown or malformed plant
     cfg = SweepConfig(studies=studies, plants=args.plants, seeds=args.seeds,

@@ -7,10 +7,11 @@ the parameter set (every core option, the preset and the fitness memo's size) an
 of Amaranth and Yosys; the ports are tabled in docs/ports.md.
 """
 
+import inspect
 import sys
 
 from hdl.core import DEFAULT_INPUT_SYNC, DEFAULT_SWITCH_REGS, SwarmPidCore
-from hdl.pso_tuner import AUTO_MEMO_BITS, pso_preset
+from hdl.pso_tuner import AUTO_MEMO_BITS, PsoConfig, pso_preset
 from hdl.verilog import to_verilog
 from tb.app.commands.options import (add_chip_arguments, add_memo_budget_arguments,
                                      add_preset_argument, int_or_int_list)
@@ -197,6 +198,12 @@ def add_arguments(parser):
 _NOT_CORE = ("output", "report", "dsp", "fmax", "command")
 
 
+#: The tuner parameters the Verilog header lists (with their defaults where a preset is silent).
+_HEADER_PSO_KEYS = ("particles", "iterations", "w", "c1", "c2", "v_max", "frac_bits", "seed",
+                    "skip_unmoved", "stall_iterations", "memo_bits", "eval_budget",
+                    "swarm_budget", "local_dirs", "local_steps", "local_ties")
+
+
 def core_parameters(args):
     """The parameter set of the core ``args`` describe, for the Verilog header: every core
     option as given or defaulted; with the PSO tuner the preset and the tuner's parameters it
@@ -211,7 +218,13 @@ def core_parameters(args):
         f"{k}={v}" for k, v in live.items())
     if params.get("tuner") == "pso":
         params["preset"] = args.preset
-        pso = {"memo_bits": 0, **pso_from_args(args)}      # a preset without one has no memo
+        # every tuner parameter, a preset's or else the tuner's own default (the paper
+        # preset names only its swarm size and schedule)
+        defaults = {k: v.default for k, v in inspect.signature(PsoConfig).parameters.items()
+                    if k in _HEADER_PSO_KEYS}
+        pso = {**defaults, **pso_from_args(args)}
+        if pso.get("v_max") is None:
+            pso["v_max"] = f"(2^B - 1) / 4 = {((1 << args.gain_bits) - 1) / 4:g}"
         for key, value in pso.items():
             if key == "memo_bits" and value == "auto":
                 value = min(3 * args.gain_bits, AUTO_MEMO_BITS)
