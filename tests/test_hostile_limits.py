@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 import tb.studies.executors as executors
-from tb.app.scenario_file import DRY_TICKS, MAX_EVENTS, MAX_NESTING, load_scenario
+from tb.app.scenario_file import (DRY_TICKS, MAX_EVENTS, MAX_FILE_BYTES, MAX_NESTING,
+                                  load_scenario)
 from tb.app.commands.sweep import MAX_JOBS_PER_CORE
 from tb.studies.plants import (MAX_TF_ORDER, MAX_WINDOW_FACTOR, MAX_WINDOW_SAMPLES, parse_plant,
                                parse_tf)
@@ -128,6 +129,16 @@ PARSING = [
     ("dup_inner.json", '{"duration": 4, "events": [{"at": 1, "at": 2, "channel": 0}]}',
      "key 'at' given twice in one table"),
     ("dup.toml", "duration = 4\nevents = []\nduration = 5\n", "not valid TOML"),
+    # refused before parsing: tomllib took 2.6 GB for 30000 dotted parts in 60 KB, and
+    # json 1.5 GB for 10^7 empty events in 30 MB (both before the checks that refuse them)
+    ("dotted.toml", "duration = 5\n" + ".".join(["k"] * 30000) + " = 1\n",
+     f"tables and lists nested deeper than {MAX_NESTING} levels (a dotted key or table name "
+     f"of more than {MAX_NESTING} parts)"),
+    ("dotted_header.toml", "duration = 5\n[" + ".".join(['"a.b"'] * 9) + "]\nx = 1\n",
+     f"tables and lists nested deeper than {MAX_NESTING} levels"),
+    ("huge.json", '{"duration": 5, "events": [' + ",".join(["{}"] * 400000) + "]}",
+     f"larger than {MAX_FILE_BYTES >> 10} KiB (the limit; {MAX_EVENTS} events take a few "
+     f"hundred KiB)"),
 ]
 
 

@@ -89,6 +89,26 @@ def test_an_unexpected_exception_is_one_line_and_status_2(tmp_path):
     assert proc.returncode == 1 and "Traceback" in proc.stderr
 
 
+def test_yosys_out_of_address_space_names_the_cause_and_the_fix(tmp_path):
+    # before: "YosysError: Traceback (most recent call last):", the cause only with the debug
+    # variable; the WebAssembly Yosys reserves several GB of address space up front
+    import resource
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (3_000_000_000, 3_000_000_000))
+
+    # once without the limit: a fresh machine compiles the WebAssembly module on first use
+    assert subprocess.run(SWARMPID + ["verilog", "-o", str(tmp_path / "core.v")], cwd=ROOT,
+                          capture_output=True, timeout=600).returncode == 0
+    proc = subprocess.run(SWARMPID + ["verilog"], cwd=ROOT, capture_output=True, text=True,
+                          timeout=120, preexec_fn=limit)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("swarmpid verilog: error: YosysError: ") and \
+        "Traceback" not in lines[0] and "raise the memory limit, ulimit -v" in lines[0], lines
+
+
 def test_closed_stdout_is_one_line(tmp_path):
     proc = subprocess.run(SWARMPID + ["verilog"], cwd=ROOT, capture_output=False,
                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,

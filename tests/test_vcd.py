@@ -404,6 +404,17 @@ def test_malformed_vcd_gives_one_line_with_file_and_line(tmp_path, content, mess
     assert str(info.value) == expected
 
 
+def test_an_unknown_header_keyword_is_bounded_even_though_it_is_skipped(tmp_path):
+    # before: "$foo" followed by an endless stream was read until the stream ended (never)
+    from tb.io.vcd_read import MAX_BLOCK_CHARS
+    p = tmp_path / "foo.vcd"
+    p.write_text("$timescale 1ns $end\n$foo " + ("word " * 1000 + "\n") * 300)
+    with pytest.raises(VcdError) as info:
+        read_vcd(p)
+    assert str(info.value) == (f"{p}:211: $foo longer than {MAX_BLOCK_CHARS} characters "
+                               f"(the limit), or without $end")
+
+
 def test_binary_file_is_not_a_vcd(tmp_path):
     p = tmp_path / "x.png"
     p.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00")

@@ -176,10 +176,21 @@ def main(argv=None):
     except Exception as exc:            # noqa: BLE001 - the last resort: one line, no traceback
         if os.environ.get("SWARMPID_DEBUG"):
             raise
-        text = (str(exc) or "").splitlines()
+        text = [line for line in (str(exc) or "").splitlines() if line.strip()]
+        if text and text[0].startswith("Traceback"):
+            # an error carrying another process's traceback (the WebAssembly Yosys): its
+            # cause is the last line that names an error, not the word "Traceback"
+            causes = [line for line in text if not line.startswith((" ", "\t"))
+                      and "rror" in line and not line.startswith("Traceback")]
+            text = [(causes or text)[-1].strip()]
         detail = f": {text[0]}" if text else ""
         if isinstance(exc, AttributeError) and sys.stdout is None:
             detail = ": standard output is closed"
+        if exc.__class__.__name__ in ("YosysError", "WasmtimeError") and any(
+                w in str(exc) for w in ("mmap failed", "Cannot allocate memory")):
+            detail += (" (the WebAssembly Yosys reserves several GB of address space, 8 GB "
+                       "was too little and 10 GB enough on this project's machines: raise the "
+                       "memory limit, ulimit -v)")
         print(f"{args._prog}: error: {exc.__class__.__name__}{detail} (SWARMPID_DEBUG=1 shows "
               f"the traceback)", file=sys.stderr)
         return 2

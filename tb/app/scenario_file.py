@@ -76,6 +76,13 @@ MAX_EVENTS = 1000
 #: deepest nesting of tables and lists: a scenario needs 4 (the top, ``events``, an event,
 #: its disturbance table); far deeper ones would exhaust Python's recursion on reading
 MAX_NESTING = 8
+#: largest scenario file read (1000 events of ~150 bytes are ~150 KiB)
+MAX_FILE_BYTES = 1 << 20
+#: a key or table header of more than MAX_NESTING dotted parts at the start of a TOML line
+#: (bare or quoted parts); quoted dots inside a part do not count
+_DOTTED_TOO_DEEP = re.compile(
+    r'^[ \t]*\[{0,2}[ \t]*(?:(?:[A-Za-z0-9_-]+|"[^"\n]*"|\'[^\'\n]*\')[ \t]*\.[ \t]*)'
+    r'{%d,}' % MAX_NESTING, re.M)
 #: ticks of each channel's dry run under each distinct disturbance (values that overflow do
 #: so within the first few ticks; ~10 ms each)
 DRY_TICKS = 20
@@ -121,17 +128,28 @@ def _number(path, where, v, lo, hi=None, *, integer=False):
 def _read(path):
     try:
         with open(path, "rb") as f:
-            raw = f.read()
+            raw = f.read(MAX_FILE_BYTES + 1)
     except FileNotFoundError:
         raise ScenarioFileError(f"{path}: no such file") from None
     except IsADirectoryError:
         raise ScenarioFileError(f"{path}: is a directory, not a scenario file") from None
     except OSError as exc:
         raise ScenarioFileError(f"{path}: cannot read: {exc.strerror}") from None
+    if len(raw) > MAX_FILE_BYTES:
+        # parsing comes before the event and nesting checks, and its memory grows with the
+        # text (a 30 MB list of empty events took 1.5 GB)
+        raise ScenarioFileError(f"{path}: larger than {MAX_FILE_BYTES >> 10} KiB (the limit; "
+                                f"{MAX_EVENTS} events take a few hundred KiB)")
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
         raise ScenarioFileError(f"{path}: not UTF-8 text") from None
+    if path.lower().endswith(".toml") and _DOTTED_TOO_DEEP.search(text):
+        # tomllib's memory grows with the square of a dotted key's length (30000 parts in
+        # 60 KB took 2.6 GB), before the nesting check below could refuse it
+        raise ScenarioFileError(f"{path}: tables and lists nested deeper than {MAX_NESTING} "
+                                f"levels (a dotted key or table name of more than "
+                                f"{MAX_NESTING} parts)")
     try:
         data = _parse(path, text)
     except RecursionError:

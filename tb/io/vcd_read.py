@@ -310,7 +310,11 @@ class VcdReader:
         """Raise :class:`VcdError` ``"<file>:<line>: <what>"`` at the current line."""
         raise VcdError(f"{self.path}:{self.lineno}: {what}")
 
-    def _until_end(self, keyword, keep=True):
+    def _until_end(self, keyword, keep=True, bounded=True):
+        """The tokens up to ``$end`` (``keep``); a header block is at most
+        :data:`MAX_BLOCK_CHARS` long even when skipped (an unknown keyword followed by an
+        endless stream would otherwise be read for ever); ``bounded=False`` only for a
+        ``$comment`` among the value changes, which a reader of the changes reads anyway."""
         parts = []
         size = 0
         for tok in self._tokens:
@@ -318,11 +322,12 @@ class VcdReader:
                 return parts
             if tok in _KEYWORDS and keyword not in ("$comment", "$date", "$version"):
                 break          # e.g. "$var wire 1 ! a" with the next "$var" on the next line
-            if keep:
+            if bounded:
                 size += len(tok) + 1
                 if size > MAX_BLOCK_CHARS:
                     self.error(f"{keyword} longer than {MAX_BLOCK_CHARS} characters (the "
                                f"limit), or without $end")
+            if keep:
                 parts.append(tok)
         self.error(f"{keyword} without $end")
 
@@ -470,7 +475,7 @@ class VcdReader:
                 continue
             if c == "$":
                 if tok == "$comment":
-                    self._until_end(tok, keep=False)
+                    self._until_end(tok, keep=False, bounded=False)
                 elif tok not in ("$dumpvars", "$dumpall", "$dumpon", "$dumpoff", "$end"):
                     self.error(f"unexpected {_short(tok)} after $enddefinitions")
                 continue
