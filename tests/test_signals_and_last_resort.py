@@ -125,3 +125,48 @@ def test_verilog_checks_every_option_before_it_writes(tmp_path):
     proc = _run(["verilog", "-o", str(good), "--channels", "2", "--fmax"], tmp_path)
     assert proc.returncode == 2 and proc.stderr.strip().endswith("--fmax needs --report")
     assert good.read_bytes() == before
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_a_signal_whose_exception_is_swallowed_still_stops_the_commit(tmp_path, monkeypatch,
+                                                                       capsys):
+    # found by a hostile-input run: SIGTERM arriving while a __del__ ran (Amaranth's MustUse,
+    # a matplotlib weakref) raised there, Python printed "Exception ignored", and the run went
+    # on to replace its output set and exit 0
+    import signal as signal_module
+
+    from tb.app import cli
+    from tb.io.output_set import OutputSet
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "a.txt").write_text("old")
+
+    class Finaliser:
+        def __del__(self):
+            handler = signal_module.getsignal(signal_module.SIGTERM)
+            handler(signal_module.SIGTERM, None)       # raises inside __del__: swallowed
+
+    def run(args):
+        with OutputSet(out) as outs:
+            outs.prepare(["a.txt"])
+            with open(outs.stage("a.txt"), "w") as f:
+                f.write("new")
+            Finaliser()                                # collected at once
+            outs.commit({"a": ["a.txt"]})
+        return 0
+
+    parser = cli.build_parser(only={"waves"})
+    real_parse = parser.parse_args
+    monkeypatch.setattr(cli, "build_parser", lambda only=None: parser)
+    monkeypatch.setattr(parser, "parse_args",
+                        lambda argv=None: _with_run(real_parse(["waves", "x.vcd"]), run))
+    assert cli.main(["waves", "x.vcd"]) == 143
+    assert capsys.readouterr().err.splitlines()[-1] == "swarmpid waves: terminated"
+    assert (out / "a.txt").read_text() == "old"
+    assert not [p for p in (out / ".swarmpid").iterdir() if p.name.startswith("run-")]
+
+
+def _with_run(args, run):
+    args._run = run
+    return args

@@ -19,6 +19,7 @@ import sys
 import threading
 
 from tb.app.errors import UsageError
+from tb.io.output_set import PENDING_SIGNALS, SignalledBeforeCommit
 from tb.app.help_format import HelpFormatter
 
 __all__ = ["COMMANDS", "UsageError", "build_parser", "main"]
@@ -121,14 +122,19 @@ def _terminating_signals_raise():
         return
 
     def handler(signum, frame):
+        # noted first: if the exception below is swallowed (raised inside a __del__), the
+        # output set still refuses to commit and main still ends with the signal's status
+        PENDING_SIGNALS.append(signum)
         raise Terminated(signum)
 
+    PENDING_SIGNALS.clear()             # a run's own, not an earlier in-process run's
     previous = {sig: signal.signal(sig, handler) for sig in TERMINATING}
     try:
         yield
     finally:
         for sig, old in previous.items():
             signal.signal(sig, old)
+        PENDING_SIGNALS.clear()
 
 
 def main(argv=None):
@@ -157,7 +163,9 @@ def main(argv=None):
     try:
         with _terminating_signals_raise():
             status = args._run(args)
-    except Terminated as exc:
+            if PENDING_SIGNALS:
+                raise Terminated(PENDING_SIGNALS[-1])
+    except (Terminated, SignalledBeforeCommit) as exc:
         print(f"{args._prog}: {TERMINATING[exc.signum]}", file=sys.stderr)
         return 128 + exc.signum
     except (UsageError, ValueError, TypeError, OSError) as exc:

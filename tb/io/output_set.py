@@ -72,6 +72,19 @@ _DEFERRED = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP")
                   if hasattr(signal, n))
 
 
+#: termination signals received by this process (the CLI's handler appends them): a commit
+#: after one is refused even if the handler's exception never reached the run
+PENDING_SIGNALS = []
+
+
+class SignalledBeforeCommit(KeyboardInterrupt):
+    """A termination signal arrived before the commit point and its exception was lost."""
+
+    def __init__(self, signum):
+        super().__init__(signum)
+        self.signum = signum
+
+
 class OutputSetError(ValueError):
     """An output folder that cannot take a run's files (one-line message naming it)."""
 
@@ -246,6 +259,10 @@ class OutputSet:
         _fsync_path(self.new)
         journal = os.path.join(self.hidden, _JOURNAL)
         with _signals_deferred():
+            if PENDING_SIGNALS:
+                # a termination signal whose exception something swallowed (raised inside a
+                # __del__ or a weakref callback, where Python only prints it): not committed
+                raise SignalledBeforeCommit(PENDING_SIGNALS[-1])
             os.rename(self.new, journal)                 # the commit point
             self.new = None
             _fsync_path(self.hidden)
