@@ -170,3 +170,23 @@ def test_a_signal_whose_exception_is_swallowed_still_stops_the_commit(tmp_path, 
 def _with_run(args, run):
     args._run = run
     return args
+
+
+def test_a_signal_during_the_commands_imports_ends_with_its_line(monkeypatch, capsys):
+    # found by a hostile-input run: SIGTERM in the first ~1.6 s of `scenario` (numpy, scipy
+    # and Amaranth being imported, before the handler was installed) killed the process
+    # without a word
+    import signal as signal_module
+
+    from tb.app import cli
+
+    real = cli.build_parser
+
+    def importing(only=None):
+        signal_module.getsignal(signal_module.SIGTERM)(signal_module.SIGTERM, None)
+        return real(only=only)
+
+    monkeypatch.setattr(cli, "build_parser", importing)
+    assert cli.main(["scenario", "examples/overload_retry.json"]) == 143
+    assert capsys.readouterr().err == "swarmpid scenario: terminated\n"
+    assert signal_module.getsignal(signal_module.SIGTERM) is not None

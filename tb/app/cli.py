@@ -153,7 +153,16 @@ def main(argv=None):
         interrupted, 143 on SIGTERM, 129 on SIGHUP.
     """
     words = sys.argv[1:] if argv is None else list(argv)
-    parser = build_parser(only={_command_of(words)} & set(COMMANDS))
+    command = _command_of(words)
+    try:
+        with _terminating_signals_raise():
+            # the command's imports take seconds (numpy, scipy, Amaranth): a signal then
+            # ends the run as it would later, with its line and status
+            parser = build_parser(only={command} & set(COMMANDS))
+    except Terminated as exc:
+        prog = "swarmpid" + (f" {command}" if command in COMMANDS else "")
+        print(f"{prog}: {TERMINATING[exc.signum]}", file=sys.stderr)
+        return 128 + exc.signum
     if not words:
         # bare `swarmpid`: a usage error like any missing argument (status 2), but with the
         # whole help, which lists the commands, instead of one line
