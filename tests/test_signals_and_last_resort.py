@@ -190,3 +190,43 @@ def test_a_signal_during_the_commands_imports_ends_with_its_line(monkeypatch, ca
     assert cli.main(["scenario", "examples/overload_retry.json"]) == 143
     assert capsys.readouterr().err == "swarmpid scenario: terminated\n"
     assert signal_module.getsignal(signal_module.SIGTERM) is not None
+
+
+def test_a_signal_during_an_import_waits_for_the_import_to_finish(tmp_path, monkeypatch,
+                                                                   capsys):
+    # found by the interrupt loop of test_output_sets (status -6): SIGTERM while the figure's
+    # matplotlib was being imported raised inside a C extension's initialisation
+    # ("ImportError: initialization failed"), and the interpreter aborted at exit
+    import signal as signal_module
+    import sys
+    import time
+
+    from tb.app import cli
+
+    module = tmp_path / "slow_module_for_signal_test.py"
+    module.write_text("import signal, sys\n"
+                      "signal.getsignal(signal.SIGTERM)(signal.SIGTERM, sys._getframe())\n"
+                      "COMPLETE = True\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    seen = {}
+
+    def run(args):
+        import slow_module_for_signal_test as m      # the handler is called at its top level
+        seen["complete"] = m.COMPLETE
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 5:             # the redelivered signal ends this
+            time.sleep(0.01)
+        seen["timed_out"] = True
+        return 0
+
+    parser = cli.build_parser(only={"waves"})
+    real_parse = parser.parse_args
+    monkeypatch.setattr(cli, "build_parser", lambda only=None: parser)
+    monkeypatch.setattr(parser, "parse_args",
+                        lambda argv=None: _with_run(real_parse(["waves", "x.vcd"]), run))
+    try:
+        assert cli.main(["waves", "x.vcd"]) == 143
+    finally:
+        sys.modules.pop("slow_module_for_signal_test", None)
+    assert seen == {"complete": True}
+    assert capsys.readouterr().err == "swarmpid waves: terminated\n"

@@ -121,10 +121,22 @@ def _terminating_signals_raise():
         yield
         return
 
+    timers = []
+
     def handler(signum, frame):
         # noted first: if the exception below is swallowed (raised inside a __del__), the
         # output set still refuses to commit and main still ends with the signal's status
-        PENDING_SIGNALS.append(signum)
+        if signum not in PENDING_SIGNALS:
+            PENDING_SIGNALS.append(signum)
+        if _inside_import(frame):
+            # raised here it would leave a module half-initialised (a C extension's init
+            # fails with "initialization failed", and the interpreter may abort at exit):
+            # deliver it again shortly, until the import is over
+            timer = threading.Timer(REDELIVER_S, os.kill, (os.getpid(), signum))
+            timer.daemon = True
+            timers.append(timer)
+            timer.start()
+            return
         raise Terminated(signum)
 
     PENDING_SIGNALS.clear()             # a run's own, not an earlier in-process run's
@@ -132,9 +144,25 @@ def _terminating_signals_raise():
     try:
         yield
     finally:
+        for timer in timers:            # none may fire once the default handlers are back
+            timer.cancel()
         for sig, old in previous.items():
             signal.signal(sig, old)
         PENDING_SIGNALS.clear()
+
+
+#: seconds after which a signal that arrived during an import is delivered again
+REDELIVER_S = 0.05
+
+
+def _inside_import(frame):
+    """Whether ``frame`` runs inside an import (a module's top level, or a C extension's
+    initialisation calling back into Python)."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        frame = frame.f_back
+    return False
 
 
 def main(argv=None):
@@ -159,6 +187,8 @@ def main(argv=None):
             # the command's imports take seconds (numpy, scipy, Amaranth): a signal then
             # ends the run as it would later, with its line and status
             parser = build_parser(only={command} & set(COMMANDS))
+            if PENDING_SIGNALS:         # arrived during the imports, not yet redelivered
+                raise Terminated(PENDING_SIGNALS[-1])
     except Terminated as exc:
         prog = "swarmpid" + (f" {command}" if command in COMMANDS else "")
         print(f"{prog}: {TERMINATING[exc.signum]}", file=sys.stderr)
