@@ -156,20 +156,26 @@ def test_a_signal_whose_exception_is_swallowed_still_stops_the_commit(tmp_path, 
             outs.commit({"a": ["a.txt"]})
         return 0
 
-    parser = cli.build_parser(only={"waves"})
-    real_parse = parser.parse_args
-    monkeypatch.setattr(cli, "build_parser", lambda only=None: parser)
-    monkeypatch.setattr(parser, "parse_args",
-                        lambda argv=None: _with_run(real_parse(["waves", "x.vcd"]), run))
-    assert cli.main(["waves", "x.vcd"]) == 143
+    assert _main_running(monkeypatch, run) == 143
     assert capsys.readouterr().err.splitlines()[-1] == "swarmpid waves: terminated"
     assert (out / "a.txt").read_text() == "old"
     assert not [p for p in (out / ".swarmpid").iterdir() if p.name.startswith("run-")]
 
 
-def _with_run(args, run):
-    args._run = run
-    return args
+def _main_running(monkeypatch, run):
+    """``swarmpid waves x.vcd`` in-process with ``run`` as the command: its exit status."""
+    from tb.app import cli
+    parser = cli.build_parser(only={"waves"})
+    real_parse = parser.parse_args
+
+    def parse(argv=None):
+        args = real_parse(["waves", "x.vcd"])
+        args._run = run
+        return args
+
+    monkeypatch.setattr(cli, "build_parser", lambda only=None: parser)
+    monkeypatch.setattr(parser, "parse_args", parse)
+    return cli.main(["waves", "x.vcd"])
 
 
 def test_a_signal_during_the_commands_imports_ends_with_its_line(monkeypatch, capsys):
@@ -219,13 +225,8 @@ def test_a_signal_during_an_import_waits_for_the_import_to_finish(tmp_path, monk
         seen["timed_out"] = True
         return 0
 
-    parser = cli.build_parser(only={"waves"})
-    real_parse = parser.parse_args
-    monkeypatch.setattr(cli, "build_parser", lambda only=None: parser)
-    monkeypatch.setattr(parser, "parse_args",
-                        lambda argv=None: _with_run(real_parse(["waves", "x.vcd"]), run))
     try:
-        assert cli.main(["waves", "x.vcd"]) == 143
+        assert _main_running(monkeypatch, run) == 143
     finally:
         sys.modules.pop("slow_module_for_signal_test", None)
     assert seen == {"complete": True}
