@@ -115,7 +115,8 @@ def test_closed_stdout_is_one_line(tmp_path):
                           timeout=120, preexec_fn=lambda: os.close(1))
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "standard output is closed" in lines[0], proc.stderr
+    assert lines == ["swarmpid verilog: error: standard output is closed (give -o FILE, or "
+                     "do not close it)"], proc.stderr
 
 
 def test_verilog_checks_every_option_before_it_writes(tmp_path):
@@ -124,6 +125,10 @@ def test_verilog_checks_every_option_before_it_writes(tmp_path):
     before = good.read_bytes()
     proc = _run(["verilog", "-o", str(good), "--channels", "2", "--fmax"], tmp_path)
     assert proc.returncode == 2 and proc.stderr.strip().endswith("--fmax needs --report")
+    assert good.read_bytes() == before
+    # --dsp only changes what --report synthesizes: alone it was accepted and did nothing
+    proc = _run(["verilog", "-o", str(good), "--channels", "2", "--dsp"], tmp_path)
+    assert proc.returncode == 2 and proc.stderr.strip().endswith("--dsp needs --report")
     assert good.read_bytes() == before
 
 

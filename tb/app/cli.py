@@ -232,7 +232,10 @@ def main(argv=None):
             text = [(causes or text)[-1].strip()]
         detail = f": {text[0]}" if text else ""
         if isinstance(exc, AttributeError) and sys.stdout is None:
-            detail = ": standard output is closed"
+            # `swarmpid verilog >&-`: not a bug in the program, so no exception name either
+            print(f"{args._prog}: error: standard output is closed (give -o FILE, or do not "
+                  f"close it)", file=sys.stderr)
+            return 2
         if exc.__class__.__name__ in ("YosysError", "WasmtimeError") and any(
                 w in str(exc) for w in ("mmap failed", "Cannot allocate memory")):
             detail += (" (the WebAssembly Yosys reserves several GB of address space, 8 GB "

@@ -239,8 +239,9 @@ def _memo_text(bits):
 def run(args):
     """Write the Verilog (and with ``--report`` the iCE40 resources); return the exit status."""
     # every check before anything is written: a run that fails must not replace a good file
-    if args.fmax and not args.report:
-        raise UsageError("--fmax needs --report")
+    for option in ("fmax", "dsp"):
+        if getattr(args, option) and not args.report:
+            raise UsageError(f"--{option} needs --report")
     core = core_from_args(args)  # raises with a one-line message on a bad parameter
     params = core_parameters(args)
     params["fault_retry"] = core.fault_retry      # the default (None) as the ticks it means
