@@ -76,6 +76,23 @@ def test_a_run_that_fails_before_its_commit_changes_nothing(tmp_path):
     assert sorted(os.listdir(out / ".swarmpid")) == ["lock", "sets.json"]
 
 
+def test_a_full_disk_while_staging_names_the_folder_and_changes_nothing(tmp_path):
+    # found by a hostile-input run: ENOSPC in a scenario's VCD writer said only
+    # "[Errno 28] No space left on device", since a failed write names no file
+    out = tmp_path / "out"
+    _commit(out, {"a.vcd": b"old a"})
+    before = _visible(out)
+    with pytest.raises(OutputSetError) as err:
+        with OutputSet(out) as outs:
+            with open(outs.stage("a.vcd"), "wb") as f:
+                f.write(b"new a")
+            raise OSError(28, "No space left on device")
+    assert str(err.value) == (f"--out {out}: No space left on device while writing the run's "
+                              f"outputs; nothing in it was replaced")
+    assert _visible(out) == before
+    assert sorted(os.listdir(out / ".swarmpid")) == ["lock", "sets.json"]
+
+
 def test_a_commit_cut_short_is_finished_by_the_next_run(tmp_path, monkeypatch):
     """os.replace fails after moving one file (as if the process died there): the journal
     holds the rest, and the next run into the folder moves it before anything else."""

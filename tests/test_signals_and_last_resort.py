@@ -119,6 +119,17 @@ def test_closed_stdout_is_one_line(tmp_path):
                      "do not close it)"], proc.stderr
 
 
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+@pytest.mark.parametrize("argv", [["verilog", "--channels", "2"], ["spice", "--channel", "gyro"]])
+def test_a_full_standard_output_is_named(argv):
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run(SWARMPID + argv, cwd=ROOT, stdout=full, stderr=subprocess.PIPE,
+                              text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        f"swarmpid {argv[0]}: error: No space left on device: standard output"], proc.stderr
+
+
 def test_verilog_checks_every_option_before_it_writes(tmp_path):
     good = tmp_path / "good.v"
     assert _run(["verilog", "-o", str(good)], tmp_path).returncode == 0

@@ -171,8 +171,15 @@ class OutputSet:
             probe = os.path.dirname(probe)
         return OutputSetError(f"{self.label}: cannot write in {probe} ({exc.strerror or exc})")
 
-    def __exit__(self, *exc):
+    def __exit__(self, exc_type, exc, tb):
+        committed = self.new is None and self.run_dir is not None
         self._close()
+        if isinstance(exc, OSError) and exc.filename is None and exc.errno is not None \
+                and not committed:
+            # a failed write into the staging folder (ENOSPC, EDQUOT, EIO) names no file:
+            # name the folder, and say that the previous outputs are still there
+            raise OutputSetError(f"{self.label}: {exc.strerror or exc} while writing the "
+                                 f"run's outputs; nothing in it was replaced") from None
         return False
 
     def _close(self):

@@ -36,6 +36,7 @@ import sys
 from tb.app.errors import UsageError
 from tb.bridge.evaluation import CHANNEL_NAMES, channel_preset, circuit_for
 from tb.io.atomic import atomic_write
+from tb.io.stdout import write_stdout
 from tb.studies.spice import ngspice_missing, ngspice_version, open_loop_check, \
     open_loop_netlist
 from tb.studies.spice_loop import loop_check, loop_netlist, loop_summary
@@ -90,7 +91,7 @@ def run(args):
                                                                circuit=circuit)
     if args.output == "-":
         if not args.run:
-            sys.stdout.write(text)
+            write_stdout(text)
     else:
         with atomic_write(args.output) as f:
             f.write(text)

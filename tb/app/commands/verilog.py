@@ -17,6 +17,7 @@ from tb.app.commands.options import (add_chip_arguments, add_memo_budget_argumen
                                      add_preset_argument, int_or_int_list)
 from tb.app.errors import UsageError
 from tb.io.atomic import atomic_write
+from tb.io.stdout import write_stdout
 from tb.studies.synthesis import core_ports, ice40_fmax, synth_ice40_report
 
 __all__ = ["add_arguments", "add_core_arguments", "core_from_args", "core_parameters",
@@ -248,7 +249,7 @@ def run(args):
     text = to_verilog(core, name="swarmpid_core", parameters=params)
     if args.output == "-":
         if not args.report:
-            sys.stdout.write(text)
+            write_stdout(text)
         else:
             print("no Verilog written (--report without -o FILE only synthesizes it)",
                   file=sys.stderr)

@@ -35,6 +35,7 @@ import sys
 from fractions import Fraction
 
 from tb.app.errors import UsageError
+from tb.io.stdout import write_stdout
 from tb.io.vcd_read import format_value, printable, read_vcd
 from tb.io.vcd_time import (TIME_BASE_UNITS, TIME_UNITS, TimeBase, format_time, parse_time,
                             to_vcd_units)
@@ -137,15 +138,14 @@ def _table(path, make_rows, head=""):
 
 
 def _write(lines):
-    out, chunk, size = sys.stdout, [], 0
+    chunk, size = [], 0
     for text in lines:
         chunk.append(text)
         size += len(text)
         if size > 1 << 16:
-            out.write("".join(chunk))
+            write_stdout("".join(chunk))
             chunk, size = [], 0
-    out.write("".join(chunk))
-    out.flush()
+    write_stdout("".join(chunk))
 
 
 def run(args):
