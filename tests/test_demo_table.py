@@ -11,7 +11,7 @@ def _row(**kw):
            "gains_after": [2.0, 30.0, 0.0], "window_ticks": 250, "fitness_before": 480,
            "fitness_after": 37, "iae_before": 0.5, "iae_after": 0.01, "overshoot_before": 0.0,
            "overshoot_after": 3.25, "tuning_te": 12.0, "evaluations": 99, "guard_share": 0.5,
-           "warnings": []}
+           "fitness_optimum": 25, "warnings": []}
     row.update(kw)
     return row
 
@@ -23,13 +23,19 @@ def test_table_has_the_fitness_and_a_legend_under_it():
     row = lines[2]
     assert row[head.index("F before->after"):].startswith("480->37 ")
     assert row[head.index("IAE before->after"):].startswith("0.5->0.01 ")
+    assert head.index("IAE before->after") < head.index("F/F_opt") < head.index("OS% b->a")
+    assert row[head.index("F/F_opt"):].startswith("1.48 ")         # 37 / 25
+    # a row without a tune has no optimum to compare with
+    untuned = table_lines([_row(tier="PID (tier 1)", fitness_optimum=None)], 2500)[2]
+    assert untuned[head.index("F/F_opt"):].startswith("- ")
     assert lines[3:] == [
         "F: the chip's fitness of the codes in a step experiment under the event (the replica), "
         "a count of pulses over the 250-tick window, no unit, lower is better, at most 500 (one "
         "|e| and one overshoot pulse per tick)",
-        "IAE: the integral of |error| over the same step experiment, in V s; OS%: its overshoot "
-        "in % of the step; tune t.e.: tuning time in time equivalents (1 t.e. = 2500 ticks); "
-        "evals: plant experiments"]
+        "IAE: the integral of |error| over the same step experiment, in V s; F/F_opt: F after "
+        "against the best F of all the codes under the event (1.00: the tune found the optimum; "
+        "rows without a tune: -); OS%: the step experiment's overshoot in % of the step; tune "
+        "t.e.: tuning time in time equivalents (1 t.e. = 2500 ticks); evals: plant experiments"]
 
 
 def test_table_lists_each_rows_warnings_under_the_legend():

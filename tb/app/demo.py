@@ -238,10 +238,12 @@ def _summary(results):
             g_before = [float(x) for x in ev.gains(np.array(before))]
             g_after = [float(x) for x in ev.gains(np.array(after))]
             f_before, f_after = (int(f) for f in ev.fitness(np.array([before, after])))
+            # the best of all codes under the event (~1-2 s a channel): only where a tune ran
+            f_opt = int(ev.table().min()) if tunes else None
             rows.append({
                 "scenario": name, "channel": ch.name, "event": scen,
                 "window_ticks": int(b.window),
-                "fitness_before": f_before, "fitness_after": f_after,
+                "fitness_before": f_before, "fitness_after": f_after, "fitness_optimum": f_opt,
                 "warnings": result_warnings(ev, after, m_after),
                 "tier": "PSO (tier 2)" if tunes else ("PID (tier 1)" if served else "none"),
                 "codes_before": list(before), "codes_after": list(after),
@@ -296,7 +298,7 @@ def table_lines(rows, te):
     """The lines :func:`_print_table` prints."""
     head = (f"{'scenario':<11}{'channel':<9}{'event':<9}{'tier':<14}{'codes':<25}"
             f"{'Kp, Ki, Kd after':<26}{'F before->after':<17}{'IAE before->after':<22}"
-            f"{'OS% b->a':<14}{'tune t.e.':>9}{'evals':>7}{'guard%':>7}")
+            f"{'F/F_opt':<9}{'OS% b->a':<14}{'tune t.e.':>9}{'evals':>7}{'guard%':>7}")
     lines = [head, "-" * len(head)]
     for r in rows:
         codes = f"{tuple(r['codes_before'])}->{tuple(r['codes_after'])}"
@@ -305,8 +307,10 @@ def table_lines(rows, te):
         fit = f"{r['fitness_before']}->{r['fitness_after']}"
         iae = f"{r['iae_before']:.3g}->{r['iae_after']:.3g}"
         os_ = f"{r['overshoot_before']:.1f}->{r['overshoot_after']:.1f}"
+        opt = r.get("fitness_optimum")
+        q = f"{r['fitness_after'] / opt:.2f}" if opt else "-"
         lines.append(f"{r['scenario']:<11}{r['channel']:<9}{r['event']:<9}{r['tier']:<14}"
-                     f"{codes:<25}{gains:<26}{fit:<17}{iae:<22}{os_:<14}"
+                     f"{codes:<25}{gains:<26}{fit:<17}{iae:<22}{q:<9}{os_:<14}"
                      f"{r['tuning_te']:>9.1f}{r['evaluations']:>7}"
                      f"{100 * r['guard_share']:>7.0f}")
     windows = sorted({r["window_ticks"] for r in rows})
@@ -316,7 +320,9 @@ def table_lines(rows, te):
             f"replica), a count of pulses over the {w}-tick window, no unit, lower is better, "
             f"at most {fitness_maximum({'window_ticks': w})} (one |e| and one overshoot pulse "
             f"per tick)")
-    lines.append("IAE: the integral of |error| over the same step experiment, in V s; OS%: its "
+    lines.append("IAE: the integral of |error| over the same step experiment, in V s; F/F_opt: "
+                 "F after against the best F of all the codes under the event (1.00: the tune "
+                 "found the optimum; rows without a tune: -); OS%: the step experiment's "
                  "overshoot in % of the step; tune t.e.: tuning time in time equivalents "
                  f"(1 t.e. = {te} ticks); evals: plant experiments")
     for r in rows:
