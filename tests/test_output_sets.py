@@ -391,8 +391,10 @@ def _interrupt_loop(tmp_path, tries, argv_of, is_new, variants, start, points, s
 
 
 #: (stderr marker, most seconds after it) of the signal points: the start (imports, checks),
-#: the simulation, its end (the waves, the JSON, the commit)
-SCENARIO_POINTS = [(None, 3.0), ("tick 0/", 1.0), ("(100 %)", 0.6), ("(100 %)", 0.2)]
+#: the simulation, its end (the waves, the JSON, the commit: 0.5 s after "(100 %)" on an idle
+#: machine, 1.2 s with another run beside it) and after the commit ("wrote ...")
+SCENARIO_POINTS = [(None, 3.0), ("tick 0/", 1.0), ("(100 %)", 1.5), ("(100 %)", 0.4),
+                   ("wrote ", 0.3)]
 #: the start, each of the three runs, the figures, the summary and the commit
 #: (the figures to the end take ~3 s, twice that on a loaded machine)
 DEMO_POINTS = [(None, 4.0), ("[1/3]", 3.0), ("[2/3]", 4.0), ("[3/3]", 8.0), ("figures", 4.0),
