@@ -75,6 +75,7 @@ from tb.bridge.coupling import CouplingLoop
 from tb.bridge.evaluation import Evaluator
 from tb.bridge.harness import BridgeHarness
 from tb.bridge.records import BridgeRun
+from tb.verif.pysim_memory import skip_empty_writes
 
 # BridgeRun is defined with the other records (tb.bridge.records) and kept importable from here
 __all__ = ["Event", "MixedSignalBridge", "BridgeRun", "live_experiment_defaults"]
@@ -408,6 +409,7 @@ class MixedSignalBridge:
             be = AmaranthBridgeBackend(ctx, core, harness, period)
             done.append(await self.run_on(be, events, duration, idle_stop, factory))
 
+        skip_empty_writes()      # a disabled write port costs nothing (pysim_memory)
         sim = Simulator(harness)
         sim.add_clock(period)
         sim.add_testbench(bench)

@@ -13,6 +13,7 @@ from amaranth.hdl import Elaboratable, Module, Signal
 from amaranth.sim import Simulator
 
 from hdl.pso_tuner import PSO_PRESETS, PsoResult, PsoTuner, PsoTunerModel, preset_for_bits
+from tb.verif.pysim_memory import skip_empty_writes
 
 __all__ = ["ENGINES", "DEFAULT_INIT", "check_preset", "tuner_kwargs", "run_tuner", "run_rtl",
            "distinct", "evals_to_best", "convergence_iteration", "quality"]
@@ -171,6 +172,7 @@ def run_rtl(kwargs, fitness, init_codes, *, progress=None):
     dut = PsoTuner(**kwargs)
     cfg = dut.config
     top = _BusyCounter(dut)
+    skip_empty_writes()      # a disabled write port costs nothing (pysim_memory)
     sim = Simulator(top)
     sim.add_clock(1e-6)
     out = {}

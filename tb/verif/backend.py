@@ -18,6 +18,8 @@ from amaranth.hdl import Value
 from amaranth.lib import wiring
 from amaranth.sim import Simulator
 
+from tb.verif.pysim_memory import skip_empty_writes
+
 __all__ = ["SimBackend", "AmaranthBackend", "unpack", "port_map"]
 
 
@@ -162,6 +164,7 @@ class AmaranthBackend(SimBackend):
             self.cycle = 0
             result["value"] = await bench(self)
 
+        skip_empty_writes()      # a disabled write port costs nothing (pysim_memory)
         sim = Simulator(self.dut)
         sim.add_clock(self.clock_period)
         sim.add_testbench(wrapper)

@@ -28,6 +28,7 @@ from hdl.pso_tuner import PsoTunerModel
 
 from tb.verif.bounds import hold_bound, pso_latency_bound, queue_bound, service_bound
 from tb.verif.invariants import CoreMonitor, InvariantError
+from tb.verif.pysim_memory import skip_empty_writes
 
 __all__ = ["CoreProbe", "ScriptedTuner", "run_external", "run_model", "run_pso",
            "synchronised"]
@@ -302,6 +303,7 @@ def run_external(params, oob, resets, *, latency=7, seed=0, p_improved=0.5,
                 tuner.reset()
             await ctx.tick()
 
+    skip_empty_writes()      # a disabled write port costs nothing (pysim_memory)
     sim = Simulator(probe)
     sim.add_clock(1e-6)
     sim.add_testbench(bench)
@@ -452,6 +454,7 @@ def run_pso(params, pso, fitness, oob, resets, *, latency=2, noise=None, seed=0,
     def store_of(outs, c):
         return (outs["store_kp"][c], outs["store_ki"][c], outs["store_kd"][c])
 
+    skip_empty_writes()      # a disabled write port costs nothing (pysim_memory)
     sim = Simulator(probe)
     sim.add_clock(1e-6)
     sim.add_testbench(bench)
