@@ -134,6 +134,13 @@ def test_fig9_marks_onset_band_install_and_the_tunes_fitness(sustained):
             if label.get_text():
                 ext = label.get_window_extent()
                 assert box.x0 <= ext.x0 and ext.x1 <= box.x1 and box.y0 <= ext.y0, label
+    # no legend covers its panel's traces (it covered the error trace), and each is inside
+    # the figure
+    for ax in fig.axes:
+        legend = ax.get_legend()
+        if legend is not None:
+            ext, panel = legend.get_window_extent(), ax.get_window_extent()
+            assert ext.x0 >= panel.x1 and ext.x1 <= box.x1, (ext, panel)
 
 
 def test_fig10_has_one_panel_per_code_and_the_tuning_span(sustained):

@@ -422,9 +422,10 @@ def sustained_figure(result, i=0):
     plt = pyplot()
     ch = result.bridge.analog[i]
     ticks, _, e = _series(result, i)
-    fig, ax = plt.subplots(2, 1, figsize=(8, 6.8), sharex=True,
+    # the legends sit right of the panels, where they cover no trace and no point
+    fig, ax = plt.subplots(2, 1, figsize=(10.5, 6.8), sharex=True,
                            gridspec_kw={"height_ratios": [1.4, 1]})
-    fig.subplots_adjust(left=0.12, right=0.97, top=0.83, bottom=0.08, hspace=0.08)
+    fig.subplots_adjust(left=0.09, right=0.70, top=0.83, bottom=0.08, hspace=0.08)
     ax[0].plot(_te(result, ticks), e, drawstyle="steps-post", lw=0.8, color="C0",
                label=f"{ch.name} error e = v_ref - v_meas")
     ax[0].axhspan(-ch.band, ch.band, color="g", alpha=0.25,
@@ -433,7 +434,7 @@ def sustained_figure(result, i=0):
     _mark_run(ax[0], result, i)
     _mark_run(ax[1], result, i, labels=False)
     ax[0].set_ylabel("error e (V)")
-    ax[0].legend(fontsize=7, loc="lower right")
+    ax[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     tunes = [k for k, t in enumerate(result.run.tunes) if t["channel"] == i]
     starts = [tick for tick, _, words in result.run.stimulus if words is not None]
     fits = _fitness_of(result)
@@ -497,7 +498,7 @@ def _fitness_panel(axis, result, starts, fits):
         if out.any():
             axis.plot(t[:n][out], f[out], "x", ms=6, mew=1.5, color="C3", gid="timed-out",
                       label=None if labelled else
-                      "guard timed out: measured, but the tuner was told the worst fitness")
+                      "guard timed out: measured,\nbut the tuner was told\nthe worst fitness")
             labelled = True
         seen = np.where(out, np.inf, f)
         best = np.minimum.accumulate(seen)
@@ -511,7 +512,7 @@ def _fitness_panel(axis, result, starts, fits):
                       label="confirmation: result" if k == 0 else None)
         k += len(per_tune)
     axis.grid(alpha=0.3)
-    axis.legend(fontsize=7)
+    axis.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
 
 
 def _gain_axis(axis, result, i, k):
