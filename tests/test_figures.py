@@ -2,6 +2,8 @@
 """The demo's, the scenario runs' and the sweep's figures show what their runs did
 (tb/app/figures.py, tb/studies/sweep_outputs.py), checked on the figures' artists (Agg)."""
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -165,6 +167,21 @@ def test_channels_figure_draws_each_band_and_who_holds_the_block(momentary):
     assert list(holder.get_ydata()) == want + want[-1:]
     assert 0 in want and -1 in want           # the motor held it, and nobody did
     assert _by_gid(fig, "holds-block")
+    # the motor's hold (198 of 1080 ticks) is wide enough to see: no label
+    assert not _by_gid(fig, "short-hold")
+    # a hold shorter than 2 % of the run is labelled with its length (a sliver otherwise):
+    # the same run with the gyro given the block for 9 ticks at a time the block is free
+    free = momentary.run.digital[-1]                 # the motor's release: nobody holds it
+    assert not any(free["select"]) and free["tick"] + 200 < momentary.run.ticks
+    grant = dict(free, tick=free["tick"] + 100, select=[0b100])
+    back = dict(free, tick=free["tick"] + 109)
+    digital = sorted(momentary.run.digital + [grant, back], key=lambda d: d["tick"])
+    short = copy.copy(momentary)
+    short.run = copy.copy(momentary.run)
+    short.run.digital = digital
+    fig = figures.channels_figure(short, "test")
+    label, = _by_gid(fig, "short-hold")
+    assert label.get_text() == f"held {9 / momentary.te:.2g} t.e." == "held 0.1 t.e."
 
 
 # -- the sweep's plots ------------------------------------------------------------------

@@ -599,6 +599,13 @@ def channels_figure(result, title=None):
                 s >> i & 1 for s in d["select"]))):
             axis.axvspan(a / te, z / te, ymin=0.93, ymax=1.0, color="C2", alpha=0.8,
                          gid="holds-block", label="holds a PID block" if k == 0 else None)
+            if z - a < 0.02 * result.run.ticks:
+                # a hold too short to see (a channel the block brings back in band at
+                # once): say how long it was
+                axis.annotate(f"held {(z - a) / te:.2g} t.e.", (z / te, 1.0),
+                              xycoords=("data", "axes fraction"), xytext=(3, -9),
+                              textcoords="offset points", fontsize=7, color="C2",
+                              gid="short-hold")
         for k, (a, z) in enumerate(_spans(result, lambda d, i=i: d.get("faulted", 0) >> i & 1)):
             axis.axvspan(a / te, z / te, color="r", alpha=0.15, gid="faulted",
                          label="faulted" if k == 0 else None)
