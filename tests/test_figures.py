@@ -201,6 +201,11 @@ def test_sweep_plots_state_seeds_and_keep_rates_on_0_1():
     assert experiments.get_yscale() == "log"
     assert max(p.get_height() for p in experiments.patches) == 2500
     assert any(t.get_text() == "2500" for t in experiments.texts)      # written on the bar
+    # the legend covers no bar and no value written on one (it covered paper's label)
+    fig.canvas.draw()
+    legend = distinct.get_legend().get_window_extent()
+    for artist in list(distinct.patches) + list(distinct.texts):
+        assert not legend.overlaps(artist.get_window_extent()), artist
     memo = [_row("gyro", memo_bits=b, evals_actual_median=100.0 - b) for b in (0, 4, 8)]
     fig = study_figure("memo", {"summary": {"memo": memo}, "runs": {"memo": []}})
     assert fig.axes[0].get_ylim()[0] == 0 and "5 seeds" in fig.get_suptitle()

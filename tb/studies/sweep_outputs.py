@@ -250,7 +250,11 @@ def _plot_presets(plt, rows, plants, result):
         ax.set_xticklabels(plants)
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3, axis="y")
-    axes[1].legend(fontsize=8, loc="upper left")
+    # headroom above the tallest bar and its label, where the legend covers nothing
+    tallest = max((b.get_height() for b in axes[1].patches if b.get_height() == b.get_height()),
+                  default=1.0)
+    axes[1].set_ylim(0, tallest * 1.45)
+    axes[1].legend(fontsize=8, loc="upper left", ncol=2)
     _rate_axis(axes[0])
     axes[2].set_yscale("log")
     axes[2].set_ylim(10, axes[2].get_ylim()[1] * 2)     # room for the bars' labels
