@@ -46,7 +46,7 @@ import numpy as np  # noqa: E402
 
 from analog_models.plant_family import plant_family  # noqa: E402
 from tb.studies.fitness_modes import make_evaluator  # noqa: E402
-from tb.studies.live_loop import DEFAULT_GUARD, LiveLoopExperiment  # noqa: E402
+from tb.studies.live_loop import DEFAULT_GUARD, LiveLoopExperiment, plant_guard  # noqa: E402
 from tb.studies.tuner_runs import run_tuner, tuner_kwargs  # noqa: E402
 from tb.studies.tuning import live_outcome  # noqa: E402
 
@@ -73,16 +73,17 @@ def start_codes(start, seed):
     return tuple(int(c) for c in np.random.default_rng([13, seed]).integers(0, 16, 3))
 
 
-def live_kwargs(config):
-    """:class:`LiveLoopExperiment` arguments of a configuration."""
-    return dict(DEFAULT_GUARD, **config)
+def live_kwargs(config, plant=None):
+    """:class:`LiveLoopExperiment` arguments of a configuration on ``plant`` (its own guard
+    length, :func:`~tb.studies.live_loop.plant_guard`, unless the configuration sets one)."""
+    return dict(DEFAULT_GUARD if plant is None else plant_guard(plant), **config)
 
 
-def one_tune(ev, table, config, start, seed, preset="fast", budget=None):
+def one_tune(ev, table, config, start, seed, preset="fast", budget=None, plant=None):
     """One online tune and its figures (a dict)."""
     init = start_codes(start, seed)
     t0 = time.perf_counter()
-    live = LiveLoopExperiment(ev, **live_kwargs(config))
+    live = LiveLoopExperiment(ev, **live_kwargs(config, plant))
     res = run_tuner(tuner_kwargs(preset, 4, seed, eval_budget=budget), live, init)
     out = live_outcome(live, res, init)
     wall = time.perf_counter() - t0
@@ -145,7 +146,7 @@ def run_config(config, seeds, plants, starts, evaluators, tables, progress=True,
             rows = []
             for s in seeds:
                 rows.append(one_tune(evaluators[plant], tables[plant], config, start, s,
-                                     preset, budget))
+                                     preset, budget, plant))
                 if progress:
                     r = rows[-1]
                     # one line per tune, so that a long run interrupted still says something
@@ -238,7 +239,8 @@ def main(argv=None):
         if args.family:
             everything = [r for r in rows]
             per_plant["FAMILY"] = {"all": summarise(everything)}
-        print_table(f"config {json.dumps(dict(DEFAULT_GUARD, **config))} "
+        print_table(f"config {json.dumps(dict(DEFAULT_GUARD, **config))} (thermal's own "
+                    f"guard length {plant_guard('thermal')['guard_ticks']} unless set) "
                     f"({time.perf_counter() - t0:.0f} s)", per_plant)
         report.append({"config": config, "objective": args.objective,
                        "budget": args.budget, "summary": per_plant, "rows": rows})

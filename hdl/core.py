@@ -38,7 +38,7 @@ FAULT_RETRY_T_O = 4
 #: The :class:`~hdl.live_experiment.LiveExperiment` parameters ``live_experiment`` may set,
 #: and the core's own ``guard_codes`` (who holds the loop during a guard).
 LIVE_EXPERIMENT_KEYS = ("guard_ticks", "guard_timeout", "trip_ticks", "guard_codes", "confirm",
-                        "invalidate_timeouts", "small_guard_shift")
+                        "invalidate_timeouts", "small_guard_shift", "channel_guard_shifts")
 #: ``live_experiment["guard_codes"]``: the channel's stored (incumbent) codes, or the best codes
 #: with integral action measured so far in this tune (a guard register beside the tuner).
 GUARD_CODES = ("incumbent", "best")
@@ -47,7 +47,7 @@ GUARD_CODES = ("incumbent", "best")
 CONFIRM_LONG_SHIFT = 2
 
 
-def _check_live_experiment(live, tuner, fitness):
+def _check_live_experiment(live, tuner, fitness, channels):
     """Validate ``SwarmPidCore(live_experiment=...)``; return a new dict or None."""
     if live is None:
         return None
@@ -78,6 +78,19 @@ def _check_live_experiment(live, tuner, fitness):
         live[key] = flag
     live["small_guard_shift"] = check_int("SwarmPidCore", "live_experiment small_guard_shift",
                                           live.get("small_guard_shift", 0), 0, 4)
+    shifts = live.get("channel_guard_shifts")
+    if shifts is None:
+        shifts = (0,) * channels
+    what = f"None or a sequence of {channels} integers in 0..4 (one per channel)"
+    if isinstance(shifts, (str, bytes, dict)) or not hasattr(shifts, "__len__"):
+        raise TypeError(f"SwarmPidCore live_experiment channel_guard_shifts must be {what}, "
+                        f"not {shifts!r}")
+    if len(shifts) != channels:
+        raise ValueError(f"SwarmPidCore live_experiment channel_guard_shifts must be {what}, "
+                         f"not {len(shifts)} of them")
+    live["channel_guard_shifts"] = tuple(
+        check_int("SwarmPidCore", f"live_experiment channel_guard_shifts[{n}]", k, 0, 4)
+        for n, k in enumerate(shifts))
     return live
 
 
@@ -296,7 +309,13 @@ class SwarmPidCore(wiring.Component):
         small and stress experiments wait ``guard_ticks << small_guard_shift`` quiet ticks and
         time out after ``guard_timeout << small_guard_shift`` (their windows count a fraction
         of the large step, so the large guard's residual weighs more; a confirmation's guards
-        stay the confirmation's). Only with ``tuner="pso"`` and ``fitness="accumulator"``.
+        stay the confirmation's).
+        ``channel_guard_shifts`` (one shift 0..4 per channel, default all 0): a guard on
+        channel ``n`` is ``2**channel_guard_shifts[n]`` times as long again, quiet ticks and
+        time-out (on top of the confirmation's or the small step's factor): a slow plant needs
+        more of its own ticks to come to rest than a fast one (the thermal channel's 400
+        quiet ticks against the motor's and gyro's 200, :mod:`tb.bridge.mixed_signal`).
+        Only with ``tuner="pso"`` and ``fitness="accumulator"``.
 
     Attributes
     ----------
@@ -390,7 +409,7 @@ class SwarmPidCore(wiring.Component):
             raise ValueError(f"SwarmPidCore fitness must be 'accumulator' or 'external', "
                              f"not {fitness!r}")
         self.fitness_kind = fitness
-        live = _check_live_experiment(live_experiment, tuner, fitness)
+        live = _check_live_experiment(live_experiment, tuner, fitness, channels)
         self._pso = self._acc = self._live = self._confirm = self._two = None
         if tuner == "pso":
             params = dict(pso_preset("paper")) if pso is None else dict(pso)
@@ -432,16 +451,7 @@ class SwarmPidCore(wiring.Component):
         if live is not None:
             # after the control box: a bad settle (the bridge's default guard_ticks) is
             # reported as the control box's parameter
-            self._guard_codes = live.pop("guard_codes")
-            self._confirm = TuneConfirmation(gain_bits, fitness_bits) if live.pop("confirm") \
-                else None
-            self._invalidate_timeouts = live.pop("invalidate_timeouts")
-            # the confirmation's two guards are CONFIRM_LONG_SHIFT-fold longer (near rest);
-            # the small (and stress) steps' guards small_guard_shift-fold
-            small_shift = live.pop("small_guard_shift")
-            self._live = LiveExperiment(fitness_bits=fitness_bits, **live,
-                                        long_shift=CONFIRM_LONG_SHIFT if self._confirm else 0,
-                                        small_shift=small_shift)
+            self._build_live(live, gain_bits, fitness_bits)
         self.t_o, self.settle, self.max_retunes = t_o, settle, max_retunes
         n, m, b = channels, pid_blocks, gain_bits
         members = {
@@ -504,11 +514,29 @@ class SwarmPidCore(wiring.Component):
                 })
         super().__init__(members)
 
+    def _build_live(self, live, gain_bits, fitness_bits):
+        """The :class:`~hdl.live_experiment.LiveExperiment` (and the confirmation) of a checked
+        ``live_experiment`` dict."""
+        self._guard_codes = live.pop("guard_codes")
+        self._confirm = TuneConfirmation(gain_bits, fitness_bits) if live.pop("confirm") \
+            else None
+        self._invalidate_timeouts = live.pop("invalidate_timeouts")
+        # the confirmation's two guards are CONFIRM_LONG_SHIFT-fold longer (near rest); the
+        # small (and stress) steps' guards small_guard_shift-fold
+        small_shift = live.pop("small_guard_shift")
+        # all-zero channel shifts build no channel input: the block as before
+        self._channel_guard_shifts = live.pop("channel_guard_shifts")
+        chan_shifts = self._channel_guard_shifts if any(self._channel_guard_shifts) else None
+        self._live = LiveExperiment(fitness_bits=fitness_bits, **live,
+                                    long_shift=CONFIRM_LONG_SHIFT if self._confirm else 0,
+                                    small_shift=small_shift, channel_shifts=chan_shifts)
+
     @property
     def live_experiment(self):
         """The live experiment's parameters with every default filled in (``guard_ticks``,
         ``guard_timeout``, ``trip_ticks``, ``guard_codes``, ``confirm``,
-        ``invalidate_timeouts``, ``small_guard_shift``), or None when it is off."""
+        ``invalidate_timeouts``, ``small_guard_shift``, ``channel_guard_shifts``), or None
+        when it is off."""
         if self._live is None:
             return None
         params = {key: getattr(self._live, key) for key in LIVE_EXPERIMENT_KEYS[:3]}
@@ -516,6 +544,7 @@ class SwarmPidCore(wiring.Component):
         params["confirm"] = self._confirm is not None
         params["invalidate_timeouts"] = self._invalidate_timeouts
         params["small_guard_shift"] = self._live.small_shift
+        params["channel_guard_shifts"] = self._channel_guard_shifts
         return params
 
     @property
@@ -829,6 +858,8 @@ class SwarmPidCore(wiring.Component):
             mod.d.comb += live.long.eq(self._confirm.active)
         if live.small_shift:
             mod.d.comb += live.small.eq(self._two.small)
+        if live.channel_shifts is not None:
+            mod.d.comb += live.channel.eq(chan)
         stuck_q = Signal(name="live_stuck_q")
         mod.d.sync += stuck_q.eq(live.stuck)
         set_ = Mux(live.stuck & ~stuck_q, one, 0)

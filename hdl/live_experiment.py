@@ -36,6 +36,12 @@ Protocol (cycles of the core clock; "tick" = a ``sample`` strobe, the channel's 
    ``valid``/``fitness`` (``valid`` only in ``MEASURE``: a strobe at any other time is not the
    answer to this experiment); the cycle after ``valid`` the block is back in ``IDLE``.
 
+Guard lengths: ``guard_ticks`` and ``guard_timeout`` are scaled per guard by a power of two,
+chosen with the accepted ``start``: ``long`` (the tune confirmation's guards) or ``small`` (the
+two-step objective's small steps), and on top of that the tuned channel's own factor
+(``channel_shifts``, read from ``channel``): one block serves channels whose loops come to rest
+in very different numbers of their own ticks.
+
 ``guard_count`` counts the guard's ticks (from 0 at ``start``) and holds the last guard's length
 afterwards: the time the settle guard costs, for testbenches and statistics. ``timed_out`` and
 ``stuck`` are sticky flags of the current (or last) experiment, cleared by an accepted ``start``.
@@ -62,7 +68,7 @@ while ``show_candidate``; ``offset`` goes to the tuned channel's reference-offse
 tuner is latency-agnostic, so the guard needs nothing from it.
 """
 
-from amaranth.hdl import Module, Mux, Signal
+from amaranth.hdl import Const, Module, Mux, Signal
 from amaranth.lib import enum, wiring
 from amaranth.lib.wiring import In, Out
 
@@ -93,6 +99,24 @@ def _check_long_shift(owner, long_shift, guard_timeout, name="long_shift"):
         raise ValueError(f"{owner} guard_timeout << {name} must be at most "
                          f"{_GUARD_TIMEOUT_MAX}, not {guard_timeout << long_shift}")
     return long_shift
+
+
+def _check_channel_shifts(owner, channel_shifts, guard_timeout, longest_shift):
+    """``channel_shifts``: None, or a non-empty sequence of shifts 0..4, one per channel, with
+    ``guard_timeout << (longest_shift + max(channel_shifts))`` within the counter's range."""
+    if channel_shifts is None:
+        return None
+    what = "None or a non-empty sequence of integers in 0..4 (one per channel)"
+    if isinstance(channel_shifts, (str, bytes)) or not hasattr(channel_shifts, "__len__") \
+            or len(channel_shifts) == 0:
+        raise TypeError(f"{owner} channel_shifts must be {what}, not {channel_shifts!r}")
+    shifts = tuple(_check_int(owner, f"channel_shifts[{n}]", k, 0, 4)
+                   for n, k in enumerate(channel_shifts))
+    total = longest_shift + max(shifts)
+    if guard_timeout << total > _GUARD_TIMEOUT_MAX:
+        raise ValueError(f"{owner} guard_timeout << (longest shift + max(channel_shifts)) must "
+                         f"be at most {_GUARD_TIMEOUT_MAX}, not {guard_timeout << total}")
+    return shifts
 
 
 def _check_params(owner, guard_ticks, guard_timeout, trip_ticks, fitness_bits):
@@ -136,7 +160,7 @@ class LiveExperimentModel:
                "guard_count", "timed_out", "stuck")
 
     def __init__(self, guard_ticks=16, guard_timeout=4096, trip_ticks=64, fitness_bits=16,
-                 long_shift=0, small_shift=0):
+                 long_shift=0, small_shift=0, channel_shifts=None):
         (self.guard_ticks, self.guard_timeout, self.trip_ticks,
          self.fitness_bits) = _check_params("LiveExperimentModel", guard_ticks, guard_timeout,
                                             trip_ticks, fitness_bits)
@@ -144,6 +168,9 @@ class LiveExperimentModel:
                                             self.guard_timeout)
         self.small_shift = _check_long_shift("LiveExperimentModel", small_shift,
                                              self.guard_timeout, "small_shift")
+        self.channel_shifts = _check_channel_shifts(
+            "LiveExperimentModel", channel_shifts, self.guard_timeout,
+            max(self.long_shift, self.small_shift))
         self.reset()
 
     def reset(self):
@@ -167,11 +194,12 @@ class LiveExperimentModel:
         }
 
     def step(self, start=0, sample=0, out_of_band=0, acc_valid=0, acc_fitness=0, long=0,
-             small=0):
+             small=0, channel=0):
         """One clock: return :meth:`outputs` as seen in this cycle, then apply the edge.
         ``long`` (read with an accepted ``start``): this guard's quiet ticks and time-out
         are ``2**long_shift`` times the parameters; else ``small``: ``2**small_shift``
-        times."""
+        times; with ``channel_shifts``, ``2**channel_shifts[channel]`` times that again
+        (``channel`` read with the ``start``)."""
         out = self.outputs(acc_valid, acc_fitness)
         self.acc_start = 0
         if self.phase is Phase.IDLE:
@@ -181,6 +209,8 @@ class LiveExperimentModel:
                 self._quiet = self._tripped = 0
                 self._shift = self.long_shift if long and self.long_shift else \
                     self.small_shift if small else 0
+                if self.channel_shifts is not None:
+                    self._shift += self.channel_shifts[channel]
         elif self.phase is Phase.GUARD:
             if sample:
                 k = self._shift
@@ -234,6 +264,12 @@ class LiveExperiment(wiring.Component):
         ``guard_timeout << small_shift`` (the guards before the two-step objective's small
         and stress experiments, whose windows count a fraction of the large step: the large
         guard's residual would be a larger share of what they measure); 0 = no such input.
+    channel_shifts : sequence of int, optional
+        One shift 0..4 per channel: a guard started on channel ``n`` (``channel`` read with
+        the accepted ``start``) waits ``2**channel_shifts[n]`` times the quiet ticks and the
+        time-out it would otherwise (on top of ``long``/``small``): a slow plant's loop needs
+        a longer quiet run to be near rest than a fast one's, in ticks of its own. None
+        (default): no ``channel`` input, every channel alike.
 
     Attributes
     ----------
@@ -244,6 +280,8 @@ class LiveExperiment(wiring.Component):
     small : In(1)
         ``small_shift`` > 0 only: read with an accepted ``start``, the guard is a small
         step's (``long`` wins).
+    channel : In(range(len(channel_shifts)))
+        ``channel_shifts`` only: the tuned channel, read with an accepted ``start``.
     sample : In(1)
         The tuned channel's sample tick (strobe).
     out_of_band : In(1)
@@ -281,14 +319,17 @@ class LiveExperiment(wiring.Component):
     """
 
     def __init__(self, guard_ticks=16, guard_timeout=4096, trip_ticks=64, fitness_bits=16,
-                 long_shift=0, small_shift=0):
+                 long_shift=0, small_shift=0, channel_shifts=None):
         (self._guard_ticks, self._guard_timeout, self._trip_ticks,
          self._fitness_bits) = _check_params("LiveExperiment", guard_ticks, guard_timeout,
                                              trip_ticks, fitness_bits)
         self._long_shift = _check_long_shift("LiveExperiment", long_shift, self._guard_timeout)
         self._small_shift = _check_long_shift("LiveExperiment", small_shift,
                                               self._guard_timeout, "small_shift")
-        longest = self._guard_timeout << max(self._long_shift, self._small_shift)
+        self._channel_shifts = _check_channel_shifts(
+            "LiveExperiment", channel_shifts, self._guard_timeout,
+            max(self._long_shift, self._small_shift))
+        longest = self._guard_timeout << self._longest_shift
         members = {
             "start": In(1),
             "sample": In(1),
@@ -310,7 +351,14 @@ class LiveExperiment(wiring.Component):
             members["long"] = In(1)
         if self._small_shift:
             members["small"] = In(1)
+        if self._channel_shifts is not None:
+            members["channel"] = In(range(len(self._channel_shifts)))
         super().__init__(members)
+
+    @property
+    def _longest_shift(self):
+        extra = 0 if self._channel_shifts is None else max(self._channel_shifts)
+        return max(self._long_shift, self._small_shift) + extra
 
     guard_ticks = property(lambda self: self._guard_ticks)
     guard_timeout = property(lambda self: self._guard_timeout)
@@ -318,11 +366,13 @@ class LiveExperiment(wiring.Component):
     fitness_bits = property(lambda self: self._fitness_bits)
     long_shift = property(lambda self: self._long_shift)
     small_shift = property(lambda self: self._small_shift)
+    channel_shifts = property(lambda self: self._channel_shifts)
 
     def model(self):
         """A fresh :class:`LiveExperimentModel` with these parameters."""
         return LiveExperimentModel(self._guard_ticks, self._guard_timeout, self._trip_ticks,
-                                   self._fitness_bits, self._long_shift, self._small_shift)
+                                   self._fitness_bits, self._long_shift, self._small_shift,
+                                   self._channel_shifts)
 
     def elaborate(self, platform):
         m = Module()
@@ -338,7 +388,7 @@ class LiveExperiment(wiring.Component):
         ]
 
         k, ks = self._long_shift, self._small_shift
-        quiet = Signal(range((g << max(k, ks)) + 1))   # saturating run of quiet ticks
+        quiet = Signal(range((g << self._longest_shift) + 1))   # saturating run of quiet ticks
         tripped = Signal()                 # the comparator was out of band since start
         n = self.guard_count
         tripped_next = Signal()
@@ -355,6 +405,13 @@ class LiveExperiment(wiring.Component):
             is_long = Signal(name="long_guard")
             g_now = Mux(is_long, g << k, g_now)
             last_tick = Mux(is_long, (self._guard_timeout << k) - 1, last_tick)
+        cs = self._channel_shifts
+        if cs is not None:
+            # the tuned channel's own factor, latched at start (the channel may not change
+            # within an experiment, but a latch keeps the guard's length its own regardless)
+            chan_shift = Signal(range(max(cs) + 1), name="channel_guard_shift")
+            last_tick = ((Const(0) + last_tick + 1) << chan_shift) - 1
+            g_now = (Const(0) + g_now) << chan_shift
         m.d.comb += [
             tripped_next.eq(tripped | self.out_of_band),
             # quiet + 1 reaches g (or stays there, saturated) on a quiet tick
@@ -380,6 +437,11 @@ class LiveExperiment(wiring.Component):
                         m.d.sync += is_long.eq(self.long)
                     if ks:
                         m.d.sync += is_small.eq(self.small & ~self.long if k else self.small)
+                    if cs is not None:
+                        with m.Switch(self.channel):
+                            for n_, k_ in enumerate(cs):
+                                with m.Case(n_):
+                                    m.d.sync += chan_shift.eq(k_)
             with m.Case(Phase.GUARD):
                 with m.If(self.sample):
                     m.d.sync += [n.eq(n + 1), tripped.eq(tripped_next)]

@@ -47,6 +47,10 @@ SCENARIOS = {
     "momentary": (scenarios.momentary, {}),
     "sustained_online": (scenarios.sustained, {"mode": "online"}),
     "sustained_online_plain": (scenarios.sustained, {"mode": "online", "live_experiment": None}),
+    # a guard length of its own for the tuned channel (channel_guard_shifts: the motor's
+    # guards twice as long, the latched channel shift in Verilog)
+    "sustained_online_shift": (scenarios.sustained, {
+        "mode": "online", "live_experiment": {"channel_guard_shifts": (1, 0, 0)}}),
     "sustained_replica": (scenarios.sustained, {"mode": "replica"}),
     # issue 14, the core as `swarmpid verilog` generates it: 2-flop synchronisers on the
     # comparator inputs (reset-less flops in Verilog) and registered switch controls (select,
@@ -94,6 +98,7 @@ def _reference(name):
 #: while Icarus builds in seconds. ``momentary`` on Icarus is compared, with every check of
 #: :func:`_assert_same_run`, by ``test_icarus_vcd_has_the_amaranth_time_axis``.
 DEFAULT_PAIRS = {("icarus", "sustained_online"), ("icarus", "sustained_online_plain"),
+                 ("icarus", "sustained_online_shift"),
                  ("icarus", "sustained_replica"), ("icarus", "sustained_online_chip"),
                  ("verilator", "sustained_online_chip"), ("icarus", "sustained_replica_late"),
                  ("icarus", "sustained_replica_memo"), ("icarus", "sustained_replica_stress")}
@@ -130,16 +135,19 @@ def _assert_same_run(ref, got, simulator, name):
     if name != "momentary":
         assert got.run.tunes and got.run.candidates
         assert got.run.tunes[0]["improved"]
-    if name in ("sustained_online", "sustained_online_chip"):
+    if name in ("sustained_online", "sustained_online_chip", "sustained_online_shift"):
         # the live experiment ran: every evaluation (the tuner's and the confirmation's two)
         # a dip of the reference and a guard per experiment; the chip's two experiments
         # (released to the set point, then by the small step only, then back)
         tune = got.run.tunes[0]
-        per = 1 if name == "sustained_online" else 2
+        per = 2 if name == "sustained_online_chip" else 1
         assert tune["experiments"] == per * (tune["evals_actual"] + 2) and tune["confirmation"]
         assert len(got.run.references) == (2 if per == 1 else 5) * (tune["evals_actual"] + 2)
-        assert tune["guard_ticks"] >= tune["experiments"] * got.bridge.live_experiment[
-            "guard_ticks"]
+        # the motor's guards (at least guard_ticks each; twice that with its shift of 1)
+        shift = got.bridge.live_experiment["channel_guard_shifts"][0]
+        assert shift == (name == "sustained_online_shift")
+        assert tune["guard_ticks"] >= tune["experiments"] * (
+            got.bridge.live_experiment["guard_ticks"] << shift)
     else:
         assert got.run.references == []
     if name == "sustained_replica_memo":

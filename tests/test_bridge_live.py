@@ -41,10 +41,12 @@ def plain():
 def test_every_experiment_dips_the_reference_then_measures_from_its_release(live):
     run, b = live.run, live.bridge
     params = b.live_experiment
-    assert params == live_experiment_defaults(SMALL["window"], scenarios.DEFAULTS["settle"])
+    assert params == live_experiment_defaults(SMALL["window"], scenarios.DEFAULTS["settle"],
+                                              channels=("motor", "thermal", "gyro"))
     assert params == {"guard_ticks": 200, "guard_timeout": 2000, "trip_ticks": 8,
                       "guard_codes": "best", "guard_band": 0.01, "confirm": True,
-                      "invalidate_timeouts": True, "small_guard_shift": 0}
+                      "invalidate_timeouts": True, "small_guard_shift": 0,
+                      "channel_guard_shifts": (0, 1, 0)}
     tune, = run.tunes
     motor = b.analog[0]
     # the tuner's experiments, then the confirmation's two (start codes, result)
@@ -291,20 +293,26 @@ def test_analog_channel_rest_band_while_the_offset_is_on():
 
 def test_bridge_live_experiment_parameters():
     b = MixedSignalBridge(**SMALL)
+    # the thermal channel's guards twice as long (channel_guard_shifts), the others' as set
     assert b.live_experiment == {"guard_ticks": 200, "guard_timeout": 2000, "trip_ticks": 8,
                                  "guard_codes": "best", "guard_band": 0.01, "confirm": True,
-                                 "invalidate_timeouts": True, "small_guard_shift": 0}
+                                 "invalidate_timeouts": True, "small_guard_shift": 0,
+                                 "channel_guard_shifts": (0, 1, 0)}
     # the rest band is the analog side's: the core gets the rest
     core_live = {k: v for k, v in b.live_experiment.items() if k != "guard_band"}
     assert b.core.live_experiment == core_live == b.core_params["live_experiment"]
-    assert b.experiment_ticks == 50 + 1 + 2001
+    assert [b.channel_experiment_ticks(n) for n in range(3)] == [50 + 1 + 2001,
+                                                                 50 + 1 + 4001, 50 + 1 + 2001]
+    assert b.experiment_ticks == 50 + 1 + 4001
     assert MixedSignalBridge(**b.init_args).live_experiment == b.live_experiment
+    assert MixedSignalBridge(channels=("gyro", "motor"), **SMALL).live_experiment[
+        "channel_guard_shifts"] == (0, 0)
     b = MixedSignalBridge(live_experiment={"guard_ticks": 4, "guard_codes": "incumbent",
                                            "guard_band": None}, **SMALL)
     assert b.live_experiment == {"guard_ticks": 4, "guard_timeout": 2000, "trip_ticks": 8,
                                  "guard_codes": "incumbent", "guard_band": None,
                                  "confirm": True, "invalidate_timeouts": True,
-                                 "small_guard_shift": 0}
+                                 "small_guard_shift": 0, "channel_guard_shifts": (0, 1, 0)}
     for kwargs in (dict(live_experiment=None), dict(mode="replica")):
         b = MixedSignalBridge(**kwargs, **SMALL)
         assert b.live_experiment is None and b.core.live_experiment is None

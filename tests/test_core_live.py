@@ -331,6 +331,41 @@ def test_small_guard_shift_lengthens_the_small_steps_guards_only(confirm):
     assert core.live_experiment["small_guard_shift"] == 1
 
 
+@pytest.mark.parametrize("shifts,confirm", [((0, 1, 0), False), ((0, 2, 0), True),
+                                            ((1, 0, 2), True)])
+def test_channel_guard_shifts_lengthen_the_tuned_channels_guards(shifts, confirm):
+    # the tuned channel's (CHANNEL's) shift scales every one of its guards, the
+    # confirmation's on top of their own 4 x; another channel's shift changes nothing; the
+    # tune is the tuner model's (only latency added)
+    trips = [1, 3, 2, 5, 4]
+    live = dict(LIVE, confirm=confirm, channel_guard_shifts=shifts)
+    trace, requests = _run(_healthy(lambda e: trips[e % 5]), live=live, cycles=16000)
+    want = PsoTunerModel(gain_bits=4, channels=3, **PSO).run(_fitness, INIT)
+    assert requests[:len(want.requests)] == list(want.requests)
+    guards = _guards(trace)
+    n_tune = len(want.requests)
+    assert len(guards) == n_tune + (2 if confirm and want.improved else 0)
+    scale = 1 << shifts[CHANNEL]
+    for k, (g0, ticks, timed_out) in enumerate(guards[:n_tune]):
+        assert (ticks, timed_out) == (trips[k % 5] + LIVE["guard_ticks"] * scale, 0), k
+    # the confirmation's steps start no tuner experiment (the synthetic comparator's trip
+    # count is not reset for them): their quiet run alone is checked
+    for g0, ticks, timed_out in guards[n_tune:]:
+        assert 0 <= ticks - LIVE["guard_ticks"] * 4 * scale <= max(trips) and not timed_out
+    assert trace[-1]["store"] == (want.codes if want.improved else INIT)
+    core = SwarmPidCore(live_experiment=live)
+    assert core.live_experiment["channel_guard_shifts"] == shifts
+
+
+def test_channel_guard_shift_times_out_later_on_its_channel_only():
+    # a comparator that never settles: the tuned channel's guards time out at
+    # guard_timeout << shift
+    trace, _ = _run(lambda e, k, rng: True, live=dict(LIVE, channel_guard_shifts=(0, 2, 0)),
+                    cycles=3000)
+    guards = _guards(trace)
+    assert guards and all((t, out) == (LIVE["guard_timeout"] << 2, 1) for _, t, out in guards)
+
+
 def test_two_step_time_out_in_either_experiment_answers_the_worst():
     # evaluation 1: its first experiment never settles; evaluation 3: its second one
     bad = {2, 7}
@@ -445,14 +480,26 @@ def test_the_dip_confuses_neither_the_control_box_nor_the_allocator():
     (dict(live_experiment=16), TypeError,
      "SwarmPidCore live_experiment must be None or a dict of LiveExperiment parameters "
      "(guard_ticks, guard_timeout, trip_ticks, guard_codes, confirm, invalidate_timeouts, "
-     "small_guard_shift), not 16"),
+     "small_guard_shift, channel_guard_shifts), not 16"),
     (dict(live_experiment=dict(fitness_bits=8)), ValueError,
      "SwarmPidCore live_experiment must not set 'fitness_bits': it follows the core's own "
      "parameter"),
     (dict(live_experiment=dict(window=8)), ValueError,
      "SwarmPidCore live_experiment has no parameter 'window' (it takes guard_ticks, "
      "guard_timeout, trip_ticks, guard_codes, confirm, invalidate_timeouts, "
-     "small_guard_shift)"),
+     "small_guard_shift, channel_guard_shifts)"),
+    (dict(live_experiment=dict(channel_guard_shifts=(0, 1))), ValueError,
+     "SwarmPidCore live_experiment channel_guard_shifts must be None or a sequence of 3 "
+     "integers in 0..4 (one per channel), not 2 of them"),
+    (dict(live_experiment=dict(channel_guard_shifts="010")), TypeError,
+     "SwarmPidCore live_experiment channel_guard_shifts must be None or a sequence of 3 "
+     "integers in 0..4 (one per channel), not '010'"),
+    (dict(live_experiment=dict(channel_guard_shifts=(0, 7, 0))), ValueError,
+     "SwarmPidCore live_experiment channel_guard_shifts[1] must be an integer in 0..4, not 7"),
+    (dict(live_experiment=dict(guard_timeout=1 << 22, confirm=True,
+                               channel_guard_shifts=(0, 1, 0))), ValueError,
+     "LiveExperiment guard_timeout << (longest shift + max(channel_shifts)) must be at most "
+     "16777216, not 33554432"),
     (dict(live_experiment=dict(small_guard_shift=5)), ValueError,
      "SwarmPidCore live_experiment small_guard_shift must be an integer in 0..4, not 5"),
     (dict(live_experiment=dict(small_guard_shift=1)), ValueError,
@@ -487,7 +534,8 @@ def test_ports_and_parameters():
     on = SwarmPidCore(channels=4, live_experiment=dict(guard_ticks=5))
     assert on.live_experiment == dict(guard_ticks=5, guard_timeout=4096, trip_ticks=64,
                                       guard_codes="incumbent", confirm=False,
-                                      invalidate_timeouts=False, small_guard_shift=0)
+                                      invalidate_timeouts=False, small_guard_shift=0,
+                                      channel_guard_shifts=(0, 0, 0, 0))
     assert "confirm_active" not in members_of(on)
     conf = SwarmPidCore(live_experiment=dict(confirm=True))
     assert conf.live_experiment["confirm"] is True
@@ -543,12 +591,28 @@ def test_verilog_command_live_options(tmp_path, capsys):
     assert body(chip.read_text()) == body(to_verilog(SwarmPidCore(live_experiment=dict(
         guard_ticks=200, guard_timeout=2000, guard_codes="best", confirm=True,
         invalidate_timeouts=True), input_sync=2, switch_regs=True), name="swarmpid_core"))
+    # a guard length per channel: the latched shift is in the Verilog only when one is > 0
+    shifted = tmp_path / "shifted.v"
+    assert main(["verilog", "-o", str(shifted), "--live-guard", "200", "--live-timeout", "2000",
+                 "--live-channel-shifts", "0,1,0"]) == 0
+    assert body(shifted.read_text()) == body(to_verilog(SwarmPidCore(live_experiment=dict(
+        guard_ticks=200, guard_timeout=2000, channel_guard_shifts=(0, 1, 0)), input_sync=2,
+        switch_regs=True), name="swarmpid_core"))
+    assert "channel_guard_shift" in shifted.read_text()
+    assert "channel_guard_shift" not in chip.read_text()
     capsys.readouterr()
     for argv, message in [
             (["--live-timeout", "256"], "--live-timeout needs --live-guard"),
             (["--live-trip", "0"], "--live-trip needs --live-guard"),
             (["--live-guard-codes", "best"], "--live-guard-codes needs --live-guard"),
             (["--live-confirm"], "--live-confirm needs --live-guard"),
+            (["--live-channel-shifts", "0,1,0"], "--live-channel-shifts needs --live-guard"),
+            (["--live-guard", "8", "--live-channel-shifts", "0;1;0"],
+             "--live-channel-shifts must be comma-separated integers in 0..4, one per channel, "
+             "not '0;1;0'"),
+            (["--live-guard", "8", "--live-channel-shifts", "0,1"],
+             "SwarmPidCore live_experiment channel_guard_shifts must be None or a sequence of 3 "
+             "integers in 0..4 (one per channel), not 2 of them"),
             (["--live-guard", "0"],
              "LiveExperiment guard_ticks must be an integer in 1..65535, not 0"),
             (["--live-guard", "8", "--tuner", "external"],

@@ -506,3 +506,70 @@ def test_long_shift_validation():
         LiveExperiment(guard_timeout=1 << 23, small_shift=2)
     assert "small" not in LiveExperiment(long_shift=2).signature.members
     assert "small" in LiveExperiment(small_shift=1).signature.members
+
+
+@pytest.mark.parametrize("params,shifts,long_shift,small_shift", [
+    ((2, 9, 3, 8), (0, 1, 0), 0, 0),
+    ((3, 12, 0, 16), (2, 0), 1, 1),
+    ((1, 5, 4, 4), (0, 3, 1, 2), 2, 1),
+])
+def test_channel_guards_rtl_matches_model_and_oracle(params, shifts, long_shift, small_shift):
+    # ``channel`` read with an accepted start: that guard's quiet ticks and time-out are
+    # 2**shifts[channel] times what long/small make them; a channel changed mid-guard does
+    # not change the guard under way
+    dut = LiveExperiment(*params, long_shift=long_shift, small_shift=small_shift,
+                         channel_shifts=shifts)
+    policy = RandomPolicy(23 + sum(shifts), 0.7, 0.04, 0.3, params[3])
+    rng = random.Random(len(shifts))
+
+    def extra(cycle):
+        x = {"channel": rng.randrange(len(shifts))}
+        if long_shift:
+            x["long"] = int(rng.random() < 0.3)
+        if small_shift:
+            x["small"] = int(rng.random() < 0.4)
+        return x
+
+    rows = simulate(dut, policy, 9000, extra=extra)
+    model = dut.model()
+    for c, (inputs, got) in enumerate(rows):
+        assert got == model.step(**inputs), f"cycle {c}"
+    g, timeout, trip, _ = params
+    seen = set()
+    for start, after in experiments(rows):
+        guard = [r for r in after if r[1]["phase"] is GUARD]
+        if not guard or len(guard) == len(after):
+            continue
+        i0 = rows[start][0]
+        k = long_shift if i0.get("long") else small_shift if i0.get("small") else 0
+        k += shifts[i0["channel"]]
+        oobs = [i["out_of_band"] for i, _ in guard if i["sample"]]
+        first = after[len(guard)][1]
+        assert (first["guard_count"], first["timed_out"], first["stuck"]) == guard_oracle(
+            g << k, timeout << k, trip, oobs)
+        seen.add((i0["channel"], first["timed_out"]))
+    # every channel's guards ran; a channel with a shift outlasted the plain time-out
+    assert {c for c, _ in seen} == set(range(len(shifts)))
+    longest = max(range(len(shifts)), key=lambda c: shifts[c])
+    assert (longest, 1) in seen
+
+
+def test_channel_shifts_validation():
+    assert "channel" not in LiveExperiment().signature.members
+    dut = LiveExperiment(channel_shifts=[0, 1, 0])
+    assert "channel" in dut.signature.members and dut.channel_shifts == (0, 1, 0)
+    assert dut.model().channel_shifts == (0, 1, 0)
+    with pytest.raises(ValueError, match=r"^LiveExperiment channel_shifts\[1\] must be an "
+                                         r"integer in 0\.\.4, not 5$"):
+        LiveExperiment(channel_shifts=(0, 5))
+    with pytest.raises(TypeError, match=r"^LiveExperimentModel channel_shifts must be None or "
+                                        r"a non-empty sequence of integers in 0\.\.4 \(one per "
+                                        r"channel\), not \(\)$"):
+        LiveExperimentModel(channel_shifts=())
+    with pytest.raises(TypeError, match=r"^LiveExperiment channel_shifts\[0\] must be an "
+                                        r"integer in 0\.\.4, not True$"):
+        LiveExperiment(channel_shifts=[True])
+    with pytest.raises(ValueError, match=r"^LiveExperiment guard_timeout << \(longest shift \+ "
+                                         r"max\(channel_shifts\)\) must be at most 16777216, "
+                                         r"not 33554432$"):
+        LiveExperiment(guard_timeout=1 << 22, long_shift=2, channel_shifts=(1, 0))

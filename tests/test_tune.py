@@ -411,3 +411,35 @@ def test_no_table_no_quality():
     assert rec["quality"] is None and rec["fitness_optimum"] is None
     from tb.studies.tune_report import result_text
     assert "F/F_opt" not in result_text(rec)
+
+
+@pytest.mark.parametrize("argv,want", [
+    (["--plant", "motor"], (200, 2000)),
+    (["--plant", "gyro"], (200, 2000)),
+    (["--plant", "thermal"], (400, 4000)),
+    (["--plant", "tf:1;1,3,3,1"], (200, 2000)),
+    (["--plant", "thermal", "--guard-ticks", "300"], (300, 4000)),
+    (["--plant", "thermal", "--guard-timeout", "900"], (400, 900)),
+])
+def test_online_guard_length_is_the_plants_own_unless_given(argv, want):
+    # the thermal channel's guards are twice as long by default (the core's
+    # channel_guard_shifts: hdl/core.py, tb/bridge/mixed_signal.py), each bound given wins
+    import argparse
+    from tb.app.commands import tune as tune_cmd
+    parser = argparse.ArgumentParser()
+    tune_cmd.add_arguments(parser)
+    live = tune_cmd.live_options(parser.parse_args(argv + ["--mode", "online"]))
+    assert (live["guard_ticks"], live["guard_timeout"]) == want
+
+
+def test_plant_guard_scales_the_default_guard():
+    from tb.bridge.guard_lengths import channel_guard_shifts
+    from tb.studies.live_loop import DEFAULT_GUARD, plant_guard
+    assert plant_guard("motor") == DEFAULT_GUARD
+    thermal = plant_guard("thermal")
+    assert (thermal["guard_ticks"], thermal["guard_timeout"]) == (
+        2 * DEFAULT_GUARD["guard_ticks"], 2 * DEFAULT_GUARD["guard_timeout"])
+    assert {k: v for k, v in thermal.items() if not k.startswith("guard_t")} == \
+        {k: v for k, v in DEFAULT_GUARD.items() if not k.startswith("guard_t")}
+    # the bridge's core gets the same factor as a shift
+    assert channel_guard_shifts(("motor", "thermal", "gyro", "tf:1;1,1")) == (0, 1, 0, 0)

@@ -101,7 +101,7 @@ def sustained(mode="online", progress=False, vcd=None, **overrides):
     # long enough for t_o, a whole tune (I iterations, each experiment stretched by the live
     # experiment's guard at most) and a settled error afterwards
     iterations = b.pso_params["iterations"]
-    stretch = b.experiment_ticks / (b.window + 1) * b.experiments_per_evaluation
+    stretch = b.channel_experiment_ticks(0) / (b.window + 1) * b.experiments_per_evaluation
     run = b.run(events, duration=int((2 + b.t_o_ticks / te + iterations * 1.3 * stretch + 6)
                                      * te),
                 vcd=vcd, idle_stop=2 * te, **_run_options(overrides))

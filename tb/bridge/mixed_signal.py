@@ -73,6 +73,7 @@ from tb.bridge.analog_channel import AnalogChannel
 from tb.bridge.backends import BACKENDS, AmaranthBridgeBackend, run_on_simulator
 from tb.bridge.coupling import CouplingLoop
 from tb.bridge.evaluation import Evaluator
+from tb.bridge.guard_lengths import channel_guard_shifts
 from tb.bridge.harness import BridgeHarness
 from tb.bridge.records import BridgeRun
 from tb.verif.pysim_memory import skip_empty_writes
@@ -88,11 +89,10 @@ GUARD_TICKS, GUARD_TIMEOUT, GUARD_BAND = 200, 2000, 0.01
 #: With a two-step core, the small and stress steps' guards are ``2 ** SMALL_GUARD_SHIFT`` times
 #: longer: ``DEFAULT_GUARD["small_guard_scale"]`` of the live loop.
 SMALL_GUARD_SHIFT = 1
-
-
-def live_experiment_defaults(window, settle, two_step=False):
+def live_experiment_defaults(window, settle, two_step=False, channels=None):
     """The bridge's default live-experiment parameters (ticks of the evaluated channel;
-    ``two_step``: the core runs the two-step objective).
+    ``two_step``: the core runs the two-step objective; ``channels``: the channel presets,
+    for their guard shifts).
 
     * ``guard_ticks`` = 200 quiet ticks in a rest band ``guard_band`` = 1 % of the test step
       (the comparator's window narrowed while the test offset is on,
@@ -118,14 +118,20 @@ def live_experiment_defaults(window, settle, two_step=False):
     * ``small_guard_shift`` = :data:`SMALL_GUARD_SHIFT` with ``two_step`` (else 0): the small
       and stress steps' guards twice as long (:class:`~hdl.core.SwarmPidCore`).
 
+    * ``channel_guard_shifts`` = :func:`~tb.bridge.guard_lengths.channel_guard_shifts` of
+      ``channels`` (None: no shifts): the thermal channel's guards twice as long (400 quiet ticks, time-out 4000).
+
     ``settle`` (the control box's quiet count) only bounds the guard from below.
     """
     guard = max(GUARD_TICKS, settle)
     timeout = max(GUARD_TIMEOUT, window, guard)
-    return {"guard_ticks": guard, "guard_timeout": timeout, "trip_ticks": min(8, timeout),
-            "guard_codes": "best", "guard_band": GUARD_BAND, "confirm": True,
-            "invalidate_timeouts": True,
-            "small_guard_shift": SMALL_GUARD_SHIFT if two_step else 0}
+    params = {"guard_ticks": guard, "guard_timeout": timeout, "trip_ticks": min(8, timeout),
+              "guard_codes": "best", "guard_band": GUARD_BAND, "confirm": True,
+              "invalidate_timeouts": True,
+              "small_guard_shift": SMALL_GUARD_SHIFT if two_step else 0}
+    if channels is not None:
+        params["channel_guard_shifts"] = channel_guard_shifts(channels)
+    return params
 
 
 @dataclass(frozen=True)
@@ -241,7 +247,7 @@ class MixedSignalBridge:
         #: the PID blocks' design, "model" or "chip"
         self.parts = parts
         live = self._live_parameters(live_experiment, mode, window, settle,
-                                     small_step is not None)
+                                     small_step is not None, tuple(channels))
         if small_step is not None and mode != "replica" and live is None:
             raise ValueError("MixedSignalBridge small_step needs mode='replica' or the live "
                              "experiment (its test offset is the small step's)")
@@ -302,11 +308,11 @@ class MixedSignalBridge:
         self.analog = None
 
     @staticmethod
-    def _live_parameters(live, mode, window, settle, two_step):
+    def _live_parameters(live, mode, window, settle, two_step, channels):
         """``live_experiment`` normalised: a dict of all its parameters, or None."""
         if isinstance(live, str) and live == "default":
-            return live_experiment_defaults(window, settle, two_step) if mode == "online" \
-                else None
+            return live_experiment_defaults(window, settle, two_step, channels) \
+                if mode == "online" else None
         if live is None:
             return None
         if not isinstance(live, dict):
@@ -315,7 +321,7 @@ class MixedSignalBridge:
         if mode != "online":
             raise ValueError(f"MixedSignalBridge live_experiment needs mode='online' (replica "
                              f"candidates never enter the live loop), not mode={mode!r}")
-        params = live_experiment_defaults(window, settle, two_step)
+        params = live_experiment_defaults(window, settle, two_step, channels)
         params.update(live)
         band = params["guard_band"]
         if band is not None and (isinstance(band, bool) or not isinstance(band, (int, float))
@@ -326,13 +332,21 @@ class MixedSignalBridge:
 
     @property
     def experiment_ticks(self):
-        """Most ticks one plant experiment can take: the window, plus the guard's timeout with
-        the live experiment, the small step's with ``small_guard_shift`` (each plus the
-        cycle of its hand-over)."""
+        """Most ticks one plant experiment can take on any channel (the most of
+        :meth:`channel_experiment_ticks`)."""
+        return max(self.channel_experiment_ticks(n) for n in range(len(self.names)))
+
+    def channel_experiment_ticks(self, channel):
+        """Most ticks one plant experiment on ``channel`` can take: the window, plus the
+        guard's timeout with the live experiment, the small step's with
+        ``small_guard_shift``, times the channel's ``channel_guard_shifts`` factor (each plus
+        the cycle of its hand-over)."""
         live = self.live_experiment
-        guard = 0 if live is None else \
-            (live["guard_timeout"] << live.get("small_guard_shift", 0)) + 1
-        return self.window + 1 + guard
+        if live is None:
+            return self.window + 1
+        shifts = live.get("channel_guard_shifts") or (0,) * len(self.names)
+        shift = live.get("small_guard_shift", 0) + shifts[channel]
+        return self.window + 1 + (live["guard_timeout"] << shift) + 1
 
     # -------------------------------------------------------------------------------------
 

@@ -98,8 +98,10 @@ from analog_models.comparator import WindowComparator
 from analog_models.delta_sigma import AbsErrorSensor, OvershootSensor
 from analog_models.scalar_loop import ScalarLoop
 from hdl.live_experiment import LiveExperimentModel, Phase
+from tb.bridge.guard_lengths import CHANNEL_GUARD_SHIFTS
 
-__all__ = ["LiveLoopExperiment", "GUARD_POLICIES", "CONFIRM_MODES", "STEPPERS", "DEFAULT_GUARD"]
+__all__ = ["LiveLoopExperiment", "GUARD_POLICIES", "CONFIRM_MODES", "STEPPERS", "DEFAULT_GUARD",
+           "PLANT_GUARD_SCALE", "plant_guard"]
 
 GUARD_POLICIES = ("best", "incumbent")
 CONFIRM_MODES = ("chip", "pairs")
@@ -120,6 +122,22 @@ STEPPERS = ("scalar", "exact")
 #: 1.00 / 0.60 / 0.90 with 4 (x1.7-1.8).
 DEFAULT_GUARD = {"guard_ticks": 200, "guard_timeout": 2000, "trip_ticks": 64, "guard_band": 0.01,
                  "small_guard_scale": 2}
+#: Channel presets whose default guards are this many times longer, quiet ticks and time-out:
+#: the core's ``channel_guard_shifts`` as factors (:mod:`tb.bridge.guard_lengths`, where the
+#: thermal channel's 2 is explained and its figures are).
+PLANT_GUARD_SCALE = {name: 1 << k for name, k in CHANNEL_GUARD_SHIFTS.items()}
+
+
+def plant_guard(plant):
+    """:data:`DEFAULT_GUARD` for channel preset (or ``tf:`` spec) ``plant``: quiet ticks and
+    time-out times its :data:`PLANT_GUARD_SCALE` (1 for a plant not in it).
+
+    >>> plant_guard("thermal")["guard_ticks"], plant_guard("motor")["guard_ticks"]
+    (400, 200)
+    """
+    k = PLANT_GUARD_SCALE.get(plant, 1)
+    return dict(DEFAULT_GUARD, guard_ticks=DEFAULT_GUARD["guard_ticks"] * k,
+                guard_timeout=DEFAULT_GUARD["guard_timeout"] * k)
 
 
 def _check_int(name, value, lo, hi, what=None):

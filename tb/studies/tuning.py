@@ -53,7 +53,7 @@ from tb.studies.baselines import compute_baselines
 from tb.studies.fitness_modes import (BlockFitness, OnlineEvaluator, make_evaluator,
                                       physical_gains, sensor_record)
 from tb.studies.live_confirmation import confirm as confirm_result
-from tb.studies.live_loop import DEFAULT_GUARD, LiveLoopExperiment
+from tb.studies.live_loop import LiveLoopExperiment, plant_guard
 # parse_plant, parse_tf, tf_channel and result_text are imported from here by the app's
 # commands, tb.studies.faults and tests/analog: part of this module's API.
 from tb.studies.plants import parse_plant, parse_tf, tf_channel
@@ -272,7 +272,9 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
     live : dict, optional
         ``online`` mode: arguments of :class:`~tb.studies.live_loop.LiveLoopExperiment`
         (``guard_ticks``, ``guard_timeout``, ``trip_ticks``, ``step_fraction``, ``band``,
-        ``guard_codes``...; default :data:`~tb.studies.live_loop.DEFAULT_GUARD`).
+        ``guard_codes``...; default :func:`~tb.studies.live_loop.plant_guard` of
+        ``plant``: :data:`~tb.studies.live_loop.DEFAULT_GUARD`, the thermal channel's guards
+        twice as long).
     confirm : bool
         ``online`` mode: confirm the result before installing it (:func:`live_outcome`).
     objective : str
@@ -322,7 +324,7 @@ def tune(plant="motor", *, mode="replica", preset="fast", engine="model", seed=1
     need_table = (mode == "replica" and gain_bits <= TABLE_MAX_BITS) or exhaustive or \
         (bool(baselines) and gain_bits <= TABLE_MAX_BITS)
     table = _fitness_table(ev, gain_bits, prog) if need_table else None
-    fitness = _fitness_source(ev, mode, table, dict(DEFAULT_GUARD, **(live or {})))
+    fitness = _fitness_source(ev, mode, table, dict(plant_guard(plant), **(live or {})))
     t_tune = time.perf_counter()
     prog.note(f"tuning {ev.channel.name} with preset {preset} ({model_cfg.particles} x "
               f"{model_cfg.iterations}, engine {engine}, mode {mode}, seed {seed})")

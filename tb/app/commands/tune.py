@@ -123,7 +123,7 @@ from tb.studies.code_evaluation import evaluate_codes, evaluation_text
 from tb.studies.fitness_modes import make_evaluator
 from tb.studies.loop_plots import write_loop_figure
 from tb.studies.objectives import CHOSEN
-from tb.studies.live_loop import CONFIRM_MODES, DEFAULT_GUARD, GUARD_POLICIES
+from tb.studies.live_loop import CONFIRM_MODES, DEFAULT_GUARD, GUARD_POLICIES, plant_guard
 from tb.studies.tuning import MODES, result_text, tune
 
 __all__ = ["add_arguments", "run"]
@@ -166,10 +166,14 @@ def add_arguments(parser):
                         help="override the preset's iterations")
     add_memo_budget_arguments(parser)
     live = parser.add_argument_group("online mode (the live experiment)")
-    live.add_argument("--guard-ticks", type=int, default=DEFAULT_GUARD["guard_ticks"],
-                      metavar="N", help="quiet comparator ticks that end a guard, 1..65535")
-    live.add_argument("--guard-timeout", type=int, default=DEFAULT_GUARD["guard_timeout"],
-                      metavar="N", help="most ticks a guard lasts, guard-ticks..16777216")
+    live.add_argument("--guard-ticks", type=int, metavar="N",
+                      help=f"quiet comparator ticks that end a guard, 1..65535 (default "
+                           f"{DEFAULT_GUARD['guard_ticks']}, the thermal channel "
+                           f"{plant_guard('thermal')['guard_ticks']})")
+    live.add_argument("--guard-timeout", type=int, metavar="N",
+                      help=f"most ticks a guard lasts, guard-ticks..16777216 (default "
+                           f"{DEFAULT_GUARD['guard_timeout']}, the thermal channel "
+                           f"{plant_guard('thermal')['guard_timeout']})")
     live.add_argument("--trip-ticks", type=int, default=DEFAULT_GUARD["trip_ticks"],
                       metavar="N", help="ticks within which the comparator must trip on the "
                                         "test step (else stuck), 0..guard-timeout; 0 = no check")
@@ -230,8 +234,7 @@ def add_arguments(parser):
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
-_LIVE_DEFAULTS = {"guard_ticks": DEFAULT_GUARD["guard_ticks"],
-                  "guard_timeout": DEFAULT_GUARD["guard_timeout"],
+_LIVE_DEFAULTS = {"guard_ticks": None, "guard_timeout": None,
                   "trip_ticks": DEFAULT_GUARD["trip_ticks"], "step_fraction": 1.0,
                   "guard_band": DEFAULT_GUARD["guard_band"],
                   "small_guard_scale": DEFAULT_GUARD["small_guard_scale"],
@@ -239,14 +242,17 @@ _LIVE_DEFAULTS = {"guard_ticks": DEFAULT_GUARD["guard_ticks"],
                   "confirm": CONFIRM_MODES[0]}
 
 
-def _live_options(args):
+def live_options(args):
     """The live-experiment options, checked (one-line :class:`UsageError` messages)."""
     given = [k for k, v in _LIVE_DEFAULTS.items() if getattr(args, k) != v]
     if args.mode != "online":
         if given:
             raise UsageError(f"--{given[0].replace('_', '-')} needs --mode online")
         return None
-    g, t, r, f = args.guard_ticks, args.guard_timeout, args.trip_ticks, args.step_fraction
+    own = plant_guard(args.plant)       # the plant's own guard length unless given
+    g = own["guard_ticks"] if args.guard_ticks is None else args.guard_ticks
+    t = own["guard_timeout"] if args.guard_timeout is None else args.guard_timeout
+    r, f = args.trip_ticks, args.step_fraction
     if not 1 <= g <= 65535:
         raise UsageError(f"--guard-ticks must be in 1..65535, not {g}")
     if not g <= t <= 1 << 24:
@@ -338,7 +344,7 @@ def run(args):
     if not 2 <= args.gain_bits <= 8:
         raise UsageError(f"--gain-bits must be in 2..8, not {args.gain_bits}")
     require_at_least_one(args, ("particles", "iterations"))
-    live = _live_options(args)
+    live = live_options(args)
     progress = Progress(None if args.quiet else sys.stderr, label="tune: ")
     record = tune(args.plant, mode=args.mode, preset=args.preset, engine=args.engine,
                   seed=args.seed, gain_bits=args.gain_bits, kp_max=args.kp_max,

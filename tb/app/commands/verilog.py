@@ -101,6 +101,10 @@ def add_core_arguments(parser):
     t.add_argument("--live-small-shift", type=int, metavar="K",
                    help="with --live-guard and --two-step: the small (and stress) steps' "
                         "guards wait 2**K times the quiet ticks and time-out, 0..4 (default 0)")
+    t.add_argument("--live-channel-shifts", metavar="K,K,...",
+                   help="with --live-guard: per channel, its guards wait 2**K times the quiet "
+                        "ticks and time-out, K in 0..4, one per channel (default all 0; "
+                        "the bridge's default for motor,thermal,gyro is 0,1,0)")
     t.add_argument("--live-invalidate", action="store_const", const=True, default=None,
                    help="with --live-guard: an experiment whose guard timed out answers the "
                         "tuner with the worst fitness")
@@ -131,21 +135,31 @@ def pso_from_args(args):
 
 def live_from_args(args):
     """``SwarmPidCore(live_experiment=...)`` from ``--live-guard/--live-timeout/--live-trip/
-    --live-guard-codes/--live-confirm/--live-invalidate/--live-small-shift``: None without
+    --live-guard-codes/--live-confirm/--live-invalidate/--live-small-shift/
+    --live-channel-shifts``: None without
     ``--live-guard``.
 
     Raises
     ------
     tb.app.errors.UsageError
         For ``--live-timeout``, ``--live-trip``, ``--live-guard-codes``, ``--live-confirm``,
-        ``--live-invalidate`` or ``--live-small-shift`` without ``--live-guard``.
+        ``--live-invalidate``, ``--live-small-shift`` or ``--live-channel-shifts`` without
+        ``--live-guard``; for a ``--live-channel-shifts`` that is not a list of integers.
     """
     guard = getattr(args, "live_guard", None)
     opts = (("guard_timeout", "live_timeout"), ("trip_ticks", "live_trip"),
             ("guard_codes", "live_guard_codes"), ("confirm", "live_confirm"),
             ("invalidate_timeouts", "live_invalidate"),
-            ("small_guard_shift", "live_small_shift"))
+            ("small_guard_shift", "live_small_shift"),
+            ("channel_guard_shifts", "live_channel_shifts"))
     extra = {key: getattr(args, opt, None) for key, opt in opts}
+    shifts = extra["channel_guard_shifts"]
+    if shifts is not None:
+        try:
+            extra["channel_guard_shifts"] = tuple(int(k) for k in shifts.split(","))
+        except ValueError:
+            raise UsageError(f"--live-channel-shifts must be comma-separated integers in "
+                             f"0..4, one per channel, not {shifts!r}") from None
     if guard is None:
         given = [f"--{opt.replace('_', '-')}" for _, opt in opts
                  if getattr(args, opt, None) is not None]
