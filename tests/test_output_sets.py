@@ -334,8 +334,9 @@ def _run_until(argv, env, marker, delay, sig):
 
 
 def _interrupt_loop(tmp_path, tries, argv_of, is_new, variants, start, points, seed):
-    """Run ``argv_of(variant)`` ``tries`` times, each stopped by SIGTERM (every fourth by
-    SIGKILL) at a seeded random point, the last one left to finish; check the folder after
+    """Run ``argv_of(variant)`` ``tries`` times, each stopped by SIGTERM (the second of every
+    four by SIGHUP, the fourth by SIGKILL) at a seeded random point, the last one left to
+    finish; check the folder after
     each: the set before, byte for byte, or ``is_new(files, old, variant, out)``. Each try runs
     the variant that is not in the folder (``start`` at first), so that the sets differ.
 
@@ -353,7 +354,8 @@ def _interrupt_loop(tmp_path, tries, argv_of, is_new, variants, start, points, s
         files_before, _ = _state(out)
         variant = next(v for v in variants if v != current)
         last = i == tries - 1
-        sig = None if last else signal.SIGKILL if i % 4 == 3 else signal.SIGTERM
+        sig = None if last else signal.SIGKILL if i % 4 == 3 else \
+            signal.SIGHUP if i % 4 == 1 else signal.SIGTERM
         marker, most = rng.choice(points)
         delay = rng.uniform(0, most)
         proc, err = _run_until(SWARMPID + argv_of(variant) + ["--out", str(out)], env, marker,
@@ -362,9 +364,10 @@ def _interrupt_loop(tmp_path, tries, argv_of, is_new, variants, start, points, s
                  f"{proc.returncode}: {err[-500:]}")
         if last:
             assert proc.returncode == 0, where
-        elif sig == signal.SIGTERM:
-            # 143 with the handler in place; -15 while Python still imports (nothing written)
-            assert proc.returncode in (0, 143, -signal.SIGTERM), where
+        elif sig in (signal.SIGTERM, signal.SIGHUP):
+            # 128 + signal with the handler in place; -signal while Python still imports
+            # (nothing written)
+            assert proc.returncode in (0, 128 + sig, -sig), where
         else:
             assert proc.returncode in (0, -signal.SIGKILL), where
         files, hidden = _state(out)
