@@ -1,5 +1,6 @@
 """The README's cheap figures against what the code says: the version, the default windows, the
-``tf:`` examples, the "Command line" block (parsed, not run) and the repository paths it names.
+``tf:`` examples, the "Command line" block (parsed, not run), the repository paths it names and
+resource counts ``swarmpid verilog --report`` prints (the slower ones under ``-m slow``).
 """
 
 import inspect
@@ -104,3 +105,40 @@ def test_readme_repo_paths_exist():
 def test_repo_path_finder_catches_a_missing_one():
     assert repo_paths("see `tb/no_such.py --x 1` and `hdl/`, not `--out/x` or `tb`") == \
         ["hdl/", "tb/no_such.py"]
+
+
+def _report(argv, capsys):
+    """``(LUT4, RAM40)`` that ``swarmpid verilog --report ARGV`` prints."""
+    capsys.readouterr()
+    assert main(["verilog", "--report", *argv]) == 0
+    out = capsys.readouterr().out
+    lut = int(re.search(r"^\s*LUT4\s+(\d+)$", out, re.M).group(1))
+    ram = int(re.search(r"^\s*RAM40 \(4 kbit\)\s+(\d+)$", out, re.M).group(1))
+    return lut, ram
+
+
+#: README sentences with resource counts (whitespace collapsed), and the ``--report``
+#: arguments of each count, in the order the sentence gives them (LUT4, or LUT4 and RAM40)
+_LIVE = ["--live-guard", "200", "--live-timeout", "2000", "--live-trip", "8",
+         "--live-guard-codes", "best", "--live-confirm", "--live-invalidate"]
+RESOURCE_CLAIMS = [
+    pytest.param(r"`fast` costs (\d+) LUT4 and (\d+) RAM40 for the whole 3-channel core against the "
+     r"paper preset's (\d+) LUT4 and (\d+) RAM40 \(`swarmpid verilog --report --no-switch-regs`",
+     [(["--preset", "fast", "--no-switch-regs"], 2), (["--no-switch-regs"], 2)], id="presets"),
+    # the registered switches' -dff synthesis: ~35 s a report
+    pytest.param(r"(\d+) against (\d+) LUT4 for the chip's live core",
+                 [(_LIVE + ["--live-channel-shifts", "0,1,0"], 1), (_LIVE, 1)],
+                 id="guard-shifts", marks=pytest.mark.slow),
+]
+
+
+@pytest.mark.parametrize("pattern,reports", RESOURCE_CLAIMS)
+def test_readme_resource_counts_are_what_report_prints(pattern, reports, capsys):
+    text = " ".join(README.split())
+    m = re.search(pattern, text)
+    assert m, pattern
+    said = [int(g) for g in m.groups()]
+    got = []
+    for argv, n in reports:
+        got += list(_report(argv, capsys))[:n]
+    assert said == got
