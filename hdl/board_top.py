@@ -11,6 +11,7 @@ from amaranth.hdl import Cat, Module, Signal, Value
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
+from .switch_serialiser import SwitchSerialiser
 from .tune_reporter import TuneReporter
 from .uart_transmitter import UartTransmitter
 
@@ -70,13 +71,21 @@ class BoardTop(wiring.Component):
         Clocks per bit of a serial line that reports every finished tune
         (:class:`~hdl.tune_reporter.TuneReporter`; 104 for 115 200 baud at 12 MHz), or
         ``None`` for no serial line.
+    serial_switches : bool
+        False (default): one pin per switch control. True: the controls go out as frames for
+        a chain of 74HC595-type shift registers (:class:`~hdl.switch_serialiser.
+        SwitchSerialiser`) on three pins, for cores with more switches than the board has
+        pins (16 x 4: 129); each PID block's select lines pass through all-zero between two
+        channels, and a change reaches the switches within two to three frames
+        (``2 * S + 2`` clocks each, S switch bits).
 
     Attributes
     ----------
     comparators : In(C)
         Every comparator input of the core, in the order of :attr:`input_names`.
     switches : Out(S)
-        Every switch control of the core, in the order of :attr:`output_names`.
+        Every switch control of the core, in the order of :attr:`output_names`; with
+        ``serial_switches`` the chain's three lines (serial data, shift clock, latch clock).
     strobes : Out(M + 1)
         Timing for the analog side, each from a flip-flop (a clock must not carry the
         glitches of the logic in front of it). Bit ``m`` < M: a one-clock pulse on every tick
@@ -90,7 +99,10 @@ class BoardTop(wiring.Component):
     input_names, output_names : list of tuple
         Per bit, ``(port, element, bit, meaning)``: the core port it comes from or goes to,
         the element (channel or block) and bit inside that port, and a sentence for the pin
-        map.
+        map (with ``serial_switches`` the output names are the chain's three lines).
+    chain_names : list of tuple
+        ``serial_switches`` only: per output of the shift-register chain (0 = the first
+        register's QA), as :attr:`output_names` would have them; else empty.
     strobe_names : list of tuple
         Per bit of :attr:`strobes`, as :attr:`output_names` (port ``"strobe"``, not a core
         port).
@@ -105,7 +117,8 @@ class BoardTop(wiring.Component):
         For a core that a board cannot drive, or ``leds``/``blink_bit`` out of range.
     """
 
-    def __init__(self, core, leds=0, blink_bit=DEFAULT_BLINK_BIT, uart_divisor=None):
+    def __init__(self, core, leds=0, blink_bit=DEFAULT_BLINK_BIT, uart_divisor=None,
+                 serial_switches=False):
         if getattr(core, "tuner_kind", None) != "pso" or \
                 getattr(core, "fitness_kind", None) != "accumulator":
             raise ValueError("BoardTop needs a core with tuner='pso' and fitness='accumulator' "
@@ -123,8 +136,28 @@ class BoardTop(wiring.Component):
         if uart_divisor is not None:
             UartTransmitter(uart_divisor)          # the divisor's checks and message
         self.core, self.blink_bit, self.uart_divisor = core, blink_bit, uart_divisor
+        if not isinstance(serial_switches, bool):
+            raise ValueError(f"BoardTop serial_switches must be a bool, not {serial_switches!r}")
         self.input_names = self._names(COMPARATOR_PORTS)
         self.output_names = self._names(SWITCH_PORTS)
+        self.chain_names, self._serialiser = [], None
+        if serial_switches:
+            self.chain_names = self.output_names
+            # each block's select lines: one contiguous range of the flattened switches
+            groups = []
+            for blk in range(core.pid_blocks):
+                at = [i for i, (port, el, *_) in enumerate(self.chain_names)
+                      if port == "select" and el == blk]
+                groups.append((at[0], at[-1] + 1))
+            self._serialiser = SwitchSerialiser(len(self.chain_names), groups)
+            frame = self._serialiser.frame_clocks
+            self.output_names = [
+                ("chain", 0, 0, f"shift-register chain serial data (SER), {len(groups)} "
+                                f"select groups, {len(self.chain_names)} outputs"),
+                ("chain", 1, 0, f"shift-register chain shift clock (SRCLK), rising edge "
+                                f"shifts; {frame} clocks per frame"),
+                ("chain", 2, 0, "shift-register chain latch clock (RCLK), rising edge moves "
+                                "the frame to the switches")]
         self.strobe_names = [("strobe", m, 0, f"block {m} modulator clock: a 1-clock pulse "
                               f"on each tick of the channel it serves")
                              for m in range(core.pid_blocks)]
@@ -143,6 +176,9 @@ class BoardTop(wiring.Component):
         if uart_divisor is not None:
             members["uart_tx"] = Out(1, init=1)
         super().__init__(members)
+
+    serialiser = property(lambda self: self._serialiser,
+                          doc="The :class:`~hdl.switch_serialiser.SwitchSerialiser` (serial_switches), or None.")
 
     def _names(self, ports):
         names = []
@@ -168,8 +204,13 @@ class BoardTop(wiring.Component):
         m.submodules.core = core = self.core
         for i, bit in enumerate(self._flat(self.input_names)):
             m.d.comb += bit.eq(self.comparators[i])
-        for i, bit in enumerate(self._flat(self.output_names)):
-            m.d.comb += self.switches[i].eq(bit)
+        if self._serialiser is None:
+            for i, bit in enumerate(self._flat(self.output_names)):
+                m.d.comb += self.switches[i].eq(bit)
+        else:
+            m.submodules.switch_serialiser = ser = self._serialiser
+            m.d.comb += ser.parallel.eq(Cat(self._flat(self.chain_names)))
+            m.d.comb += self.switches.eq(Cat(ser.sdata, ser.sclk, ser.latch))
         if self.uart_divisor is not None:
             m.submodules.tune_reporter = rep = TuneReporter(
                 core.gain_bits, len(core.best_fitness), self.uart_divisor)

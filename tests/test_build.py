@@ -85,6 +85,68 @@ def test_pin_map_covers_every_core_port_once_on_distinct_free_pins(board, core_k
     assert len(rows) == len(plan.top.input_names) + len(plan.top.output_names)
 
 
+@pytest.mark.parametrize("board, core_kw", [
+    ("icebreaker", {"channels": 8, "pid_blocks": 2}),
+    ("hx8k-breakout", {"channels": 16, "pid_blocks": 4, "live_experiment": {}}),
+])
+def test_serial_switches_fit_the_large_cores_on_three_pins(board, core_kw):
+    # 8x2 on the iCEBreaker and 16x4 on the HX8K: every switch bit once in the chain, in the
+    # order of the parallel wrapper's pins, the three chain lines on free pins; each block's
+    # select lines one break-before-make group
+    core = _core(**core_kw)
+    plan = plan_board(core, board, serial_switches=True)
+    parallel = BoardTop(core).output_names
+    top = plan.top
+    assert top.chain_names == parallel and len(parallel) > 3
+    switches = [r for r in plan.rows if r.kind == "switch"]
+    assert [(r.port, r.element) for r in switches] == [("chain", 0), ("chain", 1), ("chain", 2)]
+    pins = [r.fpga_pin for r in plan.rows]
+    assert len(set(pins)) == len(pins)
+    groups = top.serialiser.groups
+    assert len(groups) == core.pid_blocks
+    for blk, (lo, hi) in enumerate(groups):
+        assert {(p, e) for p, e, *_ in parallel[lo:hi]} == {("select", blk)}
+        assert hi - lo == core.channels
+    text = board_build.pin_map_markdown(plan, "test")
+    assert "## Shift-register chain" in text
+    assert f"| {len(parallel) - 1} | {(len(parallel) - 1) // 8}, " in text
+
+
+def test_serial_wrapper_shifts_out_what_the_parallel_one_drives():
+    """The same comparator stimulus on both wrappers: the chain (a 74HC595 model) holds, after
+    each latch, the parallel wrapper's switch word of that frame's first clock."""
+    from tests.test_switch_serialiser import Chain595
+    tops = [BoardTop(_core(), serial_switches=flag) for flag in (False, True)]
+    width = len(tops[0].output_names)
+    frame = tops[1].serialiser.frame_clocks
+    words, latched = [], []
+
+    def bench_for(top, serial):
+        async def bench(ctx):
+            chain = Chain595(width)
+            for c in range(12 * frame):
+                ctx.set(top.comparators, 0b00010 if c >= 5 else 0)
+                if serial:
+                    v = ctx.get(top.switches)
+                    if chain.step(v & 1, v >> 1 & 1, v >> 2 & 1):
+                        latched.append((c, chain.outputs))
+                else:
+                    words.append(ctx.get(top.switches))
+                await ctx.tick()
+        return bench
+
+    for top, serial in zip(tops, (False, True)):
+        sim = Simulator(top)
+        sim.add_clock(1e-6)
+        sim.add_testbench(bench_for(top, serial))
+        sim.run()
+    assert len(latched) >= 10
+    # each frame is the parallel wrapper's word of the frame's first clock
+    for k, (c, word) in enumerate(latched):
+        assert word == words[k * frame], k
+    assert any(word for _, word in latched)       # the served channel's select went out
+
+
 def test_wrapper_with_the_uart_report_has_its_serial_line():
     top = BoardTop(_core(), leds=2, uart_divisor=104)
     assert re.search(r"output uart_tx", to_verilog(top, name="board_top"))
@@ -150,10 +212,11 @@ ARGS = [
      "integer in 1..channels (1..3), not 4"),
     (["--channels", "8", "--pid-blocks", "2"], "swarmpid build: error: 8x2 needs 55 I/O pins "
      "(12 comparator inputs, 40 switch outputs, 3 strobes); board icebreaker has 24 free "
-     "connector pins"),
+     "connector pins (--serial-switches puts the switch outputs on 3 pins)"),
     (["--board", "hx8k-breakout", "--channels", "16", "--pid-blocks", "4"],
      "swarmpid build: error: 16x4 needs 141 I/O pins (24 comparator inputs, 112 switch "
-     "outputs, 5 strobes); board hx8k-breakout has 96 free connector pins"),
+     "outputs, 5 strobes); board hx8k-breakout has 96 free connector pins (--serial-switches "
+     "puts the switch outputs on 3 pins)"),
     (["--input-sync", "0"], "swarmpid build: error: build needs --input-sync 2..4 (the "
      "comparator inputs are asynchronous to the board clock), not 0"),
     (["--tuner", "external"], "swarmpid build: error: build needs --tuner pso and --fitness "
@@ -282,3 +345,17 @@ def test_real_bitstream_for_the_icebreaker(tmp_path, capsys):
     assert 0 < r["lc"] <= r["lc_available"] == 5280
     assert 0 < r["ram40"] <= r["ram40_available"] == 30
     assert r["fmax_mhz"] >= 12
+
+
+@pytest.mark.slow
+def test_real_bitstream_for_16x4_on_the_hx8k_with_the_switch_chain(tmp_path, capsys):
+    """The largest core (16 channels, 4 blocks) with its 112 switch controls on the chain's
+    three pins: ~65 s here (measured 5190 of 7680 logic cells, 53 MHz)."""
+    out = tmp_path / "hx"
+    assert main(["build", "--quiet", "--board", "hx8k-breakout", "--channels", "16",
+                 "--pid-blocks", "4", "--serial-switches", "-o", str(out)]) == 0
+    r = json.loads((out / "report.json").read_text())
+    assert 0 < r["lc"] <= r["lc_available"] == 7680
+    assert r["fmax_mhz"] >= 12
+    assert "serial switch chain" in r["config"]
+    assert "## Shift-register chain" in (out / "pinmap.md").read_text()

@@ -204,6 +204,21 @@ def pin_map_markdown(plan, config):
     lines += ["", f"{free} connector pins used. Comparator inputs are 3.3 V LVCMOS: drive them "
               "from comparators with push-pull outputs at 3.3 V (or open drain with a pull-up "
               "to 3.3 V); every one goes through the core's 2-flop synchroniser."]
+    chain = plan.top.chain_names
+    if chain:
+        ser = plan.top.serialiser
+        lines += ["", "## Shift-register chain", "",
+                  f"The switch controls leave on the three `chain` pins as frames of "
+                  f"{len(chain)} bits for a chain of {-(-len(chain) // 8)} 74HC595-type "
+                  f"registers (SER to the first register's SER, QH' to the next one's SER; "
+                  f"SRCLK and RCLK to all), {ser.frame_clocks} clocks a frame: a change "
+                  f"reaches the switches two to three frames later. Each PID block's select "
+                  f"lines pass through all-zero between two channels (break before make).",
+                  "", "| chain output | register, pin | core port | element | bit | meaning |",
+                  "|---|---|---|---|---|---|"]
+        for k, (port, element, bit, meaning) in enumerate(chain):
+            lines.append(f"| {k} | {k // 8}, Q{'ABCDEFGH'[k % 8]} | {port} | {element} | "
+                         f"{bit} | {meaning} |")
     return "\n".join(lines) + "\n"
 
 

@@ -178,7 +178,7 @@ def _board_rows(platform, board, top):
     return rows
 
 
-def plan_board(core, board_name):
+def plan_board(core, board_name, serial_switches=False):
     """Place ``core`` on a board: the wrapper, the pins, the pin map.
 
     Parameters
@@ -187,6 +187,9 @@ def plan_board(core, board_name):
         The core (``tuner="pso"``, ``fitness="accumulator"``, ``input_sync`` >= 2).
     board_name : str
         A key of :data:`BOARDS`.
+    serial_switches : bool
+        The switch controls on three pins, for a shift-register chain
+        (:class:`~hdl.board_top.BoardTop` ``serial_switches``).
 
     Returns
     -------
@@ -206,7 +209,7 @@ def plan_board(core, board_name):
     has_uart = (UART_RESOURCE, 0) in platform.resources
     top = BoardTop(core, leds=min(n_leds, core.channels + 1),
                    uart_divisor=(round(platform.default_clk_frequency / UART_BAUD)
-                                 if has_uart else None))
+                                 if has_uart else None), serial_switches=serial_switches)
     pins = free_pins(platform, board.connectors)
     need = len(top.input_names) + len(top.output_names) + len(top.strobe_names)
     if need > len(pins):
@@ -214,7 +217,9 @@ def plan_board(core, board_name):
             f"{core.channels}x{core.pid_blocks} needs {need} I/O pins "
             f"({len(top.input_names)} comparator inputs, {len(top.output_names)} switch "
             f"outputs, {len(top.strobe_names)} strobes); board {board.name} has "
-            f"{len(pins)} free connector pins")
+            f"{len(pins)} free connector pins"
+            + ("" if serial_switches else " (--serial-switches puts the switch outputs on "
+               "3 pins)"))
     rows = _board_rows(platform, board, top)
     resources = []
     signals = [(IN_RESOURCE, "i", "in", i, name) for i, name in enumerate(top.input_names)] + \

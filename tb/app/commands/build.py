@@ -48,6 +48,10 @@ def add_arguments(parser):
                              "(seconds instead of minutes)")
     parser.add_argument("--pnr-seed", type=int, default=1, metavar="S",
                         help="nextpnr placer seed")
+    parser.add_argument("--serial-switches", action="store_true",
+                        help="the switch controls on 3 pins, for a chain of 74HC595-type "
+                             "shift registers (cores with more switches than the board has "
+                             "pins: 16 x 4 has 129)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     add_core_arguments(parser)
 
@@ -55,7 +59,8 @@ def add_arguments(parser):
 def _config(args):
     return (f"{args.channels} channels x {args.pid_blocks} PID blocks, preset {args.preset}, "
             f"gain bits {args.gain_bits}, input_sync {args.input_sync}, "
-            f"switch_regs {'on' if args.switch_regs else 'off'}")
+            f"switch_regs {'on' if args.switch_regs else 'off'}"
+            + (", serial switch chain" if args.serial_switches else ""))
 
 
 def run(args):
@@ -69,7 +74,8 @@ def run(args):
     if args.pnr_seed < 0:
         raise UsageError(f"--pnr-seed must be >= 0, not {args.pnr_seed}")
     core = core_from_args(args)         # one-line ValueError for a bad N, M, preset ...
-    plan = plan_board(core, args.board)  # one-line ValueError when the pins do not suffice
+    # one-line ValueError when the pins do not suffice
+    plan = plan_board(core, args.board, serial_switches=args.serial_switches)
     out = args.out or os.path.join("build", args.board)
     config = _config(args)
     t0 = time.monotonic()
