@@ -3,6 +3,7 @@
 (tb/app/figures.py, tb/studies/sweep_outputs.py), checked on the figures' artists (Agg)."""
 
 import copy
+import re
 
 import numpy as np
 import pytest
@@ -91,14 +92,43 @@ def test_fig8_says_what_the_run_did_and_labels_every_panel(momentary):
     # connected at tick 545 = 6 t.e. + 5 (1 t.e. = 90 ticks here): the plain core's 542 plus
     # 3 ticks, the chip's 2-flop synchroniser and select flip-flop (the plain core: t = 6.0)
     assert "connected at t = 6.1" in title and "tuner was not called" in title
-    assert "back in band at t = 8.0 after the pulse" in title and "before t_o" in title
-    assert "handled by the PID alone" not in title
+    assert re.search(r"back in band at t = 8\.0\d after the pulse", title)
+    assert "before t_o" in title and "handled by the PID alone" not in title
+    # every connection of the block in the records is in the title (a release and a
+    # reconnect after the pulse, when the recovery overshoots the band, included)
+    te = momentary.te
+    grants = figures._spans(momentary, lambda d: d["select"][0] & 1)
+    if len(grants) > 1:
+        assert "connected again at t = " + ", ".join(f"{a / te:.2f}" for a, _ in grants[1:]) \
+            in title
+        assert f"finally released at t = {grants[-1][1] / te:.2f}" in title
+    else:
+        assert "connected again" not in title
     ch = momentary.bridge.analog[0]
     band, = _by_gid(fig, "band")
     assert _yspan(band) == pytest.approx((ch.set_point - ch.band, ch.set_point + ch.band))
     legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert any("load torque 2 mN m" in t for t in legend)
     assert all(ax.get_ylabel() for ax in fig.axes)
+
+
+def test_fig8_names_a_release_and_a_reconnect(momentary):
+    # the demo's default run releases the block just after the pulse and connects it again
+    # for a moment (the recovery overshoots the band): here made so in a copy of the small
+    # run's records, the title then names both connections and the final release
+    res = copy.copy(momentary)
+    res.run = copy.copy(momentary.run)
+    te = res.te
+    (a, b), = figures._spans(res, lambda d: d["select"][0] & 1)
+    digital = res.run.digital
+    k = max(i for i, d in enumerate(digital) if d["tick"] < b - 10)
+    off = dict(digital[k], tick=b - 10, select=[0])
+    on = dict(digital[k], tick=b - 5)
+    res.run.digital = digital[:k + 1] + [off, on] + digital[k + 1:]
+    title = figures.momentary_figure(res).get_suptitle()
+    assert (f"connected at t = {a / te:.1f}, released at t = {(b - 10) / te:.2f} and "
+            f"connected again at t = {(b - 5) / te:.2f}") in title
+    assert f"finally released at t = {b / te:.2f}" in title
 
 
 def test_fig9_marks_onset_band_install_and_the_tunes_fitness(sustained):

@@ -309,7 +309,13 @@ def _momentary_story(result, i=0):
     if pulse is None:
         return ["no disturbance"]
     start, end, _ = pulse
-    if grants:
+    if len(grants) > 1:
+        # a release and a reconnect (the error left the band again after the release): each
+        # later connection, so that the title agrees with the VCD's select lines
+        again = ", ".join(f"{a / te:.2f}" for a, _ in grants[1:])
+        words.append(f"PID block connected at t = {grants[0][0] / te:.1f}, released at "
+                     f"t = {grants[0][1] / te:.2f} and connected again at t = {again}")
+    elif grants:
         words.append(f"PID block connected at t = {grants[0][0] / te:.1f}")
     else:
         words.append("PID block never connected")
@@ -321,7 +327,7 @@ def _momentary_story(result, i=0):
                  f"error out of band for {100 * share:.0f} % of the pulse")
     if end is not None and oob and oob[-1][1] < result.run.ticks:
         back = oob[-1][1]
-        words.append(f"error back in band at t = {back / te:.1f}"
+        words.append(f"error back in band at t = {back / te:.2f}"
                      + (" after the pulse" if back >= end else " during the pulse"))
     elif oob and oob[-1][1] >= result.run.ticks:
         words.append("error still out of band at the end")
@@ -329,7 +335,8 @@ def _momentary_story(result, i=0):
         longest = max(b - a for a, b in grants)
         released = grants[-1][1] < result.run.ticks
         if released:
-            words.append(f"released at t = {grants[-1][1] / te:.1f}, "
+            words.append(f"{'finally ' if len(grants) > 1 else ''}released at "
+                         f"t = {grants[-1][1] / te:.2f}, "
                          + (f"before t_o ({longest / te:.1f} < {t_o / te:g} t.e. connected)"
                             if longest < t_o else
                             f"after t_o ({longest / te:.1f} t.e. connected)"))
