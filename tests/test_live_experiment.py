@@ -155,6 +155,23 @@ def check_trace(dut, rows):
     return seen
 
 
+def assert_model_agrees(dut, rows):
+    """The RTL's outputs of every cycle of ``rows`` are the cycle model's on the same inputs."""
+    model = dut.model()
+    for c, (inputs, got) in enumerate(rows):
+        assert got == model.step(**inputs), f"cycle {c}"
+
+
+def finished_guards(rows):
+    """Per experiment whose guard ended inside ``rows``: ``(inputs of its start cycle,
+    comparator bits of its guard ticks, outputs of its first MEASURE cycle)``."""
+    for start, after in experiments(rows):
+        guard = [r for r in after if r[1]["phase"] is GUARD]
+        if guard and len(guard) < len(after):
+            yield (rows[start][0], [i["out_of_band"] for i, _ in guard if i["sample"]],
+                   after[len(guard)][1])
+
+
 # (guard_ticks, guard_timeout, trip_ticks, fitness_bits), p_sample, p_start, p_flip
 RANDOM_SETS = [
     ((1, 1, 0, 4), 0.6, 0.05, 0.3),
@@ -430,19 +447,12 @@ def test_long_guards_rtl_matches_model_and_oracle(params, long_shift):
     policy = RandomPolicy(7 + long_shift, 0.7, 0.04, 0.3, params[3])
     rng = random.Random(long_shift)
     rows = simulate(dut, policy, 5000, extra=lambda c: {"long": int(rng.random() < 0.5)})
-    model = dut.model()
-    for c, (inputs, got) in enumerate(rows):
-        assert got == model.step(**inputs), f"cycle {c}"
+    assert_model_agrees(dut, rows)
     g, timeout, trip, _ = params
     lengths = {0: set(), 1: set()}
-    for start, after in experiments(rows):
-        guard = [r for r in after if r[1]["phase"] is GUARD]
-        if not guard or len(guard) == len(after):
-            continue
-        is_long = rows[start][0]["long"]
+    for i0, oobs, first in finished_guards(rows):
+        is_long = i0["long"]
         k = long_shift if is_long else 0
-        oobs = [i["out_of_band"] for i, _ in guard if i["sample"]]
-        first = after[len(guard)][1]
         assert (first["guard_count"], first["timed_out"], first["stuck"]) == guard_oracle(
             g << k, timeout << k, trip, oobs)
         lengths[is_long].add(first["guard_count"])
@@ -466,19 +476,12 @@ def test_small_guards_rtl_matches_model_and_oracle(params, long_shift, small_shi
         return x
 
     rows = simulate(dut, policy, 6000, extra=extra)
-    model = dut.model()
-    for c, (inputs, got) in enumerate(rows):
-        assert got == model.step(**inputs), f"cycle {c}"
+    assert_model_agrees(dut, rows)
     g, timeout, trip, _ = params
     seen = set()
-    for start, after in experiments(rows):
-        guard = [r for r in after if r[1]["phase"] is GUARD]
-        if not guard or len(guard) == len(after):
-            continue
-        is_long, is_small = rows[start][0].get("long", 0), rows[start][0]["small"]
+    for i0, oobs, first in finished_guards(rows):
+        is_long, is_small = i0.get("long", 0), i0["small"]
         k = long_shift if is_long else small_shift if is_small else 0
-        oobs = [i["out_of_band"] for i, _ in guard if i["sample"]]
-        first = after[len(guard)][1]
         assert (first["guard_count"], first["timed_out"], first["stuck"]) == guard_oracle(
             g << k, timeout << k, trip, oobs)
         seen.add((is_long, is_small, first["timed_out"]))
@@ -531,20 +534,12 @@ def test_channel_guards_rtl_matches_model_and_oracle(params, shifts, long_shift,
         return x
 
     rows = simulate(dut, policy, 9000, extra=extra)
-    model = dut.model()
-    for c, (inputs, got) in enumerate(rows):
-        assert got == model.step(**inputs), f"cycle {c}"
+    assert_model_agrees(dut, rows)
     g, timeout, trip, _ = params
     seen = set()
-    for start, after in experiments(rows):
-        guard = [r for r in after if r[1]["phase"] is GUARD]
-        if not guard or len(guard) == len(after):
-            continue
-        i0 = rows[start][0]
+    for i0, oobs, first in finished_guards(rows):
         k = long_shift if i0.get("long") else small_shift if i0.get("small") else 0
         k += shifts[i0["channel"]]
-        oobs = [i["out_of_band"] for i, _ in guard if i["sample"]]
-        first = after[len(guard)][1]
         assert (first["guard_count"], first["timed_out"], first["stuck"]) == guard_oracle(
             g << k, timeout << k, trip, oobs)
         seen.add((i0["channel"], first["timed_out"]))
