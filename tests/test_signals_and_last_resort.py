@@ -247,3 +247,32 @@ def test_a_signal_during_an_import_waits_for_the_import_to_finish(tmp_path, monk
         sys.modules.pop("slow_module_for_signal_test", None)
     assert seen == {"complete": True}
     assert capsys.readouterr().err == "swarmpid waves: terminated\n"
+
+
+@pytest.mark.parametrize("exc", [
+    ImportError("libfoo.so: failed to map segment from shared object"), MemoryError()])
+def test_libraries_that_cannot_load_are_one_line(monkeypatch, capsys, exc):
+    # found by a hostile-input run: `ulimit -v 300000; swarmpid verilog --report` died with a
+    # traceback while importing scipy (a shared library failed to map), before any handler
+    from tb.app import cli
+
+    def failing(only=None):
+        raise exc
+
+    monkeypatch.delenv("SWARMPID_DEBUG", raising=False)
+    monkeypatch.setattr(cli, "build_parser", failing)
+    assert cli.main(["verilog", "--report"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("swarmpid verilog: error: cannot load the program's libraries (") \
+        and err.endswith("under a memory limit (ulimit -v), allow more\n")
+    assert err.count("\n") == 1 and type(exc).__name__ in err
+
+
+def test_a_memory_limit_on_the_imports_is_one_line(tmp_path):
+    # the real thing: 300 MB of address space is too little for scipy's shared libraries
+    import shlex
+    res = subprocess.run(["bash", "-c",
+                          f"ulimit -v 300000; exec {shlex.join(SWARMPID)} verilog --report"],
+                         capture_output=True, text=True, cwd=tmp_path)
+    assert res.returncode == 2, res.stderr
+    assert len(res.stderr.splitlines()) == 1 and "Traceback" not in res.stderr

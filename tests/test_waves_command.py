@@ -500,13 +500,18 @@ def test_a_named_fifo_is_read_once_as_it_comes(tmp_path):
 
 def test_a_named_fifo_without_a_writer_waits_like_cat_and_ends_on_sigterm(tmp_path):
     # documented choice: a FIFO is read as it comes; with no writer the command waits (as
-    # `cat FIFO` does) and SIGTERM/SIGINT end that wait with the usual status and one line
+    # `cat FIFO` does), says so after half a second (it used to look like a hang), and
+    # SIGTERM/SIGINT end that wait with the usual status and one line
     fifo = tmp_path / "idle.fifo"
     os.mkfifo(fifo)
-    r = cli_in_fork(["waves", fifo], signal_after=(1.0, signal.SIGTERM))
-    assert (r.status, r.out, r.err) == (143, "", "swarmpid waves: terminated\n")
-    r = cli_in_fork(["waves", fifo], signal_after=(0.5, signal.SIGINT))
-    assert (r.status, r.out, r.err) == (130, "", "swarmpid waves: interrupted\n")
+    waiting = f"swarmpid waves: waiting for a writer on {fifo} (a named pipe; Ctrl-C to stop)"
+    r = cli_in_fork(["waves", fifo], signal_after=(1.5, signal.SIGTERM))
+    assert (r.status, r.out) == (143, "")
+    assert _lines(r.err) == [waiting, "swarmpid waves: terminated"]
+    r = cli_in_fork(["waves", fifo], signal_after=(0.2, signal.SIGINT))
+    assert (r.status, r.out) == (130, "")
+    assert _lines(r.err)[-1] == "swarmpid waves: interrupted"
+    assert set(_lines(r.err)[:-1]) <= {waiting}       # the note only if 0.2 s ran long
 
 
 def test_control_characters_are_escaped_on_output(tmp_path):
@@ -677,3 +682,4 @@ def test_columns_and_rows_follow_the_order_of_signals(swarmpid, mixed):
     assert [line.split()[0] for line in _lines(out)[1:]] == [
         "analog.motor.u", "bench.top.clk", "bench.top.cnt", "bench.top.fsm_state",
         "bench.top.sub.clk"]
+

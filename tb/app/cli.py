@@ -193,6 +193,17 @@ def main(argv=None):
         prog = "swarmpid" + (f" {command}" if command in COMMANDS else "")
         print(f"{prog}: {TERMINATING[exc.signum]}", file=sys.stderr)
         return 128 + exc.signum
+    except (ImportError, MemoryError, OSError) as exc:
+        # numpy/scipy/Amaranth could not be loaded: under a memory limit (ulimit -v) a shared
+        # library fails to map; nothing has run yet, nothing was written
+        if os.environ.get("SWARMPID_DEBUG"):
+            raise
+        prog = "swarmpid" + (f" {command}" if command in COMMANDS else "")
+        text = (str(exc) or "").splitlines()
+        print(f"{prog}: error: cannot load the program's libraries "
+              f"({exc.__class__.__name__}{': ' + text[0] if text else ''}); under a memory "
+              f"limit (ulimit -v), allow more", file=sys.stderr)
+        return 2
     if not words:
         # bare `swarmpid`: a usage error like any missing argument (status 2), but with the
         # whole help, which lists the commands, instead of one line

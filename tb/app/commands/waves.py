@@ -22,7 +22,8 @@ time; ``-`` means the signal has no value yet. Rows and columns follow the order
 ``--signals`` (the listing keeps the file's order); ``--radix hex`` shows ``0x1f``.
 
 FILE may be a pipe (``zcat f.vcd.gz | swarmpid waves /dev/stdin``) or a FIFO, read once as it
-comes. Hostile or broken files end with one line and exit status 2, in bounded memory: the
+comes (a FIFO with no writer yet is waited for, as ``cat`` waits, with a line on stderr after
+half a second). Hostile or broken files end with one line and exit status 2, in bounded memory: the
 reader's limits (:mod:`tb.io.vcd_read`: line length, header block, scope depth, vector width,
 timestamp digits, header and kept-changes memory) and, here, :data:`MAX_STEP_ROWS` and
 :data:`MAX_TABLE_CHARS`. Control characters in names and values are shown escaped
@@ -31,7 +32,9 @@ timestamp digits, header and kept-changes memory) and, here, :data:`MAX_STEP_ROW
 
 import argparse
 import os
+import stat
 import sys
+import threading
 from fractions import Fraction
 
 from tb.app.errors import UsageError
@@ -148,6 +151,33 @@ def _write(lines):
     write_stdout("".join(chunk))
 
 
+def _note_when_a_fifo_waits(path):
+    """A named FIFO: opening it waits for a writer (as ``cat`` does). If the read has not
+    opened it half a second later, say so on stderr, so that the wait does not look like a
+    hang. Returns the timer (cancel it when the read is done), or None for anything else."""
+    try:
+        if not stat.S_ISFIFO(os.stat(path).st_mode):
+            return None
+        target = os.path.realpath(path)
+    except OSError:
+        return None             # the read itself reports what is wrong
+
+    def note():
+        try:
+            held = any(os.path.realpath(f"/proc/self/fd/{fd}") == target
+                       for fd in os.listdir("/proc/self/fd"))
+        except OSError:
+            held = False
+        if not held:
+            print(f"swarmpid waves: waiting for a writer on {printable(path)} (a named pipe; "
+                  f"Ctrl-C to stop)", file=sys.stderr, flush=True)
+
+    timer = threading.Timer(0.5, note)
+    timer.daemon = True
+    timer.start()
+    return timer
+
+
 def run(args):
     opt = {name: getattr(args, name, None)
            for name in ("signals", "at", "t_from", "t_to", "step", "unit")}
@@ -168,6 +198,16 @@ def run(args):
 
     if not os.path.exists(args.file):
         raise UsageError(f"no such file: {printable(args.file)}")
+    timer = _note_when_a_fifo_waits(args.file)
+    try:
+        return _show(args, patterns, at, t_from, t_to, step, ranged, radix, opt["unit"])
+    finally:
+        if timer is not None:
+            timer.cancel()
+
+
+def _show(args, patterns, at, t_from, t_to, step, ranged, radix, unit):
+    """The listing or the table of ``args.file`` on stdout; the exit status."""
     if at is None and not ranged:
         lines = _listing(args.file, patterns)
     else:
@@ -189,7 +229,7 @@ def run(args):
             raise UsageError(f"{printable(args.file)} declares no signals")
         if at is not None:
             lines = _values_at(vcd, chosen, [_to_units("--at", p, vcd) for p in at], radix,
-                               opt["unit"])
+                               unit)
         else:
             start = _to_units("--from", t_from[0], vcd) if t_from else Fraction(0)
             end = _to_units("--to", t_to[0], vcd) if t_to else Fraction(vcd.end_time)
@@ -199,7 +239,7 @@ def run(args):
                                  f"{format_time(start, vcd.timescale)}")
             if dt is not None and dt <= 0:
                 raise UsageError(f"--step must be a positive time, not {step[0][0]!r}")
-            lines = _range_table(vcd, chosen, start, end, dt, radix, opt["unit"])
+            lines = _range_table(vcd, chosen, start, end, dt, radix, unit)
     try:
         _write(lines)
     except BrokenPipeError:
