@@ -86,6 +86,18 @@ def test_fig4_global_best_is_the_running_minimum_of_the_measured_fitness(sustain
     assert "iteration-best" in {a.get_gid() for ax in fig.axes for a in ax.get_lines()}
 
 
+def _block_spans(result):
+    """``[(from, to)]`` ticks over which channel 0 held block 0, from the digital records."""
+    out, start = [], None
+    for d in result.run.digital:
+        if d["select"][0] & 1 and start is None:
+            start = d["tick"]
+        elif not d["select"][0] & 1 and start is not None:
+            out.append((start, d["tick"]))
+            start = None
+    return out + ([(start, result.run.ticks)] if start is not None else [])
+
+
 def test_fig8_says_what_the_run_did_and_labels_every_panel(momentary):
     fig = figures.momentary_figure(momentary)
     title = fig.get_suptitle()
@@ -97,7 +109,7 @@ def test_fig8_says_what_the_run_did_and_labels_every_panel(momentary):
     # every connection of the block in the records is in the title (a release and a
     # reconnect after the pulse, when the recovery overshoots the band, included)
     te = momentary.te
-    grants = figures._spans(momentary, lambda d: d["select"][0] & 1)
+    grants = _block_spans(momentary)
     if len(grants) > 1:
         assert "connected again at t = " + ", ".join(f"{a / te:.2f}" for a, _ in grants[1:]) \
             in title
@@ -119,7 +131,7 @@ def test_fig8_names_a_release_and_a_reconnect(momentary):
     res = copy.copy(momentary)
     res.run = copy.copy(momentary.run)
     te = res.te
-    (a, b), = figures._spans(res, lambda d: d["select"][0] & 1)
+    (a, b), = _block_spans(res)
     digital = res.run.digital
     k = max(i for i, d in enumerate(digital) if d["tick"] < b - 10)
     off = dict(digital[k], tick=b - 10, select=[0])
