@@ -92,7 +92,7 @@ def add_arguments(parser):
     """The ``sweep`` command's options."""
     parser.add_argument("--study", type=_names, default=("particles",), metavar="NAMES",
                         help="comma-separated: particles, iterations, bits, presets, "
-                             "convergence, memo, family, or all. With the defaults and "
+                             "convergence, memo, family, or all. Cost as shipped, with "
                              "--jobs 1 on a 2-core machine: 3-5 s each, family 16 s, bits "
                              "~9 min (above --table-max-bits its codes are simulated on demand, "
                              "not tabled)")
