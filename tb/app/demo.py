@@ -418,8 +418,11 @@ def run_demo(out_dir, mode="online", overrides=None):
     sus = results["sustained"]
     for k, (tune, fits) in enumerate(zip(sus.run.tunes, sus.notes["fitness"])):
         live = sus.bridge.live_experiment
+        # the tuned channel's own guard length (channel_guard_shifts)
+        shifts = (live or {}).get("channel_guard_shifts") or ()
+        shift = shifts[tune["channel"]] if shifts else 0
         how = ("live experiments (test step, guard "
-               f"{live['guard_ticks']}..{live['guard_timeout']} ticks): "
+               f"{live['guard_ticks'] << shift}..{live['guard_timeout'] << shift} ticks): "
                f"{100 * sus.notes['guard_share'][k]:.0f} % of the tune in guards, "
                f"{tune['guard_timeouts']} timed out; " if live else "")
         print(f"sustained tune {k + 1}: {tune['end'] - tune['start']} ticks, {how}measured "
