@@ -172,6 +172,19 @@ def finished_guards(rows):
                    after[len(guard)][1])
 
 
+def select_inputs(rng, p_small=0.0, p_long=0.0, channels=0):
+    """``extra(cycle)`` for :func:`simulate`: random ``channel`` (with ``channels`` > 0),
+    ``small`` (with ``p_small`` > 0) and ``long`` (with ``p_long`` > 0) inputs each cycle."""
+    def extra(cycle):
+        x = {"channel": rng.randrange(channels)} if channels else {}
+        if p_small:
+            x["small"] = int(rng.random() < p_small)
+        if p_long:
+            x["long"] = int(rng.random() < p_long)
+        return x
+    return extra
+
+
 # (guard_ticks, guard_timeout, trip_ticks, fitness_bits), p_sample, p_start, p_flip
 RANDOM_SETS = [
     ((1, 1, 0, 4), 0.6, 0.05, 0.3),
@@ -467,14 +480,8 @@ def test_small_guards_rtl_matches_model_and_oracle(params, long_shift, small_shi
     # out after timeout << ks, unless ``long`` is high too (long wins)
     dut = LiveExperiment(*params, long_shift=long_shift, small_shift=small_shift)
     policy = RandomPolicy(11 + small_shift, 0.7, 0.04, 0.3, params[3])
-    rng = random.Random(small_shift)
-
-    def extra(cycle):
-        x = {"small": int(rng.random() < 0.5)}
-        if long_shift:
-            x["long"] = int(rng.random() < 0.3)
-        return x
-
+    extra = select_inputs(random.Random(small_shift), p_small=0.5,
+                          p_long=0.3 if long_shift else 0.0)
     rows = simulate(dut, policy, 6000, extra=extra)
     assert_model_agrees(dut, rows)
     g, timeout, trip, _ = params
@@ -523,16 +530,8 @@ def test_channel_guards_rtl_matches_model_and_oracle(params, shifts, long_shift,
     dut = LiveExperiment(*params, long_shift=long_shift, small_shift=small_shift,
                          channel_shifts=shifts)
     policy = RandomPolicy(23 + sum(shifts), 0.7, 0.04, 0.3, params[3])
-    rng = random.Random(len(shifts))
-
-    def extra(cycle):
-        x = {"channel": rng.randrange(len(shifts))}
-        if long_shift:
-            x["long"] = int(rng.random() < 0.3)
-        if small_shift:
-            x["small"] = int(rng.random() < 0.4)
-        return x
-
+    extra = select_inputs(random.Random(len(shifts)), p_small=0.4 if small_shift else 0.0,
+                          p_long=0.3 if long_shift else 0.0, channels=len(shifts))
     rows = simulate(dut, policy, 9000, extra=extra)
     assert_model_agrees(dut, rows)
     g, timeout, trip, _ = params
