@@ -47,6 +47,12 @@ class BlockState(enum.Enum, shape=2):
     TUNING = 3
 
 
+def _validate_tuners(owner, tuners, pid_blocks):
+    # more tuners than blocks could never all be busy: T <= M
+    return check_int(owner, "tuners", tuners, 1, pid_blocks,
+                     what=f"an integer in 1..pid_blocks (1..{pid_blocks})")
+
+
 def _validate(owner, channels, pid_blocks, gain_bits, t_o, settle, max_retunes):
     channels = check_int(owner, "channels", channels, 1, MAX_CHANNELS)
     pid_blocks = check_int(owner, "pid_blocks", pid_blocks, 1, channels,
@@ -217,12 +223,17 @@ class ControlBox(wiring.Component):
         If a parameter is out of its range.
     """
 
-    def __init__(self, channels=3, pid_blocks=1, gain_bits=4, t_o=64, settle=8, max_retunes=3):
+    def __init__(self, channels=3, pid_blocks=1, gain_bits=4, t_o=64, settle=8, max_retunes=3,
+                 tuners=1):
         (self._channels, self._pid_blocks, self._gain_bits, self._t_o, self._settle,
          self._max_retunes) = _validate("ControlBox", channels, pid_blocks, gain_bits, t_o,
                                         settle, max_retunes)
+        self._tuners = _validate_tuners("ControlBox", tuners, self._pid_blocks)
         n, m, b = self._channels, self._pid_blocks, self._gain_bits
         chan = range(max(n, 2))
+        port = Out(tuner_port_signature(n, b))
+        # T > 1: one load-code register per block, since two tuners may finish in one cycle
+        load = b if self._tuners == 1 else data.ArrayLayout(b, m)
         super().__init__({
             "assign": In(m),
             "channel": In(data.ArrayLayout(chan, m)),
@@ -236,10 +247,10 @@ class ControlBox(wiring.Component):
             "state": Out(data.ArrayLayout(BlockState, m)),
             "tuning": Out(m),
             "load": Out(m),
-            "load_kp": Out(b),
-            "load_ki": Out(b),
-            "load_kd": Out(b),
-            "tuner": Out(tuner_port_signature(n, b)),
+            "load_kp": Out(load),
+            "load_ki": Out(load),
+            "load_kd": Out(load),
+            "tuner": port if self._tuners == 1 else port.array(self._tuners),
         })
         # Observation signals (not ports): the latched channels and the FIFO, for testbenches
         # and the formal proofs (tb/verif/formal.py), which state properties over them.
@@ -249,6 +260,9 @@ class ControlBox(wiring.Component):
         self.queue = [Signal(range(max(m, 2)), name=f"queue{i}") for i in range(m)]
         #: Number of valid FIFO entries.
         self.count = Signal(range(m + 1), name="count")
+        #: Per block, the tuner that serves it while TUNING (T > 1 only; empty for T = 1).
+        self.owner = ([Signal(range(self._tuners), name=f"owner{i}") for i in range(m)]
+                      if self._tuners > 1 else [])
 
     channels = property(lambda self: self._channels, doc="Number of channels N.")
     pid_blocks = property(lambda self: self._pid_blocks, doc="Number of PID blocks M.")
@@ -256,11 +270,17 @@ class ControlBox(wiring.Component):
     t_o = property(lambda self: self._t_o, doc="Tier-1 time limit, in ticks.")
     settle = property(lambda self: self._settle, doc="Quiet ticks that mean settled.")
     max_retunes = property(lambda self: self._max_retunes, doc="Tunings before a fault.")
+    tuners = property(lambda self: self._tuners, doc="Number of tuner ports T.")
+
+    @property
+    def tuner_ports(self):
+        """The tuner ports as a list (one element for T = 1)."""
+        return [self.tuner] if self._tuners == 1 else [self.tuner[t] for t in range(self._tuners)]
 
     def model(self):
         """A fresh :class:`ControlBoxModel` with this component's parameters."""
         return ControlBoxModel(self._channels, self._pid_blocks, self._gain_bits, self._t_o,
-                               self._settle, self._max_retunes)
+                               self._settle, self._max_retunes, tuners=self._tuners)
 
     def elaborate(self, platform):
         m = Module()
@@ -278,23 +298,43 @@ class ControlBox(wiring.Component):
         queue, count = self.queue, self.count
         head = queue[0]
 
+        ports = self.tuner_ports
+        multi = len(ports) > 1
+        owner = self.owner
         tuning_any = Signal()
         grant = Signal()
         push = Signal(nb)
         for i in range(nb):
             m.d.comb += self.tuning[i].eq(self.state[i] == BlockState.TUNING)
-        m.d.comb += [
-            tuning_any.eq(self.tuning.any()),
-            grant.eq(~tuning_any & ~tuner.busy & (count != 0)),
-        ]
+        m.d.comb += tuning_any.eq(self.tuning.any())
+        if not multi:
+            m.d.comb += grant.eq(~tuning_any & ~tuner.busy & (count != 0))
+        else:
+            # A tuner is free when it is not busy and no block is TUNING on it; the head goes
+            # to the lowest-numbered free tuner, one grant per cycle (a FIFO that pops one
+            # entry a cycle stays a shift register).
+            free = Signal(len(ports))
+            pick = Signal(range(len(ports)))
+            for t, port in enumerate(ports):
+                held = 0
+                for i in range(nb):
+                    held = held | (self.tuning[i] & (owner[i] == t))
+                m.d.comb += free[t].eq(~port.busy & ~held)
+            for t in reversed(range(len(ports))):
+                with m.If(free[t]):
+                    m.d.comb += pick.eq(t)
+            m.d.comb += grant.eq(free.any() & (count != 0))
+            done_of = Array(p.done for p in ports)
+            improved_of = Array(p.improved for p in ports)
+            codes_of = [Array(getattr(p, k) for p in ports) for k in ("kp", "ki", "kd")]
 
         # Strobes are high for one cycle unless set again below.
         m.d.sync += [
             self.release.eq(0),
             self.fault.eq(0),
             self.load.eq(0),
-            tuner.start.eq(0),
         ]
+        m.d.sync += [p.start.eq(0) for p in ports]
 
         for i in range(nb):
             state = self.state[i]
@@ -338,32 +378,42 @@ class ControlBox(wiring.Component):
                             state.eq(BlockState.TUNING),
                             retunes[i].eq(retunes[i] + 1),
                         ]
+                        if multi:
+                            m.d.sync += owner[i].eq(pick)
                 with m.Case(BlockState.TUNING):
-                    with m.If(tuner.done):
+                    done_i = tuner.done if not multi else done_of[owner[i]]
+                    improved_i = tuner.improved if not multi else improved_of[owner[i]]
+                    with m.If(done_i):
                         m.d.sync += [
                             state.eq(BlockState.ACTIVE),
                             timer[i].eq(0),
                             quiet[i].eq(0),
                         ]
-                        with m.If(tuner.improved):
+                        with m.If(improved_i):
                             m.d.sync += self.load[i].eq(1)
+                            if multi:
+                                m.d.sync += [self.load_kp[i].eq(codes_of[0][owner[i]]),
+                                             self.load_ki[i].eq(codes_of[1][owner[i]]),
+                                             self.load_kd[i].eq(codes_of[2][owner[i]])]
 
-        # Tuner port: start with the head's channel and codes.
-        with m.If(grant):
-            m.d.sync += [
-                tuner.start.eq(1),
-                tuner.block.eq(head),
-                tuner.channel.eq(Array(chan)[head]),
-                tuner.init_kp.eq(self.cur_kp[head]),
-                tuner.init_ki.eq(self.cur_ki[head]),
-                tuner.init_kd.eq(self.cur_kd[head]),
-            ]
-        with m.If(tuner.done & tuning_any & tuner.improved):
-            m.d.sync += [
-                self.load_kp.eq(tuner.kp),
-                self.load_ki.eq(tuner.ki),
-                self.load_kd.eq(tuner.kd),
-            ]
+        # Tuner port: start with the head's channel and codes (on the picked tuner).
+        for t, port in enumerate(ports):
+            with m.If(grant if not multi else grant & (pick == t)):
+                m.d.sync += [
+                    port.start.eq(1),
+                    port.block.eq(head),
+                    port.channel.eq(Array(chan)[head]),
+                    port.init_kp.eq(self.cur_kp[head]),
+                    port.init_ki.eq(self.cur_ki[head]),
+                    port.init_kd.eq(self.cur_kd[head]),
+                ]
+        if not multi:
+            with m.If(tuner.done & tuning_any & tuner.improved):
+                m.d.sync += [
+                    self.load_kp.eq(tuner.kp),
+                    self.load_ki.eq(tuner.ki),
+                    self.load_kd.eq(tuner.kd),
+                ]
 
         # FIFO: pop the head on grant (shift down), then append this cycle's timeouts in
         # ascending block index behind the remaining entries.
@@ -426,27 +476,37 @@ class ControlBoxModel:
                "tuner_start", "tuner_channel", "tuner_block", "tuner_init_kp", "tuner_init_ki",
                "tuner_init_kd")
 
-    def __init__(self, channels=3, pid_blocks=1, gain_bits=4, t_o=64, settle=8, max_retunes=3):
+    def __init__(self, channels=3, pid_blocks=1, gain_bits=4, t_o=64, settle=8, max_retunes=3,
+                 tuners=1):
         (self.channels, self.pid_blocks, self.gain_bits, self.t_o, self.settle,
          self.max_retunes) = _validate("ControlBoxModel", channels, pid_blocks, gain_bits, t_o,
                                        settle, max_retunes)
+        self.tuners = _validate_tuners("ControlBoxModel", tuners, self.pid_blocks)
         self._chan_mask = (1 << (max(self.channels, 2) - 1).bit_length()) - 1
         self._code_mask = (1 << self.gain_bits) - 1
         self.reset()
 
     def reset(self):
         """Return to the reset state (all blocks IDLE, FIFO empty, all registers 0)."""
-        nb = self.pid_blocks
+        nb, nt = self.pid_blocks, self.tuners
         self.state = [BlockState.IDLE] * nb
         self.chan = [0] * nb
         self.timer = [0] * nb
         self.quiet = [0] * nb
         self.retunes = [0] * nb
+        self.owner = [0] * nb
         self.queue = []
         self.release = self.fault = self.load = 0
-        self.load_kp = self.load_ki = self.load_kd = 0
-        self.tuner_start = self.tuner_channel = self.tuner_block = 0
-        self.tuner_init_kp = self.tuner_init_ki = self.tuner_init_kd = 0
+        if nt == 1:
+            self.load_kp = self.load_ki = self.load_kd = 0
+            self.tuner_start = self.tuner_channel = self.tuner_block = 0
+            self.tuner_init_kp = self.tuner_init_ki = self.tuner_init_kd = 0
+        else:
+            self.load_kp, self.load_ki, self.load_kd = [0] * nb, [0] * nb, [0] * nb
+            self.tuner_start = 0
+            self.tuner_channel, self.tuner_block = [0] * nt, [0] * nt
+            self.tuner_init_kp, self.tuner_init_ki, self.tuner_init_kd = \
+                [0] * nt, [0] * nt, [0] * nt
 
     @property
     def tuning(self):
@@ -456,10 +516,13 @@ class ControlBoxModel:
         """The outputs of the current cycle, as a dict keyed by :attr:`OUTPUTS`.
 
         ``state`` is a list of :class:`BlockState`; the 1-bit per-block outputs are M-bit ints
-        (bit ``m`` = block ``m``); ``tuner_*`` are the ``tuner.*`` port members.
+        (bit ``m`` = block ``m``); ``tuner_*`` are the ``tuner.*`` port members. With T > 1
+        tuners ``tuner_start`` is a T-bit int (bit ``t`` = port ``t``), the other ``tuner_*``
+        are lists of T values and ``load_k*`` lists of M (one per block).
         """
-        return {key: (list(self.state) if key == "state" else getattr(self, key))
-                for key in self.OUTPUTS}
+        def copy(v):
+            return list(v) if isinstance(v, list) else v
+        return {key: copy(getattr(self, key)) for key in self.OUTPUTS}
 
     def step(self, *, assign=0, channel=None, out_of_band=0, tick=0, cur_kp=None, cur_ki=None,
              cur_kd=None, busy=0, done=0, kp=0, ki=0, kd=0, improved=0):
@@ -472,29 +535,38 @@ class ControlBoxModel:
         channel, cur_kp, cur_ki, cur_kd : sequence of int, optional
             Per-block values (default all 0).
         busy, done, kp, ki, kd, improved : int
-            The tuner's side of the port.
+            The tuner's side of the port. With T > 1 tuners: ``busy``, ``done`` and
+            ``improved`` are T-bit ints (bit ``t`` = port ``t``) and ``kp``, ``ki``, ``kd``
+            sequences of T codes.
 
         Returns
         -------
         dict
             :meth:`outputs` of the next cycle.
         """
-        nb = self.pid_blocks
+        nb, nt = self.pid_blocks, self.tuners
         zeros = [0] * nb
         channel = zeros if channel is None else channel
         cur_kp = zeros if cur_kp is None else cur_kp
         cur_ki = zeros if cur_ki is None else cur_ki
         cur_kd = zeros if cur_kd is None else cur_kd
         cm = self._code_mask
+        if nt == 1:
+            kp, ki, kd = [kp], [ki], [kd]
 
         tuning_any = any(s is BlockState.TUNING for s in self.state)
-        grant = not tuning_any and not (busy & 1) and bool(self.queue)
+        held = 0
+        for i, s in enumerate(self.state):
+            if s is BlockState.TUNING:
+                held |= 1 << self.owner[i]
+        free = [t for t in range(nt) if not (busy >> t) & 1 and not (held >> t) & 1]
+        grant = bool(free) and bool(self.queue)
+        pick = free[0] if free else 0
         head = self.queue[0] if self.queue else None
-        done = bool(done & 1)
-        improved = bool(improved & 1)
 
         release = fault = load = 0
         pushes = []
+        loads = {}
         for i in range(nb):
             s = self.state[i]
             tk = (tick >> i) & 1
@@ -524,23 +596,39 @@ class ControlBoxModel:
                 if grant and head == i:
                     self.state[i] = BlockState.TUNING
                     self.retunes[i] += 1
+                    self.owner[i] = pick
             else:  # TUNING
-                if done:
+                t = self.owner[i]
+                if (done >> t) & 1:
                     self.state[i] = BlockState.ACTIVE
                     self.timer[i] = self.quiet[i] = 0
-                    if improved:
+                    if (improved >> t) & 1:
                         load |= 1 << i
+                        loads[i] = t
 
         self.release, self.fault, self.load = release, fault, load
-        self.tuner_start = int(grant)
+        if nt == 1:
+            self.tuner_start = int(grant)
+            if grant:
+                self.tuner_block = head
+                self.tuner_channel = self.chan[head]
+                self.tuner_init_kp = cur_kp[head] & cm
+                self.tuner_init_ki = cur_ki[head] & cm
+                self.tuner_init_kd = cur_kd[head] & cm
+            if (done & 1) and tuning_any and (improved & 1):
+                self.load_kp, self.load_ki, self.load_kd = kp[0] & cm, ki[0] & cm, kd[0] & cm
+        else:
+            self.tuner_start = (1 << pick) if grant else 0
+            if grant:
+                self.tuner_block[pick] = head
+                self.tuner_channel[pick] = self.chan[head]
+                self.tuner_init_kp[pick] = cur_kp[head] & cm
+                self.tuner_init_ki[pick] = cur_ki[head] & cm
+                self.tuner_init_kd[pick] = cur_kd[head] & cm
+            for i, t in loads.items():
+                self.load_kp[i], self.load_ki[i], self.load_kd[i] = \
+                    kp[t] & cm, ki[t] & cm, kd[t] & cm
         if grant:
-            self.tuner_block = head
-            self.tuner_channel = self.chan[head]
-            self.tuner_init_kp = cur_kp[head] & cm
-            self.tuner_init_ki = cur_ki[head] & cm
-            self.tuner_init_kd = cur_kd[head] & cm
             self.queue.pop(0)
-        if done and tuning_any and improved:
-            self.load_kp, self.load_ki, self.load_kd = kp & cm, ki & cm, kd & cm
         self.queue.extend(pushes)
         return self.outputs()

@@ -5,6 +5,7 @@ d (clock cycles per tick, the largest of the channels) and a tuner that answers 
 L cycles after ``start`` (at most L), in cycles (derivation in :func:`hold_bound`)::
 
     Q = 1 + (M - 1)(L + 2)                          QUEUED cycles of one block, at most
+      (T tuners: 1 + ceil((M - T)/T)(L + 2) + (T - 1), :func:`queue_bound`)
     H = 2 + (R + 1) t_o d + R (Q + L + 1)           cycles a block holds one channel, at most
     D = waiting_bound(N, M, H)                      cycles a requesting channel waits, at most
       = (H + 1) ceil((N - 1)/M) + [(N - 1) % M == 0]     (M < N)
@@ -24,17 +25,28 @@ __all__ = ["queue_bound", "hold_bound", "service_bound", "pso_latency_bound",
            "accumulator_latency"]
 
 
-def queue_bound(pid_blocks, tuner_latency):
-    """Q: the longest a block stays QUEUED (cycles): ``1 + (M - 1)(L + 2)``.
+def queue_bound(pid_blocks, tuner_latency, tuners=1):
+    """Q: the longest a block stays QUEUED (cycles): ``1 + (M - 1)(L + 2)`` with one tuner.
 
     One tuner serves the FIFO in order; each block ahead costs at most one tune of L cycles
     plus the two cycles between a ``done`` and the next ``start`` (the block leaves TUNING in
-    the cycle after ``done``, the next grant is in that cycle and ``start`` one later).
+    the cycle after ``done``, the next grant is in that cycle and ``start`` one later). Exact
+    for T = 1 (reached).
+
+    With T tuners (:class:`~hdl.control_box.ControlBox` ``tuners``), ``1 + ceil((M - T)/T)
+    (L + 2) + (T - 1)``: of the M - 1 other blocks, T - 1 can hold tuners without delaying a
+    block at all, the others are served T at a time, each round one tuner period L + 2 long;
+    the control box grants one block per cycle, so tuners that come free in the same cycle
+    cost up to T - 1 cycles more. For T > 1 an upper bound: ``tests/test_control_box_tuners.py``
+    checks that no run exceeds it and reports the largest wait seen.
     """
-    return 1 + (pid_blocks - 1) * (tuner_latency + 2)
+    m, t, l2 = pid_blocks, tuners, tuner_latency + 2
+    if t == 1:
+        return 1 + (m - 1) * l2
+    return 1 + -(-(m - t) // t) * l2 + (t - 1)
 
 
-def hold_bound(t_o, max_retunes, pid_blocks, tuner_latency, sample_div=1):
+def hold_bound(t_o, max_retunes, pid_blocks, tuner_latency, sample_div=1, tuners=1):
     """H: the longest a block holds one channel (cycles its ``busy`` is high, assign to
     release inclusive).
 
@@ -51,15 +63,16 @@ def hold_bound(t_o, max_retunes, pid_blocks, tuner_latency, sample_div=1):
     channel is released earlier. It is reached exactly for M = 1, d = 1 by a channel that never
     settles (``tests/test_invariants.py``).
     """
-    q = queue_bound(pid_blocks, tuner_latency)
+    q = queue_bound(pid_blocks, tuner_latency, tuners)
     return 2 + (max_retunes + 1) * t_o * sample_div + max_retunes * (q + tuner_latency + 1)
 
 
-def service_bound(channels, pid_blocks, t_o, max_retunes, tuner_latency, sample_div=1):
+def service_bound(channels, pid_blocks, t_o, max_retunes, tuner_latency, sample_div=1,
+                  tuners=1):
     """D: the longest a requesting channel waits for a block (cycles), the allocator's
     :func:`~hdl.allocator.waiting_bound` with the control box's hold time
-    :func:`hold_bound`."""
-    h = hold_bound(t_o, max_retunes, pid_blocks, tuner_latency, sample_div)
+    :func:`hold_bound` (with T tuners, the hold time's queue waits are T-tuner ones)."""
+    h = hold_bound(t_o, max_retunes, pid_blocks, tuner_latency, sample_div, tuners)
     return waiting_bound(channels, pid_blocks, h)
 
 
