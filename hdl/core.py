@@ -229,6 +229,10 @@ class SwarmPidCore(wiring.Component):
         ``"pso"`` (default): the on-chip :class:`~hdl.pso_tuner.PsoTuner` serves the control
         box's queue. ``"external"`` brings the tuner port out as ``tuner`` instead (a testbench
         or an off-chip tuner drives it).
+    tuners : int
+        T, the number of tuner ports, 1..M (default 1, the paper's one shared tuner). T > 1
+        needs ``tuner="external"``: the control box hands the FIFO's head to the lowest free
+        tuner (:class:`~hdl.control_box.ControlBox`) and ``tuner`` is an array of T ports.
     pso : dict, optional
         :class:`~hdl.pso_tuner.PsoTuner` parameters (``particles``, ``iterations``, ``w``,
         ``seed``, ``skip_unmoved``, ...); default the ``paper`` preset. ``gain_bits`` and
@@ -338,7 +342,8 @@ class SwarmPidCore(wiring.Component):
     store_kp, store_ki, store_kd : Out(ArrayLayout(B, N))
         The per-channel gain store.
     tuner : Out(tuner_port_signature(N, B))
-        Control side of the tuner port (``tuner="external"`` only).
+        Control side of the tuner port (``tuner="external"`` only; with T > 1 tuners an
+        array of T ports, ``tuner[t]``).
     err_bit, ovs_bit : In(M)
         Per block, the 1-bit delta-sigma streams of ``|e|`` and of the held overshoot of the
         loop it closes (``tuner="pso"``, ``fitness="accumulator"``).
@@ -397,7 +402,7 @@ class SwarmPidCore(wiring.Component):
                  fitness="accumulator", window=256, beta_shift=0, alpha_shift=0,
                  fitness_bits=16, fault_retry=None, live_experiment=None, late_weights=False,
                  two_step=False, input_sync=DEFAULT_INPUT_SYNC,
-                 switch_regs=DEFAULT_SWITCH_REGS, stress_step=False):
+                 switch_regs=DEFAULT_SWITCH_REGS, stress_step=False, tuners=1):
         sample_div, initial_gains = check_core_params(channels, pid_blocks, gain_bits,
                                                       sample_div, initial_gains)
         self.input_sync = check_input_sync("SwarmPidCore", input_sync)
@@ -405,6 +410,11 @@ class SwarmPidCore(wiring.Component):
         self.fault_retry = resolve_fault_retry("SwarmPidCore", fault_retry, t_o)
         if tuner not in ("pso", "external"):
             raise ValueError(f"SwarmPidCore tuner must be 'pso' or 'external', not {tuner!r}")
+        if tuners != 1 and tuner != "external":
+            # T on-chip PSO tuners would each need their own experiment path (accumulator,
+            # live experiment, bridge port); only the external form is built.
+            raise ValueError(f"SwarmPidCore tuners={tuners!r} needs tuner='external' (the "
+                             f"on-chip PSO tuner is built once)")
         if fitness not in ("accumulator", "external"):
             raise ValueError(f"SwarmPidCore fitness must be 'accumulator' or 'external', "
                              f"not {fitness!r}")
@@ -447,7 +457,8 @@ class SwarmPidCore(wiring.Component):
         # and the CLI can report a bad t_o before anything is generated.
         self._allocator = Allocator(channels, pid_blocks)
         self._control = ControlBox(channels, pid_blocks, gain_bits, t_o=t_o, settle=settle,
-                                   max_retunes=max_retunes)
+                                   max_retunes=max_retunes, tuners=tuners)
+        self.tuners = tuners
         if live is not None:
             # after the control box: a bad settle (the bridge's default guard_ticks) is
             # reported as the control box's parameter
@@ -470,7 +481,8 @@ class SwarmPidCore(wiring.Component):
             "store_kd": Out(data.ArrayLayout(b, n)),
         }
         if tuner == "external":
-            members["tuner"] = Out(tuner_port_signature(n, b))
+            port = Out(tuner_port_signature(n, b))
+            members["tuner"] = port if tuners == 1 else port.array(tuners)
         else:
             t = self._pso
             if fitness == "accumulator":
@@ -703,13 +715,17 @@ class SwarmPidCore(wiring.Component):
             ]
             # A block that is handed a channel takes that channel's codes; a tuning result that
             # improves on them replaces them (the control box only loads improved results).
+            if ctrl.tuners == 1:
+                load = (ctrl.load_kp, ctrl.load_ki, ctrl.load_kd)
+            else:     # T tuners: one load-code register per block
+                load = (ctrl.load_kp[j], ctrl.load_ki[j], ctrl.load_kd[j])
             with mod.If(ctrl.load[j]):
-                mod.d.comb += [regs[j].load.eq(1), regs[j].load_kp.eq(ctrl.load_kp),
-                               regs[j].load_ki.eq(ctrl.load_ki), regs[j].load_kd.eq(ctrl.load_kd)]
+                mod.d.comb += [regs[j].load.eq(1), regs[j].load_kp.eq(load[0]),
+                               regs[j].load_ki.eq(load[1]), regs[j].load_kd.eq(load[2])]
                 for i in range(n):
                     with mod.If(chan == i):
-                        mod.d.sync += [store[i][0].eq(ctrl.load_kp), store[i][1].eq(ctrl.load_ki),
-                                       store[i][2].eq(ctrl.load_kd)]
+                        mod.d.sync += [store[i][0].eq(load[0]), store[i][1].eq(load[1]),
+                                       store[i][2].eq(load[2])]
             with mod.Elif(alloc.assign[j]):
                 mod.d.comb += regs[j].load.eq(1)
                 for i in range(n):
@@ -748,7 +764,11 @@ class SwarmPidCore(wiring.Component):
     def _external_tuner(self, mod, regs):
         """``tuner="external"``: the tuner port to the pins. The candidate codes never reach
         the core, so the block under tuning keeps showing its registers."""
-        connect(mod, wiring.flipped(self.tuner), self._control.tuner)
+        if self.tuners == 1:
+            connect(mod, wiring.flipped(self.tuner), self._control.tuner)
+        else:
+            for t in range(self.tuners):
+                connect(mod, wiring.flipped(self.tuner[t]), self._control.tuner[t])
         sw = self._sw
         for j in range(self.pid_blocks):
             kp, ki, kd = self._shown_codes(regs[j])
@@ -1020,7 +1040,7 @@ class SwarmPidCoreModel:
 
     def __init__(self, channels=3, pid_blocks=1, gain_bits=4, t_o=64, settle=8, max_retunes=3,
                  sample_div=1, initial_gains=None, fault_retry=None,
-                 input_sync=DEFAULT_INPUT_SYNC, switch_regs=DEFAULT_SWITCH_REGS):
+                 input_sync=DEFAULT_INPUT_SYNC, switch_regs=DEFAULT_SWITCH_REGS, tuners=1):
         from .allocator import AllocatorModel
         from .control_box import ControlBoxModel
         self.sample_div, self.initial_gains = check_core_params(
@@ -1034,7 +1054,8 @@ class SwarmPidCoreModel:
         # the synchroniser's flops are not reset (as in the RTL): a reset keeps what they hold
         self.sync_flops = [0] * self.input_sync     # [-1]: what the logic sees
         self.ctrl = ControlBoxModel(channels, pid_blocks, gain_bits, t_o=t_o, settle=settle,
-                                    max_retunes=max_retunes)
+                                    max_retunes=max_retunes, tuners=tuners)
+        self.tuners = tuners
         self.reset()
 
     def reset(self, out_of_band=None):
@@ -1078,7 +1099,9 @@ class SwarmPidCoreModel:
     def step(self, out_of_band, busy=0, done=0, kp=0, ki=0, kd=0, improved=0):
         """Apply ``out_of_band`` (N-bit mask) and the tuner's side of the port; advance a clock
         (with ``input_sync``, the logic sees the mask that entered the synchroniser
-        ``input_sync`` clocks earlier)."""
+        ``input_sync`` clocks earlier). With T > 1 tuners the port values are as
+        :meth:`ControlBoxModel.step` takes them (T-bit ``busy``/``done``/``improved``, lists of
+        T codes) and the ``tuner_*`` outputs as it gives them."""
         if self.input_sync:
             self.sync_flops, out_of_band = [out_of_band] + self.sync_flops[:-1], \
                 self.sync_flops[-1]
@@ -1096,7 +1119,8 @@ class SwarmPidCoreModel:
         new_regs = [list(r) for r in self.regs]
         for j, ch in enumerate(chans):
             if (c["load"] >> j) & 1:
-                codes = [c["load_kp"], c["load_ki"], c["load_kd"]]
+                codes = ([c["load_kp"], c["load_ki"], c["load_kd"]] if self.tuners == 1 else
+                         [c["load_kp"][j], c["load_ki"][j], c["load_kd"][j]])
                 new_regs[j] = codes
                 self.store[ch] = list(codes)
             elif (a["assign"] >> j) & 1:

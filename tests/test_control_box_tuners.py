@@ -165,7 +165,7 @@ def simulate(params, system, cycles):
     """RTL and model side by side for ``cycles`` cycles, all outputs equal every cycle."""
     dut = ControlBox(**params)
     model = dut.model()
-    nb, b = dut.pid_blocks, dut.gain_bits
+    b = dut.gain_bits
     cw = (max(dut.channels, 2) - 1).bit_length()
     ports = dut.tuner_ports
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from tb.io.atomic import atomic_path, atomic_write
 
-__all__ = ["csv_texts", "write_outputs", "study_figure", "seeds_text"]
+__all__ = ["csv_text", "csv_texts", "write_outputs", "study_figure", "seeds_text"]
 
 
 def _csv_text(rows):
@@ -27,6 +27,10 @@ def _csv_text(rows):
     for r in rows:
         w.writerow({k: _fmt_csv(r.get(k)) for k in fields})
     return buf.getvalue()
+
+
+#: The CSV text of a list of row dicts (the union of their keys as columns, in order).
+csv_text = _csv_text
 
 
 def _fmt_csv(v):

@@ -79,7 +79,17 @@ class CoreProbe(Elaboratable):
             v = Value.cast(getattr(core, name))
             fields.append((name, len(v), None))
             values.append(v)
-        if core.tuner_kind == "external":
+        if core.tuner_kind == "external" and core.tuners > 1:
+            # T ports: ``tuner_start`` a T-bit word, the others one element per port (the
+            # form of ControlBoxModel's outputs)
+            ports = [core.tuner[t] for t in range(core.tuners)]
+            for name in _EXTERNAL:
+                parts = [Value.cast(getattr(p, name)) for p in ports]
+                count = None if name == "start" else core.tuners
+                fields.append(("tuner_" + name, len(parts[0]) if count else core.tuners,
+                               count))
+                values.append(Cat(*parts))
+        elif core.tuner_kind == "external":
             for name in _EXTERNAL:
                 v = Value.cast(getattr(core.tuner, name))
                 fields.append(("tuner_" + name, len(v), None))

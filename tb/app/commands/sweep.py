@@ -12,7 +12,10 @@ search above; tuning cost; the core's iCE40 LUT4 / flip-flop counts from Yosys w
 ``memo`` (plant experiments vs the size of the tuner's fitness memo), ``family`` (each of
 ``--presets`` on a half of the seeded plant family, ``--family-seed``/``--family-size``/
 ``--half``: hit rate per plant, kind and half; ``sweep_family_kinds.csv`` beside the usual
-files). The particles and iterations studies run the preset without its experiment budget.
+files), ``architecture`` (N channels, M PID blocks, T tuners: waits for a block against the
+derived bound, time out of band, tuner use, iCE40 LUT4 / RAM40; ``--channels``,
+``--pid-blocks``, ``--tuners``; :mod:`tb.studies.architecture`). The particles and iterations
+studies run the preset without its experiment budget.
 Every tune starts from ``--init``.
 
 Runs on the local cores (a process pool, progress on stderr) or, with ``--scheduler``, on a
@@ -31,10 +34,18 @@ from tb.io.progress import Progress
 from tb.studies.sweep import (DEFAULT_BITS, DEFAULT_FAMILY_PRESETS, DEFAULT_ITERATIONS,
                               DEFAULT_MEMO_BITS, DEFAULT_PARTICLES, FAMILY_HALVES, STUDIES,
                               SweepConfig, run_sweep, summary_text, write_outputs)
+from tb.studies.architecture import ArchitectureConfig, configurations, run_architecture
+from tb.studies.architecture_outputs import architecture_text, write_architecture_outputs
+from tb.studies.executors import execute
 from tb.studies.tuner_runs import DEFAULT_INIT
 from tb.studies.tuning import parse_plant
 
 __all__ = ["add_arguments", "run"]
+
+
+#: The architecture study's defaults (the issue's 4, 8, 16 channels, 1, 2, 4 blocks, 1, 2
+#: tuners).
+ARCH_DEFAULTS = ArchitectureConfig()
 
 
 def _names(text):
@@ -92,18 +103,20 @@ def add_arguments(parser):
     """The ``sweep`` command's options."""
     parser.add_argument("--study", type=_names, default=("particles",), metavar="NAMES",
                         help="comma-separated: particles, iterations, bits, presets, "
-                             "convergence, memo, family, or all. Cost as shipped, with "
-                             "--jobs 1 on a 2-core machine: 3-5 s each, family 16 s, bits "
+                             "convergence, memo, family, architecture, or all. Cost as shipped, "
+                             "with --jobs 1 on a 2-core machine: 3-5 s each, family 16 s, bits "
                              "~9 min (above --table-max-bits its codes are simulated on demand, "
-                             "not tabled)")
+                             "not tabled), architecture ~1 min with --no-synth and several "
+                             "more for its Yosys runs")
     parser.add_argument("--plants", type=plant_list, default=("motor", "thermal", "gyro"),
                         metavar="PLANTS",
                         help="comma-separated plant specs, e.g. 'motor,tf:1;1,3,3,1,gyro' "
                              "(quoted: a semicolon ends a shell command); a tf: plant's "
                              "coefficients run up to the next plant name or tf: (see tune "
                              "--help for tf:)")
-    parser.add_argument("--seeds", type=int, default=20, metavar="N",
-                        help="seeds per configuration")
+    parser.add_argument("--seeds", type=int, default=None, metavar="N",
+                        help="seeds per configuration (default: 20; the architecture "
+                             "study's random scenario 5)")
     parser.add_argument("--seed-start", type=int, default=1, metavar="S",
                         help="first LFSR seed")
     add_preset_argument(parser, default="fast",
@@ -131,6 +144,14 @@ def add_arguments(parser):
     family.add_argument("--presets", type=_names, default=DEFAULT_FAMILY_PRESETS,
                         metavar="NAMES", help="comma-separated tuner presets of the family "
                                               "study")
+    arch = parser.add_argument_group("architecture study (tb/studies/architecture.py)")
+    arch.add_argument("--channels", type=int_list, default=ARCH_DEFAULTS.channels,
+                      metavar="LIST", help="channel counts N (1..16)")
+    arch.add_argument("--pid-blocks", type=int_list, default=ARCH_DEFAULTS.pid_blocks,
+                      metavar="LIST", help="PID block counts M (combinations with M > N are "
+                                           "skipped)")
+    arch.add_argument("--tuners", type=int_list, default=ARCH_DEFAULTS.tuners, metavar="LIST",
+                      help="tuner counts T (combinations with T > M are skipped)")
     parser.add_argument("--table-max-bits", type=int, default=6, metavar="B",
                         help="largest bit count with a full fitness table (above: local "
                              "optimum search and lazily simulated fitness)")
@@ -159,9 +180,37 @@ def add_arguments(parser):
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
+def _architecture_config(args, studies):
+    """The architecture study's config, or None when ``studies`` do not include it; its
+    options given without it are an error (a choice the run would silently ignore)."""
+    given = [opt for opt, key in (("--channels", "channels"), ("--pid-blocks", "pid_blocks"),
+                                  ("--tuners", "tuners"))
+             if getattr(args, key) is not getattr(ARCH_DEFAULTS, key)]
+    if "architecture" not in studies:
+        if given:
+            raise UsageError(f"{given[0]} is an option of the architecture study, which "
+                             f"--study does not include")
+        return None
+    for key, lo, hi in (("channels", 1, 16), ("pid_blocks", 1, 16), ("tuners", 1, 16)):
+        for v in getattr(args, key):
+            if not lo <= v <= hi:
+                raise UsageError(f"--{key.replace('_', '-')} must be integers in {lo}..{hi}, "
+                                 f"not {v}")
+    seeds = 5 if args.seeds is None else args.seeds
+    if not 1 <= seeds <= 1000:
+        raise UsageError(f"--seeds must be in 1..1000 for the architecture study, not {seeds}")
+    cfg = ArchitectureConfig(channels=args.channels, pid_blocks=args.pid_blocks,
+                             tuners=args.tuners, seeds=seeds, seed_start=args.seed_start,
+                             preset=args.preset, synth=not args.no_synth)
+    if not configurations(cfg):
+        raise UsageError("no configuration of --channels, --pid-blocks, --tuners has "
+                         "M <= N and T <= M")
+    return cfg
+
+
 def run(args):
     """Run the studies of ``args.study`` and write their files; return the exit status."""
-    studies = STUDIES if args.study == ("all",) else args.study
+    studies = STUDIES + ("architecture",) if args.study == ("all",) else args.study
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs must be >= 1, not {args.jobs}")
     if args.jobs is not None and args.jobs > _max_jobs():
@@ -175,33 +224,53 @@ def run(args):
         raise UsageError("--presets chooses the tuner presets of the family study, which "
                          "--study does not include; the presets study always compares every "
                          "preset")
+    arch = _architecture_config(args, studies)
+    tuner_studies = tuple(s for s in studies if s != "architecture")
     for p in args.plants:
         parse_plant(p)          # one-line error for an unknown or malformed plant
-    cfg = SweepConfig(studies=studies, plants=args.plants, seeds=args.seeds,
-                      seed_start=args.seed_start, preset=args.preset,
-                      particles=args.particles, iterations=args.iterations, bits=args.bits,
-                      memo_bits=args.memo_bits,
-                      fixed_iterations=args.fixed_iterations,
-                      table_max_bits=args.table_max_bits, lazy_seeds=args.lazy_seeds,
-                      controller=args.controller, parts=args.parts, synth=not args.no_synth,
-                      init_codes=args.init, family_seed=args.family_seed,
-                      family_size=args.family_size, half=args.half, presets=args.presets)
-    sets = _files(cfg.studies, not args.no_plots)
+    cfg = None
+    if tuner_studies or arch is None:
+        cfg = SweepConfig(studies=tuner_studies, plants=args.plants,
+                          seeds=20 if args.seeds is None else args.seeds,
+                          seed_start=args.seed_start, preset=args.preset,
+                          particles=args.particles, iterations=args.iterations,
+                          bits=args.bits, memo_bits=args.memo_bits,
+                          fixed_iterations=args.fixed_iterations,
+                          table_max_bits=args.table_max_bits, lazy_seeds=args.lazy_seeds,
+                          controller=args.controller, parts=args.parts,
+                          synth=not args.no_synth, init_codes=args.init,
+                          family_seed=args.family_seed, family_size=args.family_size,
+                          half=args.half, presets=args.presets)
+    sets = _files(cfg.studies if cfg is not None else (), not args.no_plots)
+    if arch is not None:
+        sets.update(_files(("architecture",), not args.no_plots))
     # the lock and a writable --out before any work; the files replace the studies' earlier
     # ones as one set (tb/io/output_set.py)
     client = _connect(args.scheduler) if args.scheduler else None
+    texts = []
     try:
         with OutputSet(args.out) as outs:
             outs.prepare(name for names in sets.values() for name in names)
             progress = Progress(None if args.quiet else sys.stderr, label="sweep: ")
-            result = run_sweep(cfg, jobs=args.jobs, scheduler=client, progress=progress)
-            staged = write_outputs(result, outs.new, plots=not args.no_plots)
+            staged = []
+            if cfg is not None:
+                result = run_sweep(cfg, jobs=args.jobs, scheduler=client, progress=progress)
+                staged += write_outputs(result, outs.new, plots=not args.no_plots)
+                texts.append(summary_text(result))
+            if arch is not None:
+                def run_tasks(fn, tasks, label=""):
+                    return execute(fn, tasks, jobs=args.jobs, scheduler=client,
+                                   progress=progress, label=label)
+                result = run_architecture(arch, run_tasks, progress=progress)
+                staged += write_architecture_outputs(result, outs.new,
+                                                     plots=not args.no_plots)
+                texts.append(architecture_text(result))
             outs.commit(_by_study(staged, sets))
     finally:
         if client is not None:
             client.close()
     paths = [outs.final(os.path.basename(p)) for p in staged]
-    print(summary_text(result))
+    print("\n\n".join(texts))
     if not args.quiet:
         for p in paths:
             print(f"wrote {p}", file=sys.stderr)
