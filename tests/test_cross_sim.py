@@ -108,7 +108,8 @@ def test_a_testbench_that_raises_in_the_simulator_is_reported_by_job(simulator, 
 def test_bundle_holds_each_designs_own_verilog():
     x = CrossSim("icarus", JOBS)
     kinds = [job.design for job in JOBS]
-    assert len(x.bundle.texts) == len({repr(k) for k in kinds}) == 9
+    # 10 designs: core_tuners (two tuner ports) is the tenth
+    assert len(x.bundle.texts) == len({repr(k) for k in kinds}) == 10
     for (kind, params), module, text in zip(
             [d for d in dict((repr(k), k) for k in kinds).values()], x.bundle.modules,
             x.bundle.texts):

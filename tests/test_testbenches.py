@@ -175,8 +175,8 @@ def test_core_random_covers_the_whole_flow(streams):
 
 def test_every_stream_passes_the_invariant_checkers(streams):
     for name, s in streams.items():
-        blocks = TESTBENCHES[name].dut_params().get("pid_blocks", 1)
-        check_stream(s, blocks)
+        params = TESTBENCHES[name].dut_params()
+        check_stream(s, params.get("pid_blocks", 1), params.get("tuners", 1))
 
 
 def test_bulk_ticks_sample_the_same_states_as_the_model():
@@ -310,7 +310,7 @@ def test_check_stream_rejects_impossible_state_changes(streams):
     with pytest.raises(InvariantError, match="ACTIVE -> TUNING is not a control-box"):
         check_stream(_mutated(s, i, T(18, "ctrl", "state", block=0, state="TUNING",
                                       prev="ACTIVE")), 1)
-    with pytest.raises(InvariantError, match="more than one block is TUNING"):
+    with pytest.raises(InvariantError, match=r"more than 1 block\(s\) TUNING \(1 tuner\(s\)\)"):
         check_stream([T(c, "ctrl", "state", block=b, state=n, prev=p)
                       for c, b, p, n in [(1, 0, "IDLE", "ACTIVE"), (1, 1, "IDLE", "ACTIVE"),
                                          (2, 0, "ACTIVE", "QUEUED"), (2, 1, "ACTIVE", "QUEUED"),

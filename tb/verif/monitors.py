@@ -245,16 +245,22 @@ class StrobeMonitor(Monitor):
                 self.emit(self.kind, **{self.index_name: m}, **more)
 
 
-def core_monitors(be, channels, pid_blocks, gain_bits, log=None, tuner_prefix="tuner__"):
+def core_monitors(be, channels, pid_blocks, gain_bits, log=None, tuner_prefix="tuner__",
+                  tuners=1):
     """The standard monitor set of :class:`~hdl.core.SwarmPidCore` (``tuner="external"``),
     all emitting into one log, in a fixed order (so streams from different backends line up).
+    With ``tuners`` > 1 one tuner-port monitor per port (``tuner__<t>__``, source
+    ``tuner<t>``).
     """
     log = TransactionLog() if log is None else log
+    ports = ([TunerPortMonitor(be, log, prefix=tuner_prefix)] if tuners == 1 else
+             [TunerPortMonitor(be, log, prefix=f"{tuner_prefix}{t}__", source=f"tuner{t}")
+              for t in range(tuners)])
     return [
         AllocatorMonitor(be, channels, pid_blocks, log),
         ControlStateMonitor(be, pid_blocks, log),
         GainMonitor(be, pid_blocks, gain_bits, log),
         StoreMonitor(be, channels, gain_bits, log),
-        TunerPortMonitor(be, log, prefix=tuner_prefix),
+        *ports,
         FaultMonitor(be, channels, log),
     ]

@@ -133,19 +133,30 @@ class ControlBoxAdapter(ModelAdapter):
             **{k: inputs["tuner__" + k] for k in _TUNER_IN})
 
 
+def tuner_prefixes(tuners):
+    """Port-name prefixes of the core's tuner ports: ``["tuner__"]`` for one tuner,
+    ``["tuner__0__", ...]`` for T > 1 (the flattened array member)."""
+    return ["tuner__"] if tuners == 1 else [f"tuner__{t}__" for t in range(tuners)]
+
+
 class CoreAdapter(ModelAdapter):
     """:class:`~hdl.core.SwarmPidCoreModel` as the ports of :class:`~hdl.core.SwarmPidCore`
     with ``tuner="external"``, the plain core (:data:`~hdl.core.PLAIN_CORE`) as the
-    testbenches build it."""
+    testbenches build it (``tuners`` > 1: one set of tuner ports per tuner)."""
 
     inputs = ("out_of_band",) + tuple("tuner__" + k for k in _TUNER_IN)
 
     def __init__(self, channels=3, pid_blocks=1, gain_bits=4, t_o=64, settle=8, max_retunes=3,
-                 sample_div=1, initial_gains=None, fault_retry=0, model=None):
-        self.n, self.m, self.b = channels, pid_blocks, gain_bits
+                 sample_div=1, initial_gains=None, fault_retry=0, tuners=1, model=None):
+        self.n, self.m, self.b, self.t = channels, pid_blocks, gain_bits, tuners
         self.model = model or SwarmPidCoreModel(channels, pid_blocks, gain_bits, t_o, settle,
                                                 max_retunes, sample_div, initial_gains,
-                                                fault_retry=fault_retry, **PLAIN_CORE)
+                                                fault_retry=fault_retry, tuners=tuners,
+                                                **PLAIN_CORE)
+        self.prefixes = tuner_prefixes(tuners)
+        if tuners > 1:
+            self.inputs = ("out_of_band",) + tuple(p + k for p in self.prefixes
+                                                   for k in _TUNER_IN)
 
     def outputs(self):
         o = self.model.outputs()
@@ -156,12 +167,26 @@ class CoreAdapter(ModelAdapter):
                "tick": o["tick"], "faulted": o["faulted"],
                "store_kp": pack(o["store_kp"], b), "store_ki": pack(o["store_ki"], b),
                "store_kd": pack(o["store_kd"], b)}
-        for k in _TUNER_OUT:
-            out["tuner__" + k] = o["tuner_" + k]
+        if self.t == 1:
+            for k in _TUNER_OUT:
+                out["tuner__" + k] = o["tuner_" + k]
+            return out
+        for t, p in enumerate(self.prefixes):
+            out[p + "start"] = (o["tuner_start"] >> t) & 1
+            for k in _TUNER_OUT[1:]:
+                out[p + k] = o["tuner_" + k][t]
         return out
 
     def step(self, inputs):
-        self.model.step(inputs["out_of_band"], **{k: inputs["tuner__" + k] for k in _TUNER_IN})
+        if self.t == 1:
+            self.model.step(inputs["out_of_band"],
+                            **{k: inputs["tuner__" + k] for k in _TUNER_IN})
+            return
+        ps = self.prefixes
+        bits = {k: sum(inputs[p + k] << t for t, p in enumerate(ps))
+                for k in ("busy", "done", "improved")}
+        codes = {k: [inputs[p + k] for p in ps] for k in ("kp", "ki", "kd")}
+        self.model.step(inputs["out_of_band"], **bits, **codes)
 
 
 class LockstepScoreboard:
@@ -281,13 +306,14 @@ class ExclusivityChecker:
 
 
 class StateChecker:
-    """Control-box state changes follow the documented edges; at most one block TUNING."""
+    """Control-box state changes follow the documented edges; at most ``tuners`` blocks
+    TUNING (one per tuner)."""
 
     EDGES = {("IDLE", "ACTIVE"), ("ACTIVE", "IDLE"), ("ACTIVE", "QUEUED"),
              ("QUEUED", "TUNING"), ("TUNING", "ACTIVE")}
 
-    def __init__(self, pid_blocks, source="ctrl"):
-        self.source = source
+    def __init__(self, pid_blocks, source="ctrl", tuners=1):
+        self.source, self.tuners = source, tuners
         self.state = ["IDLE"] * pid_blocks
 
     def __call__(self, t):
@@ -300,8 +326,9 @@ class StateChecker:
         if (old, new) not in self.EDGES:
             raise InvariantError(f"{t}: {old} -> {new} is not a control-box transition")
         self.state[b] = new
-        if self.state.count(BlockState.TUNING.name) > 1:
-            raise InvariantError(f"{t}: more than one block is TUNING (one tuner)")
+        if self.state.count(BlockState.TUNING.name) > self.tuners:
+            raise InvariantError(f"{t}: more than {self.tuners} block(s) TUNING "
+                                 f"({self.tuners} tuner(s))")
 
 
 class FairnessChecker:
@@ -346,10 +373,10 @@ class FairnessChecker:
                 self.since[ch] = None        # gave up waiting: the bound restarts
 
 
-def check_stream(transactions, pid_blocks):
+def check_stream(transactions, pid_blocks, tuners=1):
     """Run the transaction-level invariant checkers over a recorded stream; raise
     :class:`InvariantError` at the first violation."""
-    checkers = [ExclusivityChecker(pid_blocks), StateChecker(pid_blocks)]
+    checkers = [ExclusivityChecker(pid_blocks), StateChecker(pid_blocks, tuners=tuners)]
     for t in transactions:
         for chk in checkers:
             chk(t)

@@ -59,14 +59,14 @@ DUT_PARAMS = {
     "allocator": ("channels", "pid_blocks"),
     "control_box": ("channels", "pid_blocks", "gain_bits", "t_o", "settle", "max_retunes"),
     "core": ("channels", "pid_blocks", "gain_bits", "t_o", "settle", "max_retunes",
-             "sample_div", "initial_gains", "fault_retry"),
+             "sample_div", "initial_gains", "fault_retry", "tuners"),
 }
 
 
 #: Design parameters added after the first testbenches, with the value that leaves them out
 #: (the design's default). The testbenches pass ``fault_retry`` (0 unless they test the retry)
 #: explicitly, as the core's default is a retry after 4 x t_o.
-OPTIONAL_PARAMS = {"core": {"fault_retry": None}}
+OPTIONAL_PARAMS = {"core": {"fault_retry": None, "tuners": 1}}
 
 
 def _core_external(**params):
@@ -437,6 +437,33 @@ async def core_random(be, channels=3, pid_blocks=2, gain_bits=4, t_o=9, settle=2
     states = {t.get("state") for t in log if t.source == "ctrl"}
     return _end(loop, log, tuner_jobs=len(tuner.jobs),
                 states=sorted(states | {BlockState.IDLE.name}))
+
+
+@testbench("core")
+async def core_tuners(be, channels=6, pid_blocks=3, gain_bits=4, t_o=9, settle=2,
+                      max_retunes=2, sample_div=1, initial_gains=None, fault_retry=0,
+                      tuners=2, seed=11, p_start=0.03, p_stop=0.03, p_improve=0.7,
+                      latencies=(13, 9), cycles=1500):
+    """T tuners (issue 18): bursty disturbances on six channels, three blocks, two tuner ports
+    each played by a fake tuner of its own latency; the whole core against its model and the
+    invariants, as :func:`core_random` does for one tuner."""
+    n, m, b = channels, pid_blocks, gain_bits
+    dut = dut_params_from("core", locals())
+    loop = CycleLoop(be)
+    log = TransactionLog()
+
+    def monitors(src, lg):
+        return core_monitors(src, n, m, b, lg, tuners=tuners)
+
+    loop.add_monitor(*monitors(loop.be, log))
+    BurstyDriver(loop, "out_of_band", n, seed, p_start, p_stop)
+    fakes = [FakeTuner(loop, b, latencies[t % len(latencies)], seed + 1 + t,
+                       p_improve=p_improve, prefix=f"tuner__{t}__") for t in range(tuners)]
+    log.subscribe(ExclusivityChecker(m))
+    log.subscribe(StateChecker(m, tuners=tuners))
+    loop.add_checker(LockstepScoreboard(loop.be, CoreAdapter(**dut), monitors, log))
+    await loop.run(cycles)
+    return _end(loop, log, **{f"tuner{t}_jobs": len(f.jobs) for t, f in enumerate(fakes)})
 
 
 @testbench("core")
