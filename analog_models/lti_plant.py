@@ -34,10 +34,10 @@ class LtiPlant(Plant):
     output_range : (float, float) or None
         If given, the output is clipped to it (a sensor's swing); default no clipping.
 
-    Notes
-    -----
-    The disturbance input ``input_disturbance`` adds to the plant input after the dead time
-    (a load disturbance); its nominal value is 0.
+    input_disturbance : float
+        The disturbance input's set value: it adds to the plant input after the dead time (a
+        load disturbance, in the input's units); default 0. A scenario changes it
+        (``with_params(input_disturbance=-0.3)``).
 
     Raises
     ------
@@ -48,7 +48,7 @@ class LtiPlant(Plant):
     """
 
     def __init__(self, system, dead_time=0.0, input_range=(-math.inf, math.inf),
-                 output_range=None):
+                 output_range=None, input_disturbance=0.0):
         import control
         c = "LtiPlant"
         if isinstance(system, tuple) and len(system) == 2:
@@ -73,11 +73,22 @@ class LtiPlant(Plant):
         self.input_range = _range(c, "input_range", input_range, allow_inf=True)
         self.output_range = None if output_range is None else _range(c, "output_range",
                                                                      output_range)
+        if isinstance(input_disturbance, bool) or not isinstance(input_disturbance,
+                                                                 (int, float, np.floating,
+                                                                  np.integer)) \
+                or not math.isfinite(input_disturbance):
+            raise ValueError(f"{c} input_disturbance must be a finite number, not "
+                             f"{input_disturbance!r}")
+        self.input_disturbance = float(input_disturbance)
 
     @property
     def parameters(self):
         return {"system": self.system, "dead_time": self.dead_time,
-                "input_range": self.input_range, "output_range": self.output_range}
+                "input_range": self.input_range, "output_range": self.output_range,
+                "input_disturbance": self.input_disturbance}
+
+    def nominal_disturbance(self):
+        return np.array([self.input_disturbance])
 
     def linear_model(self):
         s = self._ss
@@ -105,3 +116,19 @@ class LtiPlant(Plant):
 
     def __repr__(self):
         return f"LtiPlant({self.system!r}, dead_time={self.dead_time!r})"
+
+    def __reduce__(self):
+        # python-control's systems hold lambdas and do not pickle; a plant travels to a
+        # simulator process (the bridge's Verilog backends) as its state-space matrices
+        s = self._ss
+        mats = tuple(np.asarray(m, float).tolist() for m in (s.A, s.B, s.C, s.D))
+        return (_rebuild, (mats, self.dead_time, self.input_range, self.output_range,
+                           self.input_disturbance))
+
+
+def _rebuild(mats, dead_time, input_range, output_range, input_disturbance):
+    """An :class:`LtiPlant` from its state-space matrices (unpickling)."""
+    import control
+    return LtiPlant(control.ss(*(np.asarray(m, float) for m in mats)), dead_time=dead_time,
+                    input_range=input_range, output_range=output_range,
+                    input_disturbance=input_disturbance)

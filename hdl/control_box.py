@@ -282,6 +282,28 @@ class ControlBox(wiring.Component):
         return ControlBoxModel(self._channels, self._pid_blocks, self._gain_bits, self._t_o,
                                self._settle, self._max_retunes, tuners=self._tuners)
 
+    def _pick_tuner(self, m, grant):
+        """T > 1: drive ``grant``; return the picked tuner and the ports' answers indexed by
+        tuner. A tuner is free when it is not busy and no block is TUNING on it; the head goes
+        to the lowest-numbered free tuner, one grant per cycle (a FIFO that pops one entry a
+        cycle stays a shift register)."""
+        ports, owner, nb = self.tuner_ports, self.owner, self._pid_blocks
+        free = Signal(len(ports))
+        pick = Signal(range(len(ports)))
+        for t, port in enumerate(ports):
+            held = 0
+            for i in range(nb):
+                held = held | (self.tuning[i] & (owner[i] == t))
+            m.d.comb += free[t].eq(~port.busy & ~held)
+        for t in reversed(range(len(ports))):
+            with m.If(free[t]):
+                m.d.comb += pick.eq(t)
+        m.d.comb += grant.eq(free.any() & (self.count != 0))
+        done_of = Array(p.done for p in ports)
+        improved_of = Array(p.improved for p in ports)
+        codes_of = [Array(getattr(p, k) for p in ports) for k in ("kp", "ki", "kd")]
+        return pick, done_of, improved_of, codes_of
+
     def elaborate(self, platform):
         m = Module()
         nb = self._pid_blocks
@@ -310,23 +332,7 @@ class ControlBox(wiring.Component):
         if not multi:
             m.d.comb += grant.eq(~tuning_any & ~tuner.busy & (count != 0))
         else:
-            # A tuner is free when it is not busy and no block is TUNING on it; the head goes
-            # to the lowest-numbered free tuner, one grant per cycle (a FIFO that pops one
-            # entry a cycle stays a shift register).
-            free = Signal(len(ports))
-            pick = Signal(range(len(ports)))
-            for t, port in enumerate(ports):
-                held = 0
-                for i in range(nb):
-                    held = held | (self.tuning[i] & (owner[i] == t))
-                m.d.comb += free[t].eq(~port.busy & ~held)
-            for t in reversed(range(len(ports))):
-                with m.If(free[t]):
-                    m.d.comb += pick.eq(t)
-            m.d.comb += grant.eq(free.any() & (count != 0))
-            done_of = Array(p.done for p in ports)
-            improved_of = Array(p.improved for p in ports)
-            codes_of = [Array(getattr(p, k) for p in ports) for k in ("kp", "ki", "kd")]
+            pick, done_of, improved_of, codes_of = self._pick_tuner(m, grant)
 
         # Strobes are high for one cycle unless set again below.
         m.d.sync += [
@@ -415,8 +421,13 @@ class ControlBox(wiring.Component):
                     self.load_kd.eq(tuner.kd),
                 ]
 
-        # FIFO: pop the head on grant (shift down), then append this cycle's timeouts in
-        # ascending block index behind the remaining entries.
+        self._fifo(m, grant, push)
+        return m
+
+    def _fifo(self, m, grant, push):
+        """FIFO: pop the head on grant (shift down), then append this cycle's timeouts in
+        ascending block index behind the remaining entries."""
+        nb, queue, count = self._pid_blocks, self.queue, self.count
         base = Signal(range(nb + 1))
         m.d.comb += base.eq(count - grant)
         with m.If(grant):
@@ -433,8 +444,6 @@ class ControlBox(wiring.Component):
         for i in range(nb):
             total = total + push[i]
         m.d.sync += count.eq(total)
-
-        return m
 
 
 class ControlBoxModel:

@@ -162,6 +162,16 @@ BAD = [
     ('{"events": [], "duration": 5, "preset": ["fast"]}', "preset: unknown preset ['fast']"),
     ('{"events": [], "duration": 5, "channels": ["motor", "motor"]}',
      "channels: 'motor' appears twice"),
+    ('{"events": [], "duration": 5, "channels": ["motor", "m=motor", "m=gyro"]}',
+     "channels: 'm' appears twice"),
+    ('{"events": [], "duration": 5, "channels": ["motor", "2lag=tf:1;1,1"]}',
+     "channels[1]: label '2lag' must be 1..32 letters, digits or '_' starting with a letter"),
+    ('{"events": [], "duration": 5, "channels": ["motor", "lag=tf:1;0"]}',
+     "channels[1]: malformed plant 'tf:1;0': the denominator is zero"),
+    ('{"events": [{"at": 1, "channel": "lag", "disturbance": "load"}], "duration": 5, '
+     '"channels": ["lag=tf:1;1,1"]}',
+     "events[0].disturbance: lag has no named disturbances: give a table of plant parameters "
+     "such as {input_disturbance = -0.3}"),
     ('{"events": [], "duration": 5, "pso": {"owner": "x"}}', "pso.owner: unknown tuner"),
     ('{"events": [], "duration": 5, "pso": {"particles": 0}}',
      "pso: PsoTuner particles must be an integer in 1..64, not 0"),

@@ -8,8 +8,12 @@ A scenario file is JSON (``.json``) or TOML (``.toml``) with these keys; all but
 key                 meaning
 ==================  ========================================================================
 ``name``            output file stem (letters, digits, ``_``, ``-``); default the file's stem
-``channels``        list of channel presets, ``motor``, ``thermal``, ``gyro`` (default all
-                    three), each a core channel in that order
+``channels``        list of channels, each a core channel in that order (default the three
+                    presets): a preset ``motor``, ``thermal``, ``gyro``, or ``LABEL=PLANT``
+                    with any plant ``swarmpid tune --plant`` takes (``motor2=motor``,
+                    ``lag3=tf:1;1,3,3,1``); at most 16. A ``tf:`` channel has no named
+                    disturbances: give a table such as ``{input_disturbance = -0.3}`` (a
+                    load at the plant's input, in its input units)
 ``pid_blocks``      analog PID blocks M (default 1)
 ``mode``            ``online`` or ``replica`` candidate evaluation (default ``online``)
 ``preset``          tuner preset (a key of :data:`hdl.pso_tuner.PSO_PRESETS`)
@@ -50,7 +54,7 @@ import os
 import re
 import tomllib
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -59,7 +63,8 @@ from hdl.pso_tuner import PSO_PRESETS, PsoConfig, pso_preset
 from tb.app import scenarios
 from tb.bridge.analog_channel import AnalogChannel
 from tb.bridge.evaluation import Evaluator
-from tb.bridge.mixed_signal import Event, MixedSignalBridge
+from tb.bridge.mixed_signal import CHANNEL_LABEL, Event, MixedSignalBridge
+from tb.studies.plants import parse_plant
 
 __all__ = ["ScenarioFileError", "ScenarioSpec", "load_scenario", "run_scenario"]
 
@@ -237,14 +242,14 @@ def load_scenario(path):
     data = _read(path)
     _check_keys(path, data)
     name = _name(path, data)
-    channels = _channels(path, data)
-    bridge = {"channels": tuple(channels)}
+    entries, channels = _channels(path, data)
+    bridge = {"channels": tuple(entries)}
     bridge.update(_bridge_params(path, data, len(channels)))
     bridge["initial_gains"] = _initial_gains(path, data, len(channels))
     duration = _number(path, "duration", data["duration"], 0, MAX_DURATION)
     if duration <= 0:
         _fail(path, "duration", f"must be > 0 t.e., not {_show(duration)}")
-    events, firsts = _events(path, data["events"], channels, duration)
+    events, firsts = _events(path, data["events"], channels, duration, entries)
     built = _build(path, bridge)
     try:
         _dry_run(path, built, bridge["initial_gains"], firsts)
@@ -275,21 +280,38 @@ def _name(path, data):
 
 
 def _channels(path, data):
+    """``(entries, names)``: per channel a preset name or a built Channel, and its label."""
     channels = data.get("channels", list(_CHANNELS))
     if (not isinstance(channels, list) or not channels
             or not all(isinstance(c, str) for c in channels)):
         _fail(path, "channels", f"must be a non-empty list of channel names, not {_show(channels)}")
-    for i, c in enumerate(channels):
-        if c not in _CHANNELS:
-            _fail(path, f"channels[{i}]",
-                  f"unknown channel {_show(c)} (one of {', '.join(_CHANNELS)})")
-    dup = next((c for c in channels if channels.count(c) > 1), None)
-    if dup is not None:
-        # the waves name a channel's analog nets by its preset: two would collide
-        _fail(path, "channels", f"{_show(dup)} appears twice; each channel at most once")
     if len(channels) > 16:
         _fail(path, "channels", f"at most 16 channels, not {len(channels)}")
-    return channels
+    entries, names = [], []
+    for i, c in enumerate(channels):
+        if "=" in c:
+            label, spec = (part.strip() for part in c.split("=", 1))
+            if not CHANNEL_LABEL.fullmatch(label):
+                _fail(path, f"channels[{i}]", f"label {_show(label)} must be 1..32 letters, "
+                      f"digits or '_' starting with a letter")
+            try:
+                built = parse_plant(spec)
+            except ValueError as exc:
+                _fail(path, f"channels[{i}]", str(exc).splitlines()[0])
+            entries.append(replace(built, name=label))
+            names.append(label)
+        elif c in _CHANNELS:
+            entries.append(c)
+            names.append(c)
+        else:
+            _fail(path, f"channels[{i}]",
+                  f"unknown channel {_show(c)} (one of {', '.join(_CHANNELS)}, or "
+                  f"LABEL=PLANT such as lag3=tf:1;1,3,3,1)")
+    dup = next((c for c in names if names.count(c) > 1), None)
+    if dup is not None:
+        # the waves name a channel's analog nets by its label: two would collide
+        _fail(path, "channels", f"{_show(dup)} appears twice; each channel at most once")
+    return entries, names
 
 
 def _bridge_params(path, data, n):
@@ -373,7 +395,7 @@ def _initial_gains(path, data, n):
     return [tuple(g) for g in triples]
 
 
-def _events(path, events, channels, duration):
+def _events(path, events, channels, duration, entries=None):
     """``([(at_te, channel_index, disturbance), ...] sorted by time, firsts)``; ``firsts``
     lists ``(k, channel_index, disturbance)`` for the first event ``k`` of each distinct
     (channel, disturbance) pair (for the dry run). Each distinct pair is checked once, so the
@@ -383,7 +405,8 @@ def _events(path, events, channels, duration):
     if len(events) > MAX_EVENTS:
         _fail(path, "events", f"at most {MAX_EVENTS} events, not {len(events)}")
     parsed = []
-    evaluators = {}         # one per channel preset: building its loop models takes a while
+    evaluators = {}         # one per channel: building its loop models takes a while
+    entries = list(channels) if entries is None else entries
     firsts = {}             # (channel index, repr of the disturbance) -> (k, disturbance)
     for k, ev in enumerate(events):
         where = f"events[{k}]"
@@ -402,7 +425,7 @@ def _events(path, events, channels, duration):
         key = (idx, repr(dist))
         if key not in firsts:
             if cname not in evaluators:
-                evaluators[cname] = Evaluator(cname)
+                evaluators[cname] = Evaluator(entries[idx])
             _check_disturbance(path, f"{where}.disturbance", dist, cname,
                                evaluators[cname].channel)
             firsts[key] = (k, dist)
@@ -466,7 +489,12 @@ def _check_run_long(path, where, name, loop, dist):
     if worst >= 0:
         _fail(path, where, f"the {name} plant under {_show(dist)} is not open-loop stable (a "
               f"pole at {worst + 0.0:.3g} /s); give physical values")
-    for rail in plant.input_range:
+    lo, hi = plant.input_range
+    act = getattr(loop, "actuator", None)
+    if hasattr(act, "v_min"):
+        # the actuator clips what reaches the plant (a tf: plant's own range is unlimited)
+        lo, hi = max(lo, act.v_min), min(hi, act.v_max)
+    for rail in (lo, hi):
         try:
             with _strict_floats():
                 x = plant.operating_point(actuator=rail).x
@@ -491,6 +519,9 @@ def _event_channel(path, where, ch, channels):
 
 def _check_disturbance(path, where, dist, cname, chan):
     if isinstance(dist, str):
+        if not chan.scenarios:
+            _fail(path, where, f"{cname} has no named disturbances: give a table of plant "
+                               f"parameters such as {{input_disturbance = -0.3}}")
         if dist not in chan.scenarios:
             _fail(path, where, f"{cname} has no scenario {_show(dist)} (one "
                                f"of {', '.join(sorted(chan.scenarios))})")

@@ -100,6 +100,7 @@ class CouplingLoop:
         self.channels = bridge.analog
         self.evaluators = bridge.evaluators
         self.names = bridge.names
+        self.entries = bridge.channel_entries
         self.window = bridge.window
         self.mode = bridge.mode
         self.progress = Progress(sys.stderr if bridge.progress else None, label="  ... tick ",
@@ -295,7 +296,7 @@ class CouplingLoop:
         scenario = self.channels[chan].scenario
         key = (chan, repr(scenario), small, stress)
         if key not in self.replica_tables:
-            ev = Evaluator(self.names[chan], window_ticks=self.window, scenario=scenario,
+            ev = Evaluator(self.entries[chan], window_ticks=self.window, scenario=scenario,
                            small_step=self.small_step if small else None,
                            stress_gain=self.stress_gain if stress else None,
                            controller=self.controller, parts=self.parts)

@@ -61,6 +61,7 @@ wake-up cycles, so the records are identical (``tests/test_bridge_cross_sim.py``
 :mod:`tb.bridge.simulator_side` for the phase rule that keeps the cycles equal.
 """
 
+import re
 import time
 from dataclasses import dataclass
 
@@ -79,7 +80,8 @@ from tb.bridge.records import BridgeRun
 from tb.verif.pysim_memory import skip_empty_writes
 
 # BridgeRun is defined with the other records (tb.bridge.records) and kept importable from here
-__all__ = ["Event", "MixedSignalBridge", "BridgeRun", "live_experiment_defaults"]
+__all__ = ["Event", "MixedSignalBridge", "BridgeRun", "live_experiment_defaults", "channel_names",
+           "CHANNEL_LABEL"]
 
 
 #: The live experiment's settle guard in the bridge, in ticks of the evaluated channel: the
@@ -143,13 +145,43 @@ class Event:
     scenario: object
 
 
+#: A built channel's label: it names VCD nets (``analog.<label>.v_meas``) and records.
+CHANNEL_LABEL = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,31}")
+
+
+def channel_names(entries):
+    """The channel labels of ``entries`` (preset names, or built channels' ``name``).
+
+    Raises
+    ------
+    ValueError
+        A built channel's name that is not a label, or a label used twice.
+    """
+    names = []
+    for k, entry in enumerate(entries):
+        name = entry if isinstance(entry, str) else getattr(entry, "name", None)
+        if not isinstance(entry, str) and (not isinstance(name, str)
+                                           or not CHANNEL_LABEL.fullmatch(name)):
+            raise ValueError(f"MixedSignalBridge channels[{k}]: a built channel's name must be "
+                             f"1..32 letters, digits or '_' starting with a letter, not "
+                             f"{name!r}")
+        if name in names:
+            raise ValueError(f"MixedSignalBridge channels[{k}]: {name!r} appears twice; each "
+                             f"label at most once")
+        names.append(name)
+    return tuple(names)
+
+
 class MixedSignalBridge:
     """The core's RTL simulation closed around the analog channels.
 
     Parameters
     ----------
-    channels : sequence of str
-        Channel presets, one per core channel (default the paper's three).
+    channels : sequence of str or Channel
+        One per core channel (default the paper's three): a preset name, or a built
+        :class:`~analog_models.channels.Channel` (a ``tf:`` plant, a preset's copy) whose
+        ``name`` is its label: letters, digits and ``_``, starting with a letter, unique (it
+        names the channel's analog nets and records).
     pid_blocks : int
         Analog PID blocks M.
     preset : str
@@ -275,12 +307,14 @@ class MixedSignalBridge:
         self.mode = mode
         #: the core's live-experiment parameters (ticks), or None when it is off
         self.live_experiment = live
-        self.names = tuple(channels)
-        self.evaluators = [Evaluator(name, window_ticks=window, beta_shift=beta_shift,
+        #: per channel what it was built from: a preset name or a Channel
+        self.channel_entries = tuple(channels)
+        self.names = channel_names(self.channel_entries)
+        self.evaluators = [Evaluator(entry, window_ticks=window, beta_shift=beta_shift,
                                      late_weights=late_weights, small_step=small_step,
                                      stress_gain=stress_gain, controller=controller,
                                      parts=parts)
-                           for name in self.names]
+                           for entry in self.channel_entries]
         self.window = window
         params = pso_preset(preset, **(pso or {}))
         self.pso_params = params
