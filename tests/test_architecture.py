@@ -115,3 +115,22 @@ def test_cli_bad_options(tmp_path, args, message):
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [f"swarmpid sweep: error: {message}"]
     assert not (tmp_path / "out").exists() or not os.listdir(tmp_path / "out")
+
+
+def test_results_are_identical_in_process_on_a_pool_and_on_dask():
+    from tb.studies.architecture import run_architecture
+    from tb.studies.architecture_outputs import architecture_csv_texts
+    from tb.studies.executors import execute
+    cfg = ArchitectureConfig(channels=(3,), pid_blocks=(1, 2), tuners=(1, 2), seeds=2,
+                             synth=False)
+
+    def run(**kw):
+        return architecture_csv_texts(run_architecture(
+            cfg, lambda fn, tasks, label="": execute(fn, tasks, label=label, **kw)))
+
+    want = run(jobs=1)
+    assert run(jobs=2) == want
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        assert run(scheduler=cluster.scheduler_address) == want
