@@ -156,9 +156,19 @@ def _segments(run):
 
 
 def _slope(samples, start, end, tick_seconds):
-    """Largest ``|du/dt|`` (V/s) of a channel's recorded ``(tick, v, e, u)`` in a span."""
-    u = [s[3] for s in samples if start <= s[0] <= end]
+    """Largest ``|du/dt|`` (V/s) of a channel's recorded ``(tick, v, e, u)`` in a span
+    (``samples``: as recorded, or :func:`_tick_and_u` of them)."""
+    ticks, u = samples if isinstance(samples, tuple) else _tick_and_u(samples)
+    # the records are in tick order: the span is one slice (searching, not scanning, keeps a
+    # run of many segments linear)
+    u = u[np.searchsorted(ticks, start, "left"):np.searchsorted(ticks, end, "right")]
     return float(np.max(np.abs(np.diff(u)))) / tick_seconds if len(u) > 1 else 0.0
+
+
+def _tick_and_u(samples):
+    """``(ticks, u)`` arrays of a channel's recorded ``(tick, v, e, u)`` samples."""
+    arr = np.asarray([(s[0], s[3]) for s in samples], float).reshape(-1, 2)
+    return arr[:, 0], arr[:, 1]
 
 
 def run_budget(bridge, run, f_loop, vcd_path=None):
@@ -183,6 +193,7 @@ def run_budget(bridge, run, f_loop, vcd_path=None):
     evs = bridge.evaluators
     n, m = len(evs), bridge.core_params["pid_blocks"]
     ticks = max(1, run.ticks)
+    analog = [_tick_and_u(samples) for samples in run.analog]
     pid = np.zeros(m)                 # tick-weighted sum of the blocks' bias fractions
     sensors = np.zeros(m)
     for start, end, entry in _segments(run):
@@ -194,7 +205,7 @@ def run_budget(bridge, run, f_loop, vcd_path=None):
                 continue
             c = sel.bit_length() - 1
             ev = evs[c]
-            slope = _slope(run.analog[c], start, end, ev.tick_seconds)
+            slope = _slope(analog[c], start, end, ev.tick_seconds)
             need = pid_stage_needs(ev.circuit, entry["codes"][b], f_loop[c])
             pid[b] += float(np.sum(bias_fraction(need, slope))) * (end - start)
             f_tick = 1.0 / ev.tick_seconds
