@@ -259,3 +259,20 @@ def test_sweep_plots_state_seeds_and_keep_rates_on_0_1():
     assert fig.axes[2].get_ylim() == (0, 1.05) and "seeds" in fig.get_suptitle()
     assert seeds_text([{"seeds": 10}, {"seeds": 20}]) == "10-20 seeds per configuration"
     assert seeds_text([], [{"seed": 3}]) == "seed 3"
+
+
+def test_fig4_shows_the_global_best_codes_replica_fitness(sustained):
+    """The right axis: each iteration's global best scored by the chip's step experiment on
+    a plant copy under the run's disturbance, computed here from a fresh Evaluator."""
+    from tb.bridge.evaluation import Evaluator
+    tune = sustained.run.tunes[0]
+    ch = tune["channel"]
+    scen = [e.scenario for e in sustained.events if e.channel == ch and e.tick <= tune["start"]]
+    b = sustained.bridge
+    ev = Evaluator(b.names[ch], window_ticks=b.window, scenario=scen[-1],
+                   controller=b.controller, parts=b.parts)
+    fig = figures.swarm_figure(sustained)
+    line, = _by_gid(fig, "replica-gbest")
+    want = ev.fitness(np.array([tune["result_codes"]]))[0]
+    assert line.get_ydata()[-1] == want
+    assert len(line.get_ydata()) == len(_by_gid(fig, "gbest-fitness")[0].get_ydata())

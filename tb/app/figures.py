@@ -26,6 +26,7 @@ the same PNG bytes. Times are in the paper's time equivalents (t.e.: one nominal
 global best) for tests and other callers.
 """
 
+import dataclasses
 import os
 
 import numpy as np
@@ -236,6 +237,27 @@ def _integer_ticks(axis, which="y"):
 
 # -- Fig. 4 ---------------------------------------------------------------------------------
 
+def replica_of_global_best(result, tune, history):
+    """The replica fitness (:class:`~tb.bridge.evaluation.Evaluator`: the chip's step
+    experiment on a copy of the plant, under the disturbance in force when the tune began) of
+    the global best after each iteration and of the start codes: ``{"global_best": [...],
+    "start": F}``, or ``None`` for a replica-mode run (its measurements are these already)."""
+    b = result.bridge
+    if b.mode == "replica":
+        return None
+    rec = result.run.tunes[tune]
+    ch = rec["channel"]
+    scenario = None
+    for e in sorted(result.events, key=lambda e: e.tick):
+        if e.channel == ch and e.tick <= rec["start"]:
+            scenario = e.scenario
+    ev = dataclasses.replace(b.evaluators[ch], scenario=scenario)
+    codes = [tuple(rec["init_codes"])] + [c if c is not None else tuple(rec["init_codes"])
+                                          for c in history["global_best_codes"]]
+    f = [int(v) for v in ev.fitness(np.array(codes, dtype=np.int64))]
+    return {"start": f[0], "global_best": f[1:]}
+
+
 def swarm_figure(result, tune=0):
     """Fig. 4 of ``result``'s tune ``tune``: a ``Figure``, or ``None`` without one."""
     h = swarm_history(result, tune)
@@ -279,7 +301,24 @@ def swarm_figure(result, tune=0):
     a.set_ylabel("measured fitness\n(counts over the window, lower is better)")
     _integer_ticks(a, "x")
     a.grid(alpha=0.3)
-    a.legend(fontsize=7)
+    handles, labels = a.get_legend_handles_labels()
+    replica = replica_of_global_best(result, tune, h)
+    if replica is not None:
+        # what a live measurement cannot show by itself: how good the codes really are, on
+        # the chip's own step experiment with a plant copy under the same disturbance
+        r = a.twinx()
+        r.step(h["iterations"], replica["global_best"], where="post", color="C1", ls="--",
+               lw=1.4, label="global best's replica fitness (right axis)", gid="replica-gbest")
+        r.axhline(replica["start"], color="C1", ls=":", lw=1,
+                  label="start codes' replica fitness (right axis)")
+        r.set_ylabel("replica fitness\n(step experiment on a plant copy)")
+        top = max([replica["start"]] + replica["global_best"])
+        r.set_ylim(0, 1.1 * top + 1)        # counts: from 0, so a small change looks small
+        _integer_ticks(r, "y")
+        fig.subplots_adjust(right=0.91)     # room for the right axis' labels
+        h2, l2 = r.get_legend_handles_labels()
+        handles, labels = handles + h2, labels + l2
+    a.legend(handles, labels, fontsize=7)
     last = h["global_best_codes"][-1]
     name = result.bridge.analog[h["channel"]].name
     fig.suptitle(f"Fig. 4: convergence of the swarm ({name}, {result.name} run): global best "
