@@ -48,12 +48,7 @@ def test_channel_labels():
         channel_names(("motor", replace(lag, name="motor")))
 
 
-def test_a_tf_channel_and_a_preset_copy_run_on_the_bridge(tmp_path):
-    """A load at the lag's input takes it out of band; its replica tune installs better codes
-    and it comes back; the copy of the motor is a channel of its own (its load leaves the
-    first motor alone)."""
-    path = tmp_path / "mixed.toml"
-    path.write_text('''
+MIXED = '''
 name = "mixed"
 mode = "replica"
 pid_blocks = 2
@@ -65,15 +60,45 @@ events = [
   { at = 1, channel = "lag", disturbance = { input_disturbance = -0.3 } },
   { at = 2, channel = "m2", disturbance = "load" },
 ]
-''')
-    spec = load_scenario(str(path))
+'''
+
+
+@pytest.fixture(scope="module")
+def mixed_path(tmp_path_factory):
+    path = tmp_path_factory.mktemp("mixed") / "mixed.toml"
+    path.write_text(MIXED)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def mixed_run(mixed_path):
+    spec = load_scenario(mixed_path)
     assert spec.built.names == ("motor", "lag", "m2")
-    res = run_scenario(spec)
+    return run_scenario(spec)
+
+
+def test_a_tf_channel_and_a_preset_copy_run_on_the_bridge(mixed_run):
+    """A load at the lag's input takes it out of band; its replica tune installs better codes
+    and it comes back; the copy of the motor is a channel of its own (its load leaves the
+    first motor alone)."""
+    res = mixed_run
     per = {c["channel"]: c for c in res.notes["channels"]}
     assert per["lag"]["tunes"] >= 1 and per["lag"]["improved_tunes"] >= 1
     assert per["lag"]["in_band"] and per["m2"]["in_band"]
     assert per["motor"]["tunes"] == 0 and per["motor"]["final_codes"] == [2, 0, 0]
     assert per["m2"]["tunes"] >= 1
+
+
+def test_tf_channels_reach_icarus_and_run_the_same(mixed_path, mixed_run, need_simulator):
+    """The built channels travel to the simulator process (pickled) and the Verilog run's
+    records equal Amaranth's."""
+    from tb.bridge.records import first_record_difference
+    need_simulator("icarus")
+    got = run_scenario(load_scenario(mixed_path), backend="icarus")
+    diff = first_record_difference(mixed_run.run, got.run, "amaranth", "icarus")
+    assert diff is None, diff
+    assert [c["final_codes"] for c in got.notes["channels"]] == \
+        [c["final_codes"] for c in mixed_run.notes["channels"]]
 
 
 def test_bridge_rejects_a_built_channel_without_a_label():
