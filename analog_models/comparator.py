@@ -16,6 +16,7 @@ to 0 (nominal part); the datasheet gives a few mV maximum -- set it for a Monte 
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -260,3 +261,30 @@ class WindowComparator:
         if return_state:
             return out, WindowComparatorState(hi[1], lo[1])
         return out
+
+    def run_one(self, v_meas, v_ref, dt, state):
+        """One sample of one channel: ``(out_of_band, state)``, the same as
+        ``run([[v_meas]], [[v_ref]], dt, state=state, return_state=True)`` (bit ``[0, 0]``, a
+        state of a batch of one) without numpy's per-call cost: a live loop stepped a tick at
+        a time calls it every tick. ``state`` is required (from :meth:`initial_state` of shape
+        ``(1,)`` or a previous call)."""
+        d = self.upper.delay_samples(dt)
+        if d or not isinstance(state, WindowComparatorState) or \
+                state.upper.level.shape != (1,) or not math.isfinite(v_meas - v_ref):
+            # run's checks and messages (a non-finite voltage) and its delay pipeline
+            out, new = self.run(np.array([[v_meas]], float), np.array([[v_ref]], float), dt,
+                                state=state, return_state=True)
+            return bool(out[0, 0]), new
+        dev = float(v_meas) - float(v_ref)
+
+        def level(comp, x, old):
+            # the Schmitt trigger of _hysteresis on one sample
+            return True if x > comp.threshold_rising else False \
+                if x < comp.threshold_falling else bool(old[0])
+
+        up = level(self.upper, dev, state.upper.level)
+        lo = level(self.lower, -dev, state.lower.level)
+        empty = np.zeros((1, 0), bool)
+        new = WindowComparatorState(ComparatorState(np.array([up]), empty),
+                                    ComparatorState(np.array([lo]), empty.copy()))
+        return up or lo, new

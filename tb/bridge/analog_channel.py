@@ -292,10 +292,18 @@ class AnalogChannel:
         e = res.e[0, d - 1::d]
         u = res.u[0, d - 1::d]
         self.u = float(res.u[0, -1])
-        bits, self.comp_state = self.comparator.run(vm[None, :], np.full((1, ticks), self.v_ref),
-                                                    self.tick_seconds, state=self.comp_state,
-                                                    return_state=True)
-        oob = np.asarray(bits[0], dtype=np.uint8)
+        if ticks == 1 and self.comp_state is not None:
+            # the guards' tick-by-tick steps: the comparator's scalar path (the same bit)
+            bit, self.comp_state = self.comparator.run_one(float(vm[0]), self.v_ref,
+                                                           self.tick_seconds, self.comp_state)
+            oob = np.array([bit], dtype=np.uint8)
+        else:
+            bits, self.comp_state = self.comparator.run(vm[None, :],
+                                                        np.full((1, ticks), self.v_ref),
+                                                        self.tick_seconds,
+                                                        state=self.comp_state,
+                                                        return_state=True)
+            oob = np.asarray(bits[0], dtype=np.uint8)
         changed = bool(np.any(oob != oob[-1])) or int(oob[-1]) != self.out_of_band
         self.out_of_band = int(oob[-1])
         self.v_meas = float(vm[-1])
