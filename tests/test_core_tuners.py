@@ -102,3 +102,21 @@ def test_pso_core_takes_one_tuner_only():
         SwarmPidCore(pid_blocks=2, tuners=2)
     assert str(info.value) == ("SwarmPidCore tuners=2 needs tuner='external' (the on-chip "
                                "PSO tuner is built once)")
+
+
+def test_verilog_command_writes_t_tuner_ports(tmp_path):
+    import subprocess
+    import sys
+    out = tmp_path / "core.v"
+    proc = subprocess.run([sys.executable, "-m", "tb.app.cli", "verilog", "--tuner", "external",
+                           "--channels", "6", "--pid-blocks", "3", "--tuners", "2", "-o",
+                           str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    text = out.read_text()
+    assert "//   tuners" in text and "tuner__1__start" in text and "tuner__2__start" not in text
+    bad = subprocess.run([sys.executable, "-m", "tb.app.cli", "verilog", "--pid-blocks", "2",
+                          "--tuners", "2", "-o", str(tmp_path / "bad.v")],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and not (tmp_path / "bad.v").exists()
+    assert bad.stderr.strip() == ("swarmpid verilog: error: SwarmPidCore tuners=2 needs "
+                                  "tuner='external' (the on-chip PSO tuner is built once)")
