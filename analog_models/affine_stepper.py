@@ -155,14 +155,16 @@ class AffineLoopStepper:
         v, u = out[:, 0], out[:, 2]
         N = L["N"]
         tol = self.tol
-        if np.any(u < self._umin) or np.any(u > self._umax):
+        # min/max instead of any(comparison): one reduction, no temporary, the same answer
+        # (a NaN compares false both ways and is caught by the finiteness check below)
+        if u.min() < self._umin or u.max() > self._umax:
             return None, None, False
         xc = Z[1:, N:]
-        if np.any(xc < self._xmin) or np.any(xc > self._xmax):
+        if np.any(xc.min(axis=0) < self._xmin) or np.any(xc.max(axis=0) > self._xmax):
             return None, None, False
         g = self.loop.state_guard
         # the exact loop clips every state, the controller's too, to +-state_guard
-        if np.any(np.abs(Z[1:]) > g) or not np.all(np.isfinite(out)):
+        if np.abs(Z[1:]).max() > g or not np.isfinite(out).all():
             return None, None, False
         md = self.loop.model
         y = Z[:n, :N] @ md.Cd + self._c_out

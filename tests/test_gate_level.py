@@ -20,6 +20,8 @@ from tb.verif.transactions import assert_same_stream
 JOBS = [Job("core_momentary"), Job("core_sustained"), Job("core_contention"),
         Job("core_stuck", max_retunes=1), Job("core_random", seed=11, cycles=800),
         Job("allocator_random"), Job("control_box_two_tier"),
+        # two tuner ports (issue 18): six channels, three blocks
+        Job("core_tuners"),
         # the tuner alone: 4 x 3 (its state in flip-flops), and 14 particles with the 1024-entry
         # fitness memo and a budget (particle RAM and memo in block RAMs)
         Job("pso_tune"), Job("pso_tune", particles=14, iterations=3, memo_bits=10,
