@@ -157,6 +157,16 @@ class RandomSystem:
                     busy=busy, done=done, kp=kp, ki=ki, kd=kd, improved=improved)
 
 
+def set_tuner_ports(ctx, ports, inp):
+    """Drive the tuners' side of T ports from ``inp`` (T-bit ``busy``/``done``/``improved``,
+    lists of T codes), as the model's step takes them."""
+    for t, p in enumerate(ports):
+        for key in ("busy", "done", "improved"):
+            ctx.set(getattr(p, key), (inp[key] >> t) & 1)
+        for key in ("kp", "ki", "kd"):
+            ctx.set(getattr(p, key), inp[key][t])
+
+
 def _pack(values, width):
     return sum(v << (i * width) for i, v in enumerate(values))
 
@@ -180,13 +190,7 @@ def simulate(params, system, cycles):
             ctx.set(dut.channel.as_value(), _pack(inp["channel"], cw))
             for key in ("cur_kp", "cur_ki", "cur_kd"):
                 ctx.set(getattr(dut, key).as_value(), _pack(inp[key], b))
-            for t, p in enumerate(ports):
-                ctx.set(p.busy, (inp["busy"] >> t) & 1)
-                ctx.set(p.done, (inp["done"] >> t) & 1)
-                ctx.set(p.improved, (inp["improved"] >> t) & 1)
-                ctx.set(p.kp, inp["kp"][t])
-                ctx.set(p.ki, inp["ki"][t])
-                ctx.set(p.kd, inp["kd"][t])
+            set_tuner_ports(ctx, ports, inp)
             model.step(**inp)
             await ctx.tick()
 

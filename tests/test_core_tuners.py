@@ -10,6 +10,7 @@ from amaranth.sim import Simulator
 from hdl.control_box import BlockState
 from hdl.core import SwarmPidCore, SwarmPidCoreModel
 from tb.verif.core_runs import CoreProbe
+from tests.test_control_box_tuners import set_tuner_ports
 
 
 def _drive(tuners, rng):
@@ -69,13 +70,7 @@ def test_rtl_equals_model_with_t_tuners(n, m, t, seed):
             mask = sum(b << i for i, b in enumerate(oob))
             inp = _drive(tuners_rtl, rng)
             ctx.set(core.out_of_band, mask)
-            for k, p in enumerate(ports):
-                ctx.set(p.busy, (inp["busy"] >> k) & 1)
-                ctx.set(p.done, (inp["done"] >> k) & 1)
-                ctx.set(p.improved, (inp["improved"] >> k) & 1)
-                ctx.set(p.kp, inp["kp"][k])
-                ctx.set(p.ki, inp["ki"][k])
-                ctx.set(p.kd, inp["kd"][k])
+            set_tuner_ports(ctx, ports, inp)
             _observe(tuners_rtl, outs, rng, log, c)
             new = model.step(mask, **inp)
             for ch, codes in due.pop(c, []):

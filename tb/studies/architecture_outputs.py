@@ -1,10 +1,7 @@
 """The architecture study's files (``sweep_architecture.csv``, ``sweep_architecture_runs.csv``,
 ``sweep_architecture.png``) and its text table."""
 
-import os
-
-from tb.io.atomic import atomic_path, atomic_write
-from tb.studies.sweep_outputs import csv_text
+from tb.studies.sweep_outputs import csv_text, write_csvs_and_figures
 
 __all__ = ["architecture_csv_texts", "architecture_figure", "architecture_text",
            "write_architecture_outputs"]
@@ -129,21 +126,7 @@ def architecture_figure(plt, result):
 
 def write_architecture_outputs(result, out_dir, *, plots=True):
     """Write the CSVs (and the figure) atomically into ``out_dir``; return the paths."""
-    os.makedirs(out_dir, exist_ok=True)
-    paths = []
-    for name, text in architecture_csv_texts(result).items():
-        path = os.path.join(out_dir, name)
-        with atomic_write(path) as f:
-            f.write(text)
-        paths.append(path)
-    if plots:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        fig = architecture_figure(plt, result)
-        path = os.path.join(out_dir, "sweep_architecture.png")
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format="png", dpi=110)
-        plt.close(fig)
-        paths.append(path)
-    return paths
+    def draw(plt):
+        yield "sweep_architecture.png", architecture_figure(plt, result)
+    return write_csvs_and_figures(out_dir, architecture_csv_texts(result),
+                                  draw if plots else None)

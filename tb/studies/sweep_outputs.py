@@ -10,7 +10,8 @@ import numpy as np
 
 from tb.io.atomic import atomic_path, atomic_write
 
-__all__ = ["csv_text", "csv_texts", "write_outputs", "study_figure", "seeds_text"]
+__all__ = ["csv_text", "csv_texts", "write_outputs", "write_csvs_and_figures", "study_figure",
+           "seeds_text"]
 
 
 def _csv_text(rows):
@@ -57,31 +58,40 @@ def csv_texts(result):
     return out
 
 
-def write_outputs(result, out_dir, *, plots=True):
-    """Write the CSV files (and PNG plots) of a :func:`tb.studies.sweep.run_sweep` result into
-    ``out_dir`` atomically; returns the paths."""
+def write_csvs_and_figures(out_dir, texts, draw=None):
+    """Write ``texts`` (``{file name: CSV text}``) and, with ``draw``, the figures it yields
+    (``draw(plt)`` -> ``(file name, Figure)`` pairs, PNG at 110 dpi) into ``out_dir``, each
+    atomically; return the paths."""
     os.makedirs(out_dir, exist_ok=True)
     paths = []
-    for name, text in csv_texts(result).items():
+    for name, text in texts.items():
         path = os.path.join(out_dir, name)
         with atomic_write(path) as f:
             f.write(text)
         paths.append(path)
-    if plots:
+    if draw is not None:
         # matplotlib takes ~1 s to import and only the plots need it
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
-        for study in result["summary"]:
-            fig = _plot(plt, study, result)
-            if fig is None:
-                continue
-            path = os.path.join(out_dir, f"sweep_{study}.png")
+        for name, fig in draw(plt):
+            path = os.path.join(out_dir, name)
             with atomic_path(path) as tmp:
                 fig.savefig(tmp, format="png", dpi=110)
             plt.close(fig)
             paths.append(path)
     return paths
+
+
+def write_outputs(result, out_dir, *, plots=True):
+    """Write the CSV files (and PNG plots) of a :func:`tb.studies.sweep.run_sweep` result into
+    ``out_dir`` atomically; returns the paths."""
+    def draw(plt):
+        for study in result["summary"]:
+            fig = _plot(plt, study, result)
+            if fig is not None:
+                yield f"sweep_{study}.png", fig
+    return write_csvs_and_figures(out_dir, csv_texts(result), draw if plots else None)
 
 
 # --------------------------------------------------------------------------- plots
