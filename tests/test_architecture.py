@@ -134,3 +134,20 @@ def test_results_are_identical_in_process_on_a_pool_and_on_dask():
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster:
         assert run(scheduler=cluster.scheduler_address) == want
+
+
+def test_the_recommendation_is_the_cheapest_configuration_that_meets_the_target():
+    from tb.studies.architecture_outputs import recommendation_lines
+    chip = {"t_o": 300, "te": 100}          # t_o = 3 t.e.
+
+    def row(m, t, scenario, p95, worst, lut):
+        return {"channels": 8, "pid_blocks": m, "tuners": t, "scenario": scenario,
+                "wait_p95_te": p95, "wait_max_te": worst, "lut4": lut}
+    summary = [row(1, 1, "random", 9.0, 20.0, 1000), row(2, 1, "random", 2.5, 9.0, 1500),
+               row(2, 2, "random", 1.0, 5.0, 2600), row(4, 1, "random", 0.02, 3.0, 2400),
+               row(1, 1, "simultaneous", 0, 200.0, 1000), row(2, 1, "simultaneous", 0, 40.0, 1500),
+               row(2, 2, "simultaneous", 0, 29.0, 2600), row(4, 1, "simultaneous", 0, 31.0, 2400)]
+    line, = recommendation_lines({"summary": summary, "chip": chip})
+    assert line == ("N=8: p95 wait <= t_o (3 t.e.) under random disturbances: M=2, T=1 (1500 "
+                    "LUT4); every wait <= 10 t_o when all are disturbed at once: M=2, T=2 "
+                    "(2600 LUT4)")

@@ -4,7 +4,7 @@
 from tb.studies.sweep_outputs import csv_text, write_csvs_and_figures
 
 __all__ = ["architecture_csv_texts", "architecture_figure", "architecture_text",
-           "write_architecture_outputs"]
+           "recommendation_lines", "write_architecture_outputs"]
 
 
 def architecture_csv_texts(result):
@@ -49,6 +49,7 @@ def architecture_text(result):
                is not None else f"{'-':>8} ")
             + f"{s['tuner_utilisation']:>6.2f} {lut if lut is not None else '-':>6} "
             f"{s.get('ram40', '-'):>5}")
+    lines += recommendation_lines(result)
     over = [s for s in result["summary"] if s["wait_max_over_bound"] > 1]
     lines.append("every measured wait within its bound D" if not over else
                  f"WAITS ABOVE THE BOUND in {len(over)} configurations: "
@@ -57,6 +58,40 @@ def architecture_text(result):
     if errors:
         lines.append("no resources: " + "; ".join(errors))
     return "\n".join(lines)
+
+
+def recommendation_lines(result):
+    """Per N, the cheapest configuration (fewest LUT4, else fewest blocks + tuners) whose
+    random-scenario p95 wait is at most one ``t_o``, and the cheapest whose worst case
+    (simultaneous disturbances) keeps every wait within 10 ``t_o``."""
+    t_o = result["chip"]["t_o"] / result["chip"]["te"]
+    rows = [s for s in result["summary"]]
+    by = {(s["channels"], s["pid_blocks"], s["tuners"], s["scenario"]): s for s in rows}
+
+    def cost(n, m, t):
+        lut = by.get((n, m, t, "random"), {}).get("lut4")
+        return (lut if lut is not None else float("inf"), m + t, m, t)
+
+    out = []
+    for n in sorted({s["channels"] for s in rows}):
+        confs = sorted({(m, t) for (nn, m, t, _) in by if nn == n}, key=lambda c: cost(n, *c))
+        parts = []
+        for scen, key, limit, what in (("random", "wait_p95_te", t_o, f"p95 wait <= t_o "
+                                        f"({t_o:g} t.e.) under random disturbances"),
+                                       ("simultaneous", "wait_max_te", 10 * t_o,
+                                        f"every wait <= 10 t_o when all are disturbed at once")):
+            ok = [c for c in confs if (n, *c, scen) in by and by[(n, *c, scen)][key] <= limit]
+            if not any((n, *c, scen) in by for c in confs):
+                continue
+            if ok:
+                m, t = ok[0]
+                lut = by[(n, m, t, scen)].get("lut4")
+                parts.append(f"{what}: M={m}, T={t}" + (f" ({lut} LUT4)" if lut else ""))
+            else:
+                parts.append(f"{what}: no configuration run meets it")
+        if parts:
+            out.append(f"N={n}: " + "; ".join(parts))
+    return out
 
 
 def architecture_figure(plt, result):
