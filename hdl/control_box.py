@@ -180,6 +180,13 @@ class ControlBox(wiring.Component):
         Tunings of one assignment in a row after which, if the channel still has not settled one
         ``t_o`` after the last tuning, the block gives the channel up with ``fault`` (default 3,
         chosen), >= 1.
+    tuners : int
+        Tuner ports T, 1..M (default 1: the paper's one shared tuner, and the semantics above).
+        With T > 1 a tuner is free when its ``busy`` is low and no block is TUNING on it; a
+        grant gives the FIFO's head to the lowest-numbered free tuner (one grant a cycle), the
+        block remembers it (``owner``) and that tuner's ``done``/``improved``/codes end its
+        TUNING; ``tuner`` is an array of T ports and ``load_kp/ki/kd`` hold one code per block.
+        ``tb/verif/bounds.py`` ``queue_bound`` gives the QUEUED bound with T.
 
     Attributes
     ----------
@@ -206,9 +213,12 @@ class ControlBox(wiring.Component):
     load : Out(M)
         One-cycle strobe: install ``load_kp/ki/kd`` in block ``m`` (and its channel's store).
     load_kp, load_ki, load_kd : Out(B)
-        Codes to install with ``load``.
+        Codes to install with ``load`` (T > 1: ``Out(ArrayLayout(B, M))``, per block).
     tuner : Out(tuner_port_signature(N, B))
-        Control side of the tuner port (see :mod:`hdl.signatures`).
+        Control side of the tuner port (see :mod:`hdl.signatures`); with T > 1 an array of T
+        ports (``tuner[t]``).
+    owner : list of Signal(range(T))
+        Per block, the tuner serving it while TUNING (T > 1 only; not a port).
     chan : list of Signal(range(max(N, 2)))
         Per block, the channel latched at its assign (not a port; for observation).
     queue : list of Signal(range(max(M, 2))), count : Signal(range(M + 1))
@@ -456,7 +466,7 @@ class ControlBoxModel:
 
     Parameters
     ----------
-    channels, pid_blocks, gain_bits, t_o, settle, max_retunes : int
+    channels, pid_blocks, gain_bits, t_o, settle, max_retunes, tuners : int
         As :class:`ControlBox` (same defaults, same validation).
 
     Attributes
