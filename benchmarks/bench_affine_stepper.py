@@ -7,7 +7,12 @@ operating point. Runs ``ClosedLoop.simulate`` (one sample at a time) and
 agree (largest difference of v_meas, V), and prints both wall times, the ratio, and the share of
 samples the stepper propagated in affine blocks.
 
-Run: ``python benchmarks/bench_affine_stepper.py [--candidates N]``.
+``--tol`` runs the stepper at other acceptance tolerances (the default 1e-12 admits rounding
+only; a larger one lets the thermal channel's curved heater map through, within that much
+on the output map per sample, and ``max |dv|`` says what it cost).
+
+Run: ``python benchmarks/bench_affine_stepper.py [--candidates N] [--channels motor,thermal]
+[--tol 1e-12,1e-9]``.
 """
 
 import argparse
@@ -27,14 +32,17 @@ from tb.bridge.evaluation import Evaluator  # noqa: E402
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--candidates", type=int, default=8, help="random candidates per channel")
+    ap.add_argument("--channels", default="motor,thermal,gyro")
+    ap.add_argument("--tol", default="1e-12", help="comma-separated acceptance tolerances")
     args = ap.parse_args(argv)
+    tols = [float(t) for t in args.tol.split(",")]
     print(f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}")
-    header = (f"{'channel':8} {'scenario':9} {'samples':>8} {'exact s':>8} {'affine s':>9} "
-              f"{'ratio':>6} {'affine %':>9} {'max |dv| V':>11}")
+    header = (f"{'channel':8} {'scenario':9} {'tol':>7} {'samples':>8} {'exact s':>8} "
+              f"{'affine s':>9} {'ratio':>6} {'affine %':>9} {'max |dv| V':>11}")
     print(header)
     print("-" * len(header))
-    rng = np.random.default_rng(1)
-    for name in ("motor", "thermal", "gyro"):
+    for name, tol in ((n, t) for n in args.channels.split(",") for t in tols):
+        rng = np.random.default_rng(1)          # the same candidates at every tolerance
         ev = Evaluator(name)
         for scenario in [None] + list(ev.channel.scenarios):
             ch = ev.channel if scenario is None else ev.channel.disturbed(scenario)
@@ -47,7 +55,7 @@ def main(argv=None):
             for _ in range(args.candidates):
                 ctl = ev.controllers(rng.integers(0, 16, (1, 3)))
                 xc0 = ctl.equilibrium_state(loop.actuator_inverse(op.actuator))
-                stepper = AffineLoopStepper(loop, ctl, ch.v_final)
+                stepper = AffineLoopStepper(loop, ctl, ch.v_final, tol=tol)
                 x, xc = np.asarray(op.x, float), xc0
                 for _ in range(3):
                     t = time.perf_counter()
@@ -60,7 +68,7 @@ def main(argv=None):
                     x, xc = ref.x_final[0, :len(x)], ref.xc_final
                 aff += stepper.affine_samples
                 total += stepper.affine_samples + stepper.exact_samples
-            print(f"{name:8} {str(scenario):9} {total:8d} {t_exact:8.3f} {t_fast:9.3f} "
+            print(f"{name:8} {str(scenario):9} {tol:7.0e} {total:8d} {t_exact:8.3f} {t_fast:9.3f} "
                   f"{t_exact / t_fast:6.1f} {100 * aff / total:8.1f}% {worst:11.1e}")
     return 0
 
