@@ -106,7 +106,7 @@ def add_arguments(parser):
                              "convergence, memo, family, architecture, or all. Cost as shipped, "
                              "with --jobs 1 on a 2-core machine: 3-5 s each, family 16 s, bits "
                              "~9 min (above --table-max-bits its codes are simulated on demand, "
-                             "not tabled), architecture ~1 min with --no-synth and several "
+                             "not tabled), architecture 1-2 min with --no-synth and several "
                              "more for its Yosys runs")
     parser.add_argument("--plants", type=plant_list, default=("motor", "thermal", "gyro"),
                         metavar="PLANTS",
