@@ -27,7 +27,8 @@ def add_arguments(parser):
     parser.add_argument("--mode", choices=("online", "replica"), default="online",
                         help="candidate evaluation in the sustained-disturbance run")
     parser.add_argument("--particles", type=int, default=10, metavar="P",
-                        help="PSO swarm size (the paper uses 50; online runs take minutes)")
+                        help="PSO swarm size (the paper uses 50: with 50 iterations the demo "
+                             "takes over half an hour)")
     parser.add_argument("--iterations", type=int, default=10, metavar="I",
                         help="PSO iterations (the paper uses 50)")
     parser.add_argument("--seed", type=int, default=1, metavar="S", help="PSO LFSR seed")
