@@ -109,41 +109,48 @@ _IN_DEFAULTS = {"assign": 0, "out_of_band": 0, "tick": 0, "busy": 0, "done": 0, 
                 "ki": 0, "kd": 0, "improved": 0}
 
 
-def simulate(params, stimulus, cycles):
+def set_tuner_ports(ctx, ports, inp):
+    """Drive the tuners' side of the ports from ``inp`` as :meth:`ControlBoxModel.step` takes
+    it: ``busy``/``done``/``improved`` bit ``t`` for port ``t``, codes as one int (one port) or
+    a list of one per port."""
+    for t, p in enumerate(ports):
+        for key in ("busy", "done", "improved"):
+            ctx.set(getattr(p, key), (inp[key] >> t) & 1)
+        for key in ("kp", "ki", "kd"):
+            v = inp[key]
+            ctx.set(getattr(p, key), v[t] if isinstance(v, (list, tuple)) else v)
+
+
+def simulate(params, stimulus, cycles, read=None):
     """Run RTL and model for ``cycles`` cycles; assert equal outputs every cycle.
 
     ``stimulus(cycle, outputs)`` returns the inputs of the cycle as keyword arguments of
-    :meth:`ControlBoxModel.step` (missing ones are 0). Returns the list of per-cycle
-    ``(outputs, inputs)``.
+    :meth:`ControlBoxModel.step` (missing ones are 0). ``read(ctx, dut)`` gives the RTL's
+    outputs in the model's form (default :func:`_read`, one tuner). Returns the list of
+    per-cycle ``(outputs, inputs)``.
     """
+    read = _read if read is None else read
     dut = ControlBox(**params)
     model = dut.model()
     nb, b = dut.pid_blocks, dut.gain_bits
     cw = _chan_width(dut.channels)
     zeros = [0] * nb
     trace = []
-    t = dut.tuner
+    ports = dut.tuner_ports
 
     async def bench(ctx):
         for cycle in range(cycles):
-            out = _read(ctx, dut)
+            out = read(ctx, dut)
             exp = model.outputs()
             assert out == exp, f"cycle {cycle}: RTL {out} != model {exp}"
             inp = dict(_IN_DEFAULTS)
             inp.update(stimulus(cycle, out))
-            ctx.set(dut.assign, inp["assign"])
-            ctx.set(dut.out_of_band, inp["out_of_band"])
-            ctx.set(dut.tick, inp["tick"])
+            for key in ("assign", "out_of_band", "tick"):
+                ctx.set(getattr(dut, key), inp[key])
             ctx.set(dut.channel.as_value(), _pack(inp.get("channel", zeros), cw))
-            ctx.set(dut.cur_kp.as_value(), _pack(inp.get("cur_kp", zeros), b))
-            ctx.set(dut.cur_ki.as_value(), _pack(inp.get("cur_ki", zeros), b))
-            ctx.set(dut.cur_kd.as_value(), _pack(inp.get("cur_kd", zeros), b))
-            ctx.set(t.busy, inp["busy"])
-            ctx.set(t.done, inp["done"])
-            ctx.set(t.kp, inp["kp"])
-            ctx.set(t.ki, inp["ki"])
-            ctx.set(t.kd, inp["kd"])
-            ctx.set(t.improved, inp["improved"])
+            for key in ("cur_kp", "cur_ki", "cur_kd"):
+                ctx.set(getattr(dut, key).as_value(), _pack(inp.get(key, zeros), b))
+            set_tuner_ports(ctx, ports, inp)
             trace.append((out, inp))
             model.step(**inp)
             await ctx.tick()

@@ -10,11 +10,11 @@ import random
 
 import pytest
 from amaranth.back import verilog
-from amaranth.sim import Simulator
 from hypothesis import given, settings, strategies as st
 
 from hdl.control_box import BlockState, ControlBox, ControlBoxModel
 from tb.verif.bounds import queue_bound
+from tests.test_control_box import simulate as simulate_one_box
 
 IDLE, ACTIVE, QUEUED, TUNING = (BlockState.IDLE, BlockState.ACTIVE, BlockState.QUEUED,
                                 BlockState.TUNING)
@@ -157,47 +157,10 @@ class RandomSystem:
                     busy=busy, done=done, kp=kp, ki=ki, kd=kd, improved=improved)
 
 
-def set_tuner_ports(ctx, ports, inp):
-    """Drive the tuners' side of T ports from ``inp`` (T-bit ``busy``/``done``/``improved``,
-    lists of T codes), as the model's step takes them."""
-    for t, p in enumerate(ports):
-        for key in ("busy", "done", "improved"):
-            ctx.set(getattr(p, key), (inp[key] >> t) & 1)
-        for key in ("kp", "ki", "kd"):
-            ctx.set(getattr(p, key), inp[key][t])
-
-
-def _pack(values, width):
-    return sum(v << (i * width) for i, v in enumerate(values))
-
-
 def simulate(params, system, cycles):
-    """RTL and model side by side for ``cycles`` cycles, all outputs equal every cycle."""
-    dut = ControlBox(**params)
-    model = dut.model()
-    b = dut.gain_bits
-    cw = (max(dut.channels, 2) - 1).bit_length()
-    ports = dut.tuner_ports
-
-    async def bench(ctx):
-        for cycle in range(cycles):
-            out = _read(ctx, dut)
-            exp = model.outputs()
-            assert out == exp, f"cycle {cycle}: RTL {out} != model {exp}"
-            inp = system(cycle, out)
-            for key in ("assign", "out_of_band", "tick"):
-                ctx.set(getattr(dut, key), inp[key])
-            ctx.set(dut.channel.as_value(), _pack(inp["channel"], cw))
-            for key in ("cur_kp", "cur_ki", "cur_kd"):
-                ctx.set(getattr(dut, key).as_value(), _pack(inp[key], b))
-            set_tuner_ports(ctx, ports, inp)
-            model.step(**inp)
-            await ctx.tick()
-
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(bench)
-    sim.run()
+    """RTL and model side by side for ``cycles`` cycles, all outputs equal every cycle (the
+    one-tuner harness of ``tests/test_control_box.py`` with the T-port reader)."""
+    return simulate_one_box(params, system, cycles, read=_read)
 
 
 @pytest.mark.parametrize("cfg", [(3, 2, 2, 4, 3, 1, 31), (8, 4, 2, 5, 2, 2, 32),

@@ -10,7 +10,7 @@ from amaranth.sim import Simulator
 from hdl.control_box import BlockState
 from hdl.core import SwarmPidCore, SwarmPidCoreModel
 from tb.verif.core_runs import CoreProbe
-from tests.test_control_box_tuners import set_tuner_ports
+from tests.test_control_box import set_tuner_ports
 
 
 def _drive(tuners, rng):
